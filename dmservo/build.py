@@ -1,0 +1,26 @@
+"""``dmservo build``: every FMU into ``<out_dir>/fmus`` (safe to rerun: each file is replaced atomically)."""
+from __future__ import annotations
+
+from pathlib import Path
+
+from .fmubuild import build_fmu
+from .targets import TARGETS
+
+
+def build_all(out_dir: Path, stock_binary: bool = False, only: list[str] | None = None) -> list[Path]:
+    """Build the project's FMUs and return their paths."""
+    known = {t.model_identifier for t in TARGETS}
+    if only:
+        unknown = sorted(set(only) - known)
+        if unknown:
+            raise ValueError(f"unknown FMU {', '.join(unknown)}; expected one of {', '.join(sorted(known))}")
+    wrapper = None
+    if not stock_binary:
+        from .native import compile_wrapper
+
+        wrapper = compile_wrapper(out_dir)
+    return [
+        build_fmu(t, out_dir / "fmus", wrapper)
+        for t in TARGETS
+        if not only or t.model_identifier in only
+    ]

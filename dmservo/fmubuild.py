@@ -1,0 +1,174 @@
+"""Build the project's FMUs: pythonfmu packs them, then this module finishes them.
+
+pythonfmu 0.7.0 alone cannot produce the FMUs this project promises, so every build is
+post-processed here (see ``fmus/common/README.md`` for the reasons, measured):
+
+* units, min/max: pythonfmu writes neither; they come from the slave's ``VARIABLES`` spec and
+  the ``UnitDefinitions`` table in :mod:`dmservo_fmu_common.units`;
+* a stable GUID and no generation date, so the same sources give the same modelDescription
+  (and the same archive bytes: entries sorted, fixed timestamps);
+* the native FMI wrapper of this project replaces pythonfmu's binary, which turns every Python
+  exception into fmi2Fatal and frees the instance (the host then crashes on the next call).
+
+An FMU is written to a temporary file next to its destination and renamed into place, so a
+failed or interrupted build never leaves a half-written FMU, and a rerun is safe.
+"""
+from __future__ import annotations
+
+import hashlib
+import importlib
+import io
+import os
+import shutil
+import tempfile
+import uuid
+import zipfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from xml.etree import ElementTree as ET
+
+from dmservo_fmu_common.spec import Var, by_name
+from dmservo_fmu_common.units import UNITS
+
+REPO_ROOT = Path(__file__).resolve().parent.parent
+_GUID_NAMESPACE = uuid.UUID("6f1d5b2e-8a43-4d7e-9c1b-3f0e2a9d7c55")
+_ZIP_DATE = (1980, 1, 1, 0, 0, 0)
+
+
+@dataclass(frozen=True)
+class FmuTarget:
+    """One FMU of the project.
+
+    ``script`` is the pythonfmu script (module name == class name == model identifier);
+    ``packages`` maps import names to the source folders shipped into ``resources/``.
+    """
+
+    model_identifier: str
+    script: Path
+    packages: dict[str, Path] = field(default_factory=dict)
+    description: str = ""
+
+    def slave_class(self):
+        module = importlib.import_module(f"{next(iter(self.packages))}.{self.model_identifier}")
+        return getattr(module, self.model_identifier)
+
+
+class BuildError(RuntimeError):
+    """The build of an FMU failed; the message names the FMU and the cause."""
+
+
+def _copy_package(src: Path, dest: Path) -> None:
+    shutil.copytree(src, dest, ignore=shutil.ignore_patterns("__pycache__", "*.pyc", "native"))
+
+
+def build_fmu(target: FmuTarget, out_dir: Path, native_wrapper: Path | None) -> Path:
+    """Build ``target`` into ``out_dir/<model_identifier>.fmu`` and return its path."""
+    from pythonfmu.builder import FmuBuilder
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    dest = out_dir / f"{target.model_identifier}.fmu"
+    with tempfile.TemporaryDirectory(prefix=f"dmservo_build_{target.model_identifier}_") as tmp:
+        tmp = Path(tmp)
+        stage = tmp / "stage"
+        stage.mkdir()
+        script = stage / f"{target.model_identifier}.py"
+        shutil.copy2(target.script, script)
+        project_files = []
+        for import_name, src in target.packages.items():
+            _copy_package(src, stage / import_name)
+            project_files.append(stage / import_name)
+        try:
+            raw = FmuBuilder.build_FMU(
+                script,
+                dest=tmp / "raw",
+                project_files=project_files,
+                canGetAndSetFMUstate=True,
+                canSerializeFMUstate=True,
+            )
+        except Exception as exc:  # pythonfmu raises bare Exceptions and asserts
+            raise BuildError(f"pythonfmu could not build {target.model_identifier}: {exc}") from exc
+        spec = target.slave_class().VARIABLES
+        data = finish_fmu(Path(raw), spec, target.description, native_wrapper)
+        fd, partial = tempfile.mkstemp(prefix=f".{dest.name}.", suffix=".partial", dir=out_dir)
+        try:
+            with os.fdopen(fd, "wb") as f:
+                f.write(data)
+            os.replace(partial, dest)
+        except BaseException:
+            Path(partial).unlink(missing_ok=True)
+            raise
+    return dest
+
+
+def finish_fmu(raw_fmu: Path, spec: tuple[Var, ...], description: str, native_wrapper: Path | None) -> bytes:
+    """Return the bytes of the finished FMU made from pythonfmu's ``raw_fmu``."""
+    with zipfile.ZipFile(raw_fmu) as zf:
+        entries = {info.filename: zf.read(info) for info in zf.infolist() if not info.is_dir()}
+    md = ET.fromstring(entries.pop("modelDescription.xml"))
+    model_identifier = md.find("CoSimulation").get("modelIdentifier")
+    _annotate_model_description(md, spec, description)
+
+    if native_wrapper is not None:
+        # pythonfmu's binaries are replaced by the project's wrapper; only linux64 is built here.
+        entries = {name: data for name, data in entries.items() if not name.startswith("binaries/")}
+        entries[f"binaries/linux64/{model_identifier}.so"] = native_wrapper.read_bytes()
+
+    digest = hashlib.sha256()
+    md.set("guid", "")
+    digest.update(ET.tostring(md, encoding="utf-8"))
+    for name in sorted(entries):
+        digest.update(name.encode())
+        digest.update(hashlib.sha256(entries[name]).digest())
+    md.set("guid", "{%s}" % uuid.uuid5(_GUID_NAMESPACE, digest.hexdigest()))
+    ET.indent(md)
+    entries["modelDescription.xml"] = ET.tostring(md, encoding="utf-8", xml_declaration=True)
+
+    buffer = io.BytesIO()
+    with zipfile.ZipFile(buffer, "w", zipfile.ZIP_DEFLATED) as zf:
+        for name in sorted(entries):
+            info = zipfile.ZipInfo(name, date_time=_ZIP_DATE)
+            info.compress_type = zipfile.ZIP_DEFLATED
+            info.external_attr = 0o644 << 16
+            zf.writestr(info, entries[name])
+    return buffer.getvalue()
+
+
+def _annotate_model_description(md: ET.Element, spec: tuple[Var, ...], description: str) -> None:
+    md.attrib.pop("generationDateAndTime", None)
+    if description:
+        md.set("description", description)
+    table = by_name(spec)
+    used_units: set[str] = set()
+    for sv in md.find("ModelVariables"):
+        var = table.get(sv.get("name"))
+        if var is None:
+            raise BuildError(f"variable {sv.get('name')!r} of the modelDescription is not in the slave's VARIABLES")
+        typed = sv[0]
+        if var.type == "Real":
+            if var.unit not in UNITS:
+                raise BuildError(f"{var.name}: unit {var.unit!r} is not defined in dmservo_fmu_common.units")
+            typed.set("unit", var.unit)
+            used_units.add(var.unit)
+        if var.type in ("Real", "Integer"):
+            if var.min is not None:
+                typed.set("min", _fmt(var.min, var.type))
+            if var.max is not None:
+                typed.set("max", _fmt(var.max, var.type))
+    if used_units:
+        unit_defs = ET.Element("UnitDefinitions")
+        for name in sorted(used_units):
+            unit = ET.SubElement(unit_defs, "Unit", name=name)
+            if UNITS[name]:
+                ET.SubElement(unit, "BaseUnit", {k: str(v) for k, v in UNITS[name].items()})
+        index = list(md).index(md.find("CoSimulation")) + 1
+        md.insert(index, unit_defs)
+    # Outputs are updated only inside fmi2DoStep: none depends directly on an input at the same
+    # communication point, which tells a Gauss-Seidel master that there is no algebraic loop.
+    outputs = md.find("ModelStructure/Outputs")
+    if outputs is not None:
+        for unknown in outputs:
+            unknown.set("dependencies", "")
+
+
+def _fmt(value: float, type_: str) -> str:
+    return str(int(value)) if type_ == "Integer" else repr(float(value))

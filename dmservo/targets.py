@@ -1,0 +1,15 @@
+"""The FMUs this project builds, in one list (``dmservo build`` builds them all)."""
+from __future__ import annotations
+
+from .fmubuild import REPO_ROOT, FmuTarget
+
+FMUS = REPO_ROOT / "fmus"
+
+TARGETS: tuple[FmuTarget, ...] = (
+    FmuTarget(
+        "DualMotorPlant",
+        FMUS / "plant" / "DualMotorPlant.py",
+        {"dmservo_plant": FMUS / "plant", "dmservo_fmu_common": FMUS / "common"},
+        "Dual-motor driving servo with backlash, Stribeck friction and bias torque (paper eqs. 1-4, Table 1)",
+    ),
+)

@@ -1,0 +1,148 @@
+"""The FMI glue shared by this project's pythonfmu slaves: registration, checking, state.
+
+A slave class declares ``VARIABLES`` (a tuple of :class:`~dmservo_fmu_common.spec.Var`) and
+implements three hooks: :meth:`SpecSlave.initialize` (after initialization mode, parameters
+final), :meth:`SpecSlave.step` (one communication step) and
+:meth:`SpecSlave.save_internal`/:meth:`SpecSlave.load_internal` (everything that is not an FMI
+variable: solver state, counters, covariance).  Everything else, the FMI state machine
+checks, value checks and FMU state, is done here once.
+
+Errors are raised as :class:`FmuInputError`; the project's native FMI wrapper
+(``native/fmi2_python.c``) turns any Python exception into ``fmi2Error`` with the message
+logged, and keeps the instance alive.
+"""
+from __future__ import annotations
+
+import math
+from typing import Any, ClassVar
+
+from pythonfmu import Boolean, Fmi2Causality, Fmi2Initial, Fmi2Slave, Fmi2Variability, Integer, Real
+
+from .spec import Var, by_name
+
+
+class FmuInputError(ValueError):
+    """A value, step or call the FMU refuses; the message names the thing and what is allowed."""
+
+
+_PY_TYPES = {"Real": Real, "Integer": Integer, "Boolean": Boolean}
+
+
+class SpecSlave(Fmi2Slave):
+    """Base class of the project's slaves (not itself an FMU)."""
+
+    VARIABLES: ClassVar[tuple[Var, ...]] = ()
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(**kwargs)
+        self._spec = by_name(self.VARIABLES)
+        self._phase = "instantiated"
+        self.start_time = 0.0
+        for var in self.VARIABLES:
+            setattr(self, var.name, var.start)
+            self.register_variable(self._make_variable(var), nested=False)
+
+    # -- registration ---------------------------------------------------------------------------
+    def _make_variable(self, var: Var):
+        kwargs = dict(
+            causality=getattr(Fmi2Causality, var.causality),
+            variability=getattr(Fmi2Variability, var.variability),
+            description=var.description,
+            getter=(lambda name=var.name: getattr(self, name)),
+        )
+        if var.initial is not None:
+            kwargs["initial"] = getattr(Fmi2Initial, var.initial)
+        if var.causality in ("parameter", "input"):
+            kwargs["setter"] = lambda value, v=var: self._set_checked(v, value)
+        return _PY_TYPES[var.type](var.name, **kwargs)
+
+    def _set_checked(self, var: Var, value: Any) -> None:
+        if var.variability == "fixed" and self._phase == "step":
+            raise FmuInputError(
+                f"{var.name} is a fixed parameter: it can only be set before "
+                f"fmi2ExitInitializationMode (got {value!r} during the simulation)"
+            )
+        if var.type == "Real":
+            value = float(value)
+        elif var.type == "Integer":
+            value = int(value)
+        else:
+            value = bool(value)
+        problem = var.range_problem(value)
+        if problem:
+            raise FmuInputError(problem)
+        setattr(self, var.name, value)
+        if var.causality == "parameter" and self._phase == "step":
+            self.parameters_changed()
+
+    # -- FMI calls --------------------------------------------------------------------------------
+    def setup_experiment(self, start_time: float, stop_time=None, tolerance=None) -> None:
+        if not math.isfinite(start_time):
+            raise FmuInputError(f"startTime = {start_time!r} is not a finite number")
+        self.start_time = float(start_time)
+
+    def enter_initialization_mode(self) -> None:
+        self._phase = "initialization"
+
+    def exit_initialization_mode(self) -> None:
+        problems = self.check_parameters()
+        if problems:
+            raise FmuInputError("; ".join(problems))
+        self.initialize(self.start_time)
+        self._phase = "step"
+
+    def do_step(self, current_time: float, step_size: float) -> bool:
+        if self._phase != "step":
+            raise FmuInputError(f"fmi2DoStep called before fmi2ExitInitializationMode (phase: {self._phase})")
+        if not math.isfinite(step_size) or step_size <= 0.0:
+            raise FmuInputError(f"communicationStepSize = {step_size!r}: expected a finite number > 0")
+        if not math.isfinite(current_time):
+            raise FmuInputError(f"currentCommunicationPoint = {current_time!r} is not a finite number")
+        return self.step(current_time, step_size)
+
+    # -- hooks for subclasses ---------------------------------------------------------------------
+    def check_parameters(self) -> list[str]:
+        """Cross-parameter problems (each value alone is checked when it is set)."""
+        return []
+
+    def initialize(self, start_time: float) -> None:
+        """Compute initial internal state and outputs from the parameters."""
+
+    def parameters_changed(self) -> None:
+        """A tunable parameter changed during the simulation."""
+
+    def step(self, current_time: float, step_size: float) -> bool:
+        raise NotImplementedError
+
+    def save_internal(self) -> dict[str, Any]:
+        """Everything that is not an FMI variable, as JSON-compatible values.
+
+        Return fresh objects (copies of lists), never references to live internals: the host
+        may keep the state and set it again later."""
+        return {}
+
+    def load_internal(self, internal: dict[str, Any]) -> None:
+        """Inverse of :meth:`save_internal`; copy what you keep (the state may be set again)."""
+
+    # -- FMU state (complete: variables, phase, and the subclass's internal state) ---------------
+    def _get_fmu_state(self) -> dict[str, Any]:
+        return {
+            "variables": {var.name: getattr(self, var.name) for var in self.VARIABLES},
+            "phase": self._phase,
+            "start_time": self.start_time,
+            "internal": self.save_internal(),
+        }
+
+    def _set_fmu_state(self, state: dict[str, Any]) -> None:
+        try:
+            variables, phase, internal = state["variables"], state["phase"], state["internal"]
+        except (KeyError, TypeError) as exc:
+            raise FmuInputError(f"not an FMU state of {type(self).__name__}: missing {exc}") from None
+        unknown = set(variables) - set(self._spec)
+        if unknown:
+            raise FmuInputError(f"FMU state holds unknown variables {sorted(unknown)}")
+        for name, value in variables.items():
+            setattr(self, name, value)
+        self._phase = phase
+        self.start_time = state.get("start_time", 0.0)
+        self.load_internal(internal)

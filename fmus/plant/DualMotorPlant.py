@@ -1,0 +1,142 @@
+"""FMI 2.0 co-simulation slave of the dual-motor servo plant (thin: the physics is in model.py).
+
+Module name == class name == model identifier (the project's build convention).
+"""
+from __future__ import annotations
+
+import math
+
+from dmservo_fmu_common.slave import FmuInputError, SpecSlave
+from dmservo_fmu_common.spec import Var, parameter, real
+from dmservo_plant.integrator import IntegrationError, PlantIntegrator
+from dmservo_plant.model import (
+    I1, I2, TH1, TH2, THM, W1, W2, WM, PlantParameters, contact_torques, preloaded_state,
+)
+
+_D = PlantParameters()
+_POS = dict(min=0.0, min_open=True)
+_NONNEG = dict(min=0.0)
+
+PLANT_VARIABLES: tuple[Var, ...] = (
+    real("u", "input", "continuous", 0.0, "V", "Command voltage to both drives (the bias is added inside)"),
+    real("T_d", "input", "continuous", 0.0, "N.m", "Load disturbance torque on the driven wheel; positive opposes positive motion"),
+    real("theta_m", "output", "continuous", 0.0, "rad", "Driven-wheel (load) angle"),
+    real("omega_m", "output", "continuous", 0.0, "rad/s", "Driven-wheel speed"),
+    real("theta_1", "output", "continuous", 0.0, "rad", "Driving wheel 1 angle"),
+    real("theta_2", "output", "continuous", 0.0, "rad", "Driving wheel 2 angle"),
+    real("omega_1", "output", "continuous", 0.0, "rad/s", "Driving wheel 1 speed"),
+    real("omega_2", "output", "continuous", 0.0, "rad/s", "Driving wheel 2 speed"),
+    real("i_1", "output", "continuous", 0.0, "A", "Armature current of motor 1"),
+    real("i_2", "output", "continuous", 0.0, "A", "Armature current of motor 2"),
+    real("tau_1", "output", "continuous", 0.0, "N.m", "Gear contact torque of wheel 1 on the load"),
+    real("tau_2", "output", "continuous", 0.0, "N.m", "Gear contact torque of wheel 2 on the load"),
+    parameter("J_1", _D.J_1, "kg.m2", "Inertia of driving wheel 1 (Table 1)", max=1e3, **_POS),
+    parameter("J_2", _D.J_2, "kg.m2", "Inertia of driving wheel 2 (Table 1)", max=1e3, **_POS),
+    parameter("J_m", _D.J_m, "kg.m2", "Inertia of the driven wheel (Table 1)", tunable=True, max=1e3, **_POS),
+    parameter("b_1", _D.b_1, "N.m.s/rad", "Viscous friction of driving wheel 1 (Table 1)", tunable=True, max=1e4, **_NONNEG),
+    parameter("b_2", _D.b_2, "N.m.s/rad", "Viscous friction of driving wheel 2 (Table 1)", tunable=True, max=1e4, **_NONNEG),
+    parameter("b_m", _D.b_m, "N.m.s/rad", "Viscous friction of the driven wheel (Table 1)", tunable=True, max=1e4, **_NONNEG),
+    parameter("k_0", _D.k_0, "N.m/rad", "Mean gear stiffness: k(t) = k_0 + k_a sin(k_w t) (Table 1)", max=1e7, **_POS),
+    parameter("k_a", _D.k_a, "N.m/rad", "Amplitude of the stiffness variation (Table 1)", min=-1e7, max=1e7),
+    parameter("k_w", _D.k_w, "rad/s", "Angular frequency of the stiffness variation (Table 1: pi)", min=0.0, max=1e5),
+    parameter("c_0", _D.c_0, "N.m.s/rad", "Mean gear damping: c(t) = c_0 + c_a sin(c_w t) (Table 1)", max=1e5, **_NONNEG),
+    parameter("c_a", _D.c_a, "N.m.s/rad", "Amplitude of the damping variation (Table 1)", min=-1e5, max=1e5),
+    parameter("c_w", _D.c_w, "rad/s", "Angular frequency of the damping variation (Table 1: pi)", min=0.0, max=1e5),
+    parameter("alpha", _D.alpha, "rad", "Half backlash: the gap is 2 alpha (Table 1)", max=10.0, **_NONNEG),
+    parameter("w", _D.w, "N.m", "Bias (preload) torque of each motor, opposite directions (Table 1 'w')", tunable=True, max=1e5, **_NONNEG),
+    parameter("R", _D.R, "Ohm", "Armature resistance (chosen)", max=1e4, **_POS),
+    parameter("L", _D.L, "H", "Armature inductance (chosen)", max=10.0, **_POS),
+    parameter("C_e", _D.C_e, "V.s/rad", "Back-EMF constant (chosen)", max=1e3, **_NONNEG),
+    parameter("k_d", _D.k_d, "N.m/A", "Motor torque constant (chosen)", max=1e3, **_POS),
+    parameter("F_c", _D.F_c, "N.m", "Coulomb friction torque of each motor (chosen)", tunable=True, max=1e4, **_NONNEG),
+    parameter("F_s", _D.F_s, "N.m", "Static (breakaway) friction torque of each motor (chosen)", tunable=True, max=1e4, **_NONNEG),
+    parameter("omega_s", _D.omega_s, "rad/s", "Stribeck velocity (paper: 0.05)", max=1e3, **_POS),
+    parameter("delta", _D.delta, "1", "Stribeck exponent (paper: 2)", max=10.0, **_POS),
+    parameter("U_max", _D.U_max, "V", "Drive voltage limit, |U_i| <= U_max (chosen)", tunable=True, max=1e5, **_POS),
+    parameter("r", _D.r, "1/rad", "Sharpness of the smooth dead zone, eq. (8) (backlash_model = 1 only)", max=1e4, **_POS),
+    parameter("k_b", _D.k_b, "s/rad", "Speed amplification of the smooth friction, eq. (10) (friction_model = 1 only)", max=1e8, **_POS),
+    Var("backlash_model", "Integer", "parameter", "fixed", 0, None,
+        "0: exact dead zone (eq. 2) with contact-only, non-pulling damping; 1: the paper's smooth eq. (8)-(9)", min=0, max=1),
+    Var("friction_model", "Integer", "parameter", "fixed", 0, None,
+        "0: Stribeck eq. (3) with stick/slip (Karnopp); 1: the paper's smooth eq. (10)", min=0, max=1),
+    parameter("theta_m_0", 0.0, "rad", "Initial load angle", min=-1e6, max=1e6),
+    Var("preload_at_start", "Boolean", "parameter", "fixed", True, None,
+        "Start in the biased equilibrium (gears pressed on opposite flanks); false: all states 0, gears centred in the gap"),
+    parameter("rtol", 1e-8, "1", "Relative tolerance of the internal integrator", min=1e-14, max=1e-2),
+    parameter("atol", 1e-10, "1", "Absolute tolerance of the internal integrator (rad, rad/s, A)", min=1e-16, max=1e-2),
+    parameter("h_max", 0.01, "s", "Largest internal integration step", max=1.0, **_POS),
+)
+
+_PHYSICAL = PlantParameters.names()
+
+
+class DualMotorPlant(SpecSlave):
+    """Dual-motor driving servo with backlash, Stribeck friction and bias torque."""
+
+    VARIABLES = PLANT_VARIABLES
+    description = "Dual-motor driving servo with backlash, Stribeck friction and bias torque"
+    author = "dmservo"
+    version = "0.1.0"
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self._integrator: PlantIntegrator | None = None
+
+    def _parameters(self) -> PlantParameters:
+        return PlantParameters(**{name: getattr(self, name) for name in _PHYSICAL})
+
+    def check_parameters(self) -> list[str]:
+        return self._parameters().problems()
+
+    def initialize(self, start_time: float) -> None:
+        p = self._parameters()
+        if self.preload_at_start:
+            x0 = preloaded_state(self.theta_m_0, p, start_time)
+        else:
+            x0 = [self.theta_m_0, 0.0, self.theta_m_0, 0.0, self.theta_m_0, 0.0, 0.0, 0.0]
+        self._integrator = PlantIntegrator(p, x0, start_time, rtol=self.rtol, atol=self.atol,
+                                           h_max=self.h_max, u0=self.u, T_d0=self.T_d)
+        self._publish()
+
+    def parameters_changed(self) -> None:
+        p = self._parameters()
+        problems = p.problems()
+        if problems:
+            raise FmuInputError("; ".join(problems))
+        self._integrator.p = p
+
+    def step(self, current_time: float, step_size: float) -> bool:
+        integ = self._integrator
+        # The master's time and ours must agree: a skipped or repeated step is an error.
+        if abs(current_time - integ.t) > 1e-9 * max(1.0, abs(integ.t)):
+            raise FmuInputError(
+                f"currentCommunicationPoint = {current_time!r} but the plant is at t = {integ.t!r}: "
+                "steps must be contiguous"
+            )
+        integ.advance(current_time + step_size, self.u, self.T_d)
+        self._publish()
+        return True
+
+    def _publish(self) -> None:
+        integ = self._integrator
+        x = integ.x
+        if not all(map(math.isfinite, x)):
+            raise IntegrationError(f"the plant state is not finite at t = {integ.t}: {x}")
+        self.theta_1, self.omega_1 = x[TH1], x[W1]
+        self.theta_2, self.omega_2 = x[TH2], x[W2]
+        self.theta_m, self.omega_m = x[THM], x[WM]
+        self.i_1, self.i_2 = x[I1], x[I2]
+        self.tau_1, self.tau_2 = contact_torques(integ.t, x, integ.p, integ.modes)
+
+    def save_internal(self) -> dict:
+        return {} if self._integrator is None else {"integrator": self._integrator.save()}
+
+    def load_internal(self, internal: dict) -> None:
+        if "integrator" not in internal:
+            self._integrator = None
+            return
+        if self._integrator is None:
+            p = self._parameters()
+            self._integrator = PlantIntegrator(p, [0.0] * 8, 0.0, rtol=self.rtol, atol=self.atol, h_max=self.h_max)
+        self._integrator.p = self._parameters()
+        self._integrator.load(internal["integrator"])

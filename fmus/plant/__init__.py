@@ -1,0 +1,1 @@
+"""dmservo_plant: the dual-motor servo plant (pure model, integrator, reference simulator, FMU)."""

@@ -1,0 +1,81 @@
+"""Reference simulator of the plant: scipy's solve_ivp with located mode-switching events.
+
+Independent of the FMU's integrator (:mod:`dmservo_plant.integrator`): it shares only the
+equations of :mod:`dmservo_plant.model`.  Inputs are held constant over given intervals, as a
+co-simulation master holds them over a communication step.
+"""
+from __future__ import annotations
+
+import numpy as np
+from scipy.integrate import solve_ivp
+
+from .model import PlantParameters, event_values, initial_modes, make_rhs, switch_mode
+
+#: Tolerances the plant issue asks for (rtol <= 1e-10, atol <= 1e-12).
+RTOL = 1e-10
+ATOL = 1e-12
+MAX_EVENTS_PER_INTERVAL = 10_000
+
+
+def simulate(
+    p: PlantParameters,
+    x0,
+    times,
+    u_values,
+    T_d_values,
+    rtol: float = RTOL,
+    atol: float = ATOL,
+    method: str = "DOP853",
+    return_events: bool = False,
+):
+    """States at ``times`` (shape (len(times), 8)) with u_values[k], T_d_values[k] held on
+    [times[k], times[k+1]).
+
+    Each event (contact, separation, stick, slip) is located by solve_ivp's root finder on
+    its dense output, the mode is switched, and integration restarts there.
+    """
+    times = np.asarray(times, dtype=float)
+    if times.ndim != 1 or len(times) < 2 or np.any(np.diff(times) <= 0):
+        raise ValueError("times must be a strictly increasing 1-d sequence of at least 2 instants")
+    if len(u_values) < len(times) - 1 or len(T_d_values) < len(times) - 1:
+        raise ValueError("u_values and T_d_values need one value per interval of times")
+    x = [float(v) for v in x0]
+    modes = initial_modes(times[0], x, u_values[0], T_d_values[0], p)
+    out = np.empty((len(times), len(x)))
+    out[0] = x
+    events = []
+    for k in range(len(times) - 1):
+        t, t_end = float(times[k]), float(times[k + 1])
+        u, T_d = float(u_values[k]), float(T_d_values[k])
+        n_events = 0
+        while t < t_end:
+            current = modes
+            fun = make_rhs(p, current, u, T_d)
+
+            def make_event(j, current=current):
+                def ev(tt, y):
+                    return event_values(tt, y, u, T_d, p, current)[j]
+
+                ev.terminal = True
+                ev.direction = -1
+                return ev
+
+            sol = solve_ivp(
+                fun, (t, t_end), x, method=method, rtol=rtol, atol=atol,
+                events=[make_event(j) for j in range(4)],
+            )
+            if sol.status == -1:
+                raise RuntimeError(f"reference integration failed at t = {t}: {sol.message}")
+            x = list(sol.y[:, -1])
+            t = float(sol.t[-1])
+            if sol.status == 1:
+                which = next(j for j, te in enumerate(sol.t_events) if len(te))
+                modes, x = switch_mode(t, x, u, T_d, p, modes, which)
+                events.append((t, which, modes))
+                n_events += 1
+                if n_events > MAX_EVENTS_PER_INTERVAL:
+                    raise RuntimeError(f"more than {MAX_EVENTS_PER_INTERVAL} events in [{times[k]}, {t_end}]")
+            else:
+                break
+        out[k + 1] = x
+    return (out, events) if return_events else out

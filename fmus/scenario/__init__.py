@@ -1,0 +1,1 @@
+"""dmservo_scenario: the paper's reference and disturbance signals, and their FMU ServoScenario."""

@@ -1,0 +1,1 @@
+"""dmservo_orchestrator: the SSP co-simulation master on fmpy."""

@@ -1,0 +1,349 @@
+"""The native FMI 2.0 wrapper (fmus/common/native/fmi2_python.c) hosting a pythonfmu slave.
+
+A probe slave is built with pythonfmu, its binary replaced by the wrapper, and driven with fmpy.
+"""
+from __future__ import annotations
+
+import shutil
+import sys
+import textwrap
+import zipfile
+from ctypes import byref, c_double, c_int, c_size_t, c_uint, create_string_buffer
+
+import fmpy
+import pytest
+from fmpy.fmi1 import FMICallException
+from fmpy.fmi2 import (FMU2Slave, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, fmi2CoSimulation, fmi2ModelExchange,
+                        fmi2Terminated)
+from fmpy.logging import addLoggerProxy
+
+from dmservo.native import compile_wrapper
+
+pytestmark = pytest.mark.integration
+
+PROBE = textwrap.dedent('''
+    from pythonfmu import Boolean, Fmi2Causality, Fmi2Initial, Fmi2Slave, Fmi2Variability, Integer, Real, String
+
+    class ProbeSlave(Fmi2Slave):
+        def __init__(self, **kwargs):
+            super().__init__(**kwargs)
+            self.x, self.y, self._p, self.counter, self.label, self.flag = 0.0, 0.0, 1.0, 0, "start", False
+            self.register_variable(Real("x", causality=Fmi2Causality.input))
+            self.register_variable(Real("y", causality=Fmi2Causality.output, initial=Fmi2Initial.exact))
+            self.register_variable(Real("p", causality=Fmi2Causality.parameter, variability=Fmi2Variability.fixed,
+                                        getter=lambda: self._p, setter=self._set_p))
+            self.register_variable(Integer("steps", causality=Fmi2Causality.output,
+                                           variability=Fmi2Variability.discrete, getter=lambda: self.counter))
+            self.register_variable(String("label", causality=Fmi2Causality.parameter,
+                                          variability=Fmi2Variability.tunable))
+            self.register_variable(Boolean("flag", causality=Fmi2Causality.input,
+                                           variability=Fmi2Variability.discrete))
+
+        def _set_p(self, value):
+            if value < 0:
+                raise ValueError(f"p = {value} is outside [0, inf)")
+            self._p = value
+
+        def do_step(self, current_time, step_size):
+            if self.x > 5:
+                raise RuntimeError(f"x = {self.x} is too large")
+            if self.x > 3:
+                return False
+            self.counter += 1
+            self.y = 2 * self.x
+            self.log(f"step {self.counter}: 100% %s%s%d")
+            return True
+
+        def _get_fmu_state(self):  # counter is no FMI variable: the base class would not save it
+            return dict(super()._get_fmu_state(), counter=self.counter)
+
+        def _set_fmu_state(self, state):
+            self.counter = state["counter"]
+            super()._set_fmu_state({k: v for k, v in state.items() if k != "counter"})
+''')
+X, Y, P, STEPS, LABEL, FLAG = range(6)
+LOG: list[tuple[str, int, str, str]] = []  # (instance, status, category, message)
+
+
+@fmi2CallbackLoggerTYPE
+def _logger(env, instance, status, category, message):
+    LOG.append((instance.decode(), status, category.decode(), message.decode()))
+
+
+def make_callbacks() -> fmi2CallbackFunctions:
+    callbacks = fmi2CallbackFunctions()
+    callbacks.logger = _logger
+    addLoggerProxy(byref(callbacks))  # fmpy's proxy formats ("%s", msg): ctypes cannot read varargs
+    return callbacks
+
+
+def messages(name: str, status: int | None = None) -> list[str]:
+    return [m for i, s, _, m in LOG if i == name and (status is None or s == status)]
+
+
+@pytest.fixture(scope="module")
+def probe(tmp_path_factory):
+    """(unzip dir, modelDescription) of the probe FMU with the wrapper as its binary."""
+    from pythonfmu.builder import FmuBuilder
+
+    root = tmp_path_factory.mktemp("probe")
+    wrapper = compile_wrapper(root / "build")
+    script = root / "src" / "ProbeSlave.py"
+    script.parent.mkdir()
+    script.write_text(PROBE)
+    raw = FmuBuilder.build_FMU(script, dest=root / "raw", canGetAndSetFMUstate=True, canSerializeFMUstate=True)
+    # the builder imported the script: forget it, so that the wrapper imports it from resources/
+    sys.modules.pop("ProbeSlave", None)
+    while str(script.parent) in sys.path:
+        sys.path.remove(str(script.parent))
+    fmu = root / "ProbeSlave.fmu"
+    with zipfile.ZipFile(raw) as zin, zipfile.ZipFile(fmu, "w") as zout:
+        for item in zin.infolist():
+            if not item.filename.startswith("binaries/"):
+                zout.writestr(item, zin.read(item))
+        zout.write(wrapper, "binaries/linux64/ProbeSlave.so")
+    unzipdir = fmpy.extract(fmu, unzipdir=root / "unzipped")
+    return unzipdir, fmpy.read_model_description(fmu)
+
+
+@pytest.fixture
+def open_slave(probe):
+    opened = []
+
+    def open_(name, *, logging_on=False):
+        fmu = FMU2Slave(guid=probe[1].guid, unzipDirectory=probe[0], modelIdentifier="ProbeSlave", instanceName=name)
+        fmu.instantiate(callbacks=make_callbacks(), loggingOn=logging_on)
+        opened.append(fmu)
+        return fmu
+
+    yield open_
+    for fmu in opened:
+        if fmu.component is not None:  # a test that frees an instance sets component to None
+            fmu.freeInstance()
+
+
+def initialized(fmu, p=1.0):
+    fmu.setupExperiment(startTime=0.0)
+    fmu.enterInitializationMode()
+    fmu.setReal([P], [p])
+    fmu.exitInitializationMode()
+    return fmu
+
+
+def status_of(call, *args) -> int:
+    with pytest.raises(FMICallException) as info:
+        call(*args)
+    return info.value.status
+
+
+def test_normal_run_and_terminate(open_slave):
+    fmu = initialized(open_slave("run"), p=2.0)
+    assert fmu.getReal([P, Y]) == [2.0, 0.0]
+    fmu.setReal([X], [1.5])
+    fmu.setString([LABEL], ["ünï cödé"])
+    fmu.setBoolean([FLAG], [True])
+    fmu.doStep(0.0, 0.1)
+    assert fmu.getReal([Y]) == [3.0] and fmu.getInteger([STEPS]) == [1]
+    assert fmu.getString([LABEL]) == [b"\xc3\xbcn\xc3\xaf c\xc3\xb6d\xc3\xa9"]
+    assert fmu.getBoolean([FLAG]) == [True]
+    assert fmu.fmi2GetVersion() == b"2.0" and fmu.fmi2GetTypesPlatform() == b"default"
+    assert messages("run") == []  # the slave's OK messages are dropped without loggingOn
+    fmu.terminate()
+    assert fmu.getReal([Y]) == [3.0]  # the FMI 2.0 table allows fmi2GetXXX in Terminated
+    assert status_of(fmu.setReal, [X], [1.0]) == 3
+    assert status_of(fmu.doStep, 0.1, 0.1) == 3
+    assert messages("run", 3) == ["fmi2SetReal must not be called in state Terminated",
+                                  "fmi2DoStep must not be called in state Terminated"]
+
+
+def test_logging_on_forwards_ok_messages_verbatim(open_slave):
+    fmu = initialized(open_slave("verbose", logging_on=True))
+    fmu.doStep(0.0, 0.1)
+    fmu.setDebugLogging(False, [])
+    fmu.doStep(0.1, 0.1)
+    assert messages("verbose", 0) == ["step 1: 100% %s%s%d"]
+    assert [c for i, _, c, _ in LOG if i == "verbose"] == ["logAll"]
+
+
+def test_setter_error_keeps_the_instance(open_slave):
+    fmu = open_slave("setter")
+    assert status_of(fmu.setReal, [P], [-1.0]) == 3
+    assert messages("setter") == ["ValueError: p = -1.0 is outside [0, inf)"]
+    assert [(s, c) for i, s, c, _ in LOG if i == "setter"] == [(3, "logStatusError")]
+    fmu.setReal([P], [1.0])  # a good value is accepted afterwards: the state did not change
+    initialized(fmu).setReal([X], [1.0])
+    fmu.doStep(0.0, 0.1)
+    assert fmu.getReal([Y, P]) == [2.0, 1.0]
+
+
+def test_calls_out_of_sequence(open_slave):
+    fmu = open_slave("sequence")
+    assert status_of(fmu.doStep, 0.0, 0.1) == 3
+    assert status_of(fmu.getReal, [Y]) == 3
+    fmu.enterInitializationMode()
+    assert status_of(fmu.enterInitializationMode) == 3
+    assert status_of(fmu.setupExperiment) == 3
+    assert messages("sequence") == [
+        "fmi2DoStep must not be called in state Instantiated", "fmi2GetReal must not be called in state Instantiated",
+        "fmi2EnterInitializationMode must not be called in state InitializationMode",
+        "fmi2SetupExperiment must not be called in state InitializationMode"]
+    fmu.exitInitializationMode()
+    fmu.doStep(0.0, 0.1)
+    assert status_of(fmu.fmi2DoStep, None, 0.0, 0.1, 1) == 3  # a NULL instance
+    assert status_of(fmu.fmi2GetReal, None, None, 0, None) == 3
+    fmu.fmi2FreeInstance(None)
+
+
+def test_unknown_value_reference(open_slave):
+    fmu = initialized(open_slave("unknown"))
+    assert status_of(fmu.getReal, [999]) == 3
+    assert status_of(fmu.getInteger, [Y]) == 3  # wrong type
+    assert messages("unknown") == ["KeyError: 999", "TypeError: Variable with valueReference=1 is not of type Integer!"]
+    assert fmu.getReal([Y]) == [0.0]
+    fmu.doStep(0.0, 0.1)
+
+
+def test_get_results_are_validated_and_outputs_untouched(open_slave, monkeypatch):
+    fmu = initialized(open_slave("validate"))
+    cls = sys.modules["ProbeSlave"].ProbeSlave  # the wrapper imported it into this interpreter
+    vrs, reals, ints = (c_uint * 2)(X, Y), (c_double * 2)(7.0, 7.0), (c_int * 2)(7, 7)
+    for method, result, out in (("get_real", [1.0], reals), ("get_real", (1.0, 2.0), reals),
+                                ("get_real", [1.0, "a"], reals), ("get_integer", [1, 2**40], ints)):
+        monkeypatch.setattr(cls, method, lambda self, vrs, result=result: result)
+        call = fmu.fmi2GetReal if out is reals else fmu.fmi2GetInteger
+        assert status_of(call, fmu.component, vrs, 2, out) == 3
+        assert list(out) == [7, 7]
+    assert messages("validate") == [
+        "ValueError: get_real returned 1 values for 2 value references",
+        "TypeError: get_real returned tuple, expected a list",
+        "TypeError: get_real returned 'a' for value reference 1, expected a float",
+        "TypeError: get_integer returned 1099511627776 for value reference 1, expected an int in the fmi2Integer range"]
+
+
+def test_exception_in_do_step(open_slave):
+    fmu = initialized(open_slave("raises"))
+    fmu.setReal([X], [6.0])
+    assert status_of(fmu.doStep, 0.0, 0.1) == 3
+    assert messages("raises") == ["RuntimeError: x = 6.0 is too large"]
+    assert fmu.getReal([X, Y]) == [6.0, 0.0]  # still alive, in state Error
+    assert status_of(fmu.doStep, 0.0, 0.1) == 3
+    assert messages("raises")[-1] == "fmi2DoStep must not be called in state Error"
+    fmu.reset()  # a new Python object: x is back at its start value
+    assert initialized(fmu).getReal([X]) == [0.0]
+    fmu.setReal([X], [1.0])
+    fmu.doStep(0.0, 0.1)
+    assert fmu.getReal([Y]) == [2.0] and fmu.getInteger([STEPS]) == [1]
+
+
+def test_do_step_false_is_discard(open_slave):
+    fmu = initialized(open_slave("discard"))
+    state = fmu.getFMUstate()
+    fmu.setReal([X], [4.0])
+    assert status_of(fmu.doStep, 0.0, 0.1) == 2
+    assert [(s, c, m[:22]) for i, s, c, m in LOG if i == "discard"] == [
+        (2, "logStatusDiscard", "do_step returned False")]
+    assert fmu.getBooleanStatus(fmi2Terminated) is False
+    assert status_of(fmu.getRealStatus, 2) == 2  # fmi2LastSuccessfulTime is not provided
+    assert status_of(fmu.doStep, 0.0, 0.1) == 3  # StepFailed: retry from a saved state
+    fmu.setFMUstate(state)
+    fmu.doStep(0.0, 0.1)
+    assert fmu.getReal([X, Y]) == [0.0, 0.0] and fmu.getInteger([STEPS]) == [1]
+    fmu.freeFMUstate(state)
+
+
+def run(fmu, xs, t0=0.0):
+    out = []
+    for k, x in enumerate(xs):
+        fmu.setReal([X], [x])
+        fmu.doStep(t0 + 0.1 * k, 0.1)
+        out.append((fmu.getReal([Y])[0], fmu.getInteger([STEPS])[0]))
+    return out
+
+
+def test_fmu_state_round_trip_and_serialization(open_slave):
+    fmu = initialized(open_slave("state"), p=0.5)
+    run(fmu, [1.0, 2.0])
+    state = fmu.getFMUstate()
+    data = fmu.serializeFMUstate(state)
+    expected = run(fmu, [0.5, 1.5, 2.5], t0=0.2)
+    assert expected[-1] == (5.0, 5)
+    fmu.setFMUstate(state)
+    assert run(fmu, [0.5, 1.5, 2.5], t0=0.2) == expected
+    size = c_size_t()
+    fmu.fmi2SerializedFMUstateSize(fmu.component, state, byref(size))
+    assert size.value == len(data)
+    small = create_string_buffer(len(data) - 1)
+    assert status_of(fmu.fmi2SerializeFMUstate, fmu.component, state, small, len(small)) == 3
+    fmu.freeFMUstate(state)
+    assert state.value is None
+    fresh = open_slave("fresh")
+    restored = fresh.deSerializeFMUstate(data)
+    fresh.setFMUstate(restored)  # the FMI state (StepComplete) comes with it
+    assert run(fresh, [0.5, 1.5, 2.5], t0=0.2) == expected
+    assert fresh.getReal([P]) == [0.5]
+    fresh.freeFMUstate(restored)
+    assert status_of(fresh.deSerializeFMUstate, b"garbage!" + data[8:]) == 3
+
+
+def test_two_instances_are_independent(open_slave):
+    a, b = initialized(open_slave("a")), initialized(open_slave("b"), p=3.0)
+    for fmu, x in ((a, 1.0), (b, 2.0)):
+        fmu.setReal([X], [x])
+        fmu.doStep(0.0, 0.1)
+    assert a.getReal([Y, P]) == [2.0, 1.0] and b.getReal([Y, P]) == [4.0, 3.0]
+    a.setReal([X], [6.0])
+    assert status_of(a.doStep, 0.1, 0.1) == 3
+    a.freeInstance()
+    a.component = None  # fmpy keeps the dangling pointer
+    b.doStep(0.1, 0.1)
+    assert b.getReal([Y]) == [4.0] and b.getInteger([STEPS]) == [2] and messages("b") == []
+
+
+def test_unsupported_functions(open_slave):
+    fmu = initialized(open_slave("unsupported"))
+    assert status_of(fmu.getDirectionalDerivative, [Y], [X], [1.0]) == 3
+    assert status_of(fmu.cancelStep) == 3
+    assert status_of(fmu.getRealOutputDerivatives, [Y], [1]) == 3
+    assert status_of(fmu.getStatus, 0) == 2
+    assert [m.split()[0] for m in messages("unsupported") if m.endswith("is not supported by this FMU")] == [
+        "fmi2GetDirectionalDerivative", "fmi2CancelStep", "fmi2GetRealOutputDerivatives"]
+
+
+def test_bad_instantiation_returns_null(open_slave, probe, tmp_path):
+    fmu = open_slave("good")  # loads the library; its fmi2Instantiate is then called directly
+    callbacks = make_callbacks()
+    guid = probe[1].guid.encode()
+
+    def instantiate(name, uri, kind=fmi2CoSimulation):
+        return fmu.fmi2Instantiate(name.encode(), kind, guid, uri.encode(), byref(callbacks), 0, 0)
+
+    assert instantiate("missing", "file:///no/such%20folder/resources") is None
+    assert "cannot read /no/such folder/resources/slavemodule.txt" in messages("missing")[0]
+    assert instantiate("me", (probe[0] / "resources").as_uri(), fmi2ModelExchange) is None
+    assert "only fmi2CoSimulation" in messages("me")[0]
+    bad = tmp_path / "bad resources"
+    shutil.copytree(probe[0] / "resources", bad)
+    (bad / "slavemodule.txt").write_text("NoSuchSlave\n")
+    assert instantiate("nomodule", bad.as_uri()) is None
+    assert messages("nomodule")[0].endswith("ModuleNotFoundError: No module named 'NoSuchSlave'")
+    moved = tmp_path / "with space"  # percent-decoded, from file:///path and file:/path
+    shutil.copytree(probe[0] / "resources", moved)
+    for uri in (moved.as_uri(), "file:" + str(moved).replace(" ", "%20") + "/"):
+        comp = instantiate("moved", uri)
+        assert comp is not None, messages("moved")
+        assert fmu.fmi2EnterInitializationMode(comp) == 0
+        fmu.fmi2FreeInstance(comp)
+
+
+def test_compile_wrapper_is_cached_and_reports_errors(tmp_path):
+    so = compile_wrapper(tmp_path)
+    built = so.stat().st_mtime_ns
+    assert compile_wrapper(tmp_path) == so and so.stat().st_mtime_ns == built  # up to date
+    stamp = tmp_path / "native" / "fmi2_python.stamp.json"
+    stamp.write_text(stamp.read_text().replace("python_include", "other_include"))
+    assert compile_wrapper(tmp_path).stat().st_mtime_ns > built  # stamp differs: rebuilt
+    broken = tmp_path / "broken.c"
+    broken.write_text("int f(void) { return undefined_thing; }\n")
+    with pytest.raises(RuntimeError, match=r"(?s)gcc failed.*undefined_thing"):
+        compile_wrapper(tmp_path / "b", source=broken)
+    assert list((tmp_path / "b" / "native").iterdir()) == []  # no partial file left
