@@ -1,0 +1,127 @@
+"""Performance metrics of the paper's scenarios, from sampled signals (pure numpy).
+
+Used by ``dmservo paper`` (the metrics table and the claims) and by the sweeps.  Every function
+takes time in s and signals in their own units (rad, V) as 1-d arrays of equal length, sampled
+on any grid (crossing times are linearly interpolated between samples).  A quantity that does
+not exist in the data (a response that never reaches 90 %, never settles) is ``nan``.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+#: the 2 % band of settling times
+BAND = 0.02
+
+
+def _as_arrays(*signals):
+    arrays = [np.asarray(s, dtype=float) for s in signals]
+    n = len(arrays[0])
+    for a in arrays:
+        if a.ndim != 1 or len(a) != n:
+            raise ValueError(f"signals must be 1-d arrays of one length; got shapes {[x.shape for x in arrays]}")
+    if n < 2:
+        raise ValueError(f"need at least 2 samples, got {n}")
+    if np.any(np.diff(arrays[0]) <= 0):
+        raise ValueError("time must be strictly increasing")
+    return arrays
+
+
+def _first_crossing(t, y, level, start):
+    """First time >= start at which y reaches level from below (interpolated), or nan."""
+    idx = np.nonzero((t >= start) & (y >= level))[0]
+    if len(idx) == 0:
+        return math.nan
+    i = idx[0]
+    if i == 0 or t[i - 1] < start or y[i - 1] >= level:
+        return float(t[i])
+    return float(t[i - 1] + (level - y[i - 1]) * (t[i] - t[i - 1]) / (y[i] - y[i - 1]))
+
+
+def _entry_time(t, dev, tol, start, stop):
+    """Time from which |dev| <= tol for good within [start, stop), or nan if it ends outside."""
+    mask = (t >= start) & (t < stop)
+    tt, dd = t[mask], np.abs(dev[mask])
+    if len(tt) == 0 or dd[-1] > tol:
+        return math.nan
+    outside = np.nonzero(dd > tol)[0]
+    if len(outside) == 0:
+        return float(tt[0])
+    i = outside[-1]
+    # interpolate the last exit from the band between samples i and i+1
+    return float(tt[i] + (dd[i] - tol) * (tt[i + 1] - tt[i]) / (dd[i] - dd[i + 1]))
+
+
+def step_metrics(t, y, u, reference: float = 1.0, t_step: float = 0.0, t_disturbance: float = 5.0,
+                 band: float = BAND) -> dict[str, float]:
+    """Metrics of a step response y (rad) to ``reference`` applied at t_step, with a load
+    disturbance at t_disturbance, and of the control u (V).
+
+    rise_time: 10 % to 90 % of the reference (s); overshoot: % of the reference;
+    settling_time: from t_step into the band for good before the disturbance (s);
+    steady_state_error: mean of reference - y over the 0.5 s before the disturbance (rad);
+    disturbance_deviation: largest |y - reference| after the disturbance (rad);
+    recovery_time: from t_disturbance back into the band for good (s);
+    u_max_abs, u_rms: of u over the whole run (V).
+    """
+    t, y, u = _as_arrays(t, y, u)
+    if reference == 0.0:
+        raise ValueError("reference must be non-zero for step metrics")
+    r = float(reference)
+    s = y / r  # normalised response
+    before = (t >= t_step) & (t < t_disturbance)
+    if not np.any(before):
+        raise ValueError(f"no samples between t_step = {t_step} and t_disturbance = {t_disturbance}")
+    t10 = _first_crossing(t, s, 0.1, t_step)
+    t90 = _first_crossing(t, s, 0.9, t_step)
+    tail = before & (t >= t_disturbance - 0.5)
+    after = t >= t_disturbance
+    tol = band * abs(r)
+    settle = _entry_time(t, y - r, tol, t_step, t_disturbance)
+    recover = _entry_time(t, y - r, tol, t_disturbance, math.inf)
+    return {
+        "rise_time": t90 - t10,
+        "overshoot": max(0.0, float(np.max(s[before])) - 1.0) * 100.0,
+        "settling_time": settle - t_step,
+        "steady_state_error": float(np.mean(r - y[tail])) if np.any(tail) else math.nan,
+        "disturbance_deviation": float(np.max(np.abs(y[after] - r))) if np.any(after) else math.nan,
+        "recovery_time": recover - t_disturbance,
+        "u_max_abs": float(np.max(np.abs(u))),
+        "u_rms": float(np.sqrt(np.mean(u * u))),
+    }
+
+
+def _window(t, e, lo, hi, closed=False):
+    mask = (t >= lo) & ((t <= hi) if closed else (t < hi))
+    if not np.any(mask):
+        return math.nan, math.nan
+    w = e[mask]
+    return float(np.sqrt(np.mean(w * w))), float(np.max(np.abs(w)))
+
+
+def tracking_metrics(t, e, t_disturbance: float = 5.0, t_start: float = 1.0, t_end: float = 10.0,
+                     u=None) -> dict[str, float]:
+    """Metrics of a tracking error e = theta_m - theta_r (rad).
+
+    RMS and max |e| over [t_start, t_disturbance) and [t_disturbance, t_end], and max |e| in
+    the second after the disturbance; with u, also max |u| and RMS u (V).
+    """
+    if u is None:
+        t, e = _as_arrays(t, e)
+    else:
+        t, e, u = _as_arrays(t, e, u)
+    rms_before, max_before = _window(t, e, t_start, t_disturbance)
+    rms_after, max_after = _window(t, e, t_disturbance, t_end, closed=True)
+    _, max_second = _window(t, e, t_disturbance, t_disturbance + 1.0)
+    out = {
+        "rms_error_before": rms_before,
+        "max_error_before": max_before,
+        "rms_error_after": rms_after,
+        "max_error_after": max_after,
+        "max_error_disturbance_second": max_second,
+    }
+    if u is not None:
+        out["u_max_abs"] = float(np.max(np.abs(u)))
+        out["u_rms"] = float(np.sqrt(np.mean(u * u)))
+    return out
