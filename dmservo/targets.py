@@ -12,4 +12,10 @@ TARGETS: tuple[FmuTarget, ...] = (
         {"dmservo_plant": FMUS / "plant", "dmservo_fmu_common": FMUS / "common"},
         "Dual-motor driving servo with backlash, Stribeck friction and bias torque (paper eqs. 1-4, Table 1)",
     ),
+    FmuTarget(
+        "AcacController",
+        FMUS / "controller" / "AcacController.py",
+        {"dmservo_controller": FMUS / "controller", "dmservo_fmu_common": FMUS / "common"},
+        "All-coefficient adaptive control ACAC/FACAC (paper eqs. 13-17), sampled at Ts with zero-order hold",
+    ),
 )

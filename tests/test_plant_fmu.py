@@ -162,7 +162,7 @@ def test_a_parameter_out_of_range_gives_fmi2Error_naming_it(plant_dir, name, val
 
 
 @pytest.mark.skipif(not HAVE_NATIVE_WRAPPER, reason="fmi2Error needs the project's native FMI wrapper")
-@pytest.mark.parametrize("what", ["u=nan", "T_d=inf", "step=nan", "step=0", "step=-1", "F_s<F_c"])
+@pytest.mark.parametrize("what", ["u=nan", "T_d=inf", "theta_m=1", "step=nan", "step=0", "step=-1", "F_s<F_c"])
 def test_bad_inputs_and_steps_give_fmi2Error(plant_dir, what):
     s = LoggedSlave(plant_dir, "bad")
     params = {"F_s": 0.5} if what == "F_s<F_c" else {}
@@ -174,7 +174,7 @@ def test_bad_inputs_and_steps_give_fmi2Error(plant_dir, what):
         return
     s.start(logging=False)
     with pytest.raises(FMICallException) as info:
-        if what.startswith("u") or what.startswith("T_d"):
+        if not what.startswith("step"):
             name, value = what.split("=")
             s.set(name, float(value))
         else:

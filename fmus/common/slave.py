@@ -54,7 +54,13 @@ class SpecSlave(Fmi2Slave):
             kwargs["initial"] = getattr(Fmi2Initial, var.initial)
         if var.causality in ("parameter", "input"):
             kwargs["setter"] = lambda value, v=var: self._set_checked(v, value)
+        else:
+            # pythonfmu would attach a plain setter to outputs too: refuse instead
+            kwargs["setter"] = lambda value, v=var: self._refuse_set(v, value)
         return _PY_TYPES[var.type](var.name, **kwargs)
+
+    def _refuse_set(self, var: Var, value: Any) -> None:
+        raise FmuInputError(f"{var.name} is an {var.causality}: it cannot be set (got {value!r})")
 
     def _set_checked(self, var: Var, value: Any) -> None:
         if var.variability == "fixed" and self._phase == "step":

@@ -1,1 +1,7 @@
-"""dmservo_controller: the ACAC / FACAC law (eqs. 13-17) and its FMU AcacController."""
+"""dmservo_controller: the all-coefficient adaptive controller (ACAC/FACAC) of the paper.
+
+``law`` is the pure law (RLS with forgetting and projection, golden-section control (15),
+logical integral (16), feedforward (17), saturation with anti-windup); ``AcacController`` is
+its FMI 2.0 co-simulation slave (sampled at Ts, zero-order hold); ``ts_study`` is the
+closed-loop study with the pure plant that chose the default sample period (README.md).
+"""

@@ -1,0 +1,345 @@
+"""The all-coefficient adaptive control law (ACAC / FACAC), pure: no FMI in here.
+
+Paper: characteristic model (13), recursive least squares with forgetting, golden-section
+control (15), logical integral (16), feedforward (17).  The FMU (``AcacController.py``), the
+Ts study (``ts_study.py``) and the tests call this module; ``README.md`` states the law, every
+parameter and the decisions with their evidence.
+
+Index convention (one, used everywhere in this package).  Sample ``k`` happens at
+``t_k = t_0 + k*Ts``; ``y(k) = theta_m(t_k)`` is measured there and ``u(k)`` is computed from it
+and held on ``[t_k, t_{k+1})``.  The characteristic model is written for the newest
+measurement::
+
+    y(k) = f1*y(k-1) + f2*y(k-2) + g0*u(k-1) + g1*u(k-2) = phi(k)^T theta
+    phi(k) = [y(k-1), y(k-2), u(k-1), u(k-2)],   theta = [f1, f2, g0, g1]
+
+which is the paper's theta_m(k+1) = f1 theta_m(k) + ... shifted by one sample (the paper's
+phi(k-1) is our phi(k+1)).  ``u`` in the regressor is the *applied* command, after the
+saturation, because that is what the plant saw.  At sample k the law does, in this order:
+RLS update with (phi(k), y(k)) giving theta_hat(k), projection onto the box, then u(k) from
+theta_hat(k), e(k) = y(k) - r(k) and the stored e(k-1), u_gs(k-1), u_i(k-1), r(k-1).
+
+History before the first sample: the loop is taken to be at rest, with the reference where
+the plant is: y(-1) = y(-2) = y(0), r(-1) = y(0), e(-1) = 0, u(-1) = u(-2) = u_gs(-1) =
+u_i(-1) = 0.  RLS updates start at k = 2, the first sample whose regressor holds only
+measured values.
+
+Everything the law holds is plain floats, ints and bools (:meth:`AcacLaw.save` /
+:meth:`AcacLaw.load`), so an FMU state is JSON and restores bit-identically.  The hot path
+(:meth:`AcacLaw.sample`) is a few hundred float operations, no numpy.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+from typing import Any
+
+#: golden-section constants l1 = (3 - sqrt 5)/2 = 0.382, l2 = (sqrt 5 - 1)/2 = 0.618
+L1 = (3.0 - math.sqrt(5.0)) / 2.0
+L2 = (math.sqrt(5.0) - 1.0) / 2.0
+
+N_THETA = 4
+F1, F2, G0, G1 = range(N_THETA)
+THETA_NAMES = ("f1", "f2", "g0", "g1")
+
+
+@dataclass
+class AcacParameters:
+    """Parameters of the law (units: rad for angles, V for the command).
+
+    Defaults: the paper's gains (eta, k_i, k_f, lambda), characteristic-model theory for the
+    box of f1, f2 (Wu Hongxin), and our choices for everything the paper leaves open (see
+    ``README.md`` for the evidence behind each)."""
+
+    Ts: float = 0.01  # s, sample period (chosen by the Ts study, README.md)
+    eta: float = 1.8e-4  # rad/V, golden-section regularisation, paper
+    k_i_plus: float = 85.0  # V/rad, logical-integral gain while |e| grows, paper (k_i)
+    k_i_minus: float = 85.0  # V/rad, logical-integral gain while |e| shrinks, paper (k_i)
+    c_i: float = 1.0  # 1, logical-integral forgetting c, paper
+    k_f: float = 115.0  # V/rad, feedforward gain, paper
+    feedforward: bool = False  # False: ACAC (14); True: FACAC (17)
+    ui_reset: bool = True  # paper: u_i(k) = 0 when r(k) - r(k-1) = 0
+    lambda_rls: float = 0.97  # 1, RLS forgetting factor, paper
+    u_max: float = 50.0  # V, |u| <= u_max (chosen: the plant's bias voltage, README)
+    # box of admissible coefficients (projection after every RLS update); f: characteristic-
+    # model theory, g: around the plant's identified g0 + g1 = 4.5e-4 rad/V at Ts = 10 ms
+    f1_min: float = 1.4331  # 1
+    f1_max: float = 2.0  # 1
+    f2_min: float = -1.0  # 1
+    f2_max: float = -0.5134  # 1
+    g0_min: float = 1e-4  # rad/V, > 0
+    g0_max: float = 1e-3  # rad/V
+    g1_min: float = 0.0  # rad/V
+    g1_max: float = 1e-3  # rad/V
+    # initial estimates (the plant's characteristic model at Ts = 10 ms) and covariance
+    f1_0: float = 1.86  # 1, identified 1.862 (ts_study --identify), rounded
+    f2_0: float = -0.86  # 1, identified -0.862, f1_0 + f2_0 = 1
+    g0_0: float = 2.5e-4  # rad/V
+    g1_0: float = 2e-4  # rad/V
+    P0_f: float = 1.0  # 1, P(0) diagonal for f1, f2
+    P0_g: float = 1e-6  # (rad/V)^2, P(0) diagonal for g0, g1
+    P_trace_max: float = 10.0  # bound on trace(P) (mixed units, see README)
+    gs_pole_max: float = 0.9  # 1, |g1_hat| <= gs_pole_max*(g0_hat + eta) (README)
+
+    @classmethod
+    def names(cls) -> tuple[str, ...]:
+        return tuple(f.name for f in fields(cls))
+
+    def box(self) -> tuple[tuple[float, float], ...]:
+        return ((self.f1_min, self.f1_max), (self.f2_min, self.f2_max),
+                (self.g0_min, self.g0_max), (self.g1_min, self.g1_max))
+
+    def theta0(self) -> list[float]:
+        return [self.f1_0, self.f2_0, self.g0_0, self.g1_0]
+
+    def P0(self) -> list[float]:
+        """P(0) as a row-major 4x4 list."""
+        d = (self.P0_f, self.P0_f, self.P0_g, self.P0_g)
+        return [d[i] if i == j else 0.0 for i in range(N_THETA) for j in range(N_THETA)]
+
+    def problems(self) -> list[str]:
+        """Every problem of the parameter set, each naming the variables, values and rule."""
+        out: list[str] = []
+
+        def finite(name: str) -> bool:
+            v = getattr(self, name)
+            if isinstance(v, bool):
+                return True
+            if not math.isfinite(v):
+                out.append(f"{name} = {v!r} is not a finite number")
+                return False
+            return True
+
+        ok = {n: finite(n) for n in self.names()}
+
+        def need(names: tuple[str, ...], cond: bool, rule: str) -> None:
+            if all(ok[n] for n in names) and not cond:
+                values = ", ".join(f"{n} = {getattr(self, n)!r}" for n in names)
+                out.append(f"{values}: expected {rule}")
+
+        need(("Ts",), self.Ts > 0.0, "Ts > 0 s")
+        need(("eta",), self.eta >= 0.0, "eta >= 0")
+        need(("k_i_plus",), self.k_i_plus >= 0.0, "k_i_plus >= 0")
+        need(("k_i_minus",), self.k_i_minus >= 0.0, "k_i_minus >= 0")
+        need(("c_i",), 0.0 <= self.c_i <= 1.0, "0 <= c_i <= 1")
+        need(("k_f",), self.k_f >= 0.0, "k_f >= 0")
+        need(("lambda_rls",), 0.0 < self.lambda_rls <= 1.0, "lambda_rls in (0, 1]")
+        need(("u_max",), self.u_max > 0.0, "u_max > 0 V")
+        need(("P0_f",), self.P0_f > 0.0, "P0_f > 0")
+        need(("P0_g",), self.P0_g > 0.0, "P0_g > 0")
+        need(("P_trace_max",), self.P_trace_max > 0.0, "P_trace_max > 0")
+        need(("gs_pole_max",), self.gs_pole_max > 0.0, "gs_pole_max > 0")
+        need(("g0_min",), self.g0_min > 0.0, "g0_min > 0 (the golden-section law divides by g0 + eta)")
+        for name in THETA_NAMES:
+            lo, hi, x0 = f"{name}_min", f"{name}_max", f"{name}_0"
+            need((lo, hi), getattr(self, lo) <= getattr(self, hi), f"{lo} <= {hi}")
+            need((lo, x0, hi), getattr(self, lo) <= getattr(self, x0) <= getattr(self, hi),
+                 f"the initial estimate inside its box, {lo} <= {x0} <= {hi}")
+        return out
+
+    def check(self) -> None:
+        problems = self.problems()
+        if problems:
+            raise ValueError("; ".join(problems))
+
+
+def project(theta: list[float], box, eta: float = 0.0, pole_max: float = math.inf) -> list[float]:
+    """Projection onto the admissible set: each estimate clipped to its box [lo, hi], then
+    |g1| <= pole_max*(g0 + eta) (the pole -g1/(g0 + eta) of the golden-section recursion (15)
+    inside the circle of radius pole_max), then the box again (the box wins a conflict)."""
+    out = [lo if v < lo else (hi if v > hi else v) for v, (lo, hi) in zip(theta, box)]
+    lim = pole_max * (out[G0] + eta)
+    g1 = out[G1]
+    if g1 > lim or g1 < -lim:
+        g1 = lim if g1 > 0.0 else -lim
+        lo, hi = box[G1]
+        out[G1] = lo if g1 < lo else (hi if g1 > hi else g1)
+    return out
+
+
+class Rls:
+    """Recursive least squares with forgetting, box projection and a trace bound on P.
+
+    ``P`` is kept exactly symmetric (the update subtracts w w^T / d with w = P phi, which is
+    symmetric in floating point too).  With forgetting and a regressor that does not excite
+    every direction (constant output), P grows like lambda^-k in the unexcited directions; after
+    every update P is scaled down to trace(P) <= P_trace_max when it exceeds it (the direction
+    of P is kept, so the gain direction is unchanged).  Should P ever lose positivity through
+    rounding (phi^T P phi < -lambda/2, or a non-finite value), it is reset to P(0) and the
+    update skipped; ``n_resets`` counts that.
+    """
+
+    __slots__ = ("theta", "P", "P0", "box", "n_updates", "n_resets", "n_trace_limits", "last_error")
+
+    def __init__(self, theta0: list[float], P0: list[float], box) -> None:
+        self.box = tuple((float(lo), float(hi)) for lo, hi in box)
+        self.P0 = [float(v) for v in P0]
+        self.theta = project([float(v) for v in theta0], self.box)
+        self.P = list(self.P0)
+        self.n_updates = 0
+        self.n_resets = 0
+        self.n_trace_limits = 0
+        self.last_error = 0.0
+
+    def update(self, phi: list[float], y: float, lam: float, trace_max: float = math.inf,
+               eta: float = 0.0, pole_max: float = math.inf) -> None:
+        """One update with regressor phi and measurement y: forgetting factor lam, trace bound
+        trace_max, pole bound |g1| <= pole_max*(g0 + eta) in the projection."""
+        P = self.P
+        th = self.theta
+        p0, p1, p2, p3 = phi
+        # w = P phi
+        w = [P[4 * i] * p0 + P[4 * i + 1] * p1 + P[4 * i + 2] * p2 + P[4 * i + 3] * p3 for i in range(4)]
+        d = lam + (p0 * w[0] + p1 * w[1] + p2 * w[2] + p3 * w[3])
+        eps = y - (th[0] * p0 + th[1] * p1 + th[2] * p2 + th[3] * p3)
+        self.last_error = eps
+        if not (math.isfinite(d) and d >= 0.5 * lam and math.isfinite(eps)):
+            self.P = list(self.P0)
+            self.n_resets += 1
+            return
+        # theta += K eps, K = w / d
+        g = eps / d
+        self.theta = project([th[i] + w[i] * g for i in range(4)], self.box, eta, pole_max)
+        inv_lam = 1.0 / lam
+        newP = [0.0] * 16
+        trace = 0.0
+        for i in range(4):
+            for j in range(i, 4):
+                # P is symmetric: compute the upper triangle and mirror it
+                v = (P[4 * i + j] - w[i] * w[j] / d) * inv_lam
+                newP[4 * i + j] = v
+                newP[4 * j + i] = v
+            trace += newP[5 * i]
+        if trace > trace_max:
+            s = trace_max / trace
+            newP = [v * s for v in newP]
+            self.n_trace_limits += 1
+        self.P = newP
+        self.n_updates += 1
+
+    def save(self) -> dict[str, Any]:
+        return {"theta": list(self.theta), "P": list(self.P), "n_updates": self.n_updates,
+                "n_resets": self.n_resets, "n_trace_limits": self.n_trace_limits,
+                "last_error": self.last_error}
+
+    def load(self, s: dict[str, Any]) -> None:
+        self.theta = [float(v) for v in s["theta"]]
+        self.P = [float(v) for v in s["P"]]
+        if len(self.theta) != N_THETA or len(self.P) != N_THETA * N_THETA:
+            raise ValueError(f"RLS state needs 4 estimates and 16 covariance entries, got {len(self.theta)} and {len(self.P)}")
+        self.n_updates = int(s["n_updates"])
+        self.n_resets = int(s["n_resets"])
+        self.n_trace_limits = int(s["n_trace_limits"])
+        self.last_error = float(s["last_error"])
+
+
+#: the law's memory, saved and restored as is (names follow the index convention above)
+_HISTORY = ("y1", "y2", "u1", "u2", "e1", "ugs1", "ui1", "r1")
+
+
+class AcacLaw:
+    """One ACAC/FACAC controller: call :meth:`sample` once per sample period.
+
+    ``p`` may be replaced between samples (the FMU does that for its tunable parameters); the
+    box, the initial estimates and P(0) are taken by :meth:`reset` only.  The diagnostic values of the last sample are attributes: ``e``, ``u_gs``, ``u_i``,
+    ``u_f``, ``v`` (the unsaturated sum), ``u`` and ``saturated``.
+    """
+
+    def __init__(self, p: AcacParameters | None = None) -> None:
+        self.p = p if p is not None else AcacParameters()
+        self.p.check()
+        self.reset()
+
+    def reset(self) -> None:
+        """Back to the state before the first sample."""
+        p = self.p
+        self.rls = Rls(p.theta0(), p.P0(), p.box())
+        self.k = 0
+        self.y1 = self.y2 = self.u1 = self.u2 = self.e1 = self.ugs1 = self.ui1 = self.r1 = 0.0
+        self.e = self.u_gs = self.u_i = self.u_f = self.v = self.u = 0.0
+        self.saturated = False
+
+    @property
+    def theta(self) -> list[float]:
+        """Current estimates [f1, f2, g0, g1] (a copy)."""
+        return list(self.rls.theta)
+
+    def sample(self, theta_ref: float, theta_m: float) -> float:
+        """Sample k: measure r(k) = theta_ref, y(k) = theta_m (rad); return u(k) (V)."""
+        p = self.p
+        r = float(theta_ref)
+        y = float(theta_m)
+        if self.k == 0:
+            self.y1 = self.y2 = y
+            self.r1 = y
+        elif self.k >= 2:
+            self.rls.update([self.y1, self.y2, self.u1, self.u2], y, p.lambda_rls, p.P_trace_max,
+                            p.eta, p.gs_pole_max)
+        f1, f2, g0, g1 = self.rls.theta
+
+        e = y - r
+        dr = r - self.r1
+        de = e - self.e1
+        # golden-section control (15)
+        u_gs = -(L1 * f1 * e + L2 * f2 * self.e1 + g1 * self.ugs1) / (g0 + p.eta)
+        # logical integral (16) with switching gain; the paper's reset rule as an option
+        if p.ui_reset and dr == 0.0:
+            held = u_i = 0.0
+            increment = 0.0
+        else:
+            k_i = p.k_i_plus if e * de > 0.0 else p.k_i_minus
+            increment = -k_i * e
+            held = p.c_i * self.ui1
+            u_i = held + increment
+        # feedforward (17)
+        u_f = p.k_f * dr if p.feedforward else 0.0
+        v = u_gs + u_i + u_f
+        # saturation with anti-windup (conditional integration): while the sum is saturated,
+        # the integral may not move deeper into that limit than max(held value, 0) -- it stops,
+        # or unwinds towards 0 when it is on the other side; and |u_i| <= u_max always.
+        u_max = p.u_max
+        if v > u_max and increment > 0.0:
+            cap = held if held > 0.0 else 0.0
+            if u_i > cap:
+                u_i = cap
+        elif v < -u_max and increment < 0.0:
+            cap = held if held < 0.0 else 0.0
+            if u_i < cap:
+                u_i = cap
+        if u_i > u_max:
+            u_i = u_max
+        elif u_i < -u_max:
+            u_i = -u_max
+        v = u_gs + u_i + u_f
+        u = u_max if v > u_max else (-u_max if v < -u_max else v)
+
+        self.y2, self.y1 = self.y1, y
+        self.u2, self.u1 = self.u1, u
+        self.e1, self.ugs1, self.ui1, self.r1 = e, u_gs, u_i, r
+        self.e, self.u_gs, self.u_i, self.u_f, self.v, self.u = e, u_gs, u_i, u_f, v, u
+        self.saturated = v > u_max or v < -u_max
+        self.k += 1
+        return u
+
+    # -- state ------------------------------------------------------------------------------
+    def save(self) -> dict[str, Any]:
+        """Everything but the parameters, as fresh JSON-compatible values."""
+        s = {name: getattr(self, name) for name in _HISTORY}
+        s.update(k=self.k, rls=self.rls.save(), e=self.e, u_gs=self.u_gs, u_i=self.u_i,
+                 u_f=self.u_f, v=self.v, u=self.u, saturated=self.saturated)
+        return s
+
+    def load(self, s: dict[str, Any]) -> None:
+        try:
+            for name in _HISTORY + ("e", "u_gs", "u_i", "u_f", "v", "u"):
+                setattr(self, name, float(s[name]))
+            self.k = int(s["k"])
+            self.saturated = bool(s["saturated"])
+            self.rls.load(s["rls"])
+        except (KeyError, TypeError) as exc:
+            raise ValueError(f"not a state of AcacLaw: {exc!r}") from None
+
+
+def parameters_from(values: dict[str, Any]) -> AcacParameters:
+    """AcacParameters from a mapping holding (at least) every field name."""
+    return AcacParameters(**{name: values[name] for name in AcacParameters.names()})

@@ -1,0 +1,331 @@
+"""Unit tests of the pure ACAC/FACAC law (no FMI): RLS, projection, (15)-(17), closed loops."""
+from __future__ import annotations
+
+import json
+import math
+import random
+import time
+from dataclasses import replace
+
+import pytest
+
+from dmservo_controller.law import (
+    G0, G1, L1, L2, AcacLaw, AcacParameters, Rls, parameters_from, project,
+)
+from dmservo_controller.ts_study import closed_loop, sine_metrics, step_metrics
+
+# Tolerances and bars, named once
+RLS_RECOVERY = 1e-6  # the issue's bar for the recovered coefficients
+HAND_COMPUTATION_RTOL = 1e-12
+STEP_BAND = 0.02  # rad, 2 % of the unit step
+LINEAR_SINE_PEAK = 0.05  # rad, peak |e| after 1 s with the in-process linear plant
+PLANT_SINE_PEAK = 0.1  # rad, peak |e| after 1 s with the pure plant model (measured 0.015-0.02)
+PLANT_STEP_END = 0.05  # rad, |e(10 s)| with the pure plant model (measured 0.008)
+SAMPLE_COST_S = 100e-6  # per call of AcacLaw.sample (measured about 10 us)
+
+WIDE_BOX = dict(f1_min=-10.0, f1_max=10.0, f2_min=-10.0, f2_max=10.0, g0_min=1e-9, g0_max=10.0,
+                g1_min=-10.0, g1_max=10.0)
+
+
+def wide(**kw) -> AcacParameters:
+    return replace(AcacParameters(), **WIDE_BOX, **kw)
+
+
+# ---------------------------------------------------------------------------------------------
+# RLS and projection
+# ---------------------------------------------------------------------------------------------
+def difference_equation(theta, n, seed=1, u_amp=1.0):
+    """y(k) = f1 y(k-1) + f2 y(k-2) + g0 u(k-1) + g1 u(k-2) with white u: (phis, ys)."""
+    rng = random.Random(seed)
+    f1, f2, g0, g1 = theta
+    y1 = y2 = u1 = u2 = 0.0
+    out = []
+    for _ in range(n):
+        y = f1 * y1 + f2 * y2 + g0 * u1 + g1 * u2
+        out.append(([y1, y2, u1, u2], y))
+        y2, y1 = y1, y
+        u2, u1 = u1, rng.uniform(-u_amp, u_amp)
+    return out
+
+
+@pytest.mark.parametrize("theta, p, n, u_amp", [
+    # a stable system, box wide open, P(0) = I
+    ([1.5, -0.7, 0.5, 0.3], wide(P0_g=1.0), 1000, 1.0),
+    # the plant's characteristic model at Ts = 10 ms (an integrator: f1 + f2 = 1) with every
+    # default (box, P(0), trace bound, which slows the weakly excited directions down)
+    ([1.87, -0.87, 3e-4, 1.5e-4], AcacParameters(), 10_000, 50.0),
+])
+def test_rls_recovers_the_coefficients_under_persistent_excitation(theta, p, n, u_amp):
+    rls = Rls(p.theta0(), p.P0(), p.box())
+    for phi, y in difference_equation(theta, n, u_amp=u_amp):
+        rls.update(phi, y, p.lambda_rls, p.P_trace_max, p.eta, p.gs_pole_max)
+    err = max(abs(a - b) / max(1.0, abs(b)) for a, b in zip(rls.theta, theta))
+    assert err < RLS_RECOVERY, (rls.theta, theta)
+    assert rls.n_resets == 0
+
+
+def test_projection_clips_to_the_box_and_bounds_the_golden_section_pole():
+    box = AcacParameters().box()
+    assert project([3.0, 0.0, 1.0, -1.0], box) == [2.0, -0.5134, 1e-3, 0.0]
+    assert project([1.0, -2.0, 0.0, 0.0], box) == [1.4331, -1.0, 1e-4, 0.0]
+    inside = [1.8, -0.8, 5e-4, 1e-4]
+    assert project(inside, box) == inside
+    # the guard: |g1| <= 0.9*(g0 + eta)
+    eta = 1.8e-4
+    out = project([1.8, -0.8, 1e-4, 9e-4], box, eta, 0.9)
+    assert out[G1] == pytest.approx(0.9 * (1e-4 + eta), rel=1e-15)
+
+
+def test_every_estimate_stays_in_its_box_whatever_the_data():
+    p = AcacParameters()
+    box = p.box()
+    rls = Rls(p.theta0(), p.P0(), box)
+    rng = random.Random(7)
+    for k in range(5000):
+        scale = 10.0 ** rng.uniform(-6, 3)
+        phi = [rng.gauss(0, scale) for _ in range(4)]
+        y = rng.gauss(0, 10.0 ** rng.uniform(-6, 3))
+        rls.update(phi, y, p.lambda_rls, p.P_trace_max, p.eta, p.gs_pole_max)
+        for v, (lo, hi) in zip(rls.theta, box):
+            assert lo <= v <= hi, (k, rls.theta)
+        assert abs(rls.theta[G1]) <= p.gs_pole_max * (rls.theta[G0] + p.eta) * (1 + 1e-15)
+    assert rls.n_updates + rls.n_resets == 5000
+
+
+def test_covariance_stays_bounded_over_1e5_samples_of_constant_output():
+    p = AcacParameters()
+    law = AcacLaw(p)
+    for _ in range(100_000):
+        law.sample(1.0, 1.0)  # plant at rest at the reference: constant output, u = 0
+    P = law.rls.P
+    trace = sum(P[5 * i] for i in range(4))
+    assert math.isfinite(trace) and trace <= p.P_trace_max * (1 + 1e-12)
+    assert all(P[4 * i + j] == P[4 * j + i] for i in range(4) for j in range(4))  # exactly symmetric
+    assert all(P[5 * i] >= 0.0 for i in range(4))
+    assert law.rls.n_resets == 0 and law.rls.n_trace_limits > 0
+    assert all(math.isfinite(v) for v in law.theta)
+    # without the bound the same data makes P grow like lambda^-k
+    free = Rls(p.theta0(), p.P0(), p.box())
+    for _ in range(1000):
+        free.update([1.0, 1.0, 0.0, 0.0], 1.0, p.lambda_rls, math.inf)
+    assert sum(free.P[5 * i] for i in range(4)) > 1e10
+
+
+# ---------------------------------------------------------------------------------------------
+# The control law (15)-(17)
+# ---------------------------------------------------------------------------------------------
+HAND = dict(eta=2e-4, k_i_plus=80.0, k_i_minus=40.0, c_i=0.9, k_f=100.0, u_max=1e6, feedforward=True,
+            f1_0=1.8, f2_0=-0.8, g0_0=5e-4, g1_0=3e-4)
+
+
+def test_one_step_of_15_to_17_matches_a_hand_computation():
+    p = replace(AcacParameters(), **HAND)
+    law = AcacLaw(p)
+    f1, f2, g0, g1 = 1.8, -0.8, 5e-4, 3e-4  # no RLS update before k = 2: the initial estimates
+    l1, l2 = 0.3819660112501051, 0.6180339887498949
+    assert (L1, L2) == pytest.approx((l1, l2), rel=1e-15)
+
+    # k = 0: rest history y(-1) = y(0) = 0.1, r(-1) = y(0), e(-1) = 0, u_gs(-1) = u_i(-1) = 0
+    u0 = law.sample(0.3, 0.1)
+    e0 = 0.1 - 0.3
+    ugs0 = -(l1 * f1 * e0) / (g0 + 2e-4)
+    ui0 = -80.0 * e0  # e0 * (e0 - 0) > 0: |e| grows, k_i+
+    uf0 = 100.0 * (0.3 - 0.1)
+    assert (law.e, law.u_gs, law.u_i, law.u_f) == pytest.approx((e0, ugs0, ui0, uf0), rel=HAND_COMPUTATION_RTOL)
+    assert u0 == pytest.approx(ugs0 + ui0 + uf0, rel=HAND_COMPUTATION_RTOL)
+    # the same numbers worked out on paper: 0.381966*1.8*0.2/7e-4 + 16 + 20 = 196.440 + 36
+    assert u0 == pytest.approx(232.440, abs=1e-3)
+
+    # k = 1: |e| shrinks, k_i-
+    u1 = law.sample(0.35, 0.2)
+    e1 = 0.2 - 0.35
+    ugs1 = -(l1 * f1 * e1 + l2 * f2 * e0 + g1 * ugs0) / (g0 + 2e-4)
+    ui1 = 0.9 * ui0 - 40.0 * e1
+    uf1 = 100.0 * (0.35 - 0.3)
+    assert (law.e, law.u_gs, law.u_i, law.u_f) == pytest.approx((e1, ugs1, ui1, uf1), rel=HAND_COMPUTATION_RTOL)
+    assert u1 == pytest.approx(ugs1 + ui1 + uf1, rel=HAND_COMPUTATION_RTOL)
+    # ACAC: the same without u_f
+    acac = AcacLaw(replace(p, feedforward=False))
+    acac.sample(0.3, 0.1)
+    assert acac.u_f == 0.0 and acac.u == pytest.approx(ugs0 + ui0, rel=HAND_COMPUTATION_RTOL)
+
+
+def _integral_after(p, samples):
+    law = AcacLaw(p)
+    for r, y in samples:
+        law.sample(r, y)
+    return law
+
+
+def test_logical_integral_switches_its_gain_with_the_error_trend():
+    p = replace(AcacParameters(), k_i_plus=100.0, k_i_minus=10.0, ui_reset=False, u_max=1e6)
+    grow = _integral_after(p, [(0.0, 0.0), (0.0, 0.1), (0.0, 0.3)])  # e = 0, 0.1, 0.3: growing
+    assert grow.u_i == pytest.approx(-100.0 * 0.1 - 100.0 * 0.3)
+    shrink = _integral_after(p, [(0.0, 0.0), (0.0, 0.3), (0.0, 0.1)])  # 0.3 then 0.1: shrinking
+    assert shrink.u_i == pytest.approx(-100.0 * 0.3 - 10.0 * 0.1)
+    # c < 1 forgets: u_i(k) = c u_i(k-1) - k_i e(k)
+    leaky = _integral_after(replace(p, c_i=0.5), [(0.0, 0.0), (0.0, 0.1), (0.0, 0.3)])
+    assert leaky.u_i == pytest.approx(0.5 * (-10.0) - 30.0)
+
+
+def test_paper_reset_rule_zeroes_the_integral_while_the_reference_is_constant():
+    samples = [(0.0, 0.0), (1.0, 0.0), (1.0, 0.1), (1.0, 0.2), (1.5, 0.4)]
+    on = AcacLaw(replace(AcacParameters(), ui_reset=True, u_max=1e6))
+    off = AcacLaw(replace(AcacParameters(), ui_reset=False, u_max=1e6))
+    ui_on, ui_off = [], []
+    for r, y in samples:
+        on.sample(r, y)
+        off.sample(r, y)
+        ui_on.append(on.u_i)
+        ui_off.append(off.u_i)
+    # k=0: r(-1) = y(0) = r(0): constant reference, reset; k=1: the step, integrates; k=2, 3: reset;
+    # k=4: the reference moves again and the integral restarts from 0 (its memory was reset)
+    assert ui_on[0] == 0.0 and ui_on[2] == 0.0 and ui_on[3] == 0.0
+    assert ui_on[1] == pytest.approx(-85.0 * (0.0 - 1.0))
+    assert ui_on[4] == pytest.approx(-85.0 * (0.4 - 1.5))
+    assert ui_off[3] == pytest.approx(85.0 * (1.0 + 0.9 + 0.8))  # without the rule it integrates
+    assert ui_off[0] == 0.0  # e(0) = 0
+
+
+def test_saturation_and_anti_windup():
+    p = replace(AcacParameters(), u_max=50.0, ui_reset=False)
+    law = AcacLaw(p)
+    for k in range(200):
+        u = law.sample(1.0, 0.0)  # a large error held: the loop is open, u saturates
+        assert abs(u) <= 50.0
+        assert abs(law.u_i) <= 50.0
+    assert u == 50.0 and law.saturated
+    # conditional integration: saturated and pushing further out, u_i stops growing
+    before = law.u_i
+    law.sample(1.0, 0.0)
+    assert law.u_i == before
+    # overshoot: e > 0 and the sum saturates at -u_max, yet the integral may unwind towards 0
+    law.sample(1.0, 1.2)
+    assert law.v < -50.0 and law.u_i == pytest.approx(before - 85.0 * 0.2)
+    # ... but not beyond 0 while the sum stays saturated in that direction
+    for _ in range(20):
+        law.sample(1.0, 1.2)
+        assert law.u_i >= 0.0 or law.v >= -50.0
+
+
+def test_u_is_bounded_from_the_first_sample():
+    law = AcacLaw()
+    u = law.sample(1.0, 0.0)  # a unit step: u_gs alone asks for about 1700 V
+    assert abs(law.v) > 1000.0 and abs(u) == AcacParameters().u_max
+
+
+# ---------------------------------------------------------------------------------------------
+# Parameters, state, cost
+# ---------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("change, names", [
+    (dict(f1_min=1.9, f1_max=1.8), ("f1_min", "f1_max")),
+    (dict(g0_min=0.0), ("g0_min",)),
+    (dict(g1_0=5e-3), ("g1_0", "g1_max")),
+    (dict(lambda_rls=1.5), ("lambda_rls",)),
+    (dict(lambda_rls=0.0), ("lambda_rls",)),
+    (dict(Ts=0.0), ("Ts",)),
+    (dict(eta=-1e-4), ("eta",)),
+    (dict(u_max=math.nan), ("u_max",)),
+])
+def test_parameter_problems_name_the_variables_and_values(change, names):
+    p = replace(AcacParameters(), **change)
+    problems = "; ".join(p.problems())
+    for name in names:
+        assert name in problems
+        assert repr(getattr(p, name)) in problems
+    with pytest.raises(ValueError):
+        AcacLaw(p)
+
+
+def test_defaults_are_consistent():
+    assert AcacParameters().problems() == []
+    assert parameters_from(AcacParameters().__dict__) == AcacParameters()
+
+
+def _drive(law, k0, k1):
+    out = []
+    for k in range(k0, k1):
+        t = 0.01 * k
+        out.append(law.sample(math.sin(2 * math.pi * t), 0.9 * math.sin(2 * math.pi * (t - 0.02))))
+        out.append(tuple(law.theta) + (law.u_i, law.u_gs))
+    return out
+
+
+def test_saved_state_continues_bit_identically_after_json():
+    law = AcacLaw(replace(AcacParameters(), feedforward=True))
+    _drive(law, 0, 150)
+    blob = json.dumps(law.save())
+    first = _drive(law, 150, 300)
+    other = AcacLaw(replace(AcacParameters(), feedforward=True))
+    other.load(json.loads(blob))
+    assert _drive(other, 150, 300) == first
+    # save() returns fresh objects: a later sample must not change a saved state
+    s = law.save()
+    copy = json.dumps(s)
+    law.sample(0.3, 0.1)
+    assert json.dumps(s) == copy
+
+
+def test_sample_is_cheap():
+    law = AcacLaw()
+    n = 20_000
+    t0 = time.perf_counter()
+    for k in range(n):
+        law.sample(math.sin(0.01 * k), math.sin(0.01 * (k - 1)))
+    per_call = (time.perf_counter() - t0) / n
+    print(f"AcacLaw.sample: {per_call * 1e6:.1f} us per call")
+    assert per_call < SAMPLE_COST_S
+
+
+# ---------------------------------------------------------------------------------------------
+# Closed loops
+# ---------------------------------------------------------------------------------------------
+def linear_plant(Ts, J=0.398, B=5.7, K=2.0):
+    """K/(s (J s + B)), exactly discretised with a zero-order hold: (f1, f2, g0, g1)."""
+    tau = J / B
+    a = math.exp(-Ts / tau)
+    gain = K / B
+    return 1.0 + a, -a, gain * (Ts - tau * (1.0 - a)), gain * (tau * (1.0 - a) - a * Ts)
+
+
+def run_linear(p, reference, T=5.0):
+    f1, f2, g0, g1 = linear_plant(p.Ts)
+    law = AcacLaw(p)
+    y = y1 = u1 = 0.0
+    ts, es = [], []
+    for k in range(round(T / p.Ts) + 1):
+        t = k * p.Ts
+        r = reference(t)
+        u = law.sample(r, y)
+        ts.append(t)
+        es.append(y - r)
+        y, y1, u1 = f1 * y + f2 * y1 + g0 * u + g1 * u1, y, u
+    return ts, es
+
+
+@pytest.mark.parametrize("ui_reset", [True, False])
+@pytest.mark.parametrize("feedforward", [False, True])
+def test_linear_plant_tracks_a_unit_step_to_2_percent(ui_reset, feedforward):
+    p = replace(AcacParameters(), ui_reset=ui_reset, feedforward=feedforward)
+    ts, es = run_linear(p, lambda t: 1.0)
+    late = [abs(e) for t, e in zip(ts, es) if t >= 1.0]
+    assert max(late) < STEP_BAND
+
+
+@pytest.mark.parametrize("feedforward", [False, True])
+def test_linear_plant_tracks_the_paper_sine_with_bounded_error(feedforward):
+    p = replace(AcacParameters(), feedforward=feedforward)
+    ts, es = run_linear(p, lambda t: math.sin(2 * math.pi * t) + math.sin(0.5 * math.pi * t), T=10.0)
+    late = [abs(e) for t, e in zip(ts, es) if t >= 1.0]
+    assert max(late) < LINEAR_SINE_PEAK
+
+
+@pytest.mark.parametrize("feedforward", [False, True])
+def test_pure_plant_loop_is_stable_at_the_default_Ts(feedforward):
+    Ts = AcacParameters().Ts
+    step = step_metrics(closed_loop(Ts, feedforward, "step", 10.0))
+    sine = sine_metrics(closed_loop(Ts, feedforward, "sine", 10.0))
+    print(f"feedforward={feedforward}: step {step}\n sine {sine}")
+    assert "diverged" not in step and "diverged" not in sine
+    assert step["settle_s"] < 1.0 and abs(step["e_end"]) < PLANT_STEP_END
+    assert sine["peak_1_5"] < PLANT_SINE_PEAK and sine["peak_5_10"] < PLANT_SINE_PEAK
