@@ -1,4 +1,5 @@
-"""``dmservo build``: every FMU into ``<out_dir>/fmus`` (safe to rerun: each file is replaced atomically)."""
+"""``dmservo build``: every FMU into ``<out_dir>/fmus``, then every SSP of ``ssp/`` into ``<out_dir>/ssp``
+(safe to rerun: each file is replaced atomically)."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -19,8 +20,15 @@ def build_all(out_dir: Path, stock_binary: bool = False, only: list[str] | None 
         from .native import compile_wrapper
 
         wrapper = compile_wrapper(out_dir)
-    return [
+    fmus = [
         build_fmu(t, out_dir / "fmus", wrapper)
         for t in TARGETS
         if not only or t.model_identifier in only
     ]
+    # The SSPs whose FMUs are all in out_dir/fmus (a system with a missing FMU is skipped, logged).
+    from dmservo_orchestrator.ssp_pack import pack_all
+
+    from .fmubuild import REPO_ROOT
+
+    ssps, _skipped = pack_all(REPO_ROOT / "ssp", out_dir / "fmus", out_dir / "ssp")
+    return fmus + ssps

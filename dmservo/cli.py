@@ -14,6 +14,54 @@ def _cmd_build(args: argparse.Namespace) -> int:
     return 0
 
 
+def _setup_logging() -> None:
+    import logging
+
+    logging.basicConfig(level=logging.WARNING, format="dmservo %(levelname)s: %(message)s")
+
+
+def _cmd_simulate(args: argparse.Namespace) -> int:
+    from dmservo_orchestrator.system import parameter_report, simulate
+
+    _setup_logging()
+    ssp = Path(args.ssp)
+    output = Path(args.output_file) if args.output_file else Path("results") / f"{ssp.stem}.csv"
+    result = simulate(
+        ssp,
+        start_time=args.start_time,
+        stop_time=args.stop_time,
+        step_size=args.step_size,
+        algorithm=args.algorithm,
+        parameters=args.param or [],
+        output_interval=args.output_interval,
+        output_file=output,
+        keep_in_memory=False,
+    )
+    if args.verbose:
+        for line in parameter_report(result.parameters):
+            print(f"  {line}")
+    g = result.grid
+    print(
+        f"{output}: {result.rows} rows x {len(result.columns) + 1} columns, t = {g.time(0)!r}..{g.stop_time!r} s, "
+        f"step {g.step_ns / 1e9!r} s, {result.algorithm} ({', '.join(result.order)}), {result.wall_time:.2f} s"
+    )
+    return 0
+
+
+def _cmd_validate(args: argparse.Namespace) -> int:
+    from dmservo_orchestrator.errors import errors_of
+    from dmservo_orchestrator.system import path_problems
+
+    problems = path_problems(Path(args.path))
+    for p in problems:
+        print(p)
+    n = len(errors_of(problems))
+    print(f"{args.path}: {n} problem{'s' if n != 1 else ''}"
+          + (f" ({len(problems) - n} warning{'s' if len(problems) - n != 1 else ''})" if len(problems) > n else ""),
+          file=sys.stderr)
+    return min(n, 100)  # exit statuses wrap at 256: cap so that a count never reads as success
+
+
 def make_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="dmservo", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -26,6 +74,30 @@ def make_parser() -> argparse.ArgumentParser:
         help="keep pythonfmu's own binary instead of the project's FMI wrapper (errors become fmi2Fatal)",
     )
     p.set_defaults(func=_cmd_build)
+
+    p = sub.add_parser("simulate", help="run an SSP system (.ssp, folder or .ssd) with the project's master")
+    p.add_argument("ssp", metavar="SSP", help="the system: an .ssp archive, its unpacked folder or a SystemStructure.ssd")
+    p.add_argument("--start-time", type=float, metavar="T0", help="start time in s (default: the SSD's DefaultExperiment, else 0)")
+    p.add_argument("--stop-time", type=float, metavar="T", help="stop time in s (default: the SSD's DefaultExperiment)")
+    p.add_argument("--step-size", type=float, metavar="H",
+                   help="base communication step in s (default: the SSD's osp:FixedStepAlgorithm baseStepSize)")
+    p.add_argument("--algorithm", choices=("gauss-seidel", "jacobi"), default="gauss-seidel",
+                   help="coupling: gauss-seidel (default; dependency order, no extra loop delay) or jacobi "
+                        "(as fmpy's SSP runner and libcosim)")
+    p.add_argument("--param", action="append", metavar="C.V=X",
+                   help="set variable V of component C to X before initialization; beats the SSP's parameter set; "
+                        "repeatable")
+    p.add_argument("--output-interval", type=float, metavar="DT",
+                   help="record every DT s (a whole multiple of the step size; default: every step)")
+    p.add_argument("--output-file", metavar="FILE.csv",
+                   help="result file, time first, columns component.variable (default: results/<SSP name>.csv); "
+                        "written only if the run succeeds")
+    p.add_argument("-v", "--verbose", action="store_true", help="also list the parameter values set and their origin")
+    p.set_defaults(func=_cmd_simulate)
+
+    p = sub.add_parser("validate", help="check an FMU or an SSP; prints every problem, exits with their count")
+    p.add_argument("path", metavar="PATH", help="an .fmu, an .ssp, an unpacked SSP folder or a SystemStructure.ssd")
+    p.set_defaults(func=_cmd_validate)
     return parser
 
 

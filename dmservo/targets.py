@@ -13,6 +13,12 @@ TARGETS: tuple[FmuTarget, ...] = (
         "Dual-motor driving servo with backlash, Stribeck friction and bias torque (paper eqs. 1-4, Table 1)",
     ),
     FmuTarget(
+        "ServoScenario",
+        FMUS / "scenario" / "ServoScenario.py",
+        {"dmservo_scenario": FMUS / "scenario", "dmservo_fmu_common": FMUS / "common"},
+        "Reference (step or sum of sines) and load disturbance step of the paper's scenarios (section 4)",
+    ),
+    FmuTarget(
         "AcacController",
         FMUS / "controller" / "AcacController.py",
         {"dmservo_controller": FMUS / "controller", "dmservo_fmu_common": FMUS / "common"},

@@ -1,1 +1,32 @@
-"""dmservo_orchestrator: the SSP co-simulation master on fmpy."""
+"""dmservo_orchestrator: a fixed-step SSP co-simulation master on fmpy, split by role.
+
+==================  =====================================================================
+module              role
+==================  =====================================================================
+``structure``       read SystemStructure.ssd / .ssv (SSP 1.0, XSD-checked), all problems
+``checks``          the structure against the FMUs: names, causality, types, units
+``archive``         safe extraction of .ssp and .fmu archives, temporary folders
+``parameters``      parameter precedence, in one place: command line > SSP > start value
+``components``      the Component protocol and its fmpy FMU2Slave adapter
+``algorithms``      integer time grid, dependency order, Jacobi and Gauss-Seidel, decimation
+``observers``       recording: CSV (atomic) and numpy structured array
+``master``          the run: initialization, stepping, the one error boundary
+``system``          an SSP end to end (``simulate``), problems for ``validate``
+``ssp_pack``        packing the project's SSP sources with the built FMUs
+==================  =====================================================================
+
+See README.md in this folder for the semantics and the error messages.
+"""
+from .algorithms import GAUSS_SEIDEL, JACOBI, Link, TimeGrid, dependency_order
+from .components import Component, FmuComponent, ModelInfo, VariableInfo, read_model_info
+from .errors import ArchiveError, FmiCallError, Problem, SimulationError, SystemStructureError
+from .master import Master, SimulationResult
+from .observers import ArrayRecorder, Column, CsvWriter, Observer
+from .system import open_system, simulate, system_problems
+
+__all__ = [
+    "GAUSS_SEIDEL", "JACOBI", "Link", "TimeGrid", "dependency_order", "Component", "FmuComponent", "ModelInfo",
+    "VariableInfo", "read_model_info", "ArchiveError", "FmiCallError", "Problem", "SimulationError",
+    "SystemStructureError", "Master", "SimulationResult", "ArrayRecorder", "Column", "CsvWriter", "Observer",
+    "open_system", "simulate", "system_problems",
+]

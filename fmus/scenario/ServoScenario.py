@@ -1,0 +1,91 @@
+"""FMI 2.0 co-simulation source of the paper's scenarios (thin: the signals are in signals.py).
+
+Module name == class name == model identifier (the project's build convention).
+Outputs after ``fmi2DoStep(t, h)`` are the values at ``t + h``; after initialization, the
+values at the start time.  No inputs: the FMU is a pure function of time.
+"""
+from __future__ import annotations
+
+from dmservo_fmu_common.slave import FmuInputError, SpecSlave
+from dmservo_fmu_common.spec import Var, parameter, real
+from dmservo_scenario.signals import (
+    REFERENCE_KINDS, ScenarioParameters, Sine, disturbance, reference,
+)
+
+_D = ScenarioParameters()
+_ANGLE = dict(min=-1e6, max=1e6)
+_TIME = dict(min=-1e9, max=1e9)
+_OMEGA = dict(min=0.0, max=1e6)
+
+SCENARIO_VARIABLES: tuple[Var, ...] = (
+    real("theta_ref", "output", "continuous", 0.0, "rad", "Reference angle of the driven wheel"),
+    real("T_d", "output", "continuous", 0.0, "N.m", "Load disturbance torque; positive opposes positive motion"),
+    Var("reference", "Integer", "parameter", "fixed", _D.reference, None,
+        "Reference kind: 0 step (Fig. 4), 1 sum of sines (Figs. 5-8)", min=0, max=max(REFERENCE_KINDS)),
+    parameter("theta_0", _D.theta_0, "rad", "Offset added to the reference", tunable=True, **_ANGLE),
+    parameter("step_amplitude", _D.step_amplitude, "rad", "Height of the step reference", tunable=True, **_ANGLE),
+    parameter("step_time", _D.step_time, "s", "Time of the step of the reference", tunable=True, **_TIME),
+    parameter("sine_1_amplitude", _D.sines[0].amplitude, "rad", "Amplitude of the first sine", tunable=True, **_ANGLE),
+    parameter("sine_1_omega", _D.sines[0].omega, "rad/s", "Angular frequency of the first sine (paper: 2 pi)", tunable=True, **_OMEGA),
+    parameter("sine_1_phase", _D.sines[0].phase, "rad", "Phase of the first sine", tunable=True, **_ANGLE),
+    parameter("sine_2_amplitude", _D.sines[1].amplitude, "rad", "Amplitude of the second sine", tunable=True, **_ANGLE),
+    parameter("sine_2_omega", _D.sines[1].omega, "rad/s", "Angular frequency of the second sine (paper: 0.5 pi)", tunable=True, **_OMEGA),
+    parameter("sine_2_phase", _D.sines[1].phase, "rad", "Phase of the second sine", tunable=True, **_ANGLE),
+    parameter("disturbance", _D.disturbance, "N.m", "Height of the disturbance step (paper: 5 with the step, 8 with the sines)",
+              tunable=True, min=-1e6, max=1e6),
+    parameter("disturbance_time", _D.disturbance_time, "s", "Time of the disturbance step (paper: 5 s)", tunable=True, **_TIME),
+)
+
+
+class ServoScenario(SpecSlave):
+    """Reference angle and load disturbance of the paper's scenarios."""
+
+    VARIABLES = SCENARIO_VARIABLES
+    description = "Reference (step or sum of sines) and load disturbance step of the paper's scenarios"
+    author = "dmservo"
+    version = "0.1.0"
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self._p = _D
+
+    def _parameters(self) -> ScenarioParameters:
+        return ScenarioParameters(
+            reference=self.reference,
+            theta_0=self.theta_0,
+            step_amplitude=self.step_amplitude,
+            step_time=self.step_time,
+            sines=(
+                Sine(self.sine_1_amplitude, self.sine_1_omega, self.sine_1_phase),
+                Sine(self.sine_2_amplitude, self.sine_2_omega, self.sine_2_phase),
+            ),
+            disturbance=self.disturbance,
+            disturbance_time=self.disturbance_time,
+        )
+
+    def check_parameters(self) -> list[str]:
+        return self._parameters().problems()
+
+    def initialize(self, start_time: float) -> None:
+        self._p = self._parameters()
+        self._publish(start_time)
+
+    def parameters_changed(self) -> None:
+        p = self._parameters()
+        problems = p.problems()
+        if problems:
+            raise FmuInputError("; ".join(problems))
+        self._p = p
+
+    def step(self, current_time: float, step_size: float) -> bool:
+        self._publish(current_time + step_size)
+        return True
+
+    def _publish(self, t: float) -> None:
+        self.theta_ref = reference(t, self._p)
+        self.T_d = disturbance(t, self._p)
+
+    # The outputs depend on the time and the parameters only: the registered variables are the
+    # whole state; after a restored state the parameters are re-read.
+    def load_internal(self, internal: dict) -> None:
+        self._p = self._parameters()

@@ -1,0 +1,81 @@
+"""The scenarios of section 4 of the paper as pure functions of time (no FMI in here).
+
+Reference ``theta_ref(t)`` (rad), one of:
+
+* a step: ``theta_0`` before ``step_time``, ``theta_0 + step_amplitude`` from ``step_time`` on
+  (Fig. 4: a unit step at t = 0);
+* a sum of sines: ``theta_0 + sum_j A_j sin(omega_j t + phi_j)`` (Figs. 5-8:
+  ``sin(2 pi t) + sin(0.5 pi t)``).
+
+Disturbance ``T_d(t)`` (N.m): 0 before ``disturbance_time``, ``disturbance`` from then on
+(5 N.m at 5 s with the step, 8 N.m at 5 s with the sines).
+
+Step times are compared with a tolerance of :data:`TIME_TOL` (relative to 1 s, absolute below):
+a master that accumulates its time in floating point (fmpy's SSP runner adds the step size
+10 000 times to reach 10 s) arrives a few ulps before 5.0, and must still see the step at the
+same communication point as a master that counts steps in integers.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+#: reference kinds (the FMU's ``reference`` parameter)
+STEP = 0
+SINES = 1
+REFERENCE_KINDS = {STEP: "step", SINES: "sum of sines"}
+
+#: an event at t_e has happened at time t when t >= t_e - TIME_TOL * max(1, |t_e|)
+TIME_TOL = 1e-9
+
+
+def reached(t: float, t_event: float) -> bool:
+    """True when time ``t`` (s) is at or after ``t_event`` (s), within :data:`TIME_TOL`."""
+    return t >= t_event - TIME_TOL * max(1.0, abs(t_event))
+
+
+@dataclass(frozen=True)
+class Sine:
+    """One term ``amplitude * sin(omega * t + phase)``: rad, rad/s, rad."""
+
+    amplitude: float
+    omega: float
+    phase: float = 0.0
+
+
+@dataclass(frozen=True)
+class ScenarioParameters:
+    """Defaults: the paper's tracking scenario (Figs. 5-8) with its 8 N.m disturbance at 5 s."""
+
+    reference: int = SINES
+    theta_0: float = 0.0  # rad, offset of the reference
+    step_amplitude: float = 1.0  # rad
+    step_time: float = 0.0  # s
+    sines: tuple[Sine, ...] = field(
+        default_factory=lambda: (Sine(1.0, 2.0 * math.pi), Sine(1.0, 0.5 * math.pi))
+    )
+    disturbance: float = 8.0  # N.m
+    disturbance_time: float = 5.0  # s
+
+    def problems(self) -> list[str]:
+        """Every inconsistency, as messages naming the parameter (empty when fine)."""
+        out = []
+        if self.reference not in REFERENCE_KINDS:
+            kinds = ", ".join(f"{k} ({v})" for k, v in REFERENCE_KINDS.items())
+            out.append(f"reference = {self.reference!r}: expected one of {kinds}")
+        return out
+
+
+def reference(t: float, p: ScenarioParameters) -> float:
+    """Reference angle theta_ref(t) in rad."""
+    if p.reference == STEP:
+        return p.theta_0 + (p.step_amplitude if reached(t, p.step_time) else 0.0)
+    value = p.theta_0
+    for s in p.sines:
+        value += s.amplitude * math.sin(s.omega * t + s.phase)
+    return value
+
+
+def disturbance(t: float, p: ScenarioParameters) -> float:
+    """Load disturbance torque T_d(t) in N.m (positive opposes positive motion)."""
+    return p.disturbance if reached(t, p.disturbance_time) else 0.0

@@ -1,0 +1,276 @@
+"""The fixed-step master over :class:`~dmservo_orchestrator.components.Component` objects.
+
+:class:`Master` knows nothing of SSP files: it takes components, links, a time grid and
+options, and runs initialization, the steps and the observers.  It holds the one error boundary
+of a run: an :class:`~dmservo_orchestrator.errors.FmiCallError` from any component becomes a
+:class:`~dmservo_orchestrator.errors.SimulationError` naming the component, the time, the FMI
+call, the status and the component's last log message.  Components are always freed, observers
+always finished (a CSV file is kept only when the run succeeded).
+"""
+from __future__ import annotations
+
+import logging
+import time as _time
+from dataclasses import dataclass, field
+from typing import Mapping, Sequence
+
+import numpy as np
+
+from .algorithms import (
+    GAUSS_SEIDEL, JACOBI, Link, Slot, Stepper, TimeGrid, dependency_order, to_ns, whole_multiple,
+)
+from .components import Component, Value
+from .errors import FmiCallError, SimulationError
+from .observers import ArrayRecorder, Column, Observer
+
+LOG = logging.getLogger("dmservo_orchestrator")
+
+
+@dataclass
+class SimulationResult:
+    """What a run returns; ``data`` is None when the rows were not kept in memory."""
+
+    data: np.ndarray | None
+    columns: list[Column]
+    algorithm: str
+    order: list[str]
+    grid: TimeGrid
+    rows: int
+    wall_time: float
+    decimation: dict[str, int] = field(default_factory=dict)
+    parameters: dict = field(default_factory=dict)
+
+
+def is_held(var) -> bool:
+    """A variable whose value is held over a step (discrete, fixed, tunable, constant)."""
+    return var.variability != "continuous"
+
+
+def as_link(link: Link | tuple[str, str]) -> Link:
+    if isinstance(link, Link):
+        return link
+    src, dst = link
+    (sc, _, sv), (dc, _, dv) = src.partition("."), dst.partition(".")
+    if not sv or not dv:
+        raise ValueError(f"link {link!r}: expected ('component.output', 'component.input')")
+    return Link(sc, sv, dc, dv)
+
+
+class Master:
+    """Runs ``components`` coupled by ``links`` on a fixed grid.
+
+    Parameters
+    ----------
+    components : Component objects (names unique); their order is the preferred order.
+    links : :class:`Link` or ``("a.y", "b.u")`` pairs, output to input.
+    start_time, stop_time, step_size : s; ``stop - start`` must be a whole number of steps.
+    algorithm : ``"gauss-seidel"`` (default) or ``"jacobi"``.
+    order : Gauss-Seidel preference by name; default the order of ``components``.  The run's
+        order is :func:`dependency_order` over the links from held (discrete) outputs, loops opened
+        at the component preferred first.
+    decimation : ``{name: factor}``, a component steps every ``factor`` base steps.
+    output_interval : s, a whole multiple of the step size (default: every step).  The final
+        time is always recorded.
+    record : ``"component.variable"`` names to record; default every output of every component.
+    parameters : ``{component: {variable: value}}`` set before initialization.
+    observers : extra :class:`Observer` objects; ``keep_in_memory`` adds an :class:`ArrayRecorder`.
+    """
+
+    def __init__(
+        self,
+        components: Sequence[Component],
+        links: Sequence[Link | tuple[str, str]],
+        *,
+        start_time: float = 0.0,
+        stop_time: float,
+        step_size: float,
+        algorithm: str = GAUSS_SEIDEL,
+        order: Sequence[str] | None = None,
+        decimation: Mapping[str, int] | None = None,
+        output_interval: float | None = None,
+        record: Sequence[str] | None = None,
+        parameters: Mapping[str, Mapping[str, Value]] | None = None,
+        observers: Sequence[Observer] = (),
+        keep_in_memory: bool = True,
+    ) -> None:
+        self.grid = TimeGrid.from_seconds(start_time, stop_time, step_size)
+        if algorithm not in (GAUSS_SEIDEL, JACOBI):
+            raise ValueError(f"algorithm {algorithm!r}: expected {GAUSS_SEIDEL} or {JACOBI}")
+        self.algorithm = algorithm
+        self.components = list(components)
+        names = [c.name for c in self.components]
+        if len(set(names)) != len(names):
+            raise ValueError(f"component names must be unique: {names}")
+        self.links = [as_link(l) for l in links]
+        self._check_links()
+        by_name = {c.name: c for c in self.components}
+        # Only held (non-continuous) outputs are passed on within a Gauss-Seidel step: only they order.
+        self.order = dependency_order(names, [l for l in self.links if is_held(by_name[l.src].variables[l.src_var])],
+                                      order)
+        decimation = dict(decimation or {})
+        unknown = sorted(set(decimation) - set(names))
+        if unknown:
+            raise ValueError(f"decimation for unknown component(s) {unknown}")
+        for n, d in decimation.items():
+            if not isinstance(d, int) or d < 1:
+                raise ValueError(f"decimation of {n!r} = {d!r}: expected an integer >= 1")
+        self.decimation = {n: decimation.get(n, 1) for n in names}
+        if output_interval is None:
+            self.output_every = 1
+        else:
+            self.output_every = whole_multiple(to_ns(output_interval, "output interval"), self.grid.step_ns,
+                                               "output interval", "step size")
+        self.record = list(record) if record is not None else [
+            f"{c.name}.{v.name}" for c in self.components for v in c.variables.values() if v.causality == "output"
+        ]
+        self.parameters = {k: dict(v) for k, v in (parameters or {}).items()}
+        self.observers = list(observers)
+        self.recorder = ArrayRecorder() if keep_in_memory else None
+        if self.recorder is not None:
+            self.observers.append(self.recorder)
+
+    def _check_links(self) -> None:
+        by_name = {c.name: c for c in self.components}
+        problems, driven = [], {}
+        for l in self.links:
+            for comp, var, causality in ((l.src, l.src_var, "output"), (l.dst, l.dst_var, "input")):
+                c = by_name.get(comp)
+                if c is None:
+                    problems.append(f"{l}: unknown component {comp!r}")
+                elif var not in c.variables:
+                    problems.append(f"{l}: component {comp!r} has no variable {var!r}")
+                elif c.variables[var].causality != causality:
+                    problems.append(f"{l}: {comp}.{var} is a {c.variables[var].causality}, expected an {causality}")
+            if (l.dst, l.dst_var) in driven:
+                problems.append(f"{l}: input {l.dst}.{l.dst_var} is driven twice (also by {driven[(l.dst, l.dst_var)]})")
+            driven[(l.dst, l.dst_var)] = l
+        if problems:
+            raise ValueError("invalid links:\n  " + "\n  ".join(problems))
+
+    # -- building the run -------------------------------------------------------------------------
+    def _slots(self) -> tuple[list[Slot], list[tuple[int, int]], list[Column]]:
+        index = {c.name: i for i, c in enumerate(self.components)}
+        outs: list[list[str]] = [[] for _ in self.components]
+
+        def out_pos(i: int, var: str) -> int:
+            if var not in outs[i]:
+                outs[i].append(var)
+            return outs[i].index(var)
+
+        ins: list[list[tuple[str, int, int]]] = [[] for _ in self.components]
+        for l in self.links:
+            s = index[l.src]
+            ins[index[l.dst]].append((l.dst_var, s, out_pos(s, l.src_var)))
+        recorded, columns = [], []
+        for name in self.record:
+            comp, _, var = name.partition(".")
+            if comp not in index or var not in self.components[index[comp]].variables:
+                raise ValueError(f"cannot record {name!r}: no such component variable")
+            i = index[comp]
+            recorded.append((i, out_pos(i, var)))
+            v = self.components[i].variables[var]
+            columns.append(Column(name, v.type, v.unit))
+        slots = []
+        for i, c in enumerate(self.components):
+            slot = Slot(c.name, c, self.decimation[c.name], [n for n, _, _ in ins[i]], outs[i],
+                        [is_held(c.variables[v]) for v in outs[i]])
+            slot.in_sources = [(s, p) for _, s, p in ins[i]]
+            slot.in_values = [None] * len(slot.in_names)
+            slots.append(slot)
+        return slots, recorded, columns
+
+    def n_rows(self) -> int:
+        n = self.grid.n_steps
+        return 1 + n // self.output_every + (1 if n % self.output_every else 0)
+
+    # -- running ----------------------------------------------------------------------------------
+    def run(self) -> SimulationResult:
+        grid = self.grid
+        slots, recorded, columns = self._slots()
+        by_name = {s.name: s for s in slots}
+        stepper = Stepper(slots, grid, self.algorithm, [slots.index(by_name[n]) for n in self.order])
+        order = [by_name[n] for n in self.order]
+        t0, t_end = grid.time(0), grid.stop_time
+        phase, n = "instantiation", 0
+        ok = False
+        wall = _time.perf_counter()
+        started: list = []
+
+        def row(t: float) -> None:
+            values = [slots[i].outputs[p] for i, p in recorded]
+            for obs in self.observers:
+                obs.record(t, values)
+
+        try:
+            for s in slots:
+                stepper.current = s
+                started.append(s)  # free() also cleans up after a failed instantiation
+                s.component.instantiate(t0, t_end)
+            phase = "parameters"
+            for s in slots:
+                values = self.parameters.get(s.name)
+                if values:
+                    stepper.current = s
+                    s.component.setter(list(values))(list(values.values()))
+            phase = "initialization"
+            for s in slots:
+                stepper.current = s
+                s.set_inputs = s.component.setter(s.in_names) if s.in_names else None
+                s.get_outputs = s.component.getter(s.out_names)
+                s.component.enter_initialization_mode()
+            # Propagate initial values through the connections, one pass per component (libcosim).
+            for s in order:
+                stepper.read_outputs(s)
+            for _ in slots:
+                for s in order:
+                    if s.in_names:
+                        stepper.current = s
+                        s.set_inputs([slots[src].outputs[p] for src, p in s.in_sources])
+                    stepper.read_outputs(s)
+            for s in order:
+                stepper.current = s
+                s.component.exit_initialization_mode()
+            for s in slots:
+                stepper.read_outputs(s)
+            stepper.transfer_all()
+            for obs in self.observers:
+                obs.start(columns, self.n_rows())
+            row(t0)
+            phase = "step"
+            every, last = self.output_every, grid.n_steps
+            for n in range(last):
+                stepper.step(n)
+                if (n + 1) % every == 0 or n + 1 == last:
+                    row(grid.time(n + 1))
+            phase, n = "termination", last
+            for s in slots:
+                stepper.current = s
+                s.component.terminate()
+            ok = True
+        except FmiCallError as exc:
+            comp = stepper.current
+            raise SimulationError(comp.name, grid.time(n), exc.function, exc.status,
+                                  comp.component.last_log_message(), phase) from exc
+        finally:
+            for obs in self.observers:
+                try:
+                    obs.finish(ok)
+                except Exception:  # noqa: BLE001 - a failing observer must not hide the run's error
+                    if ok:
+                        raise
+                    LOG.exception("observer failed while finishing a failed run")
+            for s in reversed(started):
+                try:
+                    s.component.free()
+                except Exception:  # noqa: BLE001 - free the others all the same
+                    LOG.exception("freeing component %r failed", s.name)
+        return SimulationResult(
+            data=self.recorder.data if self.recorder is not None else None,
+            columns=columns,
+            algorithm=self.algorithm,
+            order=list(self.order),
+            grid=grid,
+            rows=self.n_rows(),
+            wall_time=_time.perf_counter() - wall,
+            decimation={k: v for k, v in self.decimation.items() if v != 1},
+        )

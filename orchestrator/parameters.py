@@ -1,0 +1,144 @@
+"""Parameter values of a run, decided in one place.
+
+Precedence, highest first:
+
+1. the command line (``--param plant.alpha=0.3``, or ``parameters=`` of the API);
+2. the SSP's parameter bindings, in document order (a later binding of the same component wins,
+   as SSP 1.0 says; names are relative to the component);
+3. the FMU's start value (nothing is set).
+
+:func:`resolve_parameters` returns the values to set, each with where it came from, and every
+problem found (unknown variable, a variable that may not be set, a value of the wrong type).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Iterable, Mapping
+
+from .components import ModelInfo, Value, VariableInfo
+from .errors import Problem, error, warning
+from .structure import SystemStructure, parse_literal
+
+COMMAND_LINE = "command line"
+SETTABLE_CAUSALITIES = ("parameter", "input")
+
+
+@dataclass(frozen=True)
+class ResolvedValue:
+    value: Value
+    origin: str
+
+
+def parse_assignment(text: str) -> tuple[str, str, str]:
+    """``"C.V=X"`` -> ``("C", "V", "X")``; ValueError with the expected form otherwise.
+
+    The component is the part before the first dot (component names have no dots, variable
+    names may)."""
+    name, sep, raw = text.partition("=")
+    comp, dot, var = name.strip().partition(".")
+    if not sep or not dot or not comp or not var or not raw.strip():
+        raise ValueError(f"--param {text!r}: expected COMPONENT.VARIABLE=VALUE, e.g. plant.alpha=0.3")
+    return comp, var.strip(), raw.strip()
+
+
+def convert(var: VariableInfo, value: Value) -> Value:
+    """``value`` (a Python value or literal text) as a value of ``var``'s type; ValueError if not."""
+    t = "Integer" if var.type == "Enumeration" else var.type
+    try:
+        if isinstance(value, str):
+            text = value.strip().lower() if t == "Boolean" else value
+            return parse_literal(t, text)
+        if t == "Real":
+            if isinstance(value, bool):
+                raise ValueError("a Boolean is not a Real")
+            out = float(value)
+            if not math.isfinite(out):
+                raise ValueError(f"{value!r} is not a finite number")
+            return out
+        if t == "Integer":
+            if isinstance(value, bool) or (isinstance(value, float) and not value.is_integer()):
+                raise ValueError(f"{value!r} is not an Integer")
+            return int(value)
+        if t == "Boolean":
+            if isinstance(value, bool) or value in (0, 1):
+                return bool(value)
+            raise ValueError(f"{value!r} is not a Boolean (true, false, 1, 0)")
+        return str(value)
+    except ValueError as exc:
+        raise ValueError(f"{var.name} is {var.type}: {exc}") from None
+
+
+def settable_problem(var: VariableInfo) -> str | None:
+    """Why ``var`` may not be given a value before initialization, or None."""
+    if var.causality not in SETTABLE_CAUSALITIES:
+        return f"{var.name} has causality {var.causality!r}; only parameters and inputs can be set"
+    if var.variability == "constant":
+        return f"{var.name} is a constant"
+    return None
+
+
+def resolve_parameters(
+    structure: SystemStructure | None,
+    infos: Mapping[str, ModelInfo | None],
+    overrides: Iterable[str] | Mapping[str, Value] = (),
+) -> tuple[dict[str, dict[str, ResolvedValue]], list[Problem]]:
+    """The values to set per component (``{component: {variable: ResolvedValue}}``) and problems.
+
+    ``overrides`` are ``"C.V=X"`` strings or a mapping ``{"C.V": value}``.
+    """
+    problems: list[Problem] = []
+    out: dict[str, dict[str, ResolvedValue]] = {name: {} for name in infos}
+
+    def put(comp: str, var_name: str, raw: Value, origin: str, where: str, ssv_type: str | None = None) -> None:
+        info = infos.get(comp)
+        if info is None:
+            if comp not in infos:
+                problems.append(error(where, f"unknown component {comp!r} (components: {', '.join(infos) or 'none'})"))
+            return  # an FMU that could not be read is reported elsewhere
+        var = info.variables.get(var_name)
+        if var is None:
+            problems.append(error(where, f"component {comp!r} has no variable {var_name!r}"))
+            return
+        why = settable_problem(var)
+        if why:
+            problems.append(error(where, f"{comp}: {why}"))
+            return
+        if ssv_type is not None and ssv_type != var.type and not (ssv_type == "Integer" and var.type in ("Real", "Enumeration")):
+            problems.append(error(where, f"type mismatch: {comp}.{var_name} is {var.type}, the parameter set gives {ssv_type}"))
+            return
+        try:
+            value = convert(var, raw)
+        except ValueError as exc:
+            problems.append(error(where, str(exc)))
+            return
+        out[comp][var_name] = ResolvedValue(value, origin)
+
+    if structure is not None:
+        for comp in structure.components:
+            if len(comp.parameter_sets) > 1:
+                problems.append(warning(comp.name, f"{len(comp.parameter_sets)} parameter bindings: all are applied "
+                                                   "(later ones win); libcosim applies only the first"))
+            for pset in comp.parameter_sets:
+                for p in pset.values:
+                    put(comp.name, p.name, p.value, f"parameter set {pset.name!r} ({p.origin})", p.origin, p.type)
+        names = {pset.name for comp in structure.components for pset in comp.parameter_sets}
+        if len(names) > 1:
+            problems.append(warning(structure.ssd_path.name, f"parameter sets have different names {sorted(names)}: "
+                                                             "Ecos applies one named set across components"))
+
+    items = overrides.items() if isinstance(overrides, Mapping) else [(None, o) for o in overrides]
+    for key, value in items:
+        try:
+            if key is None:
+                comp, var, raw = parse_assignment(value)
+                value = raw
+            else:
+                comp, dot, var = key.partition(".")
+                if not dot:
+                    raise ValueError(f"parameter {key!r}: expected COMPONENT.VARIABLE")
+        except ValueError as exc:
+            problems.append(error(COMMAND_LINE, str(exc)))
+            continue
+        put(comp, var, value, COMMAND_LINE, f"{COMMAND_LINE} {comp}.{var}")
+    return out, problems

@@ -1,0 +1,176 @@
+"""An SSP system end to end: open (extract, parse, check), resolve the settings, run.
+
+:func:`simulate` is what ``dmservo simulate`` calls; :func:`system_problems` is what
+``dmservo validate`` calls for an SSP.  Nothing is stepped unless the whole system checked
+clean: every error found is raised at once in a
+:class:`~dmservo_orchestrator.errors.SystemStructureError`.
+"""
+from __future__ import annotations
+
+import contextlib
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Iterable, Iterator, Mapping, Sequence
+
+from .algorithms import GAUSS_SEIDEL, Link, to_ns, whole_multiple
+from .archive import unpacked_ssp
+from .checks import check_system, load_model_infos
+from .components import FmuComponent, ModelInfo, Value, read_model_info
+from .errors import Problem, SystemStructureError, errors_of
+from .master import Master, SimulationResult
+from .observers import CsvWriter, Observer
+from .parameters import ResolvedValue, resolve_parameters
+from .structure import SystemStructure, read_system_structure
+
+LOG = logging.getLogger("dmservo_orchestrator")
+
+
+@dataclass
+class LoadedSystem:
+    source: Path
+    structure: SystemStructure
+    infos: dict[str, ModelInfo | None]
+    fmu_paths: dict[str, Path]
+    problems: list[Problem]
+
+
+@contextlib.contextmanager
+def open_system(path: Path | str) -> Iterator[LoadedSystem]:
+    """Extract (if an archive), parse and check the system; its files exist inside the block.
+
+    Raises SystemStructureError only when the SSD cannot be read at all; other problems are in
+    ``problems`` for the caller to judge."""
+    path = Path(path)
+    with unpacked_ssp(path) as ssd:
+        structure, problems = read_system_structure(ssd)
+        if structure is None:
+            raise SystemStructureError(str(path), problems)
+        infos, paths, found = load_model_infos(structure)
+        problems += found
+        problems += check_system(structure, infos)
+        yield LoadedSystem(path, structure, infos, paths, problems)
+
+
+def system_problems(path: Path | str, overrides: Iterable[str] = (), validate_fmus: bool = True) -> list[Problem]:
+    """Every problem of the SSP (archive, SSD/SSV schemas, structure, parameters, FMUs)."""
+    from .errors import ArchiveError, error
+
+    try:
+        with open_system(path) as system:
+            problems = list(system.problems)
+            problems += resolve_parameters(system.structure, system.infos, overrides)[1]
+            if validate_fmus:
+                from fmpy.validation import validate_fmu
+
+                for name, fmu in system.fmu_paths.items():
+                    for message in validate_fmu(str(fmu)):
+                        problems.append(error(f"component {name!r} ({fmu.name})", message.strip()))
+            return problems
+    except SystemStructureError as exc:
+        return exc.problems
+    except ArchiveError as exc:
+        return [error(str(path), str(exc))]
+
+
+def experiment_settings(structure: SystemStructure, start_time: float | None, stop_time: float | None,
+                        step_size: float | None) -> tuple[float, float, float]:
+    """(start, stop, step) in s: the argument, else the SSD's DefaultExperiment and OSP annotation."""
+    exp = structure.experiment
+    start = start_time if start_time is not None else (exp.start_time if exp.start_time is not None else 0.0)
+    stop = stop_time if stop_time is not None else exp.stop_time
+    step = step_size if step_size is not None else exp.step_size
+    if stop is None:
+        raise ValueError(f"{structure.ssd_path.name} has no DefaultExperiment stopTime: give a stop time")
+    if step is None:
+        raise ValueError(f"{structure.ssd_path.name} has no osp:FixedStepAlgorithm baseStepSize: give a step size")
+    return start, stop, step
+
+
+def simulate(
+    path: Path | str,
+    *,
+    start_time: float | None = None,
+    stop_time: float | None = None,
+    step_size: float | None = None,
+    algorithm: str = GAUSS_SEIDEL,
+    parameters: Iterable[str] | Mapping[str, Value] = (),
+    output_interval: float | None = None,
+    output_file: Path | str | None = None,
+    keep_in_memory: bool = True,
+    observers: Sequence[Observer] = (),
+    order: Sequence[str] | None = None,
+    decimation: Mapping[str, int] | None = None,
+    record: Sequence[str] | None = None,
+) -> SimulationResult:
+    """Run the SSP (``.ssp`` archive, folder, or ``.ssd`` file) at ``path``.
+
+    Times in s.  ``parameters``: ``"C.V=X"`` strings or ``{"C.V": value}``; they beat the SSP's
+    parameter bindings, which beat the FMUs' start values.  ``record``: ``"C.V"`` names, by
+    default every output connector of the SSD.  ``decimation`` beats the components'
+    ``osp:StepSizeHint``.  The CSV at ``output_file`` appears only if the run succeeds.
+    """
+    with open_system(path) as system:
+        structure = system.structure
+        resolved, found = resolve_parameters(structure, system.infos, parameters)
+        problems = system.problems + found
+        if errors_of(problems):
+            raise SystemStructureError(str(path), problems)
+        for p in problems:
+            LOG.warning("%s", p)
+        start, stop, step = experiment_settings(structure, start_time, stop_time, step_size)
+        step_ns = to_ns(step, "step size")
+        factors = {}
+        for comp in structure.components:
+            if comp.step_size_hint is not None:
+                factors[comp.name] = whole_multiple(to_ns(comp.step_size_hint, f"{comp.name} StepSizeHint"), step_ns,
+                                                    f"StepSizeHint of {comp.name}", "the step size")
+        factors.update(decimation or {})
+        links = [Link(c.start_element, c.start_connector, c.end_element, c.end_connector) for c in structure.connections]
+        if record is None:
+            record = [f"{c.name}.{k.name}" for c in structure.components for k in c.connectors.values() if k.kind == "output"]
+        components = [FmuComponent(c.name, system.fmu_paths[c.name], system.infos[c.name]) for c in structure.components]
+        all_observers = list(observers)
+        if output_file is not None:
+            all_observers.append(CsvWriter(output_file))
+        master = Master(
+            components, links, start_time=start, stop_time=stop, step_size=step, algorithm=algorithm, order=order,
+            decimation=factors, output_interval=output_interval, record=record,
+            parameters={c: {v: r.value for v, r in values.items()} for c, values in resolved.items() if values},
+            observers=all_observers, keep_in_memory=keep_in_memory,
+        )
+        result = master.run()
+        result.parameters = resolved
+        return result
+
+
+def parameter_report(resolved: Mapping[str, Mapping[str, ResolvedValue]]) -> list[str]:
+    """One line per value set, with its origin (for ``dmservo simulate --verbose``)."""
+    return [f"{c}.{v} = {r.value!r}  ({r.origin})" for c, vals in resolved.items() for v, r in vals.items()]
+
+
+def fmu_problems(path: Path | str) -> list[Problem]:
+    """fmpy's validation of an FMU (schema, structure, InitialUnknowns, ...) as problems."""
+    from fmpy.validation import validate_fmu
+
+    from .errors import error
+
+    path = Path(path)
+    if not path.is_file():
+        return [error(str(path), "no such file")]
+    try:
+        messages = validate_fmu(str(path))
+    except Exception as exc:  # noqa: BLE001 - fmpy raises bare Exceptions for unreadable archives
+        return [error(path.name, f"cannot be validated: {exc}")]
+    problems = [error(path.name, m.strip()) for m in messages]
+    if not problems:
+        try:
+            read_model_info(path)
+        except ValueError as exc:
+            problems.append(error(path.name, str(exc)))
+    return problems
+
+
+def path_problems(path: Path | str) -> list[Problem]:
+    """Every problem of an FMU (``.fmu``) or an SSP (``.ssp``, folder, ``.ssd``)."""
+    return fmu_problems(path) if str(path).lower().endswith(".fmu") else system_problems(path)
