@@ -62,6 +62,13 @@ def _cmd_validate(args: argparse.Namespace) -> int:
     return min(n, 100)  # exit statuses wrap at 256: cap so that a count never reads as success
 
 
+def _cmd_paper(args: argparse.Namespace) -> int:
+    from .paper import run_paper
+
+    run_paper(Path(args.out_dir), Path(args.build_dir), progress=lambda msg: print(msg, flush=True))
+    return 0
+
+
 def make_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="dmservo", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -98,6 +105,11 @@ def make_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("validate", help="check an FMU or an SSP; prints every problem, exits with their count")
     p.add_argument("path", metavar="PATH", help="an .fmu, an .ssp, an unpacked SSP folder or a SystemStructure.ssd")
     p.set_defaults(func=_cmd_validate)
+
+    p = sub.add_parser("paper", help="reproduce the paper's Figures 4-8, measure, and check its claims")
+    p.add_argument("--out-dir", default="results/paper", help="where the CSVs, figures, metrics and report go")
+    p.add_argument("--build-dir", default="build", help="build folder; FMUs and SSPs are built if missing")
+    p.set_defaults(func=_cmd_paper)
     return parser
 
 

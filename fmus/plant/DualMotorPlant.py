@@ -9,9 +9,7 @@ import math
 from dmservo_fmu_common.slave import FmuInputError, SpecSlave
 from dmservo_fmu_common.spec import Var, parameter, real
 from dmservo_plant.integrator import IntegrationError, PlantIntegrator
-from dmservo_plant.model import (
-    I1, I2, TH1, TH2, THM, W1, W2, WM, PlantParameters, contact_torques, preloaded_state,
-)
+from dmservo_plant.model import I1, I2, TH1, TH2, THM, W1, W2, WM, PlantParameters, preloaded_state
 
 _D = PlantParameters()
 _POS = dict(min=0.0, min_open=True)
@@ -126,7 +124,7 @@ class DualMotorPlant(SpecSlave):
         self.theta_2, self.omega_2 = x[TH2], x[W2]
         self.theta_m, self.omega_m = x[THM], x[WM]
         self.i_1, self.i_2 = x[I1], x[I2]
-        self.tau_1, self.tau_2 = contact_torques(integ.t, x, integ.p, integ.modes)
+        self.tau_1, self.tau_2 = integ.contact_torques()
 
     def save_internal(self) -> dict:
         return {} if self._integrator is None else {"integrator": self._integrator.save()}

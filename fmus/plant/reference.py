@@ -1,7 +1,8 @@
 """Reference simulator of the plant: scipy's solve_ivp with located mode-switching events.
 
 Independent of the FMU's integrator (:mod:`dmservo_plant.integrator`): it shares only the
-equations of :mod:`dmservo_plant.model`.  Inputs are held constant over given intervals, as a
+equations of :mod:`dmservo_plant.model` (whose arithmetic is the kernel's, compiled when numba
+is available).  Inputs are held constant over given intervals, as a
 co-simulation master holds them over a communication step.
 """
 from __future__ import annotations
@@ -9,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from .model import PlantParameters, event_values, initial_modes, make_rhs, switch_mode
+from .model import PlantParameters, initial_modes, make_event_values, make_rhs, switch_mode
 
 #: Tolerances the plant issue asks for (rtol <= 1e-10, atol <= 1e-12).
 RTOL = 1e-10
@@ -51,10 +52,11 @@ def simulate(
         while t < t_end:
             current = modes
             fun = make_rhs(p, current, u, T_d)
+            g = make_event_values(p, current, u, T_d)
 
-            def make_event(j, current=current):
+            def make_event(j, g=g):
                 def ev(tt, y):
-                    return event_values(tt, y, u, T_d, p, current)[j]
+                    return g(tt, y)[j]
 
                 ev.terminal = True
                 ev.direction = -1

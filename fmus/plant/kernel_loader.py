@@ -1,0 +1,179 @@
+"""Loads the plant kernel (``kernel.py``) compiled with numba, or as plain Python.
+
+numba's on-disk cache is keyed by the source file's path and modification time.  An FMU is
+extracted into a fresh temporary folder every time it is loaded, so a cache next to the
+extracted ``kernel.py`` would never be found again and every process would compile the kernel
+anew (seconds, see ``README.md``).  With numba, this module therefore imports the kernel from a
+*stable copy*: the source's bytes, written once to ``<cache>/plant-kernel/<sha256[:16]>/`` with a
+fixed modification time, where ``<cache>`` is the first writable of
+
+1. ``$DMSERVO_CACHE_DIR``,
+2. ``$XDG_CACHE_HOME/dmservo`` or ``~/.cache/dmservo``,
+3. ``<tempdir>/dmservo-cache-<uid>``.
+
+The same source then always has the same path and stamp, and numba's cache (``__pycache__`` next
+to the copy, or under ``$NUMBA_CACHE_DIR`` if the user set it) is hit by every FMU instance, in
+every process, wherever the FMU was extracted.  A changed kernel has a new hash, hence a new
+folder: no stale code can be loaded.  An existing copy is used only if its bytes are the
+source's.  If no location is writable the kernel is imported in place (compiled at each start).
+
+Without numba (not installed, broken, or ``DMSERVO_NO_NUMBA=1``) the kernel runs as plain
+Python on lists, silently: the FMU works everywhere, only slower.
+"""
+from __future__ import annotations
+
+import hashlib
+import importlib
+import importlib.util
+import os
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+SOURCE = Path(__file__).with_name("kernel.py")
+_FIXED_MTIME = 315532800  # 1980-01-01 00:00 UTC, the date the FMU archives carry
+_PACKAGE = __package__ or "dmservo_plant"
+
+
+def numba_requested() -> bool:
+    """False when ``DMSERVO_NO_NUMBA`` is set (to anything but ``0``) or numba does not import."""
+    if os.environ.get("DMSERVO_NO_NUMBA", "0").strip() not in ("", "0"):
+        return False
+    try:
+        import numba  # noqa: F401
+    except Exception:  # not installed, or broken (e.g. an llvmlite mismatch)
+        return False
+    return True
+
+
+def cache_roots() -> list[Path]:
+    """Candidate cache folders, first choice first."""
+    roots = []
+    if os.environ.get("DMSERVO_CACHE_DIR"):
+        roots.append(Path(os.environ["DMSERVO_CACHE_DIR"]))
+    xdg = os.environ.get("XDG_CACHE_HOME")
+    roots.append((Path(xdg) if xdg else Path.home() / ".cache") / "dmservo")
+    uid = os.getuid() if hasattr(os, "getuid") else "user"
+    roots.append(Path(tempfile.gettempdir()) / f"dmservo-cache-{uid}")
+    return roots
+
+
+def stable_copy(source: bytes) -> Path | None:
+    """The path of a copy of ``source`` under the first writable cache root, or None."""
+    digest = hashlib.sha256(source).hexdigest()[:16]
+    name = f"dmservo_plant_kernel_{digest}.py"
+    for root in cache_roots():
+        folder = root / "plant-kernel" / digest
+        target = folder / name
+        try:
+            if target.is_file() and target.read_bytes() == source:
+                return target
+            folder.mkdir(parents=True, exist_ok=True)
+            # another process may write the same copy at the same time: write, then rename
+            tmp = folder / f".{name}.{os.getpid()}.tmp"
+            tmp.write_bytes(source)
+            os.utime(tmp, (_FIXED_MTIME, _FIXED_MTIME))
+            os.replace(tmp, target)
+            return target
+        except OSError:
+            continue
+    return None
+
+
+def _exec_module(name: str, path: Path, force_python: bool):
+    spec = importlib.util.spec_from_file_location(name, path)
+    module = importlib.util.module_from_spec(spec)
+    module.FORCE_PYTHON = force_python
+    sys.modules[name] = module  # numba's cache resolves the functions' globals through it
+    try:
+        spec.loader.exec_module(module)
+    except BaseException:
+        sys.modules.pop(name, None)
+        raise
+    return module
+
+
+class Backend:
+    """A loaded kernel module and the containers it works on (numpy arrays or lists)."""
+
+    def __init__(self, module, origin: Path):
+        self.kernel = module
+        self.compiled: bool = module.COMPILED
+        self.name: str = module.BACKEND
+        self.origin = origin
+
+    def vector(self, values) -> "np.ndarray | list[float]":
+        """A fresh float container with ``values``."""
+        if self.compiled:
+            return np.array(values, dtype=np.float64)
+        return [float(v) for v in values]
+
+    def as_vector(self, values) -> "np.ndarray | list[float]":
+        """``values`` as the kernel's float container; no copy when it is one already."""
+        if self.compiled:
+            return np.ascontiguousarray(values, dtype=np.float64)
+        return values if type(values) is list else [float(v) for v in values]
+
+    def ivector(self, values) -> "np.ndarray | list[int]":
+        """A fresh int container with ``values``."""
+        if self.compiled:
+            return np.array(values, dtype=np.int64)
+        return [int(v) for v in values]
+
+    def zeros(self, n: int) -> "np.ndarray | list[float]":
+        return np.zeros(n) if self.compiled else [0.0] * n
+
+    def __repr__(self) -> str:
+        return f"Backend({self.name!r}, {str(self.origin)!r})"
+
+
+_BACKENDS: dict[bool, Backend] = {}
+
+
+def backend(python: bool = False) -> Backend:
+    """The kernel backend: compiled when numba is available (the default), or ``python=True``
+    for the plain-Python kernel (also when numba is installed; the tests compare the two)."""
+    python = python or not numba_requested()
+    if python not in _BACKENDS:
+        if python:
+            module = _exec_module(f"{_PACKAGE}._kernel_python", SOURCE, force_python=True)
+            _BACKENDS[python] = Backend(module, SOURCE)
+        else:
+            source = SOURCE.read_bytes()
+            path = stable_copy(source)
+            if path is None:  # nowhere to write: compile in place, without a lasting cache
+                module = importlib.import_module(f"{_PACKAGE}.kernel")
+                path = SOURCE
+            else:
+                module = _exec_module(path.stem, path, force_python=False)
+            _BACKENDS[python] = Backend(module, path)
+    return _BACKENDS[python]
+
+
+def warm_up() -> float:
+    """Compile (or load from the cache) what an FMU instance calls; returns the seconds it took.
+
+    ``python -m dmservo_plant.kernel_loader`` runs it and says where the kernel lives: after
+    that, every process on this machine (and this user) starts warm.
+    """
+    import time
+
+    from .integrator import PlantIntegrator
+    from .model import PlantParameters, preloaded_state
+
+    t0 = time.perf_counter()
+    p = PlantParameters()
+    p.problems()
+    integ = PlantIntegrator(p, preloaded_state(0.0, p), 0.0)
+    integ.advance(0.01, 1.0, 0.0)
+    integ.contact_torques()
+    return time.perf_counter() - t0
+
+
+if __name__ == "__main__":
+    _loader = importlib.import_module(f"{_PACKAGE}.kernel_loader")  # the one the plant uses
+    seconds = _loader.warm_up()
+    b = _loader.backend()
+    print(f"plant kernel: {b.name}, from {b.origin}; first call {seconds:.2f} s")

@@ -1,0 +1,202 @@
+"""The plant kernel: compiled (numba) and plain Python give the same results; the loader's cache
+location is stable; the plant works without numba.  No wall-clock assertions."""
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from dmservo_plant import kernel_loader
+from dmservo_plant.integrator import PlantIntegrator
+from dmservo_plant.model import PlantParameters, preloaded_state
+from test_plant_model import accuracy_scenario
+
+# Tolerances, named once
+SAME_KERNEL = 1e-12  # compiled vs Python kernel: the same arithmetic, so bits apart at most
+
+COMPILED = kernel_loader.backend()
+PYTHON = kernel_loader.backend(python=True)
+needs_numba = pytest.mark.skipif(not COMPILED.compiled, reason="numba is not installed (or DMSERVO_NO_NUMBA is set)")
+PLANT_DIR = Path(__file__).resolve().parent.parent / "fmus" / "plant"
+
+
+def _run(be, p, T=1.0, H=0.01, **kw):
+    times, u, T_d = accuracy_scenario(T=T, H=H)
+    integ = PlantIntegrator(p, preloaded_state(0.0, p), 0.0, backend=be, **kw)
+    X = [integ.x]
+    for k in range(len(u)):
+        integ.advance((k + 1) * H, u[k], T_d[k])
+        X.append(integ.x)
+    return np.array(X), integ
+
+
+def test_the_python_kernel_runs_on_lists():
+    assert not PYTHON.compiled and PYTHON.name == "python"
+    integ = PlantIntegrator(PlantParameters(), preloaded_state(0.0, PlantParameters()), 0.0, backend=PYTHON)
+    assert type(integ._x) is list and type(integ._P) is list
+
+
+@needs_numba
+@pytest.mark.parametrize("variant", ["exact", "smooth backlash", "smooth friction"])
+def test_compiled_and_python_kernels_agree(variant):
+    changes = {"exact": {}, "smooth backlash": {"backlash_model": 1}, "smooth friction": {"friction_model": 1}}[variant]
+    p = dataclasses.replace(PlantParameters(), **changes)
+    X_nb, a = _run(COMPILED, p, T=1.5, rtol=1e-8, atol=1e-10)
+    X_py, b = _run(PYTHON, p, T=1.5, rtol=1e-8, atol=1e-10)
+    assert np.abs(X_nb - X_py).max() <= SAME_KERNEL * max(1.0, np.abs(X_py).max())
+    assert (a.n_steps, a.n_rejected, a.n_events, a.modes) == (b.n_steps, b.n_rejected, b.n_events, b.modes)
+    if variant == "exact":
+        assert a.n_events > 0  # the run crossed contact and stick events
+
+
+@needs_numba
+def test_compiled_and_python_elements_agree_on_random_states():
+    rng = np.random.default_rng(2)
+    cases = [(float(rng.uniform(0, 10)), rng.normal(size=8) * [1, 5, 1, 5, 1, 5, 20, 20],
+              rng.integers(-1, 2, size=4), float(rng.normal() * 100)) for _ in range(50)]
+    out = []
+    for be in (COMPILED, PYTHON):
+        K, P = be.kernel, PlantParameters().packed(be)
+        rows = []
+        for t, x, modes, u in cases:
+            x, modes, d, g = be.vector(x), be.ivector(modes), be.zeros(8), be.zeros(4)
+            K.rhs(t, x, 0, d, 0, u, 3.0, P, modes)
+            K.event_values(t, x, 0, P, modes, g, 0)
+            rows.append(list(d) + list(g) + list(K.contact_torques(t, x, 0, P, modes)))
+        out.append(np.array(rows, dtype=float))
+    a, b = out
+    assert np.all(np.abs(a - b) <= SAME_KERNEL * np.maximum(1.0, np.abs(b)))
+
+
+def test_stable_copy_is_keyed_by_content_and_has_a_fixed_stamp(tmp_path, monkeypatch):
+    monkeypatch.setenv("DMSERVO_CACHE_DIR", str(tmp_path))
+    source = kernel_loader.SOURCE.read_bytes()
+    path = kernel_loader.stable_copy(source)
+    assert path is not None and path.is_relative_to(tmp_path)
+    assert path.read_bytes() == source
+    stamp = path.stat().st_mtime
+    assert kernel_loader.stable_copy(source) == path and path.stat().st_mtime == stamp  # reused as is
+    path.write_bytes(b"tampered = True\n")
+    assert kernel_loader.stable_copy(source) == path and path.read_bytes() == source  # replaced
+    other = kernel_loader.stable_copy(source + b"\n# changed\n")
+    assert other != path and other.parent.name != path.parent.name  # another kernel, another folder
+
+
+def test_stable_copy_falls_back_when_a_cache_root_is_not_writable(tmp_path, monkeypatch):
+    blocked = tmp_path / "file"
+    blocked.write_text("not a folder")
+    monkeypatch.setenv("DMSERVO_CACHE_DIR", str(blocked))
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+    path = kernel_loader.stable_copy(b"x = 1\n")
+    assert path is not None and path.is_relative_to(tmp_path / "xdg")
+
+
+def _subprocess(code: str, env: dict[str, str], cwd: Path) -> dict:
+    """Run ``code`` in a fresh interpreter; it prints one JSON line, returned parsed."""
+    full_env = {k: v for k, v in os.environ.items() if k not in ("DMSERVO_NO_NUMBA",)}
+    full_env.update(env)
+    done = subprocess.run([sys.executable, "-c", textwrap.dedent(code)], env=full_env, cwd=cwd,
+                          capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr
+    result = json.loads(done.stdout.strip().splitlines()[-1])
+    result["stderr"] = done.stderr
+    return result
+
+
+_PLANT_RUN = """
+    import json, math, sys
+    {prelude}
+    from dmservo_plant.integrator import PlantIntegrator
+    from dmservo_plant.model import PlantParameters, preloaded_state
+    p = PlantParameters()
+    integ = PlantIntegrator(p, preloaded_state(0.0, p), 0.0)
+    for k in range(100):
+        integ.advance((k + 1) * 0.01, 250.0 * math.sin(2 * math.pi * k * 0.01), 0.0)
+    K = integ.backend.kernel
+    hits = getattr(K.advance, "stats", None)
+    print(json.dumps({{"backend": integ.backend.name, "origin": str(integ.backend.origin), "x": integ.x,
+                      "numba_imported": "numba" in sys.modules and sys.modules["numba"] is not None,
+                      "cache_hits": sum(hits.cache_hits.values()) if hits else None,
+                      "package": sys.modules["dmservo_plant"].__file__}}))
+"""
+
+
+@pytest.mark.parametrize("how", ["DMSERVO_NO_NUMBA=1", "numba not importable"])
+def test_the_plant_runs_without_numba(how, tmp_path):
+    env = {"DMSERVO_NO_NUMBA": "1"} if how.startswith("DMSERVO") else {}
+    prelude = "sys.modules['numba'] = None  # import numba raises ImportError" if how.startswith("numba") else ""
+    r = _subprocess(_PLANT_RUN.format(prelude=prelude), env, tmp_path)
+    assert r["backend"] == "python" and not r["numba_imported"]
+    assert r["stderr"] == ""  # nothing scary: no warning, no traceback
+    X, _ = _run(PYTHON, PlantParameters(), T=1.0, rtol=1e-9, atol=1e-11)
+    assert np.abs(np.array(r["x"]) - X[-1]).max() <= SAME_KERNEL * max(1.0, np.abs(X[-1]).max())
+
+
+@needs_numba
+@pytest.mark.slow
+def test_a_fresh_copy_of_the_package_hits_the_compiled_cache(tmp_path):
+    # As an FMU extracted into a new temporary folder: the same package in two new places.
+    import shutil
+
+    results = []
+    for name in ("first", "second"):
+        where = tmp_path / name
+        shutil.copytree(PLANT_DIR, where / "dmservo_plant", ignore=shutil.ignore_patterns("__pycache__"))
+        prelude = f"sys.path.insert(0, {str(where)!r})"
+        results.append(_subprocess(_PLANT_RUN.format(prelude=prelude), {}, where))
+    first, second = results
+    for r, name in zip(results, ("first", "second")):
+        assert r["package"].startswith(str(tmp_path / name)), r["package"]  # the copy, not the repo
+        assert r["backend"].startswith("numba") and r["stderr"] == ""
+    assert first["origin"] == second["origin"]  # one stable location for both copies
+    assert second["cache_hits"] >= 1  # loaded, not compiled (the first may have compiled)
+    assert first["x"] == second["x"]
+
+
+_FMU_RUN = """
+    import json, math, sys
+    sys.path.insert(0, {tests!r})
+    {prelude}
+    from fmu_harness import LoggedSlave, unpack
+    from pathlib import Path
+    s = LoggedSlave(unpack(Path({fmu!r}), Path({where!r})), "fresh").start(logging=True)
+    for k in range(100):
+        s.set("u", 250.0 * math.sin(2 * math.pi * k * 0.01))
+        s.doStep(k * 0.01, 0.01)
+    out = s.get("theta_1", "omega_1", "theta_2", "omega_2", "theta_m", "omega_m", "i_1", "i_2")
+    s.terminate()
+    s.freeInstance()
+    loaded = {{k: getattr(m, "__file__", "") for k, m in sys.modules.items() if k.startswith("dmservo_plant")}}
+    print(json.dumps({{"x": out, "messages": s.messages, "modules": loaded,
+                      "numba_imported": "numba" in sys.modules and sys.modules["numba"] is not None}}))
+"""
+
+
+@pytest.mark.integration
+@pytest.mark.parametrize("how", ["numba", "DMSERVO_NO_NUMBA=1", "numba not importable"])
+def test_a_fresh_fmu_instance_runs_with_and_without_numba(built_fmus, tmp_path, how):
+    if how == "numba" and not COMPILED.compiled:
+        pytest.skip("numba is not installed (or DMSERVO_NO_NUMBA is set)")
+    env = {"DMSERVO_NO_NUMBA": "1"} if how.startswith("DMSERVO") else {}
+    prelude = "sys.modules['numba'] = None" if how == "numba not importable" else ""
+    code = _FMU_RUN.format(tests=str(Path(__file__).parent), prelude=prelude,
+                           fmu=str(built_fmus["DualMotorPlant"]), where=str(tmp_path / "fmu"))
+    r = _subprocess(code, env, tmp_path)
+    # the FMU's own copy of the plant package ran, not the repository's
+    assert r["modules"]["dmservo_plant.model"].startswith(str(tmp_path / "fmu")), r["modules"]
+    kernel_modules = [k for k in r["modules"] if "kernel" in k and k != "dmservo_plant.kernel_loader"]
+    if how == "numba":
+        assert r["numba_imported"] and kernel_modules[0].startswith("dmservo_plant_kernel_")
+    else:
+        assert not r["numba_imported"] and kernel_modules == ["dmservo_plant._kernel_python"]
+    assert r["messages"] == [] and r["stderr"] == ""  # nothing logged, nothing printed
+    # the same numbers as the plant's integrator here, with the FMU's tolerances
+    X, _ = _run(COMPILED, PlantParameters(), T=1.0, rtol=1e-8, atol=1e-10, h_max=0.01)
+    assert np.abs(np.array(r["x"]) - X[-1]).max() <= SAME_KERNEL * max(1.0, np.abs(X[-1]).max())
