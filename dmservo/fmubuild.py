@@ -18,7 +18,6 @@ from __future__ import annotations
 import hashlib
 import importlib
 import io
-import os
 import shutil
 import tempfile
 import uuid
@@ -28,6 +27,8 @@ from pathlib import Path
 from xml.etree import ElementTree as ET
 
 from dmservo_fmu_common.spec import Var, by_name
+
+from .fileio import write_atomic
 from dmservo_fmu_common.units import UNITS
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
@@ -89,14 +90,7 @@ def build_fmu(target: FmuTarget, out_dir: Path, native_wrapper: Path | None) -> 
             raise BuildError(f"pythonfmu could not build {target.model_identifier}: {exc}") from exc
         spec = target.slave_class().VARIABLES
         data = finish_fmu(Path(raw), spec, target.description, native_wrapper)
-        fd, partial = tempfile.mkstemp(prefix=f".{dest.name}.", suffix=".partial", dir=out_dir)
-        try:
-            with os.fdopen(fd, "wb") as f:
-                f.write(data)
-            os.replace(partial, dest)
-        except BaseException:
-            Path(partial).unlink(missing_ok=True)
-            raise
+        write_atomic(dest, data)
     return dest
 
 

@@ -20,6 +20,8 @@ import sysconfig
 import tempfile
 from pathlib import Path
 
+from .fileio import write_atomic
+
 REPO_ROOT = Path(__file__).resolve().parent.parent
 SOURCE = REPO_ROOT / "fmus" / "common" / "native" / "fmi2_python.c"
 FLAGS = ("-O2", "-shared", "-fPIC", "-std=c99", "-Wall", "-Wextra", "-Werror", "-fvisibility=hidden")
@@ -101,8 +103,5 @@ def compile_wrapper(build_dir: Path, *, source: Path = SOURCE) -> Path:
     finally:
         Path(partial).unlink(missing_ok=True)
 
-    fd, partial = tempfile.mkstemp(prefix=".fmi2_python.", suffix=".stamp.partial", dir=out_dir)
-    with os.fdopen(fd, "w") as f:
-        json.dump(stamp, f, indent=1)
-    os.replace(partial, stamp_file)
+    write_atomic(stamp_file, json.dumps(stamp, indent=1))
     return out

@@ -9,8 +9,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import tempfile
 import time
 from pathlib import Path
 from typing import Callable
@@ -18,6 +16,7 @@ from typing import Callable
 import numpy as np
 
 from . import closed_loop
+from .fileio import write_atomic
 from .metrics import step_metrics, tracking_metrics
 
 SYSTEMS = ("step_acac", "step_facac", "sine_acac", "sine_facac")
@@ -326,19 +325,8 @@ def report(out_dir: Path, metrics, claim_rows, fmu_check, robust, choices, wall:
                          f"| {_fmt(r['acac_rms_error'])} | {_fmt(r['facac_rms_error'])} |")
         lines.append("")
     text = "\n".join(lines) + "\n"
-    _write_atomic(out_dir / "report.md", text)
+    write_atomic(out_dir / "report.md", text)
     return text
-
-
-def _write_atomic(path: Path, text: str) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def _jsonable(obj):
@@ -371,7 +359,7 @@ def run_paper(out_dir: Path, build_dir: Path = Path("build"), progress: Callable
     summary = {"metrics": metrics, "claims": claim_rows, "fmu_vs_in_process": fmu_check,
                "fmu_layer_tolerance": FMU_LAYER_TOLERANCE, "robustness": robust, "open_choices": choices,
                "wall_time_s": {"cosimulation": wall_cosim, "studies": wall_studies}, "figures": written}
-    _write_atomic(out_dir / "metrics.json", json.dumps(_jsonable(summary), indent=2) + "\n")
+    write_atomic(out_dir / "metrics.json", json.dumps(_jsonable(summary), indent=2) + "\n")
     report(out_dir, metrics, claim_rows, fmu_check, robust, choices,
            {"cosim": wall_cosim, "studies": wall_studies})
     for c in claim_rows:
