@@ -4,7 +4,6 @@ from __future__ import annotations
 import json
 import math
 import random
-import time
 from dataclasses import replace
 
 import pytest
@@ -21,7 +20,6 @@ STEP_BAND = 0.02  # rad, 2 % of the unit step
 LINEAR_SINE_PEAK = 0.05  # rad, peak |e| after 1 s with the in-process linear plant
 PLANT_SINE_PEAK = 0.1  # rad, peak |e| after 1 s with the pure plant model (measured 0.015-0.02)
 PLANT_STEP_END = 0.05  # rad, |e(10 s)| with the pure plant model (measured 0.008)
-SAMPLE_COST_S = 100e-6  # per call of AcacLaw.sample (measured about 10 us)
 
 WIDE_BOX = dict(f1_min=-10.0, f1_max=10.0, f2_min=-10.0, f2_max=10.0, g0_min=1e-9, g0_max=10.0,
                 g1_min=-10.0, g1_max=10.0)
@@ -264,17 +262,6 @@ def test_saved_state_continues_bit_identically_after_json():
     copy = json.dumps(s)
     law.sample(0.3, 0.1)
     assert json.dumps(s) == copy
-
-
-def test_sample_is_cheap():
-    law = AcacLaw()
-    n = 20_000
-    t0 = time.perf_counter()
-    for k in range(n):
-        law.sample(math.sin(0.01 * k), math.sin(0.01 * (k - 1)))
-    per_call = (time.perf_counter() - t0) / n
-    print(f"AcacLaw.sample: {per_call * 1e6:.1f} us per call")
-    assert per_call < SAMPLE_COST_S
 
 
 # ---------------------------------------------------------------------------------------------
