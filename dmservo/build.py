@@ -36,4 +36,11 @@ def build_all(out_dir: Path, stock_binary: bool = False, only: list[str] | None 
     from dmservo_plant.kernel_loader import warm_up
 
     warm_up()
+    # FMI cross-check artefacts (<Model>_in.csv, _ref.csv, _ref.opt) made by running each FMU, into
+    # out_dir/cross-check (dmservo/crosscheck.py). Not with pythonfmu's stock binary: a process that
+    # loaded two of its FMUs aborts at exit.
+    if not stock_binary:
+        from .crosscheck import write_all
+
+        write_all(fmus, out_dir / "cross-check")
     return fmus + ssps

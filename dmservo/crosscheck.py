@@ -1,0 +1,198 @@
+"""FMI cross-check artefacts of the project's FMUs, made by running them.
+
+For each FMU, ``dmservo build`` writes the files an exporting tool submits to the FMI Cross-Check
+(rules 4.1, sections 9.1.4, 9.1.5 and appendix B of modelica/fmi-cross-check
+FMI-CROSS-CHECK-RULES.md) into ``<out_dir>/cross-check/fmus/2.0/cs/linux64/dmservo/<version>/<Model>/``:
+
+==========================  ==================================================================
+``<Model>.fmu``             the FMU itself (a copy of ``<out_dir>/fmus/<Model>.fmu``)
+``<Model>_in.csv``          the input signals (only for an FMU with inputs)
+``<Model>_ref.csv``         the reference result: time and at most 10 outputs, StartTime to StopTime
+``<Model>_ref.opt``         StartTime, StopTime, StepSize (the communication step), RelTol
+``README.md``               what the case exercises and how the files were made
+==========================  ==================================================================
+
+CSV rules: comma separated, the header quoted, time first and non-decreasing, numbers as C
+floating point literals (shortest round-trip repr), Booleans as 0/1, below 1 MB per file.
+
+Inputs that change in steps are written with two rows at the same time (the value before and the
+value after), which is how the rules express a discontinuity: an importer that interpolates
+linearly (as the rules ask) then gives the FMU the same piecewise-constant signal at any
+communication step that divides ``StepSize``. Smooth inputs are sampled at every ``StepSize``;
+the FMUs here read them only at communication points (the plant holds its inputs over a step, the
+controller samples at ``Ts``), so an importer using ``StepSize`` feeds exactly the written samples.
+
+The reference is computed with fmpy's ``simulate_fmu`` (co-simulation, ``output_interval =
+StepSize``), what a cross-check importer does; ``tests/test_compliance.py`` replays the files.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from . import __version__
+from .fileio import write_atomic
+
+TOOL = "dmservo"
+#: relative path of a model's folder below the cross-check root (rules 9.1.5)
+PLATFORM_DIR = Path("fmus") / "2.0" / "cs" / "linux64" / TOOL / __version__
+
+
+@dataclass(frozen=True)
+class CrossCheckCase:
+    """The experiment of one FMU: settings, input signals and the outputs kept in the reference."""
+
+    model: str
+    stop_time: float
+    step_size: float
+    outputs: tuple[str, ...]
+    description: str
+    #: structured array (time first, FMU input names) or None for an FMU without inputs
+    inputs: Callable[["CrossCheckCase"], np.ndarray] | None = None
+    start_time: float = 0.0
+    #: the plant's integrator tolerance (its ``rtol`` start value); the other FMUs integrate nothing
+    rel_tol: float = 1e-8
+
+    def grid(self) -> np.ndarray:
+        """Communication points t_k = start + k*h, computed as fmpy computes them (no accumulation)."""
+        n = round((self.stop_time - self.start_time) / self.step_size)
+        return np.array([self.start_time + k * self.step_size for k in range(n + 1)])
+
+
+def _held(case: CrossCheckCase, signals: dict[str, Callable[[float], float]]) -> np.ndarray:
+    """Signals held constant over each [t_k, t_k+1): two rows per inner communication point."""
+    t = case.grid()
+    rows = [(t[0], *(f(t[0]) for f in signals.values()))]
+    for k in range(1, len(t)):
+        rows.append((t[k], *(f(t[k - 1]) for f in signals.values())))  # value before the step ...
+        if k < len(t) - 1:
+            rows.append((t[k], *(f(t[k]) for f in signals.values())))  # ... and after it
+    return np.array(rows, dtype=[("time", float)] + [(n, float) for n in signals])
+
+
+def _sampled(case: CrossCheckCase, signals: dict[str, Callable[[float], float]]) -> np.ndarray:
+    t = case.grid()
+    return np.array([(tk, *(f(tk) for f in signals.values())) for tk in t],
+                    dtype=[("time", float)] + [(n, float) for n in signals])
+
+
+def _plant_inputs(case: CrossCheckCase) -> np.ndarray:
+    # A sampled command as a controller sends it (held over 10 ms), large enough that the load
+    # torque (mostly b_m*omega_m at up to 95 rad/s) exceeds the 2 x 50 N.m bias: each gear leaves its
+    # flank, crosses the backlash and re-engages, twice a second; and a 5 N.m load step at 1 s.
+    return _held(case, {"u": lambda t: 300.0 * math.sin(2.0 * math.pi * t),
+                        "T_d": lambda t: 5.0 if t >= 1.0 - 1e-12 else 0.0})
+
+
+def _reference(t: float) -> float:
+    return math.sin(2.0 * math.pi * t) + math.sin(0.5 * math.pi * t)
+
+
+def _controller_inputs(case: CrossCheckCase) -> np.ndarray:
+    # The paper's reference and a load angle that follows it 30 ms late with 5 % less amplitude:
+    # open loop, so that the RLS estimator, the golden-section and the integral parts all move.
+    return _sampled(case, {"theta_ref": _reference, "theta_m": lambda t: 0.95 * _reference(t - 0.03)})
+
+
+CASES: dict[str, CrossCheckCase] = {c.model: c for c in (
+    CrossCheckCase(
+        "DualMotorPlant", stop_time=2.0, step_size=0.01, inputs=_plant_inputs,
+        outputs=("theta_m", "omega_m", "theta_1", "theta_2", "omega_1", "omega_2", "i_1", "i_2", "tau_1", "tau_2"),
+        description="Default parameters (Table 1, bias w = 50 N.m per motor). u = 300 sin(2 pi t) V sampled "
+                    "and held every 10 ms (the load torque exceeds the bias: each gear leaves its flank, "
+                    "crosses the backlash and re-engages, twice a second), T_d = 5 N.m from 1 s.",
+    ),
+    CrossCheckCase(
+        "AcacController", stop_time=2.0, step_size=0.01, inputs=_controller_inputs,
+        outputs=("u", "e", "f1_hat", "f2_hat", "g0_hat", "g1_hat", "u_gs", "u_i", "u_f", "n_samples"),
+        description="Default parameters (ACAC, Ts = 10 ms, u_max = 50 V), open loop: theta_ref = sin(2 pi t) "
+                    "+ sin(0.5 pi t), theta_m = 0.95 theta_ref(t - 0.03).",
+    ),
+    CrossCheckCase(
+        "ServoScenario", stop_time=10.0, step_size=0.01, outputs=("theta_ref", "T_d"),
+        description="Default parameters: the paper's tracking reference sin(2 pi t) + sin(0.5 pi t) and an "
+                    "8 N.m load step at 5 s (no inputs, so no _in.csv).",
+    ),
+)}
+
+
+def model_dir(root: Path, model: str) -> Path:
+    return Path(root) / PLATFORM_DIR / model
+
+
+def simulate_case(fmu: Path, case: CrossCheckCase, inputs: np.ndarray | None,
+                  step_size: float | None = None) -> np.ndarray:
+    """Run ``fmu`` as a cross-check importer does: fmpy co-simulation, one row per communication step."""
+    from fmpy import simulate_fmu
+
+    return simulate_fmu(str(fmu), start_time=case.start_time, stop_time=case.stop_time,
+                        output_interval=step_size or case.step_size, relative_tolerance=case.rel_tol,
+                        input=inputs, output=list(case.outputs))
+
+
+def _literal(value) -> str:
+    if isinstance(value, (bool, np.bool_)):
+        return "1" if value else "0"
+    if isinstance(value, (int, np.integer)):
+        return str(int(value))
+    return repr(float(value))
+
+
+def csv_text(table: np.ndarray) -> str:
+    """A structured array as cross-check CSV (appendix B of the rules)."""
+    lines = [",".join(f'"{n}"' for n in table.dtype.names)]
+    lines += [",".join(_literal(row[n]) for n in table.dtype.names) for row in table]
+    return "\n".join(lines) + "\n"
+
+
+def opt_text(case: CrossCheckCase) -> str:
+    return (f"StartTime, {case.start_time!r}\nStopTime, {case.stop_time!r}\n"
+            f"StepSize, {case.step_size!r}\nRelTol, {case.rel_tol!r}\n")
+
+
+def _readme(case: CrossCheckCase, has_inputs: bool) -> str:
+    files = f"`{case.model}_in.csv` (inputs), " if has_inputs else ""
+    return (
+        f"# {case.model} (dmservo {__version__}, FMI 2.0 co-simulation, linux64)\n\n"
+        f"{case.description}\n\n"
+        f"Files: {files}`{case.model}_ref.csv` (reference: {', '.join(case.outputs)}), "
+        f"`{case.model}_ref.opt` (settings). Made by `dmservo build` (module `dmservo.crosscheck`), which ran "
+        f"the FMU with fmpy's `simulate_fmu` from {case.start_time:g} s to {case.stop_time:g} s with a "
+        f"communication step of {case.step_size:g} s, one row per step.\n\n"
+        "Inputs that change in steps have two rows at the same time (before and after). The FMU is a "
+        "pythonfmu FMU with the project's native wrapper: the host needs Python 3.11 with the packages of "
+        "dmservo (a C/C++ host on Linux: `LD_PRELOAD=<libpython3.11.so>`; see the project README, "
+        "\"Using the FMUs in another tool\").\n"
+    )
+
+
+def write_cross_check(fmu: Path, root: Path) -> Path:
+    """Run ``fmu`` on its case and write its cross-check folder below ``root``; return the folder."""
+    fmu = Path(fmu)
+    case = CASES[fmu.stem]
+    folder = model_dir(root, case.model)
+    folder.mkdir(parents=True, exist_ok=True)
+    inputs = case.inputs(case) if case.inputs else None
+    result = simulate_case(fmu, case, inputs)
+    reference = result[["time", *case.outputs]]
+    if abs(reference["time"][-1] - case.stop_time) > 1e-9 * max(1.0, case.stop_time):
+        raise RuntimeError(f"{case.model}: the reference ends at {reference['time'][-1]!r} s, "
+                           f"expected the stop time {case.stop_time!r} s")
+    write_atomic(folder / f"{case.model}.fmu", fmu.read_bytes())
+    if inputs is not None:
+        write_atomic(folder / f"{case.model}_in.csv", csv_text(inputs))
+    else:
+        (folder / f"{case.model}_in.csv").unlink(missing_ok=True)
+    write_atomic(folder / f"{case.model}_ref.csv", csv_text(reference))
+    write_atomic(folder / f"{case.model}_ref.opt", opt_text(case))
+    write_atomic(folder / "README.md", _readme(case, inputs is not None))
+    return folder
+
+
+def write_all(fmus: list[Path], root: Path) -> list[Path]:
+    """The cross-check folders of those ``fmus`` that have a case (all of the project's)."""
+    return [write_cross_check(f, root) for f in fmus if Path(f).stem in CASES]
