@@ -69,6 +69,27 @@ def _cmd_paper(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_sweep(args: argparse.Namespace) -> int:
+    from .study_spec import build_spec
+    from .sweep import run_study
+
+    _setup_logging()
+    spec = build_spec(spec_file=args.spec, systems=args.system or (), samples=args.samples, seed=args.seed,
+                      vary=args.vary or (), grid=args.grid or (), stop_time=args.stop_time, step_size=args.step_size,
+                      algorithm=args.algorithm, divergence_bound=args.divergence_bound)
+    extra = spec.extra
+    output = args.output_file or extra.get("output_file") or "results/sweep.parquet"
+    try:
+        outcome = run_study(spec, output, workers=args.workers or extra.get("workers"),
+                            scheduler=args.scheduler or extra.get("scheduler"), build_dir=Path(args.build_dir),
+                            progress=not args.no_progress, plot_file=args.plot_file, plot=not args.no_plot,
+                            log=lambda msg: print(msg, flush=True))
+    except KeyboardInterrupt:  # outside the runs' loop (start-up, consolidation): the part files stay
+        print(f"dmservo sweep: interrupted; rerun the same command to resume {output}", file=sys.stderr)
+        return 130
+    return 130 if outcome.interrupted else 0
+
+
 def make_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="dmservo", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -110,6 +131,31 @@ def make_parser() -> argparse.ArgumentParser:
     p.add_argument("--out-dir", default="results/paper", help="where the CSVs, figures, metrics and report go")
     p.add_argument("--build-dir", default="build", help="build folder; FMUs and SSPs are built if missing")
     p.set_defaults(func=_cmd_paper)
+
+    p = sub.add_parser("sweep", help="robustness study: many co-simulations with varied parameters, on Dask")
+    p.add_argument("--system", action="append", metavar="NAME",
+                   help="a system of ssp/ (e.g. sine_facac; built into BUILD_DIR if missing) or an .ssp path; repeatable")
+    p.add_argument("--samples", type=int, metavar="N", help="random draws (required with --vary; default 1)")
+    p.add_argument("--seed", type=int, metavar="S", help="seed of the draws (default 0)")
+    p.add_argument("--vary", action="append", metavar="C.V=DIST",
+                   help="uniform:LOW:HIGH | loguniform:LOW:HIGH | normal:MEAN:STD | choice:V1,V2,...; repeatable")
+    p.add_argument("--grid", action="append", metavar="C.V=V1,V2,...",
+                   help="every value for every sample (Cartesian product of the grids); repeatable")
+    p.add_argument("--spec", metavar="STUDY.toml", help="a study file with the same content; options beat it")
+    p.add_argument("--workers", type=int, metavar="W", help="local worker processes (default: one per core)")
+    p.add_argument("--scheduler", metavar="ADDRESS", help="use the Dask cluster at ADDRESS (tcp://host:8786)")
+    p.add_argument("--output-file", metavar="FILE.parquet",
+                   help="the table (default results/sweep.parquet); rerunning resumes it")
+    p.add_argument("--stop-time", type=float, metavar="T", help="stop time in s (default: the SSP's)")
+    p.add_argument("--step-size", type=float, metavar="H", help="base communication step in s (default: the SSP's)")
+    p.add_argument("--algorithm", choices=("gauss-seidel", "jacobi"), help="coupling (default gauss-seidel)")
+    p.add_argument("--divergence-bound", type=float, metavar="RAD",
+                   help="a run whose |theta_m - theta_ref| exceeds RAD is 'diverged' (default 10)")
+    p.add_argument("--build-dir", default="build", help="build folder of the SSPs (default: build)")
+    p.add_argument("--plot-file", metavar="FILE.png", help="box plots (default: the output file with .png)")
+    p.add_argument("--no-plot", action="store_true", help="no plot")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=_cmd_sweep)
     return parser
 
 

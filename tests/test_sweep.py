@@ -1,0 +1,384 @@
+"""``dmservo sweep``: the study spec and its errors, the sample table, one run in-process, and
+studies on real Dask clusters (determinism across worker counts, resume, a killed worker, a
+sample the FMU refuses)."""
+from __future__ import annotations
+
+import json
+import math
+import os
+import re
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from dmservo.study_spec import StudySpecError, build_spec, design, parse_grid, parse_vary
+
+pytest.importorskip("distributed")
+pa = pytest.importorskip("pyarrow")
+pq = pytest.importorskip("pyarrow.parquet")
+
+#: short runs: 2 s of each system is enough for every code path (the metrics after the 5 s
+#: disturbance are then nan, which the summary must carry)
+STOP_TIME = 2.0
+#: the study of the Dask tests: 2 systems x 4 sample ids, one of the choices the FMU refuses
+STUDY = dict(systems=["sine_acac", "step_facac"], samples=4, seed=3, stop_time=STOP_TIME,
+             vary=["plant.J_m=choice:0.028,-1", "plant.w=uniform:20:60"])
+FMU_REFUSES = "FmuInputError: J_m = -1.0 is outside the allowed range"
+
+
+# ----------------------------------------------------------------------------------------------
+# The spec (no FMU, no Dask)
+# ----------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("text, says", [
+    ("plant.alpha", "no NAME="),
+    ("plant.alpha=", "no distribution given"),
+    ("alpha=uniform:0:1", "'alpha' is not component.variable"),
+    ("plant.alpha=uniform:0.6:0.2", "uniform needs LOW < HIGH, got LOW = 0.6, HIGH = 0.2"),
+    ("plant.alpha=uniform:0.2", "uniform takes 2 numbers uniform:LOW:HIGH, got 1"),
+    ("plant.alpha=uniform:a:1", "LOW 'a' is not a number"),
+    ("plant.alpha=normal:0.5:0", "normal needs STD > 0, got 0.0"),
+    ("plant.alpha=loguniform:0:1", "loguniform needs 0 < LOW"),
+    ("plant.alpha=gauss:0:1", "unknown distribution 'gauss'"),
+    ("plant.alpha=choice:", "choice needs one or more comma-separated values"),
+    ("plant.alpha=choice:1,,2", "choice needs one or more comma-separated values"),
+])
+def test_bad_vary_names_the_item_and_the_expected_forms(text, says):
+    with pytest.raises(StudySpecError) as err:
+        parse_vary(text)
+    msg = str(err.value)
+    assert msg.startswith(f"--vary {text!r}: ")
+    assert says in msg
+    assert "expected NAME=uniform:LOW:HIGH | NAME=loguniform:LOW:HIGH | NAME=normal:MEAN:STD | NAME=choice:V1,V2,..." in msg
+
+
+@pytest.mark.parametrize("text, says", [
+    ("plant.k_0", "no NAME="),
+    ("plant.k_0=", "needs one or more comma-separated values"),
+    ("plant.k_0=1,1", "a value is listed twice"),
+])
+def test_bad_grid(text, says):
+    with pytest.raises(StudySpecError, match="expected NAME=V1,V2") as err:
+        parse_grid(text)
+    assert str(err.value).startswith(f"--grid {text!r}: ") and says in str(err.value)
+
+
+def test_every_problem_at_once():
+    with pytest.raises(StudySpecError) as err:
+        build_spec(systems=["sine_acac", "sine_acac"], vary=["plant.a=uniform:1:0", "plant.b=normal:0:1"],
+                   grid=["plant.b=1,2"], seed=-1, stop_time=-2.0)
+    p = err.value.problems
+    assert any(x.startswith("--vary 'plant.a=uniform:1:0'") for x in p)
+    assert "--samples N is required with --vary (the number of random draws)" in p
+    assert any("a system is listed twice" in x for x in p)
+    assert "seed = -1: expected an integer >= 0" in p
+    assert "stop_time = -2.0: expected a number of seconds > 0" in p
+    assert "--grid plant.b: plant.b is already given by --vary; give each parameter once" in p
+    assert str(err.value).startswith(f"{len(p)} problems in the study:")
+
+
+def test_values_parse_to_their_types():
+    assert parse_vary("c.x=choice:1,2.5,true,abc").distribution.args == (1, 2.5, True, "abc")
+    assert parse_grid("c.x=500,560").values == (500, 560)
+    assert parse_vary("c.x=normal:0.028:0.003").distribution.text() == "normal:0.028:0.003"
+
+
+def test_study_file_says_the_same_as_the_options(tmp_path):
+    f = tmp_path / "study.toml"
+    f.write_text('systems = ["sine_acac", "sine_facac"]\nsamples = 5\nseed = 7\nstop_time = 2.0\n'
+                 '[vary]\n"plant.alpha" = "uniform:0.2:0.6"\n"plant.J_m" = "normal:0.028:0.003"\n'
+                 '[grid]\n"plant.k_0" = [500, 560]\n')
+    from_file = build_spec(spec_file=f)
+    from_options = build_spec(systems=["sine_acac", "sine_facac"], samples=5, seed=7, stop_time=2.0,
+                              vary=["plant.J_m=normal:0.028:0.003", "plant.alpha=uniform:0.2:0.6"],
+                              grid=["plant.k_0=500,560"])
+    assert from_file.identity() == from_options.identity()
+    assert design(from_file) == [{**r} for r in design(from_options)]
+    # options beat the file
+    assert build_spec(spec_file=f, seed=8, vary=["plant.alpha=uniform:0.3:0.4"]).identity()["vary"]["plant.alpha"] \
+        == "uniform:0.3:0.4"
+
+
+@pytest.mark.parametrize("content, says", [
+    ('samples = 2\nsystem = ["x"]\n', "unknown key system; expected some of systems, samples"),
+    ('samples = 2\n[vary]\n"plant.alpha" = "uniform:0.6:0.2"\n', "[vary] 'plant.alpha=uniform:0.6:0.2': uniform needs LOW < HIGH"),
+    ('samples = 2\n[vary]\n"plant.alpha" = 0.3\n', "[vary] plant.alpha = 0.3: expected a string such as \"uniform:0.2:0.6\""),
+    ('[grid]\n"plant.k_0" = 5\n', "[grid] plant.k_0 = 5: expected a non-empty list of values"),
+    ('samples = = 2\n', "not valid TOML"),
+])
+def test_bad_study_file(tmp_path, content, says):
+    f = tmp_path / "study.toml"
+    f.write_text(content)
+    with pytest.raises(StudySpecError) as err:
+        build_spec(spec_file=f, systems=["sine_acac"])
+    assert says in str(err.value) and str(f) in str(err.value)
+
+
+def test_the_table_depends_on_seed_name_and_index_only():
+    a = design(build_spec(systems=["s"], samples=50, seed=1, vary=["p.a=uniform:0:1", "p.b=normal:0:1"]))
+    b = design(build_spec(systems=["s"], samples=5, seed=1, vary=["p.b=normal:0:1", "p.a=uniform:0:1",
+                                                                     "p.c=choice:1,2"]))
+    assert [{k: r[k] for k in ("p.a", "p.b")} for r in a[:5]] == [{k: r[k] for k in ("p.a", "p.b")} for r in b]
+    c = design(build_spec(systems=["s"], samples=5, seed=2, vary=["p.a=uniform:0:1"]))
+    assert [r["p.a"] for r in c] != [r["p.a"] for r in a[:5]]
+    assert all(0 <= r["p.a"] < 1 for r in a)
+
+
+def test_grid_ids_are_sample_major():
+    spec = build_spec(systems=["s"], samples=2, seed=0, vary=["p.a=uniform:0:1"], grid=["p.k=1,2,3", "p.f=true,false"])
+    rows = design(spec)
+    assert spec.n_ids == len(rows) == 12
+    assert [(r["p.k"], r["p.f"]) for r in rows[:6]] == [(1, True), (1, False), (2, True), (2, False), (3, True), (3, False)]
+    assert len({r["p.a"] for r in rows[:6]}) == 1 and rows[6]["p.a"] != rows[0]["p.a"]
+    assert build_spec(systems=["s"], grid=["p.k=1,2"]).samples == 1
+
+
+# ----------------------------------------------------------------------------------------------
+# Runs through the FMUs
+# ----------------------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def build_dir(built_fmus) -> Path:
+    """The session's build folder (FMUs and SSPs)."""
+    out = next(iter(built_fmus.values())).parent.parent
+    assert (out / "ssp" / "sine_acac.ssp").is_file()
+    return out
+
+
+def _task(system, digest, sample_id=0, **parameters):
+    return {"system": system, "digest": digest, "sample_id": sample_id, "parameters": parameters,
+            "stop_time": STOP_TIME, "step_size": None, "algorithm": "gauss-seidel", "divergence_bound": 10.0}
+
+
+@pytest.mark.integration
+def test_one_run_in_process_ok_failed_diverged(build_dir):
+    from dmservo.sweep import register_ssp, resolve_systems, run_sample
+
+    (sine,) = resolve_systems(["sine_facac"], build_dir)
+    register_ssp(sine.digest, sine.data)
+    ok = run_sample(_task("sine_facac", sine.digest, **{"plant.w": 40.0}))
+    assert ok["status"] == "ok" and ok["reason"] is None
+    assert 0 < ok["metrics"]["rms_error_before"] < 0.05 and math.isnan(ok["metrics"]["rms_error_after"])
+    failed = run_sample(_task("sine_facac", sine.digest, **{"plant.J_m": -1.0}))
+    assert failed["status"] == "failed" and FMU_REFUSES in failed["reason"]
+    assert failed["reason"].startswith("SimulationError: component 'plant' failed at t = 0.0 s")
+    diverged = run_sample({**_task("sine_facac", sine.digest), "divergence_bound": 1e-3})
+    assert diverged["status"] == "diverged"
+    assert diverged["reason"].startswith("|theta_m - theta_ref| = ") and "> 0.001 rad at t = " in diverged["reason"]
+
+
+@pytest.mark.integration
+def test_preflight_names_the_offending_item(build_dir, tmp_path):
+    from dmservo.sweep import run_study
+
+    spec = build_spec(systems=["sine_acac"], samples=2, vary=["plant.nope=uniform:0:1", "scenario.reference=uniform:0:1",
+                                                              "controller.feedforward=choice:maybe"],
+                      step_size=0.003)
+    with pytest.raises(StudySpecError) as err:
+        run_study(spec, tmp_path / "x.parquet", build_dir=build_dir, progress=False, log=lambda m: None)
+    p = err.value.problems
+    assert "--vary plant.nope=uniform:0.0:1.0: system sine_acac: component 'plant' has no variable 'nope'" in p
+    assert any(x.startswith("--vary scenario.reference=uniform:0.0:1.0: system sine_acac: scenario.reference is "
+                            "Integer, and uniform draws real numbers") for x in p)
+    assert any(x.startswith("--vary controller.feedforward=choice:maybe: system sine_acac: feedforward is Boolean")
+               for x in p)
+    assert any(x.startswith("--stop-time/--step-size: system sine_acac: stop time - start time = 10.0 s is not a "
+                            "whole number of steps of 0.003 s") for x in p)
+    assert not (tmp_path / "x.parquet").exists()
+
+
+def _rows(table) -> list[dict]:
+    """The table without its one non-deterministic column."""
+    return [{k: v for k, v in r.items() if k != "elapsed_s"} for r in table.to_pylist()]
+
+
+def _same(a, b) -> bool:
+    def norm(x):
+        return "nan" if isinstance(x, float) and math.isnan(x) else x
+    return [{k: norm(v) for k, v in r.items()} for r in a] == [{k: norm(v) for k, v in r.items()} for r in b]
+
+
+@pytest.fixture(scope="module")
+def reference(build_dir, tmp_path_factory):
+    """The study on 1 local worker: (output file, table)."""
+    from dmservo.sweep import run_study
+
+    out = tmp_path_factory.mktemp("sweep1") / "study.parquet"
+    outcome = run_study(build_spec(**STUDY), out, workers=1, build_dir=build_dir, progress=False, log=lambda m: None)
+    assert outcome.workers == 1 and outcome.ran == 8
+    return out, outcome.table
+
+
+@pytest.mark.integration
+@pytest.mark.slow
+def test_same_table_with_1_and_2_workers(reference, build_dir, tmp_path):
+    from dmservo.sweep import run_study
+
+    out1, t1 = reference
+    outcome = run_study(build_spec(**STUDY), tmp_path / "two.parquet", workers=2, build_dir=build_dir,
+                        progress=False, log=lambda m: None)
+    assert outcome.workers == 2
+    assert _same(_rows(outcome.table), _rows(t1))
+    rows = t1.to_pylist()
+    assert [(r["system"], r["sample_id"]) for r in rows] == [(s, i) for s in STUDY["systems"] for i in range(4)]
+    refused = [r for r in rows if r["plant.J_m"] == -1.0]
+    assert refused and all(r["status"] == "failed" and FMU_REFUSES in r["reason"] for r in refused)
+    assert all(r["status"] == "ok" for r in rows if r["plant.J_m"] == 0.028)
+    # the summary file and the plot
+    summary = json.loads(out1.with_name("study.summary.json").read_text())
+    s = summary["systems"]["sine_acac"]
+    assert s["runs"] == 4 and s["ok"] + s["failed"] == 4 and s["success_rate"] == s["ok"] / 4
+    assert s["metrics"]["rms_error_before"]["n"] == s["ok"]
+    assert out1.with_suffix(".png").stat().st_size > 1000
+
+
+@pytest.mark.integration
+@pytest.mark.slow
+def test_resume_after_interruptions(reference, build_dir, tmp_path):
+    from dmservo.sweep import StudyMismatchError, run_study
+
+    ref_file, ref = reference
+    # 1. killed hard after 3 runs were written: only a part file and the meta data are on disk
+    out = tmp_path / "resumed.parquet"
+    parts = out.with_name(out.name + ".parts")
+    parts.mkdir()
+    meta = json.loads(pq.read_schema(ref_file).metadata[b"dmservo.sweep"])
+    (parts / "meta.json").write_text(json.dumps(meta))
+    pq.write_table(ref.slice(0, 3).replace_schema_metadata(None), parts / "part-000001.parquet")
+    (parts / ".part-000002.parquet.123.tmp").write_bytes(b"half a file")  # a write cut short
+    outcome = run_study(build_spec(**STUDY), out, workers=2, build_dir=build_dir, progress=False, log=lambda m: None)
+    assert (outcome.skipped, outcome.ran) == (3, 5)
+    assert _same(_rows(outcome.table), _rows(ref)) and not parts.exists()
+
+    # 2. interrupted (Ctrl-C) after the first batch: what is done is kept, the rerun does the rest
+    out2 = tmp_path / "ctrl_c.parquet"
+
+    def interrupt(n):
+        raise KeyboardInterrupt
+
+    first = run_study(build_spec(**STUDY), out2, workers=2, build_dir=build_dir, progress=False, log=lambda m: None,
+                      on_batch=interrupt)
+    assert first.interrupted and 1 <= first.table.num_rows < 8
+    second = run_study(build_spec(**STUDY), out2, workers=2, build_dir=build_dir, progress=False, log=lambda m: None)
+    assert second.skipped == first.table.num_rows and second.ran == 8 - first.table.num_rows
+    assert _same(_rows(second.table), _rows(ref))
+
+    # 3. nothing left to do
+    third = run_study(build_spec(**STUDY), out2, build_dir=build_dir, progress=False, log=lambda m: None)
+    assert (third.ran, third.skipped) == (0, 8)
+
+    # 4. another study on the same file is refused, naming what differs
+    with pytest.raises(StudyMismatchError) as err:
+        run_study(build_spec(**{**STUDY, "seed": 4, "vary": ["plant.J_m=choice:0.028,-1", "plant.w=uniform:20:61"]}),
+                  out2, build_dir=build_dir, progress=False, log=lambda m: None)
+    msg = str(err.value)
+    assert "holds the results of another study, not resumed" in msg
+    assert "seed: 3 there, 4 here" in msg and '"plant.w": "uniform:20.0:60.0"' in msg
+    with pytest.raises(StudyMismatchError, match="holds 4 samples, this study asks for 2"):
+        run_study(build_spec(**{**STUDY, "samples": 2}), out2, build_dir=build_dir, progress=False, log=lambda m: None)
+
+
+@pytest.mark.integration
+@pytest.mark.slow
+def test_a_killed_worker_loses_nothing(reference, build_dir, tmp_path):
+    """An existing cluster by address (--scheduler); one of its worker processes is killed mid-study."""
+    from dask.distributed import Client, LocalCluster
+
+    from dmservo.sweep import run_study
+
+    _, ref = reference
+    killed = []
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0") as cluster, \
+            Client(cluster) as client:
+        pids = list(client.run(os.getpid).values())
+
+        def kill_one(n_written):
+            if not killed:
+                os.kill(pids[0], signal.SIGKILL)  # the worker process itself, not its nanny
+                killed.append(n_written)
+
+        outcome = run_study(build_spec(**STUDY), tmp_path / "k.parquet", scheduler=cluster.scheduler_address,
+                            build_dir=build_dir, progress=False, log=lambda m: None, on_batch=kill_one)
+        # the scheduler took tasks back from the dead worker and ran them elsewhere
+        taken_back = client.run_on_scheduler(lambda dask_scheduler: [
+            str(t[0]) for t in dask_scheduler.transition_log
+            if str(t[0]).startswith("dmservo-sample-") and t[1] == "processing" and t[2] in ("released", "waiting")])
+    assert killed and killed[0] < 8 and taken_back
+    keys = [(r["system"], r["sample_id"]) for r in outcome.table.to_pylist()]
+    assert len(keys) == len(set(keys)) == 8
+    assert _same(_rows(outcome.table), _rows(ref))
+
+
+# ----------------------------------------------------------------------------------------------
+# The command line
+# ----------------------------------------------------------------------------------------------
+def _dmservo(*args, cwd=None):
+    return subprocess.run([sys.executable, "-m", "dmservo.cli", *args], capture_output=True, text=True, cwd=cwd,
+                          timeout=300)
+
+
+def test_cli_bad_vary_is_one_clear_error():
+    r = _dmservo("sweep", "--system", "sine_acac", "--samples", "2", "--vary", "plant.alpha=uniform:0.6:0.2")
+    assert r.returncode == 1
+    assert r.stderr.strip().splitlines() == [
+        "dmservo sweep: error: --vary 'plant.alpha=uniform:0.6:0.2': uniform needs LOW < HIGH, got LOW = 0.6, "
+        "HIGH = 0.2; expected NAME=uniform:LOW:HIGH | NAME=loguniform:LOW:HIGH | NAME=normal:MEAN:STD | "
+        "NAME=choice:V1,V2,..."]
+
+
+@pytest.mark.integration
+@pytest.mark.slow
+def test_cli_study_file(build_dir, tmp_path):
+    spec = tmp_path / "study.toml"
+    spec.write_text('systems = ["sine_facac"]\nsamples = 2\nseed = 1\nstop_time = 1.0\nworkers = 1\n'
+                    '[vary]\n"plant.w" = "uniform:30:50"\n')
+    r = _dmservo("sweep", "--spec", str(spec), "--output-file", str(tmp_path / "s.parquet"), "--build-dir",
+                 str(build_dir), "--no-progress")
+    assert r.returncode == 0, r.stderr
+    assert "study: 1 system (sine_facac) x 2 sample ids = 2 runs, seed 1" in r.stdout
+    assert re.search(r"^sine_facac +2 +2 +0 +0 +100\.0%$", r.stdout, re.M), r.stdout
+    assert pq.read_table(tmp_path / "s.parquet").num_rows == 2
+
+
+@pytest.mark.integration
+@pytest.mark.slow
+def test_cli_ctrl_c_keeps_what_is_done_and_the_rerun_resumes(build_dir, tmp_path):
+    import time
+
+    out = tmp_path / "i.parquet"
+    args = [sys.executable, "-m", "dmservo.cli", "sweep", "--system", "sine_facac", "--samples", "40", "--vary",
+            "plant.w=uniform:30:60", "--stop-time", str(STOP_TIME), "--output-file", str(out), "--build-dir",
+            str(build_dir), "--no-progress", "--no-plot", "--workers", "1"]
+    # SIGINT back to its default in the child: a CI shell may start us with it ignored
+    p = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    parts = out.with_name(out.name + ".parts")
+    deadline = time.monotonic() + 120
+    while not list(parts.glob("part-*.parquet")) and time.monotonic() < deadline and p.poll() is None:
+        time.sleep(0.05)
+    p.send_signal(signal.SIGINT)
+    stdout, _ = p.communicate(timeout=60)
+    assert p.returncode == 130, stdout
+    m = re.search(r"interrupted: (\d+) of 40 runs stored; rerun the same command to resume", stdout)
+    assert m, stdout
+    kept = int(m.group(1))
+    assert 1 <= kept < 40 and pq.read_table(out).num_rows == kept
+    r = subprocess.run(args, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert f"{kept} already in {out}, {40 - kept} to run" in r.stdout
+    keys = pq.read_table(out, columns=["sample_id"]).column("sample_id").to_pylist()
+    assert sorted(keys) == list(range(40))
+
+
+def test_one_writer_per_output_file(tmp_path):
+    from dmservo.sweep import ResultStore, StudyBusyError
+
+    a, b = ResultStore(tmp_path / "x.parquet", None, {}), ResultStore(tmp_path / "x.parquet", None, {})
+    a.lock()
+    with pytest.raises(StudyBusyError, match="is being written by another dmservo sweep"):
+        b.lock()
+    a.unlock()
+    b.lock()
+    b.unlock()
+    assert list(tmp_path.iterdir()) == []
