@@ -191,19 +191,15 @@ def startup_time(cache_dir: Path, no_numba: bool = False) -> tuple[float, str]:
     return float(seconds), name.strip()
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--repeats", type=int, default=5)
-    ap.add_argument("--no-compile-time", action="store_true", help="skip the cold/warm start-up measurement")
-    args = ap.parse_args()
-    print(f"machine: {machine()}")
-    print(f"date: {time.strftime('%Y-%m-%d')}; command: python benchmarks/bench_plant_kernel.py --repeats {args.repeats}")
+def report(repeats: int = 5, compile_time: bool = True) -> list[str]:
+    """The tables, as markdown lines (``benchmarks/run.py`` pastes them into docs/benchmarks.md)."""
+    out = []
     u, td = scenario()
     p = PlantParameters()
     times = np.arange(len(u) + 1) * H
     t0 = time.perf_counter()
     ref = reference.simulate(p, preloaded_state(0.0, p), times, u, td)[1:, THM]
-    print(f"reference (solve_ivp DOP853, rtol 1e-10, atol 1e-12): {time.perf_counter() - t0:.1f} s")
+    out.append(f"reference (solve_ivp DOP853, rtol 1e-10, atol 1e-12): computed in {time.perf_counter() - t0:.1f} s")
 
     rows = []
     py, nb = backend(python=True), backend()
@@ -218,36 +214,47 @@ def main() -> None:
             candidates += [("C (gcc -O3), one ctypes call per step", lambda: run_c_calls(lib, u, td)),
                            ("C (gcc -O3), loop in C", lambda: run_c_loop(lib, u, td))]
         for name, fn in candidates:
-            results = [fn() for _ in range(args.repeats)]
+            results = [fn() for _ in range(repeats)]
             cost = statistics.median(r[0] for r in results) * 1e6
             _, theta, counts = results[-1]
             rows.append((name, cost, counts, float(np.abs(theta - ref).max()), theta))
     floor = rows[-1][1] if lib is not None else float("nan")
     theta_python = rows[0][4]
-    print(f"\nrtol {RTOL:g}, atol {ATOL:g}, h_max {H_MAX:g} s; {len(u)} communication steps of {H * 1e3:g} ms; "
-          f"median of {args.repeats}")
-    print("| implementation | us per 10 ms step | x C loop | steps / rejected / events "
-          "| max abs theta_m - ref (rad) | max abs theta_m - python (rad) |")
-    print("|---|---|---|---|---|---|")
+    out += ["", f"rtol {RTOL:g}, atol {ATOL:g}, h_max {H_MAX:g} s; {len(u)} communication steps of {H * 1e3:g} ms; "
+            f"median of {repeats}", "",
+            "| implementation | us per 10 ms step | x C loop | steps / rejected / events "
+            "| max abs theta_m - ref (rad) | max abs theta_m - python (rad) |",
+            "|---|---|---|---|---|---|"]
     for name, cost, (s, r, e), err, theta in rows:
         same = float(np.abs(theta - theta_python).max())
-        print(f"| {name} | {cost:.1f} | {cost / floor:.2f} | {s} / {r} / {e} | {err:.2e} | {same:.1e} |")
+        out.append(f"| {name} | {cost:.1f} | {cost / floor:.2f} | {s} / {r} / {e} | {err:.2e} | {same:.1e} |")
     if lib is None:
-        print("(gcc not found: no C rows)")
+        out.append("(gcc not found: no C rows)")
 
-    if not args.no_compile_time and nb.compiled:
+    if compile_time and nb.compiled:
         cold, warm = [], []
         with tempfile.TemporaryDirectory(prefix="dmservo_bench_cache_") as tmp:
-            for i in range(args.repeats):
+            for i in range(repeats):
                 cache = Path(tmp) / f"cold{i}"
                 cold.append(startup_time(cache)[0])
                 warm.append(startup_time(cache)[0])
-            plain = [startup_time(Path(tmp) / "plain", no_numba=True)[0] for _ in range(args.repeats)]
-        print(f"\nstart-up of a fresh process (import the plant, first step), median of {args.repeats}:")
-        print("| kernel | s |\n|---|---|")
-        print(f"| numba, empty cache (compiles) | {statistics.median(cold):.2f} |")
-        print(f"| numba, cache filled by an earlier process | {statistics.median(warm):.2f} |")
-        print(f"| python (DMSERVO_NO_NUMBA=1) | {statistics.median(plain):.2f} |")
+            plain = [startup_time(Path(tmp) / "plain", no_numba=True)[0] for _ in range(repeats)]
+        out += ["", f"start-up of a fresh process (import the plant, first step), median of {repeats}:", "",
+                "| kernel | s |", "|---|---|",
+                f"| numba, empty cache (compiles) | {statistics.median(cold):.2f} |",
+                f"| numba, cache filled by an earlier process | {statistics.median(warm):.2f} |",
+                f"| python (DMSERVO_NO_NUMBA=1) | {statistics.median(plain):.2f} |"]
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--no-compile-time", action="store_true", help="skip the cold/warm start-up measurement")
+    args = ap.parse_args()
+    print(f"machine: {machine()}")
+    print(f"date: {time.strftime('%Y-%m-%d')}; command: python benchmarks/bench_plant_kernel.py --repeats {args.repeats}")
+    print("\n".join(report(args.repeats, not args.no_compile_time)))
 
 
 if __name__ == "__main__":

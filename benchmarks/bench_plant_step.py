@@ -1,46 +1,76 @@
 """Cost of one DualMotorPlant communication step, in-process (pure integrator) and through the FMU.
 
-Median of several repeats, on the plant issue's accuracy scenario (the gears separate and
-re-engage twice a second, 5 N.m load step at 5 s), at communication steps h = 1 ms and 10 ms.
+The plant issue's accuracy scenario (10 s; u = 250 sin(2 pi t) V held over 10 ms, so that the gears
+separate and re-engage twice a second; 5 N.m load step at 5 s), the FMU's default tolerances
+(rtol 1e-8, atol 1e-10, h_max 10 ms), at communication steps h = 1 ms and 10 ms:
+
+* pure integrator -- ``PlantIntegrator.advance`` in this process, no FMI;
+* FMU, fmpy -- fmpy's ``FMU2Slave``: setReal(u, T_d) + doStep + getReal(theta_m) per step;
+* FMU, this master's adapter -- ``FmuComponent``: its setter, do_step and a getter of all ten
+  outputs (what the master does every step).
+
+Each is the median of ``--repeats`` runs, interleaved; accuracy is max |theta_m - reference| at
+the 10 ms instants, the reference being ``dmservo_plant.reference.simulate`` (scipy DOP853,
+rtol 1e-10, atol 1e-12, events located; the plant issue asks for 1e-6 rad).
+
 Run:  python benchmarks/bench_plant_step.py [--repeats 5] [--fmu build/fmus/DualMotorPlant.fmu]
 """
 from __future__ import annotations
 
 import argparse
 import math
-import platform
+import shutil
 import statistics
+import sys
 import tempfile
 import time
 from pathlib import Path
 
-from dmservo_plant.integrator import PlantIntegrator
-from dmservo_plant.model import PlantParameters, preloaded_state
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from benchlib import machine  # noqa: E402
+
+from dmservo_plant.integrator import PlantIntegrator  # noqa: E402
+from dmservo_plant.model import THM, PlantParameters, preloaded_state  # noqa: E402
 
 T = 10.0
+HOLD = 0.01  # the input is held over 10 ms intervals
+STEPS = (0.001, 0.01)
 
 
 def inputs(h):
     n = int(round(T / h))
-    return [250.0 * math.sin(2 * math.pi * math.floor(k * h / 0.01) * 0.01) for k in range(n)], \
+    per = int(round(HOLD / h))
+    return [250.0 * math.sin(2 * math.pi * (k // per) * HOLD) for k in range(n)], \
            [5.0 if k * h >= 5.0 else 0.0 for k in range(n)]
+
+
+def _at_hold_instants(theta, h):
+    """theta_m after the steps that end on the 10 ms instants."""
+    per = int(round(HOLD / h))
+    return np.asarray(theta)[per - 1::per]
 
 
 def run_pure(h):
     p = PlantParameters()
-    integ = PlantIntegrator(p, preloaded_state(0.0, p), 0.0)
+    integ = PlantIntegrator(p, preloaded_state(0.0, p), 0.0, rtol=1e-8, atol=1e-10, h_max=0.01)
     u, td = inputs(h)
+    theta = [0.0] * len(u)
     t0 = time.perf_counter()
     for k in range(len(u)):
         integ.advance((k + 1) * h, u[k], td[k])
-    return (time.perf_counter() - t0) / len(u)
+        theta[k] = integ._x[THM]
+    el = (time.perf_counter() - t0) / len(u)
+    return el, _at_hold_instants(theta, h)
 
 
-def run_fmu(fmu, h):
+def run_fmpy(fmu, h):
     from fmpy import extract, read_model_description
     from fmpy.fmi2 import FMU2Slave
 
-    d = extract(str(fmu), tempfile.mkdtemp())
+    tmp = tempfile.mkdtemp(prefix="dmservo_bench_fmpy_")
+    d = extract(str(fmu), tmp)
     md = read_model_description(d)
     vr = {v.name: v.valueReference for v in md.modelVariables}
     s = FMU2Slave(guid=md.guid, unzipDirectory=d, modelIdentifier="DualMotorPlant", instanceName="bench")
@@ -50,15 +80,80 @@ def run_fmu(fmu, h):
     s.exitInitializationMode()
     u, td = inputs(h)
     ins, out = [vr["u"], vr["T_d"]], [vr["theta_m"]]
+    theta = [0.0] * len(u)
     t0 = time.perf_counter()
     for k in range(len(u)):
         s.setReal(ins, [u[k], td[k]])
         s.doStep(k * h, h)
-        s.getReal(out)
+        theta[k] = s.getReal(out)[0]
     el = (time.perf_counter() - t0) / len(u)
     s.terminate()
     s.freeInstance()
-    return el
+    shutil.rmtree(tmp, ignore_errors=True)
+    return el, _at_hold_instants(theta, h)
+
+
+def run_adapter(fmu, h):
+    from dmservo_orchestrator import FmuComponent
+
+    c = FmuComponent("plant", fmu)
+    c.instantiate(0.0, T)
+    c.enter_initialization_mode()
+    c.exit_initialization_mode()
+    outputs = [n for n, v in c.variables.items() if v.causality == "output"]
+    set_inputs, get_outputs = c.setter(["u", "T_d"]), c.getter(outputs)
+    i_theta = outputs.index("theta_m")
+    u, td = inputs(h)
+    theta = [0.0] * len(u)
+    n = len(u)
+    t0 = time.perf_counter()
+    for k in range(n):
+        set_inputs([u[k], td[k]])
+        c.do_step(k * h, h)
+        theta[k] = get_outputs()[i_theta]
+    el = (time.perf_counter() - t0) / n
+    c.terminate()
+    c.free()
+    return el, _at_hold_instants(theta, h)
+
+
+def reference_theta():
+    from dmservo_plant import reference
+
+    p = PlantParameters()
+    u, td = inputs(HOLD)
+    times = np.arange(len(u) + 1) * HOLD
+    return reference.simulate(p, preloaded_state(0.0, p), times, u, td)[1:, THM]
+
+
+def measure(fmu: Path | None, repeats: int) -> dict:
+    ref = reference_theta()
+    rows = []
+    for h in STEPS:
+        candidates = {"pure integrator": lambda: run_pure(h)}
+        if fmu is not None and fmu.exists():
+            candidates["FMU, fmpy FMU2Slave (set + doStep + get theta_m)"] = lambda: run_fmpy(fmu, h)
+            candidates["FMU, this master's FmuComponent (set + do_step + get 10 outputs)"] = lambda: run_adapter(fmu, h)
+        for fn in candidates.values():
+            fn()  # warm-up
+        runs = {name: [] for name in candidates}
+        for _ in range(repeats):
+            for name, fn in candidates.items():
+                runs[name].append(fn())
+        for name, results in runs.items():
+            cost = statistics.median(r[0] for r in results) * 1e6
+            err = float(np.abs(results[-1][1] - ref).max())
+            rows.append((h, name, cost, err))
+    return {"rows": rows, "repeats": repeats}
+
+
+def table(m: dict) -> list[str]:
+    out = [f"median of {m['repeats']} interleaved runs; accuracy at the 10 ms instants against the reference "
+           "(the plant issue asks for 1e-6 rad)", "",
+           "| h | path | us per step | max abs theta_m - reference (rad) |", "|---|---|---|---|"]
+    for h, name, cost, err in m["rows"]:
+        out.append(f"| {h * 1e3:g} ms | {name} | {cost:.1f} | {err:.1e} |")
+    return out
 
 
 def main():
@@ -66,12 +161,8 @@ def main():
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--fmu", type=Path, default=Path("build/fmus/DualMotorPlant.fmu"))
     args = ap.parse_args()
-    print(f"machine: {platform.processor() or platform.machine()}, Python {platform.python_version()}")
-    print("| h | pure integrator, us/step | FMU (set+doStep+get), us/step |\n|---|---|---|")
-    for h in (1e-3, 1e-2):
-        pure = statistics.median(run_pure(h) for _ in range(args.repeats)) * 1e6
-        fmu = statistics.median(run_fmu(args.fmu, h) for _ in range(args.repeats)) * 1e6 if args.fmu.exists() else float("nan")
-        print(f"| {h * 1e3:g} ms | {pure:.0f} | {fmu:.0f} |")
+    print(f"machine: {machine()}")
+    print("\n".join(table(measure(args.fmu, args.repeats))))
 
 
 if __name__ == "__main__":

@@ -29,9 +29,11 @@ the sampled controller's ``u(k)`` is such a value.
 """
 from __future__ import annotations
 
+import functools
 import math
+import time
 from dataclasses import dataclass
-from typing import Sequence
+from typing import Callable, Sequence
 
 NS_PER_S = 1_000_000_000
 JACOBI = "jacobi"
@@ -157,10 +159,70 @@ class Slot:
         self.get_outputs = None
 
 
-class Stepper:
-    """Advances a list of :class:`Slot` by one base step with the chosen algorithm.
+class StepTimes:
+    """Seconds spent in each component's FMI calls during the steps (``Master(timing=True)``).
 
-    ``current`` names the component being called, for the master's error boundary.
+    ``do_step[name]``, ``set_inputs[name]`` and ``get_outputs[name]`` are sums over the run (s);
+    ``calls[name]`` counts the doStep calls.  Reading the clock around a call costs time outside
+    the call too: ``clock_cost`` (s per timed call, measured when the run starts) times
+    ``timed_calls`` is that cost, which :meth:`RunTiming.outside_do_step` leaves out."""
+
+    __slots__ = ("do_step", "set_inputs", "get_outputs", "calls", "timed_calls", "clock_cost")
+
+    def __init__(self, names: Sequence[str]):
+        self.do_step = dict.fromkeys(names, 0.0)
+        self.set_inputs = dict.fromkeys(names, 0.0)
+        self.get_outputs = dict.fromkeys(names, 0.0)
+        self.calls = dict.fromkeys(names, 0)
+        self.timed_calls = 0
+        self.clock_cost = _clock_cost()
+
+
+def _timed(function, table: dict, name: str, times: "StepTimes", calls: dict | None = None):
+    clock = time.perf_counter
+
+    def timed(*args):
+        t0 = clock()
+        try:
+            return function(*args)
+        finally:
+            table[name] += clock() - t0
+            times.timed_calls += 1
+            if calls is not None:
+                calls[name] += 1
+    return timed
+
+
+@functools.lru_cache(maxsize=None)
+def _clock_cost(n: int = 4000) -> float:
+    """Seconds a timed call costs more than the bare call (median of 5 loops of ``n``; measured
+    once per process)."""
+    def bare(*args):
+        return None
+
+    probe = StepTimes.__new__(StepTimes)
+    probe.timed_calls = 0
+    table, calls = {"x": 0.0}, {"x": 0}
+    timed = _timed(bare, table, "x", probe, calls)
+    costs = []
+    for _ in range(5):
+        t0 = time.perf_counter()
+        for _ in range(n):
+            bare(0.0, 0.0)
+        t1 = time.perf_counter()
+        for _ in range(n):
+            timed(0.0, 0.0)
+        t2 = time.perf_counter()
+        costs.append(((t2 - t1) - (t1 - t0)) / n)
+    return max(0.0, sorted(costs)[2])
+
+
+class Stepper:
+    """Advances a list of :class:`Slot` over the grid with the chosen algorithm.
+
+    ``current`` names the component being called and ``n`` the base step being taken, for the
+    master's error boundary.  :meth:`run` is the hot loop of a simulation: everything it needs
+    per step is looked up once, before the first step.
     """
 
     def __init__(self, slots: list[Slot], grid: TimeGrid, algorithm: str, order: Sequence[int]):
@@ -171,6 +233,7 @@ class Stepper:
         self.algorithm = algorithm
         self.order = list(order)
         self.current: Slot | None = None
+        self.n = 0
         # Jacobi transfers, each at base-step counts that are multiples of lcm(source, target)
         self.transfers = [
             (math.lcm(slots[src].factor, dst.factor), dst, k, slots[src], pos)
@@ -189,60 +252,96 @@ class Stepper:
         self.current = slot
         slot.outputs = slot.get_outputs()
 
-    def step(self, n: int) -> None:
-        """Advance from base step ``n`` to ``n + 1``."""
+    def _calls(self, slot: Slot, times: StepTimes | None):
+        """(set_inputs or None, do_step, get_outputs) of ``slot``, timed if ``times`` is given."""
+        set_inputs = slot.set_inputs if slot.in_names else None
+        do_step, get_outputs = slot.component.do_step, slot.get_outputs
+        if times is not None:
+            if set_inputs is not None:
+                set_inputs = _timed(set_inputs, times.set_inputs, slot.name, times)
+            do_step = _timed(do_step, times.do_step, slot.name, times, times.calls)
+            get_outputs = _timed(get_outputs, times.get_outputs, slot.name, times)
+        return set_inputs, do_step, get_outputs
+
+    def run(self, every: int, record: Callable[[float], None], times: StepTimes | None = None) -> None:
+        """Take every base step of the grid; ``record(t)`` after each ``every``-th step and the last."""
         if self.algorithm == JACOBI:
-            self._jacobi(n)
+            self._run_jacobi(every, record, times)
         else:
-            self._gauss_seidel(n)
+            self._run_gauss_seidel(every, record, times)
 
-    def _step_size(self, n: int, factor: int) -> tuple[float, float]:
-        grid = self.grid
-        t = grid.time(n)
-        return t, grid.time(n + factor) - t
-
-    def _jacobi(self, n: int) -> None:
-        due = [s for s in self.slots if n % s.factor == 0]
-        for s in due:
-            if s.in_names:
+    def _run_jacobi(self, every: int, record, times: StepTimes | None) -> None:
+        grid, slots = self.grid, self.slots
+        start, step, last = grid.start_ns, grid.step_ns, grid.n_steps
+        plan = [(s, s.factor, *self._calls(s, times)) for s in slots]
+        transfers = self.transfers
+        all_every_step = all(s.factor == 1 for s in slots)
+        t = grid.time(0)
+        for n in range(last):
+            self.n = n
+            t_next = (start + (n + 1) * step) / NS_PER_S
+            due = plan if all_every_step else [e for e in plan if n % e[1] == 0]
+            for s, _, set_inputs, _, _ in due:
+                if set_inputs is not None:
+                    self.current = s
+                    set_inputs(s.in_values)
+            for s, factor, _, do_step, _ in due:
                 self.current = s
-                s.set_inputs(s.in_values)
-        for s in due:
-            self.current = s
-            s.component.do_step(*self._step_size(n, s.factor))
-        count = n + 1
-        for s in self.slots:
-            if count % s.factor == 0:
-                self.current = s
-                s.outputs = s.get_outputs()
-        for m, dst, k, src, pos in self.transfers:
-            if count % m == 0:
-                dst.in_values[k] = src.outputs[pos]
+                do_step(t, t_next - t if factor == 1 else (start + (n + factor) * step) / NS_PER_S - t)
+            count = n + 1
+            for s, factor, _, _, get_outputs in plan:
+                if factor == 1 or count % factor == 0:
+                    self.current = s
+                    s.outputs = get_outputs()
+            for m, dst, k, src, pos in transfers:
+                if m == 1 or count % m == 0:
+                    dst.in_values[k] = src.outputs[pos]
+            t = t_next
+            if count % every == 0 or count == last:
+                record(t)
 
-    def _gauss_seidel(self, n: int) -> None:
-        slots = self.slots
-        for i in self.order:
-            s = slots[i]
-            if n % s.factor:
-                continue
-            self.current = s
-            if s.in_names:
-                values = s.in_values
-                for k, (src, pos) in enumerate(s.in_sources):
-                    values[k] = slots[src].outputs[pos]
-                s.set_inputs(values)
-            s.component.do_step(*self._step_size(n, s.factor))
-            new = s.get_outputs()
-            held = self._held[i]
-            if held == "all":
-                s.outputs = new
-            else:
-                if held != "none":
-                    outputs = s.outputs = list(s.outputs)
-                    for pos in held:
-                        outputs[pos] = new[pos]
-                s.pending = new
-        count = n + 1
-        for s in slots:
-            if s.pending is not None and count % s.factor == 0:
-                s.outputs, s.pending = s.pending, None
+    def _run_gauss_seidel(self, every: int, record, times: StepTimes | None) -> None:
+        grid, slots = self.grid, self.slots
+        start, step, last = grid.start_ns, grid.step_ns, grid.n_steps
+        # per slot in order: held is None (no held output), True (all held) or their positions
+        plan = [(slots[i], slots[i].factor, [(slots[src], pos) for src, pos in slots[i].in_sources],
+                 *self._calls(slots[i], times),
+                 True if self._held[i] == "all" else None if self._held[i] == "none" else self._held[i])
+                for i in self.order]
+        # only outputs that are not all held wait for the end of the base step
+        waiting = [(s, s.factor) for s, held in zip(slots, self._held) if held != "all"]
+        t = grid.time(0)
+        for n in range(last):
+            self.n = n
+            t_next = (start + (n + 1) * step) / NS_PER_S
+            h1 = t_next - t
+            for s, factor, sources, set_inputs, do_step, get_outputs, held in plan:
+                if factor == 1:
+                    h = h1
+                elif n % factor:
+                    continue
+                else:
+                    h = (start + (n + factor) * step) / NS_PER_S - t
+                self.current = s
+                if set_inputs is not None:
+                    values = []  # a loop, not a comprehension: in Python 3.11 that is a function call
+                    for src, pos in sources:
+                        values.append(src.outputs[pos])
+                    set_inputs(values)
+                do_step(t, h)
+                if held is True:
+                    s.outputs = get_outputs()
+                else:
+                    new = s.pending = get_outputs()
+                    if held is not None:
+                        outputs = s.outputs = list(s.outputs)
+                        for pos in held:
+                            outputs[pos] = new[pos]
+            count = n + 1
+            for s, factor in waiting:
+                if s.pending is not None and (factor == 1 or count % factor == 0):
+                    s.outputs = s.pending
+                    s.pending = None
+            t = t_next
+            if count % every == 0 or count == last:
+                record(t)

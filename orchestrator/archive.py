@@ -72,20 +72,33 @@ def safe_extract(archive: Path | str, dest: Path | str, *, max_bytes: int = MAX_
         if declared > max_bytes:
             raise ArchiveError(f"{archive}: {declared} bytes uncompressed, more than the allowed {max_bytes}")
         dest.mkdir(parents=True, exist_ok=True)
-        root = dest.resolve()
+        root = str(dest.resolve())
+        safe_dirs = {root}  # folders known to be real folders inside root (not links out of it)
         written = 0
         names = []
         for info in infos:
-            target = (root / info.filename).resolve()
-            if target != root and root not in target.parents:  # belt and braces
+            # entry_problem refused "..", absolute paths and backslashes: the joined path stays
+            # inside root as a string; links already in dest are checked once per folder below
+            # and refused for the file itself by O_NOFOLLOW.
+            target = os.path.normpath(os.path.join(root, info.filename))
+            if target != root and not target.startswith(root + os.sep):  # belt and braces
                 raise ArchiveError(f"{archive}: entry {info.filename!r} leaves the extraction folder")
+            folder = target if info.is_dir() else os.path.dirname(target)
+            if folder not in safe_dirs:
+                os.makedirs(folder, exist_ok=True)
+                real = os.path.realpath(folder)
+                if real != root and not real.startswith(root + os.sep):
+                    raise ArchiveError(f"{archive}: entry {info.filename!r} leaves the extraction folder")
+                safe_dirs.add(folder)
             if info.is_dir():
-                target.mkdir(parents=True, exist_ok=True)
                 continue
-            target.parent.mkdir(parents=True, exist_ok=True)
             size = 0
             try:
-                with zf.open(info) as src, open(target, "wb") as out:
+                fd = os.open(target, os.O_WRONLY | os.O_CREAT | os.O_TRUNC | os.O_NOFOLLOW, 0o644)
+            except OSError as exc:
+                raise ArchiveError(f"{archive}: entry {info.filename!r} cannot be written: {exc}") from None
+            try:
+                with zf.open(info) as src, open(fd, "wb", closefd=False) as out:
                     while chunk := src.read(_CHUNK):
                         size += len(chunk)
                         written += len(chunk)
@@ -95,9 +108,11 @@ def safe_extract(archive: Path | str, dest: Path | str, *, max_bytes: int = MAX_
                                 f"or the archive exceeds {max_bytes} bytes"
                             )
                         out.write(chunk)
+                os.fchmod(fd, 0o644)
             except (zipfile.BadZipFile, zipfile.LargeZipFile, NotImplementedError, EOFError) as exc:
                 raise ArchiveError(f"{archive}: entry {info.filename!r} cannot be extracted: {exc}") from None
-            os.chmod(target, 0o644)
+            finally:
+                os.close(fd)
             names.append(info.filename)
     return names
 

@@ -1,30 +1,43 @@
 """What the master needs of a component: the :class:`Component` protocol and the FMU adapter.
 
-The stepping algorithms see only :class:`Component`; :class:`FmuComponent` implements it on
-fmpy's ``FMU2Slave`` (one FMU instance, extracted safely into its own temporary folder), and
-the tests implement it with in-process fakes.  An adapter raises
-:class:`~dmservo_orchestrator.errors.FmiCallError` for a status worse than Warning; the master
-turns that into a :class:`~dmservo_orchestrator.errors.SimulationError` with the time.
+The stepping algorithms see only :class:`Component`; :class:`FmuComponent` implements it for an
+FMI 2.0 co-simulation FMU (one instance, extracted safely into its own temporary folder, its
+binary loaded with ctypes as fmpy's ``FMU2Slave`` does; fmpy provides the model description,
+the FMI types and the logger proxy), and the tests implement it with in-process fakes.  An
+adapter raises :class:`~dmservo_orchestrator.errors.FmiCallError` for a status worse than
+Warning; the master turns that into a :class:`~dmservo_orchestrator.errors.SimulationError`
+with the time.
 
 Reading and writing values goes through pre-built accessors (:meth:`Component.getter`,
-:meth:`Component.setter`) because they run every step: the FMU adapter builds the ctypes
-arrays once instead of on every call as fmpy's convenience methods do.
+:meth:`Component.setter`) because they run every step.  The calls of the steps (``fmi2DoStep``,
+``fmi2GetReal``, ``fmi2SetReal``) go through the C helper of
+:mod:`~dmservo_orchestrator.accel` (one ``Call`` object per function, instance and value
+references: no ctypes, no Python frame); without it, and for Integer, Boolean and String
+values, through ctypes prototypes of the adapter's own with ready-made arguments and the status
+checked inline (fmpy's checked wrapper and ctypes' typed-pointer conversion cost more than the
+call itself: ``docs/benchmarks.md``).  For an FMU that hosts Python (a pythonfmu-style FMU: it
+ships ``resources/slavemodule.txt``) these calls keep the GIL, which the FMU takes at once
+anyway; other FMUs are called with the GIL released, as fmpy does.
 """
 from __future__ import annotations
 
 import collections
 import ctypes
+import hashlib
 import itertools
 import logging
+import os
 import shutil
 import tempfile
 import weakref
+import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Mapping, Protocol, Sequence, runtime_checkable
 
+from . import accel
 from .archive import safe_extract
-from .errors import ERROR, FATAL, FmiCallError
+from .errors import ERROR, FATAL, WARNING, FmiCallError
 
 Value = float | int | bool | str
 LOG = logging.getLogger("dmservo_orchestrator.fmu")
@@ -103,8 +116,48 @@ def _convert_start(type_: str, start) -> Value | None:
     return str(start)
 
 
+#: parsed model descriptions by the SHA-256 of modelDescription.xml (a run reads each FMU's
+#: description again from a fresh extraction of the SSP; parsing it is the costly part)
+_INFOS: "collections.OrderedDict[bytes, ModelInfo]" = collections.OrderedDict()
+_INFOS_KEPT = 64
+
+
+def _description_key(fmu_path: Path) -> bytes | None:
+    try:
+        if fmu_path.is_dir():
+            raw = (fmu_path / "modelDescription.xml").read_bytes()
+        elif zipfile.is_zipfile(fmu_path):
+            with zipfile.ZipFile(fmu_path) as z:
+                raw = z.read("modelDescription.xml")
+        else:
+            return None
+    except (OSError, KeyError, zipfile.BadZipFile, RuntimeError, NotImplementedError):
+        return None  # fmpy will say what is wrong
+    return hashlib.sha256(raw).digest()
+
+
+def _copy(info: ModelInfo) -> ModelInfo:
+    return ModelInfo(info.model_identifier, info.guid, dict(info.variables),
+                     {k: dict(v) for k, v in info.units.items()}, info.can_get_set_state)
+
+
 def read_model_info(fmu_path: Path | str) -> ModelInfo:
-    """The model description of an FMU (file or extracted folder); raises ValueError if unusable."""
+    """The model description of an FMU (file or extracted folder); raises ValueError if unusable.
+
+    A description read before (the same bytes) is not parsed again."""
+    key = _description_key(Path(fmu_path))
+    if key is not None and key in _INFOS:
+        _INFOS.move_to_end(key)
+        return _copy(_INFOS[key])
+    info = _parse_model_info(fmu_path)
+    if key is not None:
+        _INFOS[key] = _copy(info)
+        while len(_INFOS) > _INFOS_KEPT:
+            _INFOS.popitem(last=False)
+    return info
+
+
+def _parse_model_info(fmu_path: Path | str) -> ModelInfo:
     from fmpy import read_model_description
 
     try:
@@ -162,10 +215,20 @@ def _status_from(exc: Exception) -> int:
     return int(getattr(exc, "status", FATAL))
 
 
-class FmuComponent:
-    """A :class:`Component` on fmpy's FMU2Slave: one instance of the FMU at ``fmu_path``.
+# The hot-path calls.  fmi2DoStep is typed (ctypes converts the two floats); the value accessors
+# are untyped and get ready-made ctypes objects (instance pointer, arrays, size), which ctypes
+# passes without any conversion: cheaper than checking typed pointer arguments on every call.
+_SIG_DO_STEP = (ctypes.c_int, ctypes.c_void_p, ctypes.c_double, ctypes.c_double, ctypes.c_int)
+_SIG_VALUES = (ctypes.c_int,)
+_FMI2_TRUE = ctypes.c_int(1)  # noSetFMUStatePriorToCurrentPoint
 
-    The FMU is extracted (safely) into a temporary folder of its own, removed by :meth:`free`.
+
+class FmuComponent:
+    """A :class:`Component` for an FMI 2.0 co-simulation FMU: one instance of the FMU at ``fmu_path``.
+
+    The FMU is extracted (safely) into a temporary folder of its own, removed by :meth:`free`; its
+    binary is loaded and called through ctypes, the calls of the steps through the C helper of
+    :mod:`~dmservo_orchestrator.accel` when it is available (see the module doc).
     Logging is switched on so that the FMU's error messages reach :meth:`last_log_message`
     (pythonfmu sends them only then); messages at Warning and above also go to the Python
     logger ``dmservo_orchestrator.fmu``.
@@ -177,7 +240,7 @@ class FmuComponent:
         self.info = info if info is not None else read_model_info(self.fmu_path)
         self.variables = self.info.variables
         self._log = collections.deque(maxlen=log_size)
-        self._fmu = None
+        self._dll = None
         self._unzipdir: Path | None = None
         self._instantiated = False
         self._worst_status = 0
@@ -211,24 +274,88 @@ class FmuComponent:
         return list(self._log)
 
     def _fail(self, function: str, exc: Exception) -> FmiCallError:
-        status = _status_from(exc)
+        return self._failed(function, _status_from(exc))
+
+    def _failed(self, function: str, status: int) -> FmiCallError:
         self._worst_status = max(self._worst_status, status)
         return FmiCallError(function, status)
+
+    def _address(self, function: str) -> int:
+        try:
+            return ctypes.cast(getattr(self._dll, function), ctypes.c_void_p).value
+        except AttributeError:
+            raise FmiCallError("loading the binary", FATAL,
+                               f"the shared library of {self.info.model_identifier} has no function {function}") from None
+
+    def _raiser(self, function: str) -> Callable[[int], None]:
+        """What the C helper calls on a failed call: raises the FmiCallError (a weak reference:
+        the helper's objects do not take part in garbage collection, so they must not close a
+        cycle back to this component)."""
+        me = weakref.ref(self)
+
+        def fail(status: int) -> None:
+            raise me()._failed(function, status)
+        return fail
+
+    def _helper_call(self, kind: str, function: str, vrs) -> Callable | None:
+        """A ``_fmicall.Call`` of ``function`` (see accel.py), or None without the helper."""
+        helper = accel.load()
+        if helper is None:
+            return None
+        return helper.Call(getattr(helper, kind), self._address(function), self._c, vrs, not self._hosts_python,
+                           self._raiser(function))
+
+    def _bind(self, function: str, signature: tuple) -> Callable:
+        """The FMU's ``function`` as a ctypes prototype of ``signature`` (restype first; see the
+        module doc); FmiCallError if the library lacks it."""
+        address = self._address(function)
+        prototype = ctypes.PYFUNCTYPE if self._hosts_python else ctypes.CFUNCTYPE
+        f = prototype(*signature)(address)
+        if len(signature) == 1:
+            f.argtypes = None  # untyped: the caller passes ctypes objects only
+        return f
+
+    def _load_binary(self) -> None:
+        """Load ``binaries/<platform>/<modelIdentifier><ext>`` as fmpy's FMU2Slave does (from its
+        own folder, where some libraries find their dependencies), without FMU2Slave's
+        introspection of every FMI function on each instance (about 1.5 ms)."""
+        import fmpy
+
+        path = self._unzipdir / "binaries" / fmpy.platform / (self.info.model_identifier + fmpy.sharedLibraryExtension)
+        if not path.is_file():
+            raise FmiCallError("loading the binary", FATAL, f"Cannot find shared library {path}.")
+        cwd = os.getcwd()
+        os.chdir(path.parent)
+        try:
+            self._dll = ctypes.CDLL(str(path))
+        except OSError as exc:
+            raise FmiCallError("loading the binary", FATAL, f"Failed to load shared library {path}. {exc}") from None
+        finally:
+            os.chdir(cwd)
+        self._hosts_python = (self._unzipdir / "resources" / "slavemodule.txt").is_file()
+
+    def _check(self, function: str, status: int) -> None:
+        if status > WARNING:
+            raise self._failed(function, status)
 
     # -- life cycle --------------------------------------------------------------------------------
     def instantiate(self, start_time: float, stop_time: float | None) -> None:
         from fmpy.fmi2 import (
-            FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE, fmi2CallbackFunctions,
+            fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE, fmi2CallbackFunctions, fmi2CoSimulation,
         )
         from fmpy.fmi1 import calloc, free
 
         self._unzipdir = Path(tempfile.mkdtemp(prefix=f"dmservo_fmu_{self.name}_"))
         safe_extract(self.fmu_path, self._unzipdir)
-        try:
-            self._fmu = FMU2Slave(guid=self.info.guid, unzipDirectory=str(self._unzipdir),
-                                  modelIdentifier=self.info.model_identifier, instanceName=self.name)
-        except Exception as exc:  # fmpy: bare Exception when the binary is missing or cannot load
-            raise FmiCallError("loading the binary", FATAL, str(exc)) from None
+        self._load_binary()
+        c_int, c_void_p, c_double, c_char_p = ctypes.c_int, ctypes.c_void_p, ctypes.c_double, ctypes.c_char_p
+        fmi2_instantiate = self._bind("fmi2Instantiate", (c_void_p, c_char_p, c_int, c_char_p, c_char_p,
+                                                          ctypes.POINTER(fmi2CallbackFunctions), c_int, c_int))
+        self._free_instance = self._bind("fmi2FreeInstance", (None, c_void_p))
+        setup = self._bind("fmi2SetupExperiment", (c_int, c_void_p, c_int, c_double, c_double, c_int, c_double))
+        self._mode_calls = {name: self._bind(name, (c_int, c_void_p)) for name in (
+            "fmi2EnterInitializationMode", "fmi2ExitInitializationMode", "fmi2Terminate")}
+        self._do_step = self._bind("fmi2DoStep", _SIG_DO_STEP)
         callbacks = fmi2CallbackFunctions()
         callbacks.logger = _logger()
         callbacks.componentEnvironment = self._key
@@ -241,55 +368,56 @@ class FmuComponent:
         except Exception:  # noqa: BLE001 - without the proxy messages are unformatted, not lost
             pass
         self._callbacks = callbacks  # keep the ctypes callbacks alive as long as the instance
-        try:
-            self._fmu.instantiate(callbacks=callbacks, loggingOn=True)
-        except Exception as exc:
-            raise FmiCallError("fmi2Instantiate", FATAL, str(exc)) from None
+        resources = Path(self._unzipdir, "resources").as_uri()  # as fmpy passes it
+        self._c = fmi2_instantiate(self.name.encode("utf-8"), fmi2CoSimulation, self.info.guid.encode("utf-8"),
+                                   resources.encode("utf-8"), ctypes.byref(callbacks), 0, 1)
+        if not self._c:
+            raise FmiCallError("fmi2Instantiate", FATAL, "Failed to instantiate model")
         self._instantiated = True
-        try:
-            self._fmu.setupExperiment(startTime=start_time, stopTime=stop_time)
-        except Exception as exc:
-            raise self._fail("fmi2SetupExperiment", exc) from None
+        self._cp = ctypes.c_void_p(self._c)  # ready-made arguments: ctypes passes them as they are
+        fast = self._helper_call("DO_STEP", "fmi2DoStep", None)
+        if fast is not None:  # the master looks up do_step once: it finds the helper, not the method
+            self.do_step = fast
+        self._check("fmi2SetupExperiment", setup(self._cp, 0, 0.0, float(start_time), int(stop_time is not None),
+                                                 0.0 if stop_time is None else float(stop_time)))
 
     def enter_initialization_mode(self) -> None:
-        try:
-            self._fmu.enterInitializationMode()
-        except Exception as exc:
-            raise self._fail("fmi2EnterInitializationMode", exc) from None
+        self._check("fmi2EnterInitializationMode", self._mode_calls["fmi2EnterInitializationMode"](self._cp))
 
     def exit_initialization_mode(self) -> None:
-        try:
-            self._fmu.exitInitializationMode()
-        except Exception as exc:
-            raise self._fail("fmi2ExitInitializationMode", exc) from None
+        self._check("fmi2ExitInitializationMode", self._mode_calls["fmi2ExitInitializationMode"](self._cp))
 
     def do_step(self, t: float, h: float) -> None:
-        try:
-            self._fmu.fmi2DoStep(self._fmu.component, t, h, 1)
-        except Exception as exc:
-            raise self._fail("fmi2DoStep", exc) from None
+        status = self._do_step(self._cp, t, h, _FMI2_TRUE)
+        if status > WARNING:
+            raise self._failed("fmi2DoStep", status)
 
     def terminate(self) -> None:
         if not self._instantiated or self._terminated or self._worst_status >= ERROR:
             return  # FMI 2.0: after Error or Fatal, fmi2Terminate is not allowed
         self._terminated = True
-        try:
-            self._fmu.terminate()
-        except Exception as exc:
-            raise self._fail("fmi2Terminate", exc) from None
+        self._check("fmi2Terminate", self._mode_calls["fmi2Terminate"](self._cp))
 
     def free(self) -> None:
         try:
             if self._instantiated and self._worst_status < FATAL:
                 self._instantiated = False
-                self._fmu.freeInstance()  # frees the instance and unloads the library
+                self._free_instance(self._cp)
+                import fmpy
+
+                fmpy.freeLibrary(self._dll._handle)  # unload, as fmpy's freeInstance does
         finally:
             self._instantiated = False
+            self.__dict__.pop("do_step", None)
             if self._unzipdir is not None:
                 shutil.rmtree(self._unzipdir, ignore_errors=True)
                 self._unzipdir = None
 
     # -- values -----------------------------------------------------------------------------------
+    def _string_function(self, name: str) -> Callable:
+        return self._bind(name, (ctypes.c_int, ctypes.c_void_p, ctypes.POINTER(ctypes.c_uint), ctypes.c_size_t,
+                                 ctypes.POINTER(ctypes.c_char_p)))
+
     def _groups(self, names: Sequence[str]):
         groups: dict[str, list[tuple[int, int]]] = {}
         for i, n in enumerate(names):
@@ -304,42 +432,43 @@ class FmuComponent:
     def getter(self, names: Sequence[str]) -> Callable[[], list[Value]]:
         from fmpy.fmi2 import fmi2Boolean, fmi2Integer, fmi2Real, fmi2ValueReference
 
-        fmu, n = self._fmu, len(names)
+        c, n = self._c, len(names)
         plans = []
         for t, items in self._groups(names).items():
             idx = [i for i, _ in items]
             vrs = (fmi2ValueReference * len(items))(*[vr for _, vr in items])
             if t == "String":
-                plans.append((t, idx, [vr for _, vr in items], None))
+                plans.append((t, idx, vrs, None, self._string_function("fmi2GetString"), None))
                 continue
             buf = ({"Real": fmi2Real, "Integer": fmi2Integer, "Boolean": fmi2Boolean}[t] * len(items))()
-            plans.append((t, idx, vrs, buf))
-        functions = {"Real": fmu.fmi2GetReal, "Integer": fmu.fmi2GetInteger, "Boolean": fmu.fmi2GetBoolean}
+            plans.append((t, idx, vrs, buf, self._bind(f"fmi2Get{t}", _SIG_VALUES),
+                          (ctypes.c_void_p(c), vrs, ctypes.c_size_t(len(items)), buf)))
 
         if len(plans) == 1 and plans[0][0] == "Real":  # the hot path: all Reals
-            _, _, vrs, buf = plans[0]
-            get_real, comp = fmu.fmi2GetReal, fmu.component
+            _, _, vrs, buf, get_real, (cp, _, size, _) = plans[0]
+            fast = self._helper_call("GET_REAL", "fmi2GetReal", list(vrs))
+            if fast is not None:
+                return fast
 
             def get_reals() -> list[Value]:
-                try:
-                    get_real(comp, vrs, n, buf)
-                except Exception as exc:
-                    raise self._fail("fmi2GetReal", exc) from None
+                status = get_real(cp, vrs, size, buf)
+                if status > WARNING:
+                    raise self._failed("fmi2GetReal", status)
                 return buf[:]
             return get_reals
 
         def get() -> list[Value]:
             out: list[Value] = [None] * n  # type: ignore[list-item]
-            for t, idx, vrs, buf in plans:
-                try:
-                    if t == "String":
-                        values = fmu.getString(vrs)
-                        values = [v.decode("utf-8") if isinstance(v, bytes) else v for v in values]
-                    else:
-                        functions[t](fmu.component, vrs, len(idx), buf)
-                        values = [bool(v) for v in buf] if t == "Boolean" else buf[:]
-                except Exception as exc:
-                    raise self._fail(f"fmi2Get{t}", exc) from None
+            for t, idx, vrs, buf, function, addresses in plans:
+                if t == "String":
+                    buf = (ctypes.c_char_p * len(vrs))()
+                    self._check("fmi2GetString", function(self._cp, vrs, len(vrs), buf))
+                    values = [v.decode("utf-8") if isinstance(v, bytes) else v for v in buf]
+                else:
+                    status = function(*addresses)
+                    if status > WARNING:
+                        raise self._failed(f"fmi2Get{t}", status)
+                    values = [bool(v) for v in buf] if t == "Boolean" else buf[:]
                 for i, v in zip(idx, values):
                     out[i] = v
             return out
@@ -348,22 +477,46 @@ class FmuComponent:
     def setter(self, names: Sequence[str]) -> Callable[[Sequence[Value]], None]:
         from fmpy.fmi2 import fmi2Boolean, fmi2Integer, fmi2Real, fmi2ValueReference
 
-        fmu = self._fmu
+        c = self._c
         plans = []
         for t, items in self._groups(names).items():
             idx = [i for i, _ in items]
             vrs = (fmi2ValueReference * len(items))(*[vr for _, vr in items])
             ctype = {"Real": fmi2Real, "Integer": fmi2Integer, "Boolean": fmi2Boolean}.get(t)
-            plans.append((t, idx, vrs, None if ctype is None else ctype * len(items), [vr for _, vr in items]))
-        functions = {"Real": fmu.fmi2SetReal, "Integer": fmu.fmi2SetInteger, "Boolean": fmu.fmi2SetBoolean}
+            if ctype is None:
+                plans.append((t, idx, vrs, None, self._string_function("fmi2SetString"), None))
+                continue
+            buf = (ctype * len(items))()
+            plans.append((t, idx, vrs, buf, self._bind(f"fmi2Set{t}", _SIG_VALUES),
+                          (ctypes.c_void_p(c), vrs, ctypes.c_size_t(len(items)), buf)))
+
+        if len(plans) == 1 and plans[0][0] == "Real":  # the hot path: all Reals
+            _, _, vrs, buf, set_real, (cp, _, size, _) = plans[0]
+            fast = self._helper_call("SET_REAL", "fmi2SetReal", list(vrs))
+            if fast is not None:
+                return fast
+
+            def set_reals(values: Sequence[Value]) -> None:
+                try:
+                    buf[:] = values  # the FMU copies the values during the call: one buffer will do
+                except Exception as exc:  # a value that is no number: as fmpy's conversion did
+                    raise self._fail("fmi2SetReal", exc) from None
+                status = set_real(cp, vrs, size, buf)
+                if status > WARNING:
+                    raise self._failed("fmi2SetReal", status)
+            return set_reals
 
         def set_(values: Sequence[Value]) -> None:
-            for t, idx, vrs, array_type, vr_list in plans:
+            for t, idx, vrs, buf, function, addresses in plans:
+                if t == "String":
+                    strings = (ctypes.c_char_p * len(vrs))(*[str(values[i]).encode("utf-8") for i in idx])
+                    self._check("fmi2SetString", function(self._cp, vrs, len(vrs), strings))
+                    continue
                 try:
-                    if t == "String":
-                        fmu.setString(vr_list, [str(values[i]) for i in idx])
-                    else:
-                        functions[t](fmu.component, vrs, len(idx), array_type(*[values[i] for i in idx]))
+                    buf[:] = [values[i] for i in idx]
                 except Exception as exc:
                     raise self._fail(f"fmi2Set{t}", exc) from None
+                status = function(*addresses)
+                if status > WARNING:
+                    raise self._failed(f"fmi2Set{t}", status)
         return set_

@@ -17,7 +17,7 @@ from typing import Mapping, Sequence
 import numpy as np
 
 from .algorithms import (
-    GAUSS_SEIDEL, JACOBI, Link, Slot, Stepper, TimeGrid, dependency_order, to_ns, whole_multiple,
+    GAUSS_SEIDEL, JACOBI, Link, Slot, Stepper, StepTimes, TimeGrid, dependency_order, to_ns, whole_multiple,
 )
 from .components import Component, Value
 from .errors import FmiCallError, SimulationError
@@ -39,6 +39,34 @@ class SimulationResult:
     wall_time: float
     decimation: dict[str, int] = field(default_factory=dict)
     parameters: dict = field(default_factory=dict)
+    timing: "RunTiming | None" = None
+
+
+@dataclass
+class RunTiming:
+    """Where the wall time of a run went, in s: ``setup`` (instantiation, parameters,
+    initialization, first row), ``steps`` (the stepping loop with its recording), ``finish``
+    (termination, observers, freeing).  ``calls`` (only with ``Master(timing=True)``) holds the
+    time of every component's doStep, set-inputs and get-outputs calls within ``steps``."""
+
+    setup: float = 0.0
+    steps: float = 0.0
+    finish: float = 0.0
+    calls: StepTimes | None = None
+
+    def steps_untimed(self) -> float | None:
+        """``steps`` less the cost of reading the clock around the calls (``calls.clock_cost``
+        per timed call): what the steps would have taken without ``timing``."""
+        if self.calls is None:
+            return None
+        return max(self.steps - self.calls.timed_calls * self.calls.clock_cost, 1e-12)
+
+    def outside_do_step(self) -> float | None:
+        """Fraction of the steps spent outside the components' fmi2DoStep calls (master loop,
+        value transfers, recording), of :meth:`steps_untimed`; None without ``calls``."""
+        if self.calls is None or self.steps <= 0.0:
+            return None
+        return min(1.0, max(0.0, 1.0 - sum(self.calls.do_step.values()) / self.steps_untimed()))
 
 
 def is_held(var) -> bool:
@@ -74,6 +102,8 @@ class Master:
     record : ``"component.variable"`` names to record; default every output of every component.
     parameters : ``{component: {variable: value}}`` set before initialization.
     observers : extra :class:`Observer` objects; ``keep_in_memory`` adds an :class:`ArrayRecorder`.
+    timing : also time every doStep, set and get call of the steps (``result.timing.calls``); the
+        clock costs about 0.1 us a call.  The phases (``result.timing``) are always timed.
     """
 
     def __init__(
@@ -92,6 +122,7 @@ class Master:
         parameters: Mapping[str, Mapping[str, Value]] | None = None,
         observers: Sequence[Observer] = (),
         keep_in_memory: bool = True,
+        timing: bool = False,
     ) -> None:
         self.grid = TimeGrid.from_seconds(start_time, stop_time, step_size)
         if algorithm not in (GAUSS_SEIDEL, JACOBI):
@@ -125,6 +156,7 @@ class Master:
         ]
         self.parameters = {k: dict(v) for k, v in (parameters or {}).items()}
         self.observers = list(observers)
+        self.timing = bool(timing)
         self.recorder = ArrayRecorder() if keep_in_memory else None
         if self.recorder is not None:
             self.observers.append(self.recorder)
@@ -193,12 +225,28 @@ class Master:
         t0, t_end = grid.time(0), grid.stop_time
         phase, n = "instantiation", 0
         ok = False
+        timing = RunTiming(calls=StepTimes(names=[s.name for s in slots]) if self.timing else None)
         wall = _time.perf_counter()
         started: list = []
 
+        # A row is a few slices of the slots' output lists: runs of recorded outputs that are
+        # consecutive in one slot's outputs are copied as one slice.
+        segments: list[list] = []
+        for i, p in recorded:
+            if segments and segments[-1][0] is slots[i] and segments[-1][2] == p:
+                segments[-1][2] = p + 1
+            else:
+                segments.append([slots[i], p, p + 1])
+        # (slot, None, None) when the whole output list is recorded: no slice to copy
+        segments = [(slot, a, b) if (a, b) != (0, len(slot.out_names)) else (slot, None, None)
+                    for slot, a, b in segments]
+        observers = self.observers
+
         def row(t: float) -> None:
-            values = [slots[i].outputs[p] for i, p in recorded]
-            for obs in self.observers:
+            values = []
+            for slot, a, b in segments:
+                values += slot.outputs if a is None else slot.outputs[a:b]
+            for obs in observers:
                 obs.record(t, values)
 
         try:
@@ -237,17 +285,17 @@ class Master:
                 obs.start(columns, self.n_rows())
             row(t0)
             phase = "step"
-            every, last = self.output_every, grid.n_steps
-            for n in range(last):
-                stepper.step(n)
-                if (n + 1) % every == 0 or n + 1 == last:
-                    row(grid.time(n + 1))
-            phase, n = "termination", last
+            timing.setup = _time.perf_counter() - wall
+            stepper.run(self.output_every, row, timing.calls if self.timing else None)
+            timing.steps = _time.perf_counter() - wall - timing.setup
+            phase, n = "termination", grid.n_steps
             for s in slots:
                 stepper.current = s
                 s.component.terminate()
             ok = True
         except FmiCallError as exc:
+            if phase == "step":
+                n = stepper.n
             comp = stepper.current
             raise SimulationError(comp.name, grid.time(n), exc.function, exc.status,
                                   comp.component.last_log_message(), phase) from exc
@@ -264,6 +312,8 @@ class Master:
                     s.component.free()
                 except Exception:  # noqa: BLE001 - free the others all the same
                     LOG.exception("freeing component %r failed", s.name)
+        wall = _time.perf_counter() - wall
+        timing.finish = wall - timing.setup - timing.steps
         return SimulationResult(
             data=self.recorder.data if self.recorder is not None else None,
             columns=columns,
@@ -271,6 +321,7 @@ class Master:
             order=list(self.order),
             grid=grid,
             rows=self.n_rows(),
-            wall_time=_time.perf_counter() - wall,
+            wall_time=wall,
             decimation={k: v for k, v in self.decimation.items() if v != 1},
+            timing=timing,
         )

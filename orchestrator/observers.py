@@ -54,14 +54,24 @@ class ArrayRecorder:
 
     def __init__(self) -> None:
         self._array: np.ndarray | None = None
+        self._rows: np.ndarray | None = None
         self._n = 0
 
     def start(self, columns: Sequence[Column], n_rows: int) -> None:
         self._array = np.zeros(n_rows, dtype=result_dtype(columns))
+        # All columns float64 (the usual case): write each row through a plain 2-D view, which
+        # numpy fills from a list faster than a structured row from a tuple.
+        floats = all(self._array.dtype[i] == np.float64 for i in range(len(self._array.dtype)))
+        self._rows = self._array.view(np.float64).reshape(n_rows, -1) if floats and n_rows else None
         self._n = 0
 
     def record(self, time: float, values: Sequence[Value]) -> None:
-        self._array[self._n] = (time, *values)
+        if self._rows is not None:
+            row = self._rows[self._n]
+            row[0] = time
+            row[1:] = values
+        else:
+            self._array[self._n] = (time, *values)
         self._n += 1
 
     def finish(self, ok: bool) -> None:

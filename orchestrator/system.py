@@ -102,6 +102,7 @@ def simulate(
     order: Sequence[str] | None = None,
     decimation: Mapping[str, int] | None = None,
     record: Sequence[str] | None = None,
+    timing: bool = False,
 ) -> SimulationResult:
     """Run the SSP (``.ssp`` archive, folder, or ``.ssd`` file) at ``path``.
 
@@ -109,6 +110,7 @@ def simulate(
     parameter bindings, which beat the FMUs' start values.  ``record``: ``"C.V"`` names, by
     default every output connector of the SSD.  ``decimation`` beats the components'
     ``osp:StepSizeHint``.  The CSV at ``output_file`` appears only if the run succeeds.
+    ``timing``: also time each component's FMI calls of the steps (``result.timing.calls``).
     """
     with open_system(path) as system:
         structure = system.structure
@@ -137,7 +139,7 @@ def simulate(
             components, links, start_time=start, stop_time=stop, step_size=step, algorithm=algorithm, order=order,
             decimation=factors, output_interval=output_interval, record=record,
             parameters={c: {v: r.value for v, r in values.items()} for c, values in resolved.items() if values},
-            observers=all_observers, keep_in_memory=keep_in_memory,
+            observers=all_observers, keep_in_memory=keep_in_memory, timing=timing,
         )
         result = master.run()
         result.parameters = resolved

@@ -347,3 +347,95 @@ def test_compile_wrapper_is_cached_and_reports_errors(tmp_path):
     with pytest.raises(RuntimeError, match=r"(?s)gcc failed.*undefined_thing"):
         compile_wrapper(tmp_path / "b", source=broken)
     assert list((tmp_path / "b" / "native").iterdir()) == []  # no partial file left
+
+
+# -- the fast paths of fmi2GetReal / fmi2SetReal (tables offered by the slave) -----------------------
+FAST_PROBE = textwrap.dedent('''
+    from pythonfmu import Fmi2Causality, Fmi2Initial, Fmi2Slave, Fmi2Variability, Integer, Real
+
+    class FastProbe(Fmi2Slave):
+        def __init__(self, **kwargs):
+            super().__init__(**kwargs)
+            self.a, self.b, self.y, self.w, self.python_calls = 0.0, 0.0, 0.0, "2.5", 0
+            out = dict(causality=Fmi2Causality.output, initial=Fmi2Initial.exact)
+            self.register_variable(Real("a", causality=Fmi2Causality.input))                 # 0: fast input
+            self.register_variable(Real("b", causality=Fmi2Causality.input))                 # 1: not in the table
+            self.register_variable(Real("y", **out))                                         # 2: fast output
+            self.register_variable(Real("z", getter=lambda: 7.5, **out))                     # 3: getter only
+            self.register_variable(Real("w", getter=lambda: self.w, **out))                  # 4: a str attribute
+            self.register_variable(Integer("python_calls", getter=lambda: self.python_calls,
+                                           variability=Fmi2Variability.discrete, **out))  # 5
+            self._fmi2_real_attributes = ("a", None, "y", None, "w", None)
+            self._fmi2_real_inputs = (("a", -1.0, 1.0), None, None, None, None, None)
+
+        def get_real(self, vrs):
+            self.python_calls += 1
+            return super().get_real(vrs)
+
+        def set_real(self, vrs, values):
+            self.python_calls += 1
+            for vr, value in zip(vrs, values):
+                if vr == 0 and not -1.0 < value < 1.0:
+                    raise ValueError(f"a = {value} is outside (-1, 1)")
+            super().set_real(vrs, values)
+
+        def do_step(self, current_time, step_size):
+            self.y = self.a + self.b
+            return True
+''')
+A, B, FY, FZ, FW, CALLS = range(6)
+
+
+@pytest.fixture(scope="module")
+def fast_probe(tmp_path_factory):
+    from pythonfmu.builder import FmuBuilder
+
+    root = tmp_path_factory.mktemp("fast_probe")
+    wrapper = compile_wrapper(root / "build")
+    script = root / "src" / "FastProbe.py"
+    script.parent.mkdir()
+    script.write_text(FAST_PROBE)
+    raw = FmuBuilder.build_FMU(script, dest=root / "raw")
+    sys.modules.pop("FastProbe", None)
+    while str(script.parent) in sys.path:
+        sys.path.remove(str(script.parent))
+    fmu = root / "FastProbe.fmu"
+    with zipfile.ZipFile(raw) as zin, zipfile.ZipFile(fmu, "w") as zout:
+        for item in zin.infolist():
+            if not item.filename.startswith("binaries/"):
+                zout.writestr(item, zin.read(item))
+        zout.write(wrapper, "binaries/linux64/FastProbe.so")
+    unzipdir = fmpy.extract(fmu, unzipdir=root / "unzipped")
+    md = fmpy.read_model_description(fmu, validate=False)
+    slave = FMU2Slave(guid=md.guid, unzipDirectory=unzipdir, modelIdentifier="FastProbe", instanceName="fast")
+    slave.instantiate(callbacks=make_callbacks())
+    slave.setupExperiment(startTime=0.0)
+    slave.enterInitializationMode()
+    slave.exitInitializationMode()
+    yield slave
+    slave.freeInstance()
+
+
+def test_fast_paths_read_and_store_the_attributes_without_python(fast_probe):
+    fmu = fast_probe
+    calls = fmu.getInteger([CALLS])[0]
+    fmu.setReal([A], [0.5])  # inside (lo, hi): stored by the wrapper
+    fmu.doStep(0.0, 0.1)
+    assert fmu.getReal([A, FY]) == [0.5, 0.5]
+    assert fmu.getInteger([CALLS])[0] == calls  # neither set_real nor get_real was called
+
+
+def test_fast_paths_leave_everything_else_to_the_slave(fast_probe):
+    fmu = fast_probe
+    calls = fmu.getInteger([CALLS])[0]
+    assert fmu.getReal([FZ]) == [7.5]  # no attribute in the table: get_real
+    assert fmu.getReal([FW]) == [2.5]  # the attribute is a str: get_real converts it as pythonfmu does
+    fmu.setReal([B], [3.0])  # not in the inputs table: set_real
+    assert fmu.getInteger([CALLS])[0] == calls + 3
+    # outside (lo, hi): set_real decides, here it refuses; values before it in the call are set
+    with pytest.raises(FMICallException) as info:
+        fmu.setReal([A, A], [-0.25, 2.0])
+    assert info.value.status == 3 and messages("fast")[-1] == "ValueError: a = 2.0 is outside (-1, 1)"
+    assert fmu.getReal([A]) == [-0.25]
+    fmu.doStep(0.1, 0.1)
+    assert fmu.getReal([FY, A]) == [2.75, -0.25]

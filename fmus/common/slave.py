@@ -14,6 +14,7 @@ logged, and keeps the instance alive.
 from __future__ import annotations
 
 import math
+import sys
 from typing import Any, ClassVar
 
 from pythonfmu import Boolean, Fmi2Causality, Fmi2Initial, Fmi2Slave, Fmi2Variability, Integer, Real
@@ -28,6 +29,11 @@ class FmuInputError(ValueError):
 _PY_TYPES = {"Real": Real, "Integer": Integer, "Boolean": Boolean}
 
 
+def _open_range(var: Var) -> tuple[float, float]:
+    """(lo, hi): every value with lo < value < hi passes ``var.range_problem`` (not conversely)."""
+    return (-math.inf if var.min is None else float(var.min), math.inf if var.max is None else float(var.max))
+
+
 class SpecSlave(Fmi2Slave):
     """Base class of the project's slaves (not itself an FMU)."""
 
@@ -38,9 +44,21 @@ class SpecSlave(Fmi2Slave):
         self._spec = by_name(self.VARIABLES)
         self._phase = "instantiated"
         self.start_time = 0.0
+        first = len(self.vars)
         for var in self.VARIABLES:
             setattr(self, var.name, var.start)
             self.register_variable(self._make_variable(var), nested=False)
+        # The fast paths of get_real/set_real (they run every communication step): value
+        # reference -> attribute, for the Reals registered above (pythonfmu numbers them in order).
+        # Anything else takes pythonfmu's general path, with its checks and messages.
+        self._real_attr = {first + i: sys.intern(v.name) for i, v in enumerate(self.VARIABLES) if v.type == "Real"}
+        self._real_inputs = {first + i: (sys.intern(v.name), *_open_range(v)) for i, v in enumerate(self.VARIABLES)
+                             if v.type == "Real" and v.causality == "input"}
+        # The same tables for the project's native FMI wrapper, which then reads and stores these
+        # values without calling get_real/set_real (see FastInput in native/fmi2_python.c).
+        size = first + len(self.VARIABLES)
+        self._fmi2_real_attributes = tuple(self._real_attr.get(vr) for vr in range(size))
+        self._fmi2_real_inputs = tuple(self._real_inputs.get(vr) for vr in range(size))
 
     # -- registration ---------------------------------------------------------------------------
     def _make_variable(self, var: Var):
@@ -81,6 +99,25 @@ class SpecSlave(Fmi2Slave):
         if var.causality == "parameter" and self._phase == "step":
             self.parameters_changed()
 
+    # -- values: fast paths of pythonfmu's get_real/set_real -------------------------------------
+    def get_real(self, vrs):
+        attr = self._real_attr
+        try:
+            return [float(getattr(self, attr[vr])) for vr in vrs]
+        except KeyError:  # not one of our Reals: pythonfmu's path raises its own error
+            return super().get_real(vrs)
+
+    def set_real(self, vrs, values):
+        inputs = self._real_inputs
+        for vr, value in zip(vrs, values):
+            entry = inputs.get(vr)
+            if entry is not None and type(value) is float:
+                name, lo, hi = entry
+                if lo < value < hi:  # inside the open range (so finite): nothing to refuse
+                    setattr(self, name, value)
+                    continue
+            super().set_real([vr], [value])  # checks, refuses with the message, or sets
+
     # -- FMI calls --------------------------------------------------------------------------------
     def setup_experiment(self, start_time: float, stop_time=None, tolerance=None) -> None:
         if not math.isfinite(start_time):
@@ -98,6 +135,9 @@ class SpecSlave(Fmi2Slave):
         self._phase = "step"
 
     def do_step(self, current_time: float, step_size: float) -> bool:
+        # the usual case in one test (NaN fails every comparison); anything else is checked below
+        if 0.0 < step_size < math.inf and -math.inf < current_time < math.inf and self._phase == "step":
+            return self.step(current_time, step_size)
         if self._phase != "step":
             raise FmuInputError(f"fmi2DoStep called before fmi2ExitInitializationMode (phase: {self._phase})")
         if not math.isfinite(step_size) or step_size <= 0.0:

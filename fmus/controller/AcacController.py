@@ -103,6 +103,7 @@ class AcacController(SpecSlave):
         self.description = "All-coefficient adaptive control (ACAC/FACAC) of a servo, sampled, zero-order hold"
         self._law: AcacLaw | None = None
         self._pos = (0, 1)  # position inside the current sample period, as num/den of Ts
+        self._fit = (None, None, 0)  # (Ts, h, N) of the last step size checked: steps repeat it
 
     # -- parameters -------------------------------------------------------------------------------
     def _parameters(self) -> AcacParameters:
@@ -133,7 +134,10 @@ class AcacController(SpecSlave):
 
     def step(self, current_time: float, step_size: float) -> bool:
         law = self._law
-        n = self._substeps(step_size)
+        ts, h, n = self._fit
+        if step_size != h or self.Ts != ts:
+            n = self._substeps(step_size)
+            self._fit = (self.Ts, step_size, n)
         num, den = self._pos
         periods = self.n_samples if num == 0 else self.n_samples - 1  # sample periods completed
         expected = self.start_time + (periods + num / den) * self.Ts

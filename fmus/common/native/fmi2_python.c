@@ -46,6 +46,27 @@ enum {
     M_STATUS = S_STEP_COMPLETE | S_STEP_FAILED | S_TERMINATED
 };
 
+/* The Python names used on every communication step, interned once per instance: a call by a
+ * C string (PyObject_CallMethod) would build the name and parse a format on every call. */
+enum { N_DO_STEP, N_LOG_QUEUE, N_SET_REAL, N_SET_INTEGER, N_SET_BOOLEAN, N_SET_STRING, N_GET_REAL, N_GET_INTEGER,
+       N_GET_BOOLEAN, N_GET_STRING, N_NAMES };
+static const char *const NAME[N_NAMES] = {"do_step", "log_queue", "set_real", "set_integer", "set_boolean",
+                                          "set_string", "get_real", "get_integer", "get_boolean", "get_string"};
+
+/* Optional fast paths, offered by the slave object (the project's SpecSlave does; any other
+ * slave is called exactly as pythonfmu defines):
+ *   _fmi2_real_attributes: a tuple indexed by value reference, the name of the attribute that
+ *       holds that Real (get_real would return float(getattr(self, name))) or None;
+ *   _fmi2_real_inputs: a tuple indexed by value reference, (name, lo, hi) for a Real input that
+ *       set_real would store as is whenever lo < value < hi, or None.
+ * fmi2GetReal then reads the attributes itself, and fmi2SetReal stores such values itself,
+ * without a Python call; anything else (another value reference, a value outside (lo, hi), an
+ * attribute that is no float) takes the slave's get_real/set_real, with its checks and errors. */
+typedef struct {
+    PyObject *name;
+    double lo, hi;
+} FastInput;
+
 typedef struct {
     char *name, *resources;
     fmi2CallbackLogger logger;
@@ -53,6 +74,11 @@ typedef struct {
     int logging_on, visible, state;
     PyObject *cls, *obj;
     PyObject *strings; /* keeps the strings of the last fmi2GetString alive */
+    PyObject *names[N_NAMES];
+    PyObject **real_attr; /* [n_real_attr], owned references or NULL */
+    Py_ssize_t n_real_attr;
+    FastInput *real_in; /* [n_real_in], name NULL where there is none */
+    Py_ssize_t n_real_in;
 } Instance;
 
 #define STATE_MAGIC 0x50594632u /* "PYF2" */
@@ -66,8 +92,9 @@ typedef struct {
 } SavedState;
 
 typedef enum { T_REAL, T_INTEGER, T_BOOLEAN, T_STRING } VType;
-static const char *const SET_METHOD[] = {"set_real", "set_integer", "set_boolean", "set_string"};
 static const char *const GET_METHOD[] = {"get_real", "get_integer", "get_boolean", "get_string"};
+#define SET_NAME(c, t) ((c)->names[N_SET_REAL + (t)])
+#define GET_NAME(c, t) ((c)->names[N_GET_REAL + (t)])
 static const char *const SET_FN[] = {"fmi2SetReal", "fmi2SetInteger", "fmi2SetBoolean", "fmi2SetString"};
 static const char *const GET_FN[] = {"fmi2GetReal", "fmi2GetInteger", "fmi2GetBoolean", "fmi2GetString"};
 
@@ -124,7 +151,7 @@ static int drain(Instance *c) {
     Py_ssize_t i, n;
     int serious = 0;
     if (!c->obj) return 0;
-    queue = PyObject_GetAttrString(c->obj, "log_queue");
+    queue = PyObject_GetAttr(c->obj, c->names[N_LOG_QUEUE]);
     if (!queue || !PyList_Check(queue)) goto out;
     n = PyList_GET_SIZE(queue);
     if (n == 0) goto out;
@@ -330,9 +357,58 @@ static PyObject *new_object(Instance *c) { /* cls(instance_name=, resources=, vi
     return obj;
 }
 
+static void drop_fast_paths(Instance *c) { /* GIL held */
+    Py_ssize_t i;
+    for (i = 0; i < c->n_real_attr; i++) Py_XDECREF(c->real_attr[i]);
+    for (i = 0; i < c->n_real_in; i++) Py_XDECREF(c->real_in[i].name);
+    free(c->real_attr);
+    free(c->real_in);
+    c->real_attr = NULL;
+    c->real_in = NULL;
+    c->n_real_attr = c->n_real_in = 0;
+}
+
+/* Reads the slave's optional fast-path tables (see FastInput); without them, or when they are
+ * malformed, every call goes to the slave's methods. GIL held, never leaves an exception. */
+static void fetch_fast_paths(Instance *c) {
+    PyObject *a, *e;
+    Py_ssize_t i, n;
+    drop_fast_paths(c);
+    a = PyObject_GetAttrString(c->obj, "_fmi2_real_attributes");
+    if (a && PyTuple_Check(a) && (n = PyTuple_GET_SIZE(a)) > 0 && (c->real_attr = calloc((size_t)n, sizeof(PyObject *)))) {
+        c->n_real_attr = n;
+        for (i = 0; i < n; i++)
+            if (PyUnicode_Check(e = PyTuple_GET_ITEM(a, i))) c->real_attr[i] = Py_NewRef(e);
+    }
+    Py_XDECREF(a);
+    a = PyObject_GetAttrString(c->obj, "_fmi2_real_inputs");
+    if (a && PyTuple_Check(a) && (n = PyTuple_GET_SIZE(a)) > 0 && (c->real_in = calloc((size_t)n, sizeof(FastInput)))) {
+        c->n_real_in = n;
+        for (i = 0; i < n; i++) {
+            double lo, hi;
+            e = PyTuple_GET_ITEM(a, i);
+            if (!PyTuple_Check(e) || PyTuple_GET_SIZE(e) != 3 || !PyUnicode_Check(PyTuple_GET_ITEM(e, 0))) continue;
+            lo = PyFloat_AsDouble(PyTuple_GET_ITEM(e, 1));
+            hi = PyFloat_AsDouble(PyTuple_GET_ITEM(e, 2));
+            if (PyErr_Occurred()) {
+                PyErr_Clear();
+                continue;
+            }
+            c->real_in[i].name = Py_NewRef(PyTuple_GET_ITEM(e, 0));
+            c->real_in[i].lo = lo;
+            c->real_in[i].hi = hi;
+        }
+    }
+    Py_XDECREF(a);
+    PyErr_Clear();
+}
+
 static void free_instance(Instance *c) {
-    if ((c->obj || c->cls || c->strings) && Py_IsInitialized()) { /* not after Py_Finalize */
+    if ((c->obj || c->cls || c->strings || c->names[0]) && Py_IsInitialized()) { /* not after Py_Finalize */
         PyGILState_STATE g = PyGILState_Ensure();
+        int i;
+        for (i = 0; i < N_NAMES; i++) Py_CLEAR(c->names[i]);
+        drop_fast_paths(c);
         Py_CLEAR(c->strings);
         Py_CLEAR(c->obj);
         Py_CLEAR(c->cls);
@@ -372,8 +448,11 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
     ensure_python();
     {
         PyGILState_STATE g = PyGILState_Ensure();
-        ok = load_class(c, module) && (c->obj = new_object(c)) != NULL;
+        int i;
+        for (ok = 1, i = 0; ok && i < N_NAMES; i++) ok = (c->names[i] = PyUnicode_InternFromString(NAME[i])) != NULL;
+        ok = ok && load_class(c, module) && (c->obj = new_object(c)) != NULL;
         if (ok) {
+            fetch_fast_paths(c);
             drain(c);
         } else {
             snprintf(prefix, sizeof prefix, "fmi2Instantiate: cannot create the Python slave %s from %s: ", module,
@@ -472,6 +551,7 @@ fmi2Status fmi2Reset(fmi2Component c_) {
         c->obj = obj;
         Py_DECREF(old);
         Py_CLEAR(c->strings);
+        fetch_fast_paths(c);
         drain(c);
         c->state = S_INSTANTIATED;
     } else {
@@ -492,7 +572,13 @@ fmi2Status fmi2DoStep(fmi2Component c_, fmi2Real currentCommunicationPoint, fmi2
     (void)noSetFMUStatePriorToCurrentPoint;
     if (!allowed(c, "fmi2DoStep", S_STEP_COMPLETE)) return fmi2Error;
     g = PyGILState_Ensure();
-    r = PyObject_CallMethod(c->obj, "do_step", "dd", currentCommunicationPoint, communicationStepSize);
+    {
+        PyObject *args[3] = {c->obj, PyFloat_FromDouble(currentCommunicationPoint),
+                             PyFloat_FromDouble(communicationStepSize)};
+        r = (args[1] && args[2]) ? PyObject_VectorcallMethod(c->names[N_DO_STEP], args, 3, NULL) : NULL;
+        Py_XDECREF(args[1]);
+        Py_XDECREF(args[2]);
+    }
     if (r == Py_None) {
         Py_CLEAR(r);
         PyErr_SetString(PyExc_TypeError, "do_step returned None, expected True or False");
@@ -526,16 +612,10 @@ static PyObject *vr_list(const fmi2ValueReference vr[], size_t nvr) {
     return list;
 }
 
-static fmi2Status set_values(fmi2Component c_, VType t, const fmi2ValueReference vr[], size_t nvr,
-                             const void *value) {
-    Instance *c = c_;
-    PyGILState_STATE g;
+/* set_<type>(vrs, values) on the slave. GIL held. */
+static fmi2Status set_python(Instance *c, VType t, const fmi2ValueReference vr[], size_t nvr, const void *value) {
     PyObject *vrs, *values, *item, *r = NULL;
-    fmi2Status s;
     size_t i;
-    if (!allowed(c, SET_FN[t], M_SET)) return fmi2Error;
-    if (nvr && !(not_null(c, SET_FN[t], vr, "vr") && not_null(c, SET_FN[t], value, "value"))) return fmi2Error;
-    g = PyGILState_Ensure();
     vrs = vr_list(vr, nvr);
     values = PyList_New((Py_ssize_t)nvr);
     for (i = 0; vrs && values && i < nvr; i++) {
@@ -551,10 +631,45 @@ static fmi2Status set_values(fmi2Component c_, VType t, const fmi2ValueReference
         if (!item) Py_CLEAR(values);
         else PyList_SET_ITEM(values, (Py_ssize_t)i, item);
     }
-    if (vrs && values) r = PyObject_CallMethod(c->obj, SET_METHOD[t], "OO", vrs, values);
+    if (vrs && values) {
+        PyObject *args[3] = {c->obj, vrs, values};
+        r = PyObject_VectorcallMethod(SET_NAME(c, t), args, 3, NULL);
+    }
     Py_XDECREF(vrs);
     Py_XDECREF(values);
-    s = done(c, r); /* a rejected value leaves the FMI state as it was */
+    return done(c, r); /* a rejected value leaves the FMI state as it was */
+}
+
+/* Real inputs the slave stores as is (see FastInput): set here, one by one in order as set_real
+ * would; any other value goes to set_real alone. GIL held. */
+static fmi2Status set_reals_fast(Instance *c, const fmi2ValueReference vr[], size_t nvr, const fmi2Real value[]) {
+    size_t i;
+    for (i = 0; i < nvr; i++) {
+        const FastInput *in = (Py_ssize_t)vr[i] < c->n_real_in ? &c->real_in[vr[i]] : NULL;
+        double v = value[i];
+        if (in && in->name && in->lo < v && v < in->hi) {
+            PyObject *f = PyFloat_FromDouble(v);
+            int rc = f ? PyObject_SetAttr(c->obj, in->name, f) : -1;
+            Py_XDECREF(f);
+            if (rc < 0) return py_error(c, NULL);
+        } else {
+            fmi2Status s = set_python(c, T_REAL, &vr[i], 1, &value[i]);
+            if (s != fmi2OK) return s;
+        }
+    }
+    drain(c);
+    return fmi2OK;
+}
+
+static fmi2Status set_values(fmi2Component c_, VType t, const fmi2ValueReference vr[], size_t nvr,
+                             const void *value) {
+    Instance *c = c_;
+    PyGILState_STATE g;
+    fmi2Status s;
+    if (!allowed(c, SET_FN[t], M_SET)) return fmi2Error;
+    if (nvr && !(not_null(c, SET_FN[t], vr, "vr") && not_null(c, SET_FN[t], value, "value"))) return fmi2Error;
+    g = PyGILState_Ensure();
+    s = (t == T_REAL && c->real_in) ? set_reals_fast(c, vr, nvr, value) : set_python(c, t, vr, nvr, value);
     PyGILState_Release(g);
     return s;
 }
@@ -596,14 +711,35 @@ static fmi2Status get_values(fmi2Component c_, VType t, const fmi2ValueReference
     PyGILState_STATE g;
     PyObject *vrs, *r = NULL;
     fmi2Status s = fmi2Error;
-    void *tmp;
+    double small[32]; /* the values are converted here first: value[] is written only on success */
+    void *tmp = small;
     size_t i;
     if (!allowed(c, GET_FN[t], M_GET)) return fmi2Error;
     if (nvr && !(not_null(c, GET_FN[t], vr, "vr") && not_null(c, GET_FN[t], value, "value"))) return fmi2Error;
-    if (!(tmp = malloc((nvr + 1) * SIZE[t]))) return fmi2Error;
+    if ((nvr + 1) * SIZE[t] > sizeof small && !(tmp = malloc((nvr + 1) * SIZE[t]))) return fmi2Error;
     g = PyGILState_Ensure();
+    if (t == T_REAL && c->real_attr) { /* the attributes themselves, see FastInput */
+        for (i = 0; i < nvr; i++) {
+            PyObject *name = (Py_ssize_t)vr[i] < c->n_real_attr ? c->real_attr[vr[i]] : NULL, *v;
+            double d;
+            if (!name || !(v = PyObject_GetAttr(c->obj, name))) break;
+            d = PyFloat_AsDouble(v);
+            Py_DECREF(v);
+            if (d == -1.0 && PyErr_Occurred()) break;
+            ((fmi2Real *)tmp)[i] = d;
+        }
+        if (i == nvr) {
+            if (nvr) memcpy(value, tmp, nvr * SIZE[t]);
+            drain(c);
+            PyGILState_Release(g);
+            if (tmp != small) free(tmp);
+            return fmi2OK;
+        }
+        PyErr_Clear(); /* get_real decides: it returns the values or raises its own error */
+    }
     if ((vrs = vr_list(vr, nvr))) {
-        r = PyObject_CallMethod(c->obj, GET_METHOD[t], "O", vrs);
+        PyObject *args[2] = {c->obj, vrs};
+        r = PyObject_VectorcallMethod(GET_NAME(c, t), args, 2, NULL);
         Py_DECREF(vrs);
     }
     if (r && t == T_STRING && PyList_Check(r)) /* a tuple copy keeps the str objects alive */
@@ -635,7 +771,7 @@ static fmi2Status get_values(fmi2Component c_, VType t, const fmi2ValueReference
     if (s == fmi2OK) drain(c);
     else s = py_error(c, NULL);
     PyGILState_Release(g);
-    free(tmp);
+    if (tmp != small) free(tmp);
     return s;
 }
 
