@@ -1,6 +1,7 @@
 """Writing files so that a reader never sees half of one."""
 from __future__ import annotations
 
+import math
 import os
 import tempfile
 from pathlib import Path
@@ -23,3 +24,14 @@ def write_atomic(path: Path, data: bytes | str, mode: int = 0o644) -> Path:
         Path(partial).unlink(missing_ok=True)
         raise
     return path
+
+
+def jsonable(obj):
+    """``obj`` with non-finite floats as None (JSON has no nan/inf) and keys as strings."""
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    if isinstance(obj, dict):
+        return {str(k): jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [jsonable(v) for v in obj]
+    return obj

@@ -16,7 +16,7 @@ from typing import Callable
 import numpy as np
 
 from . import closed_loop
-from .fileio import write_atomic
+from .fileio import jsonable, write_atomic
 from .metrics import step_metrics, tracking_metrics
 
 SYSTEMS = ("step_acac", "step_facac", "sine_acac", "sine_facac")
@@ -329,16 +329,6 @@ def report(out_dir: Path, metrics, claim_rows, fmu_check, robust, choices, wall:
     return text
 
 
-def _jsonable(obj):
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
-    return obj
-
-
 def run_paper(out_dir: Path, build_dir: Path = Path("build"), progress: Callable[[str], None] = print) -> dict:
     """The whole job; returns what ``metrics.json`` holds."""
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -359,7 +349,7 @@ def run_paper(out_dir: Path, build_dir: Path = Path("build"), progress: Callable
     summary = {"metrics": metrics, "claims": claim_rows, "fmu_vs_in_process": fmu_check,
                "fmu_layer_tolerance": FMU_LAYER_TOLERANCE, "robustness": robust, "open_choices": choices,
                "wall_time_s": {"cosimulation": wall_cosim, "studies": wall_studies}, "figures": written}
-    write_atomic(out_dir / "metrics.json", json.dumps(_jsonable(summary), indent=2) + "\n")
+    write_atomic(out_dir / "metrics.json", json.dumps(jsonable(summary), indent=2) + "\n")
     report(out_dir, metrics, claim_rows, fmu_check, robust, choices,
            {"cosim": wall_cosim, "studies": wall_studies})
     for c in claim_rows:

@@ -53,6 +53,7 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
+from .fileio import jsonable
 from .study_spec import StudySpec, StudySpecError, design, identity_json, parameter_kinds
 
 OK, FAILED, DIVERGED = "ok", "failed", "diverged"
@@ -628,7 +629,7 @@ def run_study(spec: StudySpec, output_file: Path | str, *, workers: int | None =
     summary.update({"runs_this_time": ran, "skipped": skipped, "wall_time_s": wall, "workers": n_workers,
                     "spec": spec.identity(), "samples": spec.samples, "output_file": str(output_file)})
     summary_file = output_file.with_name(output_file.stem + ".summary.json")
-    _write_atomic(summary_file, (json.dumps(_jsonable(summary), indent=1) + "\n").encode())
+    _write_atomic(summary_file, (json.dumps(jsonable(summary), indent=1) + "\n").encode())
     plot_path = None
     if plot and table.num_rows:
         plot_path = Path(plot_file) if plot_file else output_file.with_suffix(".png")
@@ -831,12 +832,3 @@ def plot_study(table, systems: Sequence[str], path: Path | str, metrics: Sequenc
     os.replace(tmp, path)
     return path
 
-
-def _jsonable(obj):
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
-    return obj
