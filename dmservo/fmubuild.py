@@ -58,6 +58,10 @@ class BuildError(RuntimeError):
     """The build of an FMU failed; the message names the FMU and the cause."""
 
 
+#: the FMU's GUID, also inside resources/ (see finish_fmu)
+GUID_FILE = "resources/fmu_guid.txt"
+
+
 def _copy_package(src: Path, dest: Path) -> None:
     shutil.copytree(src, dest, ignore=shutil.ignore_patterns("__pycache__", "*.pyc", "native"))
 
@@ -113,7 +117,12 @@ def finish_fmu(raw_fmu: Path, spec: tuple[Var, ...], description: str, native_wr
     for name in sorted(entries):
         digest.update(name.encode())
         digest.update(hashlib.sha256(entries[name]).digest())
-    md.set("guid", "{%s}" % uuid.uuid5(_GUID_NAMESPACE, digest.hexdigest()))
+    guid = "{%s}" % uuid.uuid5(_GUID_NAMESPACE, digest.hexdigest())
+    md.set("guid", guid)
+    # The wrapper refuses an fmi2Instantiate with another GUID; it reads it from the
+    # modelDescription.xml beside resources/, or from this copy where a host extracts only
+    # resources/ and binaries/ (fmpy's simulate_fmu does).
+    entries[GUID_FILE] = (guid + "\n").encode()
     ET.indent(md)
     entries["modelDescription.xml"] = ET.tostring(md, encoding="utf-8", xml_declaration=True)
 

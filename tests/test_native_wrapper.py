@@ -122,6 +122,13 @@ def open_slave(probe):
             fmu.freeInstance()
 
 
+def loaded_class(model: str):
+    """The slave class the wrapper imported into this interpreter (in the FMU's private package)."""
+    modules = [m for n, m in sys.modules.items() if n.startswith("_dmservo_fmu_") and n.endswith("." + model)]
+    assert len(modules) == 1, [m.__name__ for m in modules]
+    return getattr(modules[0], model)
+
+
 def initialized(fmu, p=1.0):
     fmu.setupExperiment(startTime=0.0)
     fmu.enterInitializationMode()
@@ -205,7 +212,7 @@ def test_unknown_value_reference(open_slave):
 
 def test_get_results_are_validated_and_outputs_untouched(open_slave, monkeypatch):
     fmu = initialized(open_slave("validate"))
-    cls = sys.modules["ProbeSlave"].ProbeSlave  # the wrapper imported it into this interpreter
+    cls = loaded_class("ProbeSlave")
     vrs, reals, ints = (c_uint * 2)(X, Y), (c_double * 2)(7.0, 7.0), (c_int * 2)(7, 7)
     for method, result, out in (("get_real", [1.0], reals), ("get_real", (1.0, 2.0), reals),
                                 ("get_real", [1.0, "a"], reals), ("get_integer", [1, 2**40], ints)):

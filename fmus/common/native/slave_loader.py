@@ -1,0 +1,348 @@
+"""Loads the Python slave of an FMU from its own resources folder, isolated from every other copy.
+
+This source is compiled into the native wrapper (``fmi2_python.c``; ``dmservo/native.py`` embeds
+it as a C string) and executed once per process as the module ``_dmservo_fmu_loader_<hash>``
+(``<hash>``: of this source, so that two wrapper versions never share state).  The wrapper's
+``fmi2Instantiate`` calls :func:`load` and gets the slave class.
+
+Why: pythonfmu's binary (and this wrapper before) put ``resources/`` at ``sys.path[0]`` and
+imported the slave module by name, so ``sys.modules`` returned whatever was imported first under
+that name: a second FMU with the same model name, or with its own copy of ``dmservo_plant``,
+``dmservo_fmu_common`` or ``pythonfmu``, silently ran the first one's code; and every run left its
+deleted folder at the head of ``sys.path``.
+
+How (see ``fmus/common/README.md``, "Each FMU runs its own code"):
+
+* The FMU's code is imported into a private package ``_dmservo_fmu_<digest>``, ``<digest>`` the
+  SHA-256 of every regular file under ``resources/`` (except ``__pycache__``) and of this loader.
+  Its ``__path__`` is the resources folder, so ``<private>.DualMotorPlant``,
+  ``<private>.dmservo_plant.integrator`` ... load with the normal machinery and relative imports
+  and ``importlib.import_module(f"{__package__}.x")`` work.
+* Absolute imports of the top-level names that ``resources/`` holds (``from
+  dmservo_plant.integrator import X``, ``import pythonfmu``) are redirected into the private
+  package: every private module runs with its own ``__builtins__`` whose ``__import__`` maps
+  those names (CPython's import statement calls the ``__import__`` of the frame's builtins).
+  Every other import (``math``, ``numpy``) is the host's, as before.
+* One finder on ``sys.meta_path`` serves the private prefixes, and only them.  It compiles each
+  module from its source (never from a ``__pycache__`` it did not digest) and looks the files up
+  in the most recent resources folder that still exists, so that a deleted first extraction does
+  not break a later lazy import.
+* The same content (same digest) shares one loaded copy: repeated instantiation, as in sweeps,
+  imports nothing again.  Different content never shares.
+* Nothing touches ``sys.path``.
+"""
+import builtins
+import hashlib
+import importlib
+import importlib.machinery
+import importlib.util
+import os
+import stat
+import sys
+import threading
+
+PREFIX = "_dmservo_fmu_"
+#: the wrapper runs this source as the module _dmservo_fmu_loader_<hash of this source>
+LOADER_DIGEST = __name__[len("_dmservo_fmu_loader_"):] if __name__.startswith("_dmservo_fmu_loader_") else "unversioned"
+#: resources folders remembered per package (the most recent first): a sweep extracts thousands
+_ROOTS_KEPT = 8
+_CHUNK = 1 << 20
+#: the fmiModelDescription start tag must come within this many bytes of modelDescription.xml
+_DESCRIPTION_HEAD = 1 << 20
+
+
+class FmuIsolationError(ImportError):
+    """The FMU's code cannot be loaded apart from other code in this process: it is not run."""
+
+
+class FmuGuidError(ValueError):
+    """fmi2Instantiate was given a GUID that is not the one of this FMU's modelDescription.xml."""
+
+
+def _walk_problem(path):
+    return FmuIsolationError(f"{path} is a symbolic link to a folder: the FMU's code cannot be identified "
+                             "(extract the FMU without links)")
+
+
+def content_digest(resources):
+    """SHA-256 (hex) of the regular files under ``resources`` (relative names and bytes), except
+    ``__pycache__`` folders, and of this loader's version."""
+    h = hashlib.sha256(b"dmservo fmu code\0" + LOADER_DIGEST.encode() + b"\0")
+    for folder, dirs, files in os.walk(resources, onerror=_raise):
+        dirs[:] = sorted(d for d in dirs if d != "__pycache__")
+        for d in dirs:
+            if os.path.islink(os.path.join(folder, d)):
+                raise _walk_problem(os.path.join(folder, d))
+        for name in sorted(files):
+            path = os.path.join(folder, name)
+            try:
+                st = os.stat(path)
+            except FileNotFoundError:  # a dangling link: nothing the import system could load
+                continue
+            if not stat.S_ISREG(st.st_mode):
+                continue
+            rel = os.fsencode(os.path.relpath(path, resources))
+            h.update(len(rel).to_bytes(8, "little") + rel + st.st_size.to_bytes(8, "little"))
+            with open(path, "rb") as f:
+                n = 0
+                while chunk := f.read(_CHUNK):
+                    h.update(chunk)
+                    n += len(chunk)
+            if n != st.st_size:
+                raise FmuIsolationError(f"{path} changed while it was read")
+    return h.hexdigest()
+
+
+def _raise(exc):
+    raise exc
+
+
+def model_description_guid(resources):
+    """The FMU's GUID: the guid attribute of ``<resources>/../modelDescription.xml`` (only its
+    start tag is read) or, where a host extracted only ``resources/`` and ``binaries/`` (fmpy's
+    ``simulate_fmu``), the copy ``resources/fmu_guid.txt`` that ``dmservo build`` writes.
+    None when neither exists (a pythonfmu FMU made otherwise): then nothing can be checked."""
+    from xml.etree.ElementTree import ParseError, XMLPullParser
+
+    path = os.path.join(os.path.dirname(resources), "modelDescription.xml")
+    parser = XMLPullParser(events=("start",))
+    read = 0
+    try:
+        with open(path, "rb") as f:
+            while read < _DESCRIPTION_HEAD:
+                chunk = f.read(min(65536, _DESCRIPTION_HEAD - read))
+                if not chunk:
+                    break
+                read += len(chunk)
+                parser.feed(chunk)
+                for _, element in parser.read_events():
+                    guid = element.get("guid")
+                    if element.tag != "fmiModelDescription" or guid is None:
+                        raise FmuGuidError(f"{path} has no fmiModelDescription element with a guid attribute")
+                    return guid
+    except FileNotFoundError:
+        copy = os.path.join(resources, "fmu_guid.txt")
+        try:
+            with open(copy, "rb") as f:
+                return f.read(1024).decode("utf-8", "replace").strip()
+        except FileNotFoundError:
+            return None
+        except OSError as exc:
+            raise FmuGuidError(f"cannot read {copy} to check the GUID: {exc.strerror or exc}") from None
+    except OSError as exc:
+        raise FmuGuidError(f"cannot read {path} to check the GUID: {exc.strerror or exc}") from None
+    except ParseError as exc:
+        raise FmuGuidError(f"{path} is not well-formed XML: {exc}") from None
+    raise FmuGuidError(f"{path}: no fmiModelDescription element in its first {read} bytes")
+
+
+def _top_level_names(root):
+    """The names an absolute import finds at the top of ``root``: modules, packages, extensions."""
+    names = set()
+    suffixes = importlib.machinery.EXTENSION_SUFFIXES
+    for entry in os.listdir(root):
+        path = os.path.join(root, entry)
+        if entry.endswith(".py") and os.path.isfile(path):
+            name = entry[:-3]
+        elif os.path.isfile(os.path.join(path, "__init__.py")):
+            name = entry
+        else:
+            name = next((entry[: -len(s)] for s in suffixes if entry.endswith(s) and os.path.isfile(path)), None)
+        if name and name.isidentifier():
+            names.add(name)
+    return frozenset(names)
+
+
+class _Package:
+    """One FMU's code, loaded once per content digest."""
+
+    def __init__(self, name, digest, root, label):
+        self.name = name
+        self.digest = digest
+        self.roots = [root]
+        self.label = label
+        self.top_level = _top_level_names(root)
+        self.builtins = dict(builtins.__dict__)
+        self.builtins["__import__"] = self._make_import(builtins.__import__)
+
+    def _make_import(self, host_import):
+        prefix, own = self.name + ".", self.top_level
+
+        def __import__(name, globals=None, locals=None, fromlist=(), level=0):
+            if level == 0:
+                top = name.partition(".")[0]
+                if top in own:
+                    module = host_import(prefix + name, globals, locals, fromlist, 0)
+                    return module if fromlist else sys.modules[prefix + top]
+            return host_import(name, globals, locals, fromlist, level)
+
+        return __import__
+
+    def add_root(self, root):
+        if root in self.roots:
+            self.roots.remove(root)
+        self.roots.insert(0, root)
+        del self.roots[_ROOTS_KEPT:]
+
+    def relative(self, path):
+        """``path`` relative to the resources folder it lies in, or None."""
+        for r in self.roots:
+            if path.startswith(r + os.sep):
+                return path[len(r) + 1:]
+        return None
+
+    def root(self):
+        """The most recent resources folder that still exists."""
+        for r in self.roots:
+            if os.path.isdir(r):
+                return r
+        return self.roots[0]
+
+
+class _SourceLoader(importlib.machinery.SourceFileLoader):
+    """Runs a private module with its package's builtins, compiled from the source itself."""
+
+    def __init__(self, fullname, path, package):
+        super().__init__(fullname, path)
+        self._package = package
+
+    def exec_module(self, module):
+        module.__dict__["__builtins__"] = self._package.builtins
+        super().exec_module(module)
+
+    def get_code(self, fullname):
+        # not SourceLoader.get_code: that one would run a __pycache__/*.pyc whose header merely
+        # matches the source's mtime and size (the FMU archives all carry the same 1980 stamp)
+        return self.source_to_code(self.get_data(self.path), self.path)
+
+    def set_data(self, path, data, *, _mode=0o666):
+        pass  # no bytecode written into the FMU's folder
+
+    def get_source(self, fullname):
+        try:
+            return super().get_source(fullname)
+        except ImportError:
+            # tracebacks: the file went with its extraction; a newer one has the same bytes
+            rel = self._package.relative(self.path)
+            for root in self._package.roots:
+                path = os.path.join(root, rel)
+                if rel is not None and os.path.isfile(path):
+                    with open(path, "rb") as f:
+                        return importlib.util.decode_source(f.read())
+            raise
+
+
+class _Finder:
+    """On ``sys.meta_path``: serves the names under the private prefixes, and only them."""
+
+    def __init__(self):
+        self.packages = {}
+
+    def find_spec(self, fullname, path=None, target=None):
+        top, _, rest = fullname.partition(".")
+        package = self.packages.get(top)
+        if package is None:
+            return None
+        if not rest:  # the package itself is made by load(); a reload keeps it
+            return importlib.machinery.ModuleSpec(top, None, is_package=True)
+        root = package.root()
+        base = os.path.join(root, *rest.split("."))
+        init = os.path.join(base, "__init__.py")
+        if os.path.isfile(init):
+            return importlib.util.spec_from_file_location(
+                fullname, init, loader=_SourceLoader(fullname, init, package), submodule_search_locations=[base])
+        if os.path.isfile(base + ".py"):
+            return importlib.util.spec_from_file_location(
+                fullname, base + ".py", loader=_SourceLoader(fullname, base + ".py", package))
+        for suffix in importlib.machinery.EXTENSION_SUFFIXES:
+            if os.path.isfile(base + suffix):
+                return importlib.util.spec_from_file_location(
+                    fullname, base + suffix, loader=importlib.machinery.ExtensionFileLoader(fullname, base + suffix))
+        if os.path.isdir(base):  # a folder without __init__.py: a namespace package, as on sys.path
+            spec = importlib.machinery.ModuleSpec(fullname, None, is_package=True)
+            spec.submodule_search_locations = [base]
+            return spec
+        # No other finder may serve a private name (the standard one would, from the parent's
+        # __path__, without the private builtins).
+        raise ModuleNotFoundError(f"No module named {rest!r} in the resources of {package.label} ({root})",
+                                  name=fullname)
+
+    def invalidate_caches(self):
+        pass
+
+
+_FINDER = _Finder()
+_LOCK = threading.RLock()
+
+
+def _ensure_finder():
+    meta_path = sys.meta_path
+    if not meta_path or meta_path[0] is not _FINDER:
+        if _FINDER in meta_path:
+            meta_path.remove(_FINDER)
+        meta_path.insert(0, _FINDER)
+
+
+def _check_served(package):
+    """Every module under the private name must have been run by this loader (another import
+    hook placed before ours would have run it without the private imports)."""
+    prefix = package.name + "."
+    for name, module in list(sys.modules.items()):
+        if not name.startswith(prefix):
+            continue
+        loader = getattr(getattr(module, "__spec__", None), "loader", None)
+        if loader is None or isinstance(loader, (_SourceLoader, importlib.machinery.ExtensionFileLoader)) \
+                or type(loader).__name__ == "NamespaceLoader":
+            continue
+        raise FmuIsolationError(
+            f"module {name} of {package.label} was loaded by {type(loader).__module__}.{type(loader).__qualname__}, "
+            "not by the FMU's own loader: another import hook claims the FMU's modules")
+
+
+def _package_for(resources, label):
+    digest = content_digest(resources)
+    name = PREFIX + digest[:16]
+    package = _FINDER.packages.get(name)
+    if package is not None:
+        if package.digest != digest:  # 64-bit prefix collision: never share, never guess
+            raise FmuIsolationError(
+                f"{label} and {package.label} ({package.roots[0]}) have different code under the same private "
+                f"name {name}: the second FMU cannot be isolated in this process")
+        package.add_root(resources)
+        return package
+    existing = sys.modules.get(name)
+    if existing is not None:
+        raise FmuIsolationError(f"{label}: the private module name {name} is taken in sys.modules by "
+                                f"{getattr(existing, '__file__', None) or existing!r}")
+    package = _Package(name, digest, resources, label)
+    module = type(sys)(name, f"the Python code of {label}")
+    module.__path__ = [resources]
+    module.__package__ = name
+    module.__spec__ = importlib.machinery.ModuleSpec(name, None, is_package=True)
+    module.__spec__.submodule_search_locations = module.__path__
+    module.__file__ = None
+    sys.modules[name] = module
+    _FINDER.packages[name] = package
+    return package
+
+
+def load(resources, module_name, guid, label=None):
+    """The slave class ``<module_name>.<module_name>`` of the FMU whose resources folder is
+    ``resources``, from the FMU's own code; ``guid`` must be the FMU's (fmuGUID)."""
+    resources = os.path.abspath(resources)
+    label = label or f"{module_name} ({resources})"
+    expected = model_description_guid(resources)
+    if expected is not None and guid != expected:
+        raise FmuGuidError(f"fmuGUID {guid!r} is not the GUID of this FMU ({expected!r}): the importer must pass "
+                           "the guid of the FMU's modelDescription.xml")
+    if not module_name.isidentifier():
+        raise FmuIsolationError(f"slavemodule.txt names {module_name!r}, which is not a Python module name")
+    if module_name not in _top_level_names(resources):
+        raise ModuleNotFoundError(f"No module named {module_name!r}: the resources hold no {module_name}.py",
+                                  name=module_name)
+    with _LOCK:
+        package = _package_for(resources, label)
+        _ensure_finder()
+        module = importlib.import_module(f"{package.name}.{module_name}")
+        _check_served(package)
+    return getattr(module, module_name)
