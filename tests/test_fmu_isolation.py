@@ -1,0 +1,285 @@
+"""Each FMU instance runs the Python code inside its own FMU, and sys.path is left alone
+(issue 11, items 1, 2, 5; the loader is ``fmus/common/native/slave_loader.py``).
+
+Probe FMUs (pythonfmu slaves with the project's wrapper) test the loader's rules one by one;
+the project's own FMUs and SSPs, re-zipped with modified code, test what a user of the plant
+sees: a modified plant gives its own answer in any order and side by side, in the master, in
+``dmservo simulate`` and in the sweep's worker function, in a process that imported the
+checkout's ``dmservo_plant`` first.
+"""
+from __future__ import annotations
+
+import hashlib
+import io
+import os
+import shutil
+import subprocess
+import sys
+import textwrap
+import zipfile
+from ctypes import byref
+from pathlib import Path
+
+import fmpy
+import numpy as np
+import pytest
+from fmpy.fmi1 import FMICallException
+from fmpy.fmi2 import FMU2Slave, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, fmi2CoSimulation
+from fmpy.logging import addLoggerProxy
+
+from dmservo.native import compile_wrapper
+
+pytestmark = pytest.mark.integration
+
+#: the probe: its output y = x * SCALE, SCALE from a module shipped beside it (helper_mod.py),
+#: imported absolutely, as the project's FMUs import dmservo_plant
+PROBE = textwrap.dedent('''
+    from pythonfmu import Fmi2Causality, Fmi2Initial, Fmi2Slave, Real
+
+    import helper_mod
+    from helper_mod import SCALE
+
+
+    class IsoProbe(Fmi2Slave):
+        def __init__(self, **kwargs):
+            super().__init__(**kwargs)
+            self.x, self.y, self.lazy = 1.0, 0.0, 0.0
+            self.register_variable(Real("x", causality=Fmi2Causality.input))
+            self.register_variable(Real("y", causality=Fmi2Causality.output, initial=Fmi2Initial.exact))
+            self.register_variable(Real("lazy", causality=Fmi2Causality.output, initial=Fmi2Initial.exact))
+
+        def do_step(self, current_time, step_size):
+            self.y = self.x * SCALE * helper_mod.factor()
+            if self.x < 0:  # imported only now: after the first extraction may be gone
+                from helper_pkg.late import LATE
+                self.lazy = LATE
+            if self.x > 1e6:
+                import time
+                end = time.monotonic() + 30
+                while time.monotonic() < end:  # Python code running when Ctrl-C comes
+                    pass
+            return True
+''')
+HELPER = "SCALE = {scale}\n\ndef factor():\n    return 1.0\n"
+X, Y, LAZY = range(3)
+LOG: list[tuple[str, int, str]] = []
+
+
+@fmi2CallbackLoggerTYPE
+def _logger(env, instance, status, category, message):
+    LOG.append((instance.decode(), status, message.decode()))
+
+
+def _callbacks() -> fmi2CallbackFunctions:
+    callbacks = fmi2CallbackFunctions()
+    callbacks.logger = _logger
+    addLoggerProxy(byref(callbacks))
+    return callbacks
+
+
+def messages(name: str) -> list[str]:
+    return [m for i, _, m in LOG if i == name]
+
+
+def rezip(fmu: Path, dest: Path, replace: dict[str, bytes | None]) -> Path:
+    """A copy of the archive ``fmu`` with the entries of ``replace`` replaced (None: removed) or added."""
+    with zipfile.ZipFile(fmu) as zin, zipfile.ZipFile(dest, "w", zipfile.ZIP_DEFLATED) as zout:
+        names = set()
+        for item in zin.infolist():
+            names.add(item.filename)
+            if item.filename in replace:
+                if replace[item.filename] is not None:
+                    zout.writestr(item, replace[item.filename])
+            else:
+                zout.writestr(item, zin.read(item))
+        for name, data in replace.items():
+            if name not in names and data is not None:
+                zout.writestr(name, data)
+    return dest
+
+
+def patched(fmu: Path, dest: Path, entry: str, old: str, new: str) -> Path:
+    """``fmu`` with ``old`` replaced by ``new`` in ``entry`` (which must contain it once)."""
+    with zipfile.ZipFile(fmu) as z:
+        text = z.read(entry).decode()
+    assert text.count(old) == 1, (entry, old)
+    return rezip(fmu, dest, {entry: text.replace(old, new).encode()})
+
+
+@pytest.fixture(scope="module")
+def probe_fmu(tmp_path_factory) -> Path:
+    """The probe FMU (SCALE = 2), with the wrapper as its binary."""
+    from pythonfmu.builder import FmuBuilder
+
+    root = tmp_path_factory.mktemp("iso_probe")
+    wrapper = compile_wrapper(root / "build")
+    src = root / "src"
+    (src / "helper_pkg").mkdir(parents=True)
+    (src / "IsoProbe.py").write_text(PROBE)
+    (src / "helper_mod.py").write_text(HELPER.format(scale=2.0))
+    (src / "helper_pkg" / "__init__.py").write_text("")
+    (src / "helper_pkg" / "late.py").write_text("LATE = 2.0\n")
+    raw = FmuBuilder.build_FMU(src / "IsoProbe.py", dest=root / "raw",
+                               project_files=[src / "helper_mod.py", src / "helper_pkg"])
+    sys.path[:] = [p for p in sys.path if p != str(src)]  # the builder put it there
+    for name in ("IsoProbe", "helper_mod", "helper_pkg", "helper_pkg.late"):
+        sys.modules.pop(name, None)
+    return rezip(raw, root / "IsoProbe.fmu", {
+        **{n: None for n in zipfile.ZipFile(raw).namelist() if n.startswith("binaries/")},
+        "binaries/linux64/IsoProbe.so": wrapper.read_bytes()})
+
+
+def variant(probe_fmu: Path, dest: Path, scale: float, late: float = 2.0) -> Path:
+    return rezip(probe_fmu, dest, {"resources/helper_mod.py": HELPER.format(scale=scale).encode(),
+                                   "resources/helper_pkg/late.py": f"LATE = {late}\n".encode()})
+
+
+class Opened:
+    """FMUs extracted and instantiated with fmpy; freed (and their folders removed) at the end."""
+
+    def __init__(self, root: Path):
+        self.root, self.slaves, self.n = root, [], 0
+
+    def __call__(self, fmu: Path, name: str, guid: str | None = None, start: bool = True,
+                 prepare=None) -> FMU2Slave:
+        self.n += 1
+        folder = fmpy.extract(fmu, unzipdir=self.root / f"x{self.n}")
+        if prepare is not None:
+            prepare(Path(folder))
+        md = fmpy.read_model_description(fmu, validate=False)
+        slave = FMU2Slave(guid=guid or md.guid, unzipDirectory=folder, modelIdentifier=md.coSimulation.modelIdentifier,
+                          instanceName=name)
+        slave.folder = Path(folder)
+        slave.instantiate(callbacks=_callbacks())
+        self.slaves.append(slave)
+        if start:
+            slave.setupExperiment(startTime=0.0)
+            slave.enterInitializationMode()
+            slave.exitInitializationMode()
+        return slave
+
+    def free(self, slave: FMU2Slave) -> None:
+        slave.freeInstance()
+        self.slaves.remove(slave)
+        shutil.rmtree(slave.folder)
+
+
+@pytest.fixture
+def opened(tmp_path):
+    o = Opened(tmp_path)
+    yield o
+    for slave in list(o.slaves):
+        o.free(slave)
+
+
+def y_of(slave: FMU2Slave, x: float = 1.0, t: float = 0.0) -> float:
+    slave.setReal([X], [x])
+    slave.doStep(t, 0.1)
+    return slave.getReal([Y])[0]
+
+
+def private_packages() -> list[str]:
+    return sorted(n for n in sys.modules if n.startswith("_dmservo_fmu_") and "." not in n
+                  and not n.startswith("_dmservo_fmu_loader_"))
+
+
+# -- the loader's rules, on the probe ---------------------------------------------------------------
+def test_two_versions_of_one_model_side_by_side_each_run_their_own_code(probe_fmu, opened, tmp_path):
+    """Same model name, same module names, different code: before, the second instance ran the
+    first one's helper_mod (SCALE 2 for both)."""
+    other = variant(probe_fmu, tmp_path / "IsoProbe3.fmu", scale=3.0)
+    a = opened(probe_fmu, "a")
+    b = opened(other, "b")
+    c = opened(probe_fmu, "c")
+    assert [y_of(a), y_of(b), y_of(c)] == [2.0, 3.0, 2.0]
+    assert [y_of(b, 2.0, 0.1), y_of(a, 2.0, 0.1)] == [6.0, 4.0]
+
+
+def test_a_module_of_the_host_with_the_same_name_does_not_shadow_the_fmus(probe_fmu, opened, monkeypatch):
+    planted = type(sys)("helper_mod")
+    planted.SCALE = 1000.0
+    planted.factor = lambda: 1000.0
+    monkeypatch.setitem(sys.modules, "helper_mod", planted)  # as dmservo.paper imports dmservo_plant
+    assert y_of(opened(probe_fmu, "shadowed")) == 2.0
+
+
+def test_sys_path_is_left_alone(probe_fmu, opened):
+    """Before, each instance put its resources folder at sys.path[0] and left it there."""
+    before = list(sys.path)
+    for i in range(50):
+        slave = opened(probe_fmu, f"cycle{i}")
+        assert sys.path == before
+        assert y_of(slave) == 2.0
+        opened.free(slave)
+    assert sys.path == before
+    assert not [p for p in sys.path if str(opened.root) in p]
+
+
+def test_identical_code_shares_one_copy_different_code_never(probe_fmu, opened, tmp_path):
+    before = set(private_packages())
+    a, b = opened(probe_fmu, "share_a"), opened(probe_fmu, "share_b")  # two extractions, same bytes
+    shared = set(private_packages()) - before
+    assert y_of(a) == y_of(b) == 2.0
+    assert len(shared) <= 1 and len(set(private_packages())) == len(before | shared)
+    opened(variant(probe_fmu, tmp_path / "v.fmu", scale=5.0), "share_c")
+    assert len(set(private_packages()) - before - shared) == 1
+
+
+def test_a_deleted_first_extraction_does_not_break_a_later_lazy_import(probe_fmu, opened, tmp_path):
+    fmu = variant(probe_fmu, tmp_path / "lazy.fmu", scale=7.0, late=-4.0)  # code of its own
+    first = opened(fmu, "lazy_first")
+    second = opened(fmu, "lazy_second")
+    opened.free(first)  # its folder is gone: the shared package must look in the second's
+    second.setReal([X], [-1.0])
+    second.doStep(0.0, 0.1)
+    assert second.getReal([Y, LAZY]) == [-7.0, -4.0]
+
+
+def test_a_planted_pycache_is_not_run(probe_fmu, opened, tmp_path):
+    """A .pyc beside the source whose header matches the source's mtime and size (what an archive
+    with fixed dates and an extractor that keeps them give) is not what the digest covers: the
+    source is compiled instead."""
+    import importlib.util
+    import marshal
+
+    def plant(folder: Path) -> None:
+        source = folder / "resources" / "helper_mod.py"
+        st = source.stat()
+        header = (importlib.util.MAGIC_NUMBER + b"\0\0\0\0" + int(st.st_mtime).to_bytes(4, "little")
+                  + st.st_size.to_bytes(4, "little"))
+        code = compile(HELPER.format(scale=99.0), str(source), "exec")
+        cache = Path(importlib.util.cache_from_source(str(source)))
+        cache.parent.mkdir()
+        cache.write_bytes(header + marshal.dumps(code))
+
+    fmu = rezip(probe_fmu, tmp_path / "pyc.fmu", {"resources/extra.txt": b"content of its own\n"})
+    assert y_of(opened(fmu, "pyc", prepare=plant)) == 2.0
+
+
+def test_a_wrong_guid_is_refused(probe_fmu, opened):
+    with pytest.raises(Exception, match="Failed to instantiate"):
+        opened(probe_fmu, "zero_guid", guid="{00000000-0000-0000-0000-000000000000}", start=False)
+    assert "is not the GUID of this FMU" in messages("zero_guid")[0]
+
+
+def test_a_ctrl_c_in_fmu_code_is_the_hosts_keyboard_interrupt(probe_fmu, opened):
+    """The interrupt comes while the FMU's Python code runs: the wrapper returns fmi2Error and
+    re-arms it, so that the host's next bytecode raises KeyboardInterrupt (before, the host saw
+    only the failed call)."""
+    import signal
+    import threading
+
+    slave = opened(probe_fmu, "interrupted")
+    slave.setReal([X], [2e6])
+    timer = threading.Timer(0.5, os.kill, (os.getpid(), signal.SIGINT))
+    timer.start()
+    failed = []
+    with pytest.raises(KeyboardInterrupt):
+        try:
+            slave.doStep(0.0, 0.1)  # fmpy raises FMICallException for the fmi2Error
+        except FMICallException as exc:  # what a host that treats failures as data does
+            failed.append(exc)
+            for _ in range(1000):
+                pass
+    timer.join()
+    assert messages("interrupted")[-1].startswith("KeyboardInterrupt")
