@@ -19,6 +19,7 @@ import hashlib
 import importlib
 import io
 import shutil
+import sys
 import tempfile
 import uuid
 import zipfile
@@ -82,6 +83,9 @@ def build_fmu(target: FmuTarget, out_dir: Path, native_wrapper: Path | None) -> 
         for import_name, src in target.packages.items():
             _copy_package(src, stage / import_name)
             project_files.append(stage / import_name)
+        # pythonfmu's builder imports the script from the stage with the stage put on sys.path;
+        # the stage is deleted below: neither the path nor the module may stay behind
+        path, modules = list(sys.path), set(sys.modules)
         try:
             raw = FmuBuilder.build_FMU(
                 script,
@@ -92,6 +96,11 @@ def build_fmu(target: FmuTarget, out_dir: Path, native_wrapper: Path | None) -> 
             )
         except Exception as exc:  # pythonfmu raises bare Exceptions and asserts
             raise BuildError(f"pythonfmu could not build {target.model_identifier}: {exc}") from exc
+        finally:
+            sys.path[:] = path
+            for name in set(sys.modules) - modules:
+                if str(stage) in str(getattr(sys.modules[name], "__file__", None) or ""):
+                    del sys.modules[name]
         spec = target.slave_class().VARIABLES
         data = finish_fmu(Path(raw), spec, target.description, native_wrapper)
         write_atomic(dest, data)

@@ -62,6 +62,7 @@ PROBE = textwrap.dedent('''
 ''')
 HELPER = "SCALE = {scale}\n\ndef factor():\n    return 1.0\n"
 X, Y, LAZY = range(3)
+STARTUP_PATH = list(sys.path)  # before any FMU is built or loaded
 LOG: list[tuple[str, int, str]] = []
 
 
@@ -283,3 +284,127 @@ def test_a_ctrl_c_in_fmu_code_is_the_hosts_keyboard_interrupt(probe_fmu, opened)
                 pass
     timer.join()
     assert messages("interrupted")[-1].startswith("KeyboardInterrupt")
+
+
+# -- the project's plant, modified, in the master, the CLI and the sweep's worker ------------------
+#: how long the closed-loop runs are: the modified systems differ from the original within it
+STOP = 1.0
+
+
+@pytest.fixture(scope="module")
+def systems(built_fmus, tmp_path_factory) -> dict[str, Path]:
+    """The step_acac SSP as built and with its plant's theta_m output scaled by 1000 (in the FMU's
+    own DualMotorPlant.py); the sine_acac SSP as built and with its plant's integrator driven by
+    u/2 (in the FMU's own dmservo_plant/integrator.py); and the plant FMUs themselves."""
+    root = tmp_path_factory.mktemp("modified")
+    plant = built_fmus["DualMotorPlant"]
+    ssp = plant.parent.parent / "ssp" / "step_acac.ssp"
+    sine = ssp.with_name("sine_acac.ssp")
+    (root / "scaled").mkdir()
+    scaled = patched(plant, root / "scaled" / "DualMotorPlant.fmu", "resources/DualMotorPlant.py",
+                     "self.theta_m, self.omega_m = x[THM], x[WM]",
+                     "self.theta_m, self.omega_m = 1000.0 * x[THM], x[WM]")
+    (root / "halved").mkdir()
+    halved = patched(plant, root / "halved" / "DualMotorPlant.fmu", "resources/dmservo_plant/integrator.py",
+                     "float(t_end), float(u), float(T_d)", "float(t_end), 0.5 * float(u), float(T_d)")
+    return {"original": ssp, "sine": sine, "plant": plant, "scaled_plant": scaled, "halved_plant": halved,
+            "scaled": rezip(ssp, root / "step_acac_scaled.ssp", {"resources/DualMotorPlant.fmu": scaled.read_bytes()}),
+            "halved": rezip(sine, root / "sine_acac_halved.ssp", {"resources/DualMotorPlant.fmu": halved.read_bytes()})}
+
+
+def max_abs(ssp: Path, name: str) -> float:
+    from dmservo_orchestrator import simulate
+
+    data = simulate(ssp, stop_time=STOP, record=[name]).data
+    return float(np.max(np.abs(data[name])))
+
+
+def run_alone(ssp: Path, name: str) -> float:
+    """max |name| of a run in a fresh process (nothing else loaded before)."""
+    code = ("import sys, numpy as np; from dmservo_orchestrator import simulate; "
+            f"d = simulate(sys.argv[1], stop_time={STOP!r}, record=[{name!r}]).data; "
+            f"print(repr(float(np.max(np.abs(d[{name!r}])))))")
+    out = subprocess.run([sys.executable, "-c", code, str(ssp)], capture_output=True, text=True, check=True)
+    return float(out.stdout.strip().splitlines()[-1])
+
+
+def test_a_modified_plant_gives_its_own_answer_in_any_order(systems):
+    """Issue 11, item 1: before, the modified plant run after the original returned the
+    original's theta_m (and the reverse)."""
+    theta = "plant.theta_m"
+    alone = run_alone(systems["scaled"], theta)
+    original = max_abs(systems["original"], theta)
+    assert alone > 10 * original  # the closed loop sees theta_m * 1000: nothing like the original
+    assert max_abs(systems["scaled"], theta) == alone  # after the original
+    assert max_abs(systems["original"], theta) == original  # after the modified one
+    assert max_abs(systems["scaled"], theta) == alone
+
+
+def test_a_modified_plant_and_the_original_side_by_side(systems):
+    from dmservo_orchestrator.components import FmuComponent
+
+    plants = [FmuComponent("plant_a", systems["plant"]), FmuComponent("plant_b", systems["scaled_plant"])]
+    try:
+        for p in plants:
+            p.instantiate(0.0, 1.0)
+            p.enter_initialization_mode()
+            p.exit_initialization_mode()
+        set_u = [p.setter(["u"]) for p in plants]
+        get = [p.getter(["theta_m", "omega_m"]) for p in plants]
+        for k in range(20):
+            for p, s in zip(plants, set_u):
+                s([50.0])
+                p.do_step(k * 0.01, 0.01)
+            (theta_a, omega_a), (theta_b, omega_b) = get[0](), get[1]()
+            assert theta_b == 1000.0 * theta_a and omega_b == omega_a
+        assert theta_a != 0.0
+    finally:
+        for p in plants:
+            p.free()
+
+
+def test_the_sweep_worker_runs_the_ssps_code_not_the_checkouts(systems, tmp_path):
+    """Issue 11, item 2: the sweep's worker imports dmservo.paper, hence the checkout's
+    dmservo_plant; before, the FMU's ``from dmservo_plant.integrator import`` then got those, and
+    the system whose bundled integrator halves u gave the unmodified result."""
+    import csv
+
+    import dmservo.paper  # noqa: F401 - what the worker imports: dmservo_plant from the checkout
+    from dmservo.sweep import register_ssp, run_sample
+
+    assert "dmservo_plant.integrator" in sys.modules
+    out = tmp_path / "halved.csv"
+    subprocess.run([sys.executable, "-m", "dmservo.cli", "simulate", str(systems["halved"]), "--stop-time", str(STOP),
+                    "--output-file", str(out)], check=True, capture_output=True)
+    with out.open() as f:
+        rows = list(csv.DictReader(f))
+    cli = max(abs(float(r["plant.theta_m"]) - float(r["scenario.theta_ref"])) for r in rows)
+
+    def sweep(ssp: Path) -> float:
+        data = ssp.read_bytes()
+        digest = hashlib.sha256(data).hexdigest()
+        register_ssp(digest, data)
+        row = run_sample({"system": "sine_acac", "digest": digest, "sample_id": 0, "parameters": {},
+                          "stop_time": STOP, "step_size": None, "algorithm": "gauss-seidel",
+                          "divergence_bound": 1e9})
+        assert row["status"] == "ok", row
+        return row["max_abs_e"]
+
+    original = sweep(systems["sine"])
+    assert sweep(systems["halved"]) == pytest.approx(cli, rel=1e-12, abs=1e-15)
+    assert abs(cli - original) > 1e-3
+    assert sweep(systems["sine"]) == original  # both systems on one worker, either order
+
+
+def test_sys_path_and_modules_after_50_runs(systems):
+    """Issue 11, item 5: before, each run left its three deleted resources folders at the head of
+    sys.path; now nothing is added, and identical FMUs share their loaded code."""
+    from dmservo_orchestrator import simulate
+
+    simulate(systems["original"], stop_time=0.01)
+    before, packages = list(sys.path), private_packages()
+    for _ in range(50):
+        simulate(systems["original"], stop_time=0.01)
+    assert sys.path == before
+    assert not [p for p in sys.path if p and not os.path.exists(p) and p not in STARTUP_PATH]
+    assert private_packages() == packages
