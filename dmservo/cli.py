@@ -166,6 +166,9 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, RuntimeError, OSError) as exc:
         print(f"dmservo {args.command}: error: {exc}", file=sys.stderr)
         return 1
+    except KeyboardInterrupt:  # the user's Ctrl-C, also when it came inside an FMU: not a failure
+        print(f"dmservo {args.command}: interrupted", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

@@ -669,6 +669,8 @@ def _execute(client, spec, todo, table_rows, store, progress, on_batch, futures)
                     result = results[fut]
                 else:  # the task itself failed: the worker died 3 times running it (KilledWorker), ...
                     exc = fut.exception()
+                    if isinstance(exc, KeyboardInterrupt):  # an interrupt is no result: resume runs it
+                        raise KeyboardInterrupt
                     result = {"system": key[0], "sample_id": key[1], "status": FAILED,
                               "reason": f"{type(exc).__name__}: {exc}"}
                 written.add(key)

@@ -5,7 +5,9 @@ options, and runs initialization, the steps and the observers.  It holds the one
 of a run: an :class:`~dmservo_orchestrator.errors.FmiCallError` from any component becomes a
 :class:`~dmservo_orchestrator.errors.SimulationError` naming the component, the time, the FMI
 call, the status and the component's last log message.  Components are always freed, observers
-always finished (a CSV file is kept only when the run succeeded).
+always finished (a CSV file is kept only when the run succeeded).  A KeyboardInterrupt is never
+turned into a SimulationError: it stops the run as an interrupt (the project's FMI wrapper
+re-raises the user's Ctrl-C in the host when it came while the FMU's Python code ran).
 """
 from __future__ import annotations
 
@@ -307,11 +309,16 @@ class Master:
                     if ok:
                         raise
                     LOG.exception("observer failed while finishing a failed run")
+            interrupt = None
             for s in reversed(started):
                 try:
                     s.component.free()
                 except Exception:  # noqa: BLE001 - free the others all the same
                     LOG.exception("freeing component %r failed", s.name)
+                except KeyboardInterrupt as exc:  # a second Ctrl-C: free the others, then stop
+                    interrupt = exc
+            if interrupt is not None:
+                raise interrupt
         wall = _time.perf_counter() - wall
         timing.finish = wall - timing.setup - timing.steps
         return SimulationResult(

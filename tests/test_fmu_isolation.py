@@ -53,10 +53,11 @@ PROBE = textwrap.dedent('''
             if self.x < 0:  # imported only now: after the first extraction may be gone
                 from helper_pkg.late import LATE
                 self.lazy = LATE
-            if self.x > 1e6:
-                import time
-                end = time.monotonic() + 30
-                while time.monotonic() < end:  # Python code running when Ctrl-C comes
+            if self.x > 1e6:  # the user's Ctrl-C comes while this Python code runs
+                import os, signal, time
+                os.kill(os.getpid(), signal.SIGINT)
+                end = time.monotonic() + 10
+                while time.monotonic() < end:
                     pass
             return True
 ''')
@@ -264,26 +265,37 @@ def test_a_wrong_guid_is_refused(probe_fmu, opened):
 
 
 def test_a_ctrl_c_in_fmu_code_is_the_hosts_keyboard_interrupt(probe_fmu, opened):
-    """The interrupt comes while the FMU's Python code runs: the wrapper returns fmi2Error and
-    re-arms it, so that the host's next bytecode raises KeyboardInterrupt (before, the host saw
-    only the failed call)."""
-    import signal
-    import threading
-
+    """Issue 11, item 8: the interrupt comes while the FMU's Python code runs; the wrapper returns
+    fmi2Error and re-arms it, so that the host's next bytecode raises KeyboardInterrupt (before,
+    the host saw only a failed call, which a loop that treats failures as data swallows)."""
     slave = opened(probe_fmu, "interrupted")
     slave.setReal([X], [2e6])
-    timer = threading.Timer(0.5, os.kill, (os.getpid(), signal.SIGINT))
-    timer.start()
     failed = []
     with pytest.raises(KeyboardInterrupt):
-        try:
-            slave.doStep(0.0, 0.1)  # fmpy raises FMICallException for the fmi2Error
-        except FMICallException as exc:  # what a host that treats failures as data does
-            failed.append(exc)
-            for _ in range(1000):
-                pass
-    timer.join()
+        for t in (0.0, 0.1, 0.2):
+            try:
+                slave.doStep(t, 0.1)  # fmpy raises FMICallException for the fmi2Error
+            except FMICallException as exc:
+                failed.append(exc)
+    assert failed == []
     assert messages("interrupted")[-1].startswith("KeyboardInterrupt")
+
+
+def test_a_ctrl_c_in_fmu_code_stops_a_loop_of_runs_and_frees_the_fmus(probe_fmu):
+    from dmservo_orchestrator.components import FmuComponent
+    from dmservo_orchestrator.errors import SimulationError
+    from dmservo_orchestrator.master import Master
+
+    failed, components = 0, []
+    with pytest.raises(KeyboardInterrupt):
+        for _ in range(3):  # a study that counts a failed run and goes on
+            components.append(FmuComponent("probe", probe_fmu))
+            try:
+                Master(components[-1:], [], stop_time=0.3, step_size=0.1, parameters={"probe": {"x": 2e6}}).run()
+            except SimulationError:
+                failed += 1
+    assert failed == 0 and len(components) == 1
+    assert components[0]._unzipdir is None  # freed, its folder removed
 
 
 # -- the project's plant, modified, in the master, the CLI and the sweep's worker ------------------
@@ -408,3 +420,26 @@ def test_sys_path_and_modules_after_50_runs(systems):
     assert sys.path == before
     assert not [p for p in sys.path if p and not os.path.exists(p) and p not in STARTUP_PATH]
     assert private_packages() == packages
+
+
+def test_ctrl_c_during_dmservo_simulate_is_an_interrupt_not_an_fmu_failure(systems, tmp_path):
+    """Before, Ctrl-C mostly came while FMU code ran and the CLI reported an FMU failure."""
+    import signal
+    import time
+
+    out = tmp_path / "long.csv"
+    proc = subprocess.Popen([sys.executable, "-m", "dmservo.cli", "simulate", str(systems["original"]),
+                             "--stop-time", "1000", "--output-file", str(out)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        while not list(tmp_path.glob(".long.csv.*.partial")):  # the run is under way
+            assert proc.poll() is None, proc.communicate()
+            time.sleep(0.05)
+        time.sleep(0.5)
+        proc.send_signal(signal.SIGINT)
+        stdout, stderr = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert (proc.returncode, stderr) == (130, "dmservo simulate: interrupted\n")
+    assert not out.exists()
