@@ -342,3 +342,30 @@ def test_a_fixed_parameter_cannot_change_during_the_run(fmu_dir):
     assert info.value.status == fmi2Error and "Ts" in s.log_text()
     drive(s, 3, 5)  # Ts unchanged, the run goes on
     close(s)
+
+
+@needs_native
+def test_a_step_far_too_small_for_Ts_is_a_clear_error(fmu_dir):
+    """h = 5e-324: Ts/h overflows; before, a raw OverflowError (from round(inf)) came out."""
+    s = LoggedSlave(fmu_dir, "tiny").start(logging=False)
+    with pytest.raises(FMICallException) as info:
+        s.doStep(0.0, 5e-324)
+    assert info.value.status == fmi2Error
+    assert s.log_text() == (f"FmuInputError: communicationStepSize = 5e-324 s is too small for the sample period "
+                            f"Ts = {TS!r} s: Ts/h = inf, expected Ts/N for an integer N >= 1")
+    s.freeInstance()
+
+
+@needs_native
+@pytest.mark.parametrize("theta_ref, theta_m, name", [(1e308, -1e308, "e = -inf"), (-1e308, 1e308, "e = inf")])
+def test_finite_inputs_whose_result_overflows_give_fmi2Error(fmu_dir, theta_ref, theta_m, name):
+    """Before, the step returned fmi2OK with e = -inf and u_gs = +inf."""
+    s = LoggedSlave(fmu_dir, "overflow").start(logging=False)
+    s.set("theta_ref", theta_ref)
+    s.set("theta_m", theta_m)
+    with pytest.raises(FMICallException) as info:
+        s.doStep(0.0, TS)
+    assert info.value.status == fmi2Error
+    assert s.log_text() == (f"FmuInputError: the step from t = 0.0 s by {TS!r} s gave {name}: a non-finite result "
+                            "(the inputs or parameters are outside what the model can compute with)")
+    s.freeInstance()

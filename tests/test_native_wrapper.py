@@ -328,13 +328,20 @@ def test_bad_instantiation_returns_null(open_slave, probe, tmp_path):
     assert "cannot read /no/such folder/resources/slavemodule.txt" in messages("missing")[0]
     assert instantiate("me", (probe[0] / "resources").as_uri(), fmi2ModelExchange) is None
     assert "only fmi2CoSimulation" in messages("me")[0]
-    bad = tmp_path / "bad resources"
-    shutil.copytree(probe[0] / "resources", bad)
+    bad = tmp_path / "bad fmu" / "resources"
+    shutil.copytree(probe[0], bad.parent)
     (bad / "slavemodule.txt").write_text("NoSuchSlave\n")
     assert instantiate("nomodule", bad.as_uri()) is None
-    assert messages("nomodule")[0].endswith("ModuleNotFoundError: No module named 'NoSuchSlave'")
-    moved = tmp_path / "with space"  # percent-decoded, from file:///path and file:/path
-    shutil.copytree(probe[0] / "resources", moved)
+    assert messages("nomodule")[0].endswith(
+        "ModuleNotFoundError: No module named 'NoSuchSlave': the resources hold no NoSuchSlave.py")
+    zero = b"{00000000-0000-0000-0000-000000000000}"  # FMI 2.0: the importer passes the FMU's GUID
+    assert fmu.fmi2Instantiate(b"zero", fmi2CoSimulation, zero, (probe[0] / "resources").as_uri().encode(),
+                               byref(callbacks), 0, 0) is None
+    assert messages("zero")[0].endswith(
+        f"FmuGuidError: fmuGUID {zero.decode()!r} is not the GUID of this FMU ({probe[1].guid!r}): the importer "
+        "must pass the guid of the FMU's modelDescription.xml")
+    moved = tmp_path / "with space" / "resources"  # percent-decoded, from file:///path and file:/path
+    shutil.copytree(probe[0], moved.parent)
     for uri in (moved.as_uri(), "file:" + str(moved).replace(" ", "%20") + "/"):
         comp = instantiate("moved", uri)
         assert comp is not None, messages("moved")

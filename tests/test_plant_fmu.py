@@ -21,6 +21,7 @@ pytestmark = pytest.mark.integration
 
 ACCURACY_VS_REFERENCE = 1e-6  # rad in theta_m, the plant issue's bar
 COMM_STEP_AGREEMENT = 1e-6  # rad between runs with different communication steps
+needs_native = pytest.mark.skipif(not HAVE_NATIVE_WRAPPER, reason="fmi2Error needs the project's native FMI wrapper")
 OUTPUTS = ("theta_m", "omega_m", "theta_1", "theta_2", "omega_1", "omega_2", "i_1", "i_2", "tau_1", "tau_2")
 
 
@@ -182,3 +183,46 @@ def test_bad_inputs_and_steps_give_fmi2Error(plant_dir, what):
     assert info.value.status == fmi2Error
     assert s.log_text(), "the error must be logged"
     s.freeInstance()
+
+
+# -- a state that is refused changes nothing (issue 11, item 15) ----------------------------------
+def _crafted(s, state, change):
+    """The serialized ``state`` with its JSON changed by ``change(dict)``, deserialized in ``s``."""
+    import json
+
+    blob = bytes(s.serializeFMUstate(state))
+    head, saved = blob[:8], json.loads(blob[8:].decode())
+    change(saved)
+    return s.deSerializeFMUstate(head + json.dumps(saved).encode())
+
+
+@needs_native
+@pytest.mark.parametrize("what, change, says", [
+    ("J_m = -1", lambda d: d["variables"].update(J_m=-1.0), "FMU state: J_m = -1.0 is outside the allowed range"),
+    ("a valid J_m and a broken integrator", lambda d: (d["variables"].update(J_m=0.5),
+                                                       d["internal"]["integrator"].update(x=[0.0] * 3)),
+     "not a state of the plant integrator: x = [0.0, 0.0, 0.0] (expected 8 finite numbers)"),
+    ("a valid J_m and t = NaN", lambda d: (d["variables"].update(J_m=0.5),
+                                           d["internal"]["integrator"].update(t=float("nan"))),
+     "not a state of the plant integrator: t = nan"),
+    ("a string for theta_m", lambda d: d["variables"].update(theta_m="1"), "FMU state: theta_m = '1' is not a Real"),
+])
+def test_a_refused_fmu_state_changes_nothing(plant_dir, what, change, says):
+    """Before, J_m = -1 was accepted and stepped, and a state whose model part failed to load had
+    already changed J_m and the time."""
+    s = LoggedSlave(plant_dir, "crafted").start()
+    reference = LoggedSlave(plant_dir, "untouched").start()
+    _drive(s, 0, 30)
+    _drive(reference, 0, 30)
+    good = s.getFMUstate()
+    _drive(s, 30, 40)
+    _drive(reference, 30, 40)
+    bad = _crafted(s, good, change)
+    with pytest.raises(FMICallException) as info:
+        s.setFMUstate(bad)
+    assert info.value.status == fmi2Error and says in s.log_text()
+    assert s.get("J_m") == reference.get("J_m")
+    assert _drive(s, 40, 60) == _drive(reference, 40, 60)  # same time, same state: bit-identical
+    for slave in (s, reference):
+        slave.terminate()
+        slave.freeInstance()

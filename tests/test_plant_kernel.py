@@ -173,8 +173,12 @@ _FMU_RUN = """
     out = s.get("theta_1", "omega_1", "theta_2", "omega_2", "theta_m", "omega_m", "i_1", "i_2")
     s.terminate()
     s.freeInstance()
-    loaded = {{k: getattr(m, "__file__", "") for k, m in sys.modules.items() if k.startswith("dmservo_plant")}}
-    print(json.dumps({{"x": out, "messages": s.messages, "modules": loaded,
+    # the FMU's modules are in its private package _dmservo_fmu_<digest> (kernel copies excepted)
+    private = {{k.partition(".")[2]: getattr(m, "__file__", "") for k, m in sys.modules.items()
+               if k.startswith("_dmservo_fmu_") and k.partition(".")[2].startswith("dmservo_plant")}}
+    kernels = {{k: getattr(m, "__file__", "") for k, m in sys.modules.items() if k.startswith("dmservo_plant_kernel_")}}
+    host = [k for k in sys.modules if k.startswith("dmservo_plant") and k not in kernels]
+    print(json.dumps({{"x": out, "messages": s.messages, "modules": {{**private, **kernels}}, "host": host,
                       "numba_imported": "numba" in sys.modules and sys.modules["numba"] is not None}}))
 """
 
@@ -189,8 +193,10 @@ def test_a_fresh_fmu_instance_runs_with_and_without_numba(built_fmus, tmp_path, 
     code = _FMU_RUN.format(tests=str(Path(__file__).parent), prelude=prelude,
                            fmu=str(built_fmus["DualMotorPlant"]), where=str(tmp_path / "fmu"))
     r = _subprocess(code, env, tmp_path)
-    # the FMU's own copy of the plant package ran, not the repository's
+    # the FMU's own copy of the plant package ran, not the repository's, and nothing of it was
+    # imported under the names of the repository's package
     assert r["modules"]["dmservo_plant.model"].startswith(str(tmp_path / "fmu")), r["modules"]
+    assert r["host"] == []
     kernel_modules = [k for k in r["modules"] if "kernel" in k and k != "dmservo_plant.kernel_loader"]
     if how == "numba":
         assert r["numba_imported"] and kernel_modules[0].startswith("dmservo_plant_kernel_")

@@ -14,6 +14,7 @@ logged, and keeps the instance alive.
 from __future__ import annotations
 
 import math
+import operator
 import sys
 from typing import Any, ClassVar
 
@@ -59,6 +60,11 @@ class SpecSlave(Fmi2Slave):
         size = first + len(self.VARIABLES)
         self._fmi2_real_attributes = tuple(self._real_attr.get(vr) for vr in range(size))
         self._fmi2_real_inputs = tuple(self._real_inputs.get(vr) for vr in range(size))
+        # The Real outputs, checked finite after every step (one attrgetter and one sum: a NaN or
+        # an infinity anywhere makes the sum non-finite; only then each value is looked at).
+        self._real_outputs = tuple(sys.intern(v.name) for v in self.VARIABLES
+                                   if v.type == "Real" and v.causality == "output")
+        self._read_outputs = operator.attrgetter(*self._real_outputs, "start_time", "start_time")  # a tuple
 
     # -- registration ---------------------------------------------------------------------------
     def _make_variable(self, var: Var):
@@ -132,19 +138,39 @@ class SpecSlave(Fmi2Slave):
         if problems:
             raise FmuInputError("; ".join(problems))
         self.initialize(self.start_time)
+        self._check_outputs("fmi2ExitInitializationMode")
         self._phase = "step"
 
     def do_step(self, current_time: float, step_size: float) -> bool:
         # the usual case in one test (NaN fails every comparison); anything else is checked below
-        if 0.0 < step_size < math.inf and -math.inf < current_time < math.inf and self._phase == "step":
-            return self.step(current_time, step_size)
-        if self._phase != "step":
-            raise FmuInputError(f"fmi2DoStep called before fmi2ExitInitializationMode (phase: {self._phase})")
-        if not math.isfinite(step_size) or step_size <= 0.0:
-            raise FmuInputError(f"communicationStepSize = {step_size!r}: expected a finite number > 0")
-        if not math.isfinite(current_time):
-            raise FmuInputError(f"currentCommunicationPoint = {current_time!r} is not a finite number")
-        return self.step(current_time, step_size)
+        if not (0.0 < step_size < math.inf and -math.inf < current_time < math.inf and self._phase == "step"):
+            if self._phase != "step":
+                raise FmuInputError(f"fmi2DoStep called before fmi2ExitInitializationMode (phase: {self._phase})")
+            if not math.isfinite(step_size) or step_size <= 0.0:
+                raise FmuInputError(f"communicationStepSize = {step_size!r}: expected a finite number > 0")
+            if not math.isfinite(current_time):
+                raise FmuInputError(f"currentCommunicationPoint = {current_time!r} is not a finite number")
+        ok = self.step(current_time, step_size)
+        try:
+            if math.isfinite(sum(self._read_outputs(self))):
+                return ok
+        except TypeError:  # an output that is no number: named below
+            pass
+        self._check_outputs(f"the step from t = {current_time!r} s by {step_size!r} s")
+        return ok
+
+    def _check_outputs(self, when: str) -> None:
+        """Every Real output must be a finite number: a result such as e = -inf (finite inputs
+        whose difference overflows) is an error at the step that made it, never returned as OK."""
+        for name in self._real_outputs:
+            value = getattr(self, name)
+            try:
+                finite = math.isfinite(value)
+            except TypeError:
+                raise FmuInputError(f"{when} gave {name} = {value!r}, which is not a number") from None
+            if not finite:
+                raise FmuInputError(f"{when} gave {name} = {value!r}: a non-finite result (the inputs or "
+                                    "parameters are outside what the model can compute with)")
 
     # -- hooks for subclasses ---------------------------------------------------------------------
     def check_parameters(self) -> list[str]:
@@ -180,15 +206,60 @@ class SpecSlave(Fmi2Slave):
         }
 
     def _set_fmu_state(self, state: dict[str, Any]) -> None:
+        """All or nothing: a state that is refused (unknown or out-of-range values, a model state
+        that does not load, parameters that do not fit together) leaves the instance as it was."""
+        variables, phase, start_time, internal = self._checked_state(state)
+        backup = self._get_fmu_state()
+        try:
+            self._apply_state(variables, phase, start_time, internal)
+            if phase == "step":
+                problems = self.check_parameters()
+                if problems:
+                    raise FmuInputError("the FMU state's parameters: " + "; ".join(problems))
+        except BaseException:
+            self._apply_state(*self._checked_state(backup))
+            raise
+
+    _PHASES = ("instantiated", "initialization", "step")
+
+    def _checked_state(self, state: Any) -> tuple[dict[str, Any], str, float, Any]:
+        name = type(self).__name__
         try:
             variables, phase, internal = state["variables"], state["phase"], state["internal"]
-        except (KeyError, TypeError) as exc:
-            raise FmuInputError(f"not an FMU state of {type(self).__name__}: missing {exc}") from None
+            start_time = state.get("start_time", 0.0)
+        except (KeyError, TypeError, AttributeError) as exc:
+            raise FmuInputError(f"not an FMU state of {name}: missing {exc}") from None
+        if not isinstance(variables, dict):
+            raise FmuInputError(f"not an FMU state of {name}: its variables are {type(variables).__name__}")
         unknown = set(variables) - set(self._spec)
         if unknown:
             raise FmuInputError(f"FMU state holds unknown variables {sorted(unknown)}")
+        if phase not in self._PHASES:
+            raise FmuInputError(f"FMU state: phase {phase!r} is not one of {self._PHASES}")
+        if type(start_time) not in (int, float) or not math.isfinite(start_time):
+            raise FmuInputError(f"FMU state: start_time = {start_time!r} is not a finite number")
+        checked = {}
+        for var_name, value in variables.items():
+            var = self._spec[var_name]
+            if var.type == "Boolean":
+                ok = type(value) is bool or (type(value) is int and value in (0, 1))
+                value = bool(value) if ok else value
+            elif var.type == "Integer":
+                ok = isinstance(value, int) and not isinstance(value, bool)
+            else:
+                ok = isinstance(value, (int, float)) and not isinstance(value, bool)
+                value = float(value) if ok else value
+            if not ok:
+                raise FmuInputError(f"FMU state: {var_name} = {value!r} is not a {var.type}")
+            problem = var.range_problem(value)
+            if problem:
+                raise FmuInputError(f"FMU state: {problem}")
+            checked[var_name] = value
+        return checked, phase, float(start_time), internal
+
+    def _apply_state(self, variables: dict[str, Any], phase: str, start_time: float, internal: Any) -> None:
         for name, value in variables.items():
             setattr(self, name, value)
         self._phase = phase
-        self.start_time = state.get("start_time", 0.0)
+        self.start_time = start_time
         self.load_internal(internal)

@@ -124,6 +124,9 @@ class AcacController(SpecSlave):
     # -- stepping ---------------------------------------------------------------------------------
     def _substeps(self, h: float) -> int:
         ratio = self.Ts / h
+        if not math.isfinite(ratio):  # h so small that Ts/h overflows (h = 5e-324): no integer N
+            raise FmuInputError(f"communicationStepSize = {h!r} s is too small for the sample period Ts = "
+                                f"{self.Ts!r} s: Ts/h = {ratio!r}, expected Ts/N for an integer N >= 1")
         n = round(ratio)
         if n < 1 or abs(ratio - n) > STEP_RTOL * ratio:
             raise FmuInputError(

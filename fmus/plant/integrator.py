@@ -30,6 +30,29 @@ class IntegrationError(RuntimeError):
     """The plant could not be integrated over a communication step (the message says why)."""
 
 
+def _state_problem(s, n_states: int, n_modes: int) -> str | None:
+    import math
+
+    def number(v) -> bool:
+        return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+    try:
+        if not number(s["t"]):
+            return f"t = {s['t']!r}"
+        if not number(s["h"]) or s["h"] <= 0:
+            return f"h = {s['h']!r} (expected a finite step > 0)"
+        if len(s["x"]) != n_states or not all(number(v) for v in s["x"]):
+            return f"x = {s['x']!r} (expected {n_states} finite numbers)"
+        if len(s["modes"]) != n_modes or not all(isinstance(m, int) for m in s["modes"]):
+            return f"modes = {s['modes']!r} (expected {n_modes} integers)"
+        for k in ("n_steps", "n_rejected", "n_events"):
+            if not isinstance(s[k], int) or s[k] < 0:
+                return f"{k} = {s[k]!r} (expected an integer >= 0)"
+    except (KeyError, TypeError) as exc:
+        return f"missing or malformed {exc}"
+    return None
+
+
 class PlantIntegrator:
     """Integrates the plant state from ``t`` to a communication point with inputs held.
 
@@ -115,6 +138,11 @@ class PlantIntegrator:
                 "n_steps": self.n_steps, "n_rejected": self.n_rejected, "n_events": self.n_events}
 
     def load(self, s: dict) -> None:
+        """Inverse of :meth:`save`; a state that is not one (missing or non-finite values, a
+        wrong number of states, h <= 0) is refused with ValueError before anything is changed."""
+        problem = _state_problem(s, self._k.N_STATES, len(self._modes))
+        if problem:
+            raise ValueError(f"not a state of the plant integrator: {problem}")
         self.t = s["t"]
         self.x = s["x"]
         self.modes = s["modes"]

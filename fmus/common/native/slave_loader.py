@@ -276,27 +276,13 @@ _LOCK = threading.RLock()
 
 
 def _ensure_finder():
+    """The finder first on sys.meta_path: a hook placed before it could claim a private name
+    (from the parent's __path__) and run it without the private imports."""
     meta_path = sys.meta_path
     if not meta_path or meta_path[0] is not _FINDER:
         if _FINDER in meta_path:
             meta_path.remove(_FINDER)
         meta_path.insert(0, _FINDER)
-
-
-def _check_served(package):
-    """Every module under the private name must have been run by this loader (another import
-    hook placed before ours would have run it without the private imports)."""
-    prefix = package.name + "."
-    for name, module in list(sys.modules.items()):
-        if not name.startswith(prefix):
-            continue
-        loader = getattr(getattr(module, "__spec__", None), "loader", None)
-        if loader is None or isinstance(loader, (_SourceLoader, importlib.machinery.ExtensionFileLoader)) \
-                or type(loader).__name__ == "NamespaceLoader":
-            continue
-        raise FmuIsolationError(
-            f"module {name} of {package.label} was loaded by {type(loader).__module__}.{type(loader).__qualname__}, "
-            "not by the FMU's own loader: another import hook claims the FMU's modules")
 
 
 def _package_for(resources, label):
@@ -344,5 +330,4 @@ def load(resources, module_name, guid, label=None):
         package = _package_for(resources, label)
         _ensure_finder()
         module = importlib.import_module(f"{package.name}.{module_name}")
-        _check_served(package)
     return getattr(module, module_name)
