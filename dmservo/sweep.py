@@ -549,8 +549,21 @@ def start_client(workers: int | None = None, scheduler: str | None = None):
         except (OSError, TimeoutError) as exc:
             raise RuntimeError(f"--scheduler {scheduler}: cannot connect: {exc}") from None
     n = workers or default_workers()
-    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0",
-                           silence_logs=logging.ERROR)
+    # The worker processes are started with SIGINT ignored (they inherit it): a Ctrl-C at the
+    # terminal reaches the whole process group, and the interrupt is the client's to handle (it
+    # stores what is done and closes the cluster); workers killed by it would only print
+    # tracebacks and could be restarted mid-shutdown.
+    import signal
+    import threading
+
+    main = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
+    try:
+        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0",
+                               silence_logs=logging.ERROR)
+    finally:
+        if main:
+            signal.signal(signal.SIGINT, previous)
     return Client(cluster, set_as_default=False), cluster
 
 

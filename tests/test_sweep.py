@@ -371,6 +371,31 @@ def test_cli_ctrl_c_keeps_what_is_done_and_the_rerun_resumes(build_dir, tmp_path
     assert sorted(keys) == list(range(40))
 
 
+@pytest.mark.integration
+@pytest.mark.slow
+def test_ctrl_c_at_a_terminal_stops_the_study_as_an_interrupt(build_dir, tmp_path):
+    """A terminal's Ctrl-C reaches the whole process group, workers too (issue 11, item 8): the
+    study stops as interrupted, nothing is stored as failed, no worker prints a traceback."""
+    import time
+
+    out = tmp_path / "g.parquet"
+    args = [sys.executable, "-m", "dmservo.cli", "sweep", "--system", "sine_facac", "--samples", "40", "--vary",
+            "plant.w=uniform:30:60", "--stop-time", str(STOP_TIME), "--output-file", str(out), "--build-dir",
+            str(build_dir), "--no-progress", "--no-plot", "--workers", "2"]
+    p = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True,
+                         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    parts = out.with_name(out.name + ".parts")
+    deadline = time.monotonic() + 120
+    while not list(parts.glob("part-*.parquet")) and time.monotonic() < deadline and p.poll() is None:
+        time.sleep(0.05)
+    os.killpg(p.pid, signal.SIGINT)
+    stdout, _ = p.communicate(timeout=60)
+    assert p.returncode == 130, stdout
+    assert "Traceback" not in stdout and "KeyboardInterrupt" not in stdout, stdout
+    assert re.search(r"interrupted: \d+ of 40 runs stored; rerun the same command to resume", stdout), stdout
+    assert set(pq.read_table(out, columns=["status"]).column("status").to_pylist()) == {"ok"}
+
+
 def test_one_writer_per_output_file(tmp_path):
     from dmservo.sweep import ResultStore, StudyBusyError
 
