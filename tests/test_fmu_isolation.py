@@ -443,3 +443,32 @@ def test_ctrl_c_during_dmservo_simulate_is_an_interrupt_not_an_fmu_failure(syste
             proc.kill()
     assert (proc.returncode, stderr) == (130, "dmservo simulate: interrupted\n")
     assert not out.exists()
+
+
+def _loader():
+    """The loader module the wrapper runs (created by the first instance of this session)."""
+    return next(m for n, m in sys.modules.items() if n.startswith("_dmservo_fmu_loader_"))
+
+
+def test_when_code_cannot_be_isolated_the_instance_is_refused_naming_both(probe_fmu, opened, tmp_path, monkeypatch):
+    """Never the wrong code: a digest-prefix collision (simulated) refuses the second FMU and
+    names the first; a private name taken by something else in sys.modules is refused too."""
+    first = opened(probe_fmu, "collide_a")
+    loader = _loader()
+    digest_a = loader.content_digest(str(first.folder / "resources"))
+    other = variant(probe_fmu, tmp_path / "other.fmu", scale=13.0)
+    real = loader.content_digest
+    monkeypatch.setattr(loader, "content_digest", lambda r: digest_a[:16] + "f" * 48)  # same name, other code
+    with pytest.raises(Exception, match="Failed to instantiate"):
+        opened(other, "collide_b", start=False)
+    text = messages("collide_b")[0]
+    assert "FmuIsolationError" in text and "have different code under the same private name" in text
+    assert str(first.folder / "resources") in text and "/x2/resources" in text  # both FMUs named
+    monkeypatch.setattr(loader, "content_digest", real)
+    third = variant(probe_fmu, tmp_path / "third.fmu", scale=17.0)
+    folder = Path(fmpy.extract(third, unzipdir=tmp_path / "third"))
+    name = "_dmservo_fmu_" + loader.content_digest(str(folder / "resources"))[:16]
+    monkeypatch.setitem(sys.modules, name, type(sys)(name))
+    with pytest.raises(Exception, match="Failed to instantiate"):
+        opened(third, "taken", start=False)
+    assert f"the private module name {name} is taken in sys.modules" in messages("taken")[0]
