@@ -224,9 +224,9 @@ class _SourceLoader(importlib.machinery.SourceFileLoader):
         except ImportError:
             # tracebacks: the file went with its extraction; a newer one has the same bytes
             rel = self._package.relative(self.path)
-            for root in self._package.roots:
+            for root in self._package.roots if rel is not None else ():
                 path = os.path.join(root, rel)
-                if rel is not None and os.path.isfile(path):
+                if os.path.isfile(path):
                     with open(path, "rb") as f:
                         return importlib.util.decode_source(f.read())
             raise
@@ -243,9 +243,11 @@ class _Finder:
         package = self.packages.get(top)
         if package is None:
             return None
-        if not rest:  # the package itself is made by load(); a reload keeps it
-            return importlib.machinery.ModuleSpec(top, None, is_package=True)
         root = package.root()
+        if not rest:  # the package itself is made by load(); this serves a reload or a re-import
+            spec = importlib.machinery.ModuleSpec(top, None, is_package=True)
+            spec.submodule_search_locations = [root]
+            return spec
         base = os.path.join(root, *rest.split("."))
         init = os.path.join(base, "__init__.py")
         if os.path.isfile(init):
@@ -295,6 +297,9 @@ def _package_for(resources, label):
                 f"{label} and {package.label} ({package.roots[0]}) have different code under the same private "
                 f"name {name}: the second FMU cannot be isolated in this process")
         package.add_root(resources)
+        module = sys.modules.get(name)
+        if isinstance(getattr(module, "__path__", None), list):  # for pkgutil, importlib.resources
+            module.__path__[:] = [package.root()]
         return package
     existing = sys.modules.get(name)
     if existing is not None:
