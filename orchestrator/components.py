@@ -55,6 +55,21 @@ class VariableInfo:
     start: Value | None = None
     unit: str | None = None
     initial: str | None = None
+    min: float | int | None = None  # the modelDescription's bounds (inclusive, FMI 2.0), None when absent
+    max: float | int | None = None
+
+
+#: the range of fmi2Integer (a C int, 32 bits on every FMI 2.0 platform): ctypes wraps a larger
+#: Python int modulo 2**32 without a word, so every value is checked before it is set
+FMI2_INTEGER_MIN, FMI2_INTEGER_MAX = -(2 ** 31), 2 ** 31 - 1
+
+
+def integer_range_problem(value: int) -> str | None:
+    """Why the Python int ``value`` cannot be an fmi2Integer, or None."""
+    if not FMI2_INTEGER_MIN <= value <= FMI2_INTEGER_MAX:
+        return (f"{value} is outside the range of fmi2Integer (32 bits: "
+                f"{FMI2_INTEGER_MIN}..{FMI2_INTEGER_MAX})")
+    return None
 
 
 @dataclass(frozen=True)
@@ -116,6 +131,18 @@ def _convert_start(type_: str, start) -> Value | None:
     return str(start)
 
 
+def _bound(type_: str, *texts) -> float | int | None:
+    """The first of ``texts`` (the variable's min/max, then its declared type's) as a number."""
+    for text in texts:
+        if text is None:
+            continue
+        try:
+            return float(text) if type_ == "Real" else int(text)
+        except (TypeError, ValueError):
+            return None  # fmpy's validation reports a malformed bound
+    return None
+
+
 #: parsed model descriptions by the SHA-256 of modelDescription.xml (a run reads each FMU's
 #: description again from a fresh extraction of the SSP; parsing it is the costly part)
 _INFOS: "collections.OrderedDict[bytes, ModelInfo]" = collections.OrderedDict()
@@ -168,12 +195,16 @@ def _parse_model_info(fmu_path: Path | str) -> ModelInfo:
         raise ValueError(f"{Path(fmu_path).name} is FMI {md.fmiVersion}; only FMI 2.0 is supported")
     if md.coSimulation is None:
         raise ValueError(f"{Path(fmu_path).name} does not support co-simulation")
-    variables = {
-        v.name: VariableInfo(v.name, int(v.valueReference), v.type, v.causality or "local",
-                             v.variability or "continuous", _convert_start(v.type, v.start),
-                             v.unit or (v.declaredType.unit if v.declaredType is not None else None), v.initial)
-        for v in md.modelVariables
-    }
+    variables = {}
+    for v in md.modelVariables:
+        declared = v.declaredType
+        bounds = ((None, None) if v.type not in ("Real", "Integer", "Enumeration") else
+                  (_bound(v.type, v.min, getattr(declared, "min", None)),
+                   _bound(v.type, v.max, getattr(declared, "max", None))))
+        variables[v.name] = VariableInfo(
+            v.name, int(v.valueReference), v.type, v.causality or "local", v.variability or "continuous",
+            _convert_start(v.type, v.start), v.unit or (declared.unit if declared is not None else None), v.initial,
+            *bounds)
     units = {}
     for u in md.unitDefinitions:
         b = u.baseUnit
@@ -512,8 +543,14 @@ class FmuComponent:
                     strings = (ctypes.c_char_p * len(vrs))(*[str(values[i]).encode("utf-8") for i in idx])
                     self._check("fmi2SetString", function(self._cp, vrs, len(vrs), strings))
                     continue
+                chunk = [values[i] for i in idx]
+                if t == "Integer":  # ctypes would wrap an int beyond 32 bits silently
+                    for i, v in zip(idx, chunk):
+                        why = isinstance(v, int) and integer_range_problem(v)
+                        if why:
+                            raise FmiCallError("fmi2SetInteger", ERROR, f"{names[i]}: {why}")  # not called
                 try:
-                    buf[:] = [values[i] for i in idx]
+                    buf[:] = chunk
                 except Exception as exc:
                     raise self._fail(f"fmi2Set{t}", exc) from None
                 status = function(*addresses)

@@ -22,6 +22,7 @@ from .algorithms import (
 from .components import Component, Value
 from .errors import FmiCallError, SimulationError
 from .observers import ArrayRecorder, Column, Observer
+from .parameters import convert
 
 LOG = logging.getLogger("dmservo_orchestrator")
 
@@ -154,12 +155,37 @@ class Master:
         self.record = list(record) if record is not None else [
             f"{c.name}.{v.name}" for c in self.components for v in c.variables.values() if v.causality == "output"
         ]
-        self.parameters = {k: dict(v) for k, v in (parameters or {}).items()}
+        self.parameters = self._checked_parameters(parameters or {})
         self.observers = list(observers)
         self.timing = bool(timing)
         self.recorder = ArrayRecorder() if keep_in_memory else None
         if self.recorder is not None:
             self.observers.append(self.recorder)
+
+    def _checked_parameters(self, parameters: Mapping[str, Mapping[str, Value]]) -> dict[str, dict[str, Value]]:
+        """The values converted to their variables' types; ValueError naming every bad one, before
+        anything runs (an Integer beyond 32 bits would otherwise be wrapped by ctypes)."""
+        by_name = {c.name: c for c in self.components}
+        out: dict[str, dict[str, Value]] = {}
+        problems = []
+        for comp, values in parameters.items():
+            c = by_name.get(comp)
+            if c is None:
+                problems.append(f"unknown component {comp!r}")
+                continue
+            out[comp] = {}
+            for name, value in values.items():
+                var = c.variables.get(name)
+                if var is None:
+                    problems.append(f"component {comp!r} has no variable {name!r}")
+                    continue
+                try:
+                    out[comp][name] = convert(var, value)
+                except ValueError as exc:
+                    problems.append(f"{comp}.{exc}")
+        if problems:
+            raise ValueError("invalid parameters: " + "; ".join(problems))
+        return out
 
     def _check_links(self) -> None:
         by_name = {c.name: c for c in self.components}

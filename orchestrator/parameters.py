@@ -16,7 +16,7 @@ import math
 from dataclasses import dataclass
 from typing import Iterable, Mapping
 
-from .components import ModelInfo, Value, VariableInfo
+from .components import ModelInfo, Value, VariableInfo, integer_range_problem
 from .errors import Problem, error, warning
 from .structure import SystemStructure, parse_literal
 
@@ -43,7 +43,24 @@ def parse_assignment(text: str) -> tuple[str, str, str]:
 
 
 def convert(var: VariableInfo, value: Value) -> Value:
-    """``value`` (a Python value or literal text) as a value of ``var``'s type; ValueError if not."""
+    """``value`` (a Python value or literal text) as a value of ``var``'s type; ValueError if not.
+
+    This is where every value the master sets before initialization is checked (``--param``, the
+    SSP's parameter sets, the sweep's draws, ``Master(parameters=...)``): an Integer must fit
+    fmi2Integer (ctypes would wrap it modulo 2**32) and lie within the variable's own min/max."""
+    value = _as_type(var, value)
+    if var.type in ("Integer", "Enumeration"):
+        why = integer_range_problem(value)
+        if why:
+            raise ValueError(f"{var.name} is {var.type}: {why}")
+        if var.min is not None and value < var.min or var.max is not None and value > var.max:
+            lo = "" if var.min is None else var.min
+            hi = "" if var.max is None else var.max
+            raise ValueError(f"{var.name} = {value} is outside its range {lo}..{hi} (the modelDescription's min/max)")
+    return value
+
+
+def _as_type(var: VariableInfo, value: Value) -> Value:
     t = "Integer" if var.type == "Enumeration" else var.type
     try:
         if isinstance(value, str):
