@@ -41,11 +41,22 @@ GAUSS_SEIDEL = "gauss-seidel"
 ALGORITHMS = (GAUSS_SEIDEL, JACOBI)
 
 
+#: the largest time point, in ns: a signed 64-bit count, as libcosim's time (about 292 years).
+#: Beyond it a float time is no longer an integer count (1e300 s is inf ns) and no run could end.
+MAX_NS = 2 ** 63 - 1
+
+
 def to_ns(seconds: float, what: str) -> int:
-    """``seconds`` as an integer number of nanoseconds; ValueError if it is not a whole number."""
-    if not isinstance(seconds, (int, float)) or not math.isfinite(seconds):
+    """``seconds`` as an integer number of nanoseconds; ValueError if it is not a whole number,
+    rounds to 0 ns without being 0, or lies beyond +-``MAX_NS``."""
+    if isinstance(seconds, bool) or not isinstance(seconds, (int, float)) or not math.isfinite(seconds):
         raise ValueError(f"{what} = {seconds!r} is not a finite number of seconds")
     exact = seconds * NS_PER_S
+    if not abs(exact) <= MAX_NS:
+        raise ValueError(f"{what} = {seconds!r} s is beyond the range of the time grid "
+                         f"(+-{MAX_NS / NS_PER_S:.4g} s: 64-bit nanoseconds, as libcosim)")
+    if seconds != 0 and abs(exact) < 0.5:
+        raise ValueError(f"{what} = {seconds!r} s rounds to 0 ns: the time grid's resolution is 1 ns")
     ns = round(exact)
     if abs(exact - ns) > max(1e-3, 1e-12 * abs(exact)):
         raise ValueError(f"{what} = {seconds!r} s is not a whole number of nanoseconds")

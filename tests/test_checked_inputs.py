@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import pytest
 
-from dmservo_orchestrator import JACOBI, Master
+from dmservo_orchestrator import JACOBI, Master, TimeGrid
 from dmservo_orchestrator.components import FMI2_INTEGER_MAX, FMI2_INTEGER_MIN, VariableInfo
 from dmservo_orchestrator.parameters import convert
 from fakes import Fake
@@ -50,3 +50,27 @@ def test_master_checks_its_parameters_before_instantiating():
     with pytest.raises(ValueError, match=r"component 'c' has no variable 'nope'; unknown component 'd'"):
         Master([f], [], stop_time=0.1, step_size=0.1, parameters={"c": {"nope": 1}, "d": {"k": 1}})
     assert calls == []  # nothing was instantiated
+
+
+# -- items 12 and 16: times the integer grid cannot hold ---------------------------------------------------
+@pytest.mark.parametrize("what, kwargs", [
+    ("stop time", dict(start_time=0.0, stop_time=1e300, step_size=0.001)),
+    ("start time", dict(start_time=-1e300, stop_time=1.0, step_size=0.001)),
+    ("step size", dict(start_time=0.0, stop_time=1.0, step_size=1e30)),
+])
+def test_a_time_beyond_64_bit_nanoseconds_is_a_value_error_not_an_overflow(what, kwargs):
+    with pytest.raises(ValueError, match=rf"^{what} = \S+ s is beyond the range of the time grid \(\+-9.223e\+09 s"):
+        TimeGrid.from_seconds(**kwargs)
+
+
+@pytest.mark.parametrize("step", [1e-12, 4e-10, -1e-12])
+def test_a_step_that_rounds_to_0_ns_says_so(step):
+    with pytest.raises(ValueError, match=rf"step size = {step!r} s rounds to 0 ns: the time grid's resolution is 1 ns"):
+        TimeGrid.from_seconds(0.0, 1.0, step)
+    with pytest.raises(ValueError, match="expected a number > 0"):  # 0 and negative steps: as before
+        TimeGrid.from_seconds(0.0, 1.0, 0.0)
+
+
+def test_the_largest_grid_that_fits_is_accepted():
+    g = TimeGrid.from_seconds(0.0, 9.2e9, 1.0)
+    assert g.n_steps == 9_200_000_000 and g.stop_time == 9.2e9

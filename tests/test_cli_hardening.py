@@ -77,3 +77,14 @@ def test_an_integer_in_a_parameter_set_beyond_32_bits_is_reported_by_validate(ss
     assert r.returncode >= 1 and "4294967296 is outside the range of fmi2Integer" in r.stdout, r.stdout + r.stderr
     r = dmservo("simulate", str(folder), "--stop-time", "0.01", "--output-file", str(tmp_path / "r.csv"))
     one_line_error(r, "4294967296 is outside the range of fmi2Integer")
+
+
+# -- items 12 and 16: times -----------------------------------------------------------------------------
+@pytest.mark.parametrize("args, message", [
+    (("--stop-time", "1e300"), "stop time = 1e+300 s is beyond the range of the time grid"),
+    (("--step-size", "1e-12"), "step size = 1e-12 s rounds to 0 ns: the time grid's resolution is 1 ns"),
+])
+def test_times_the_grid_cannot_hold_are_one_line_errors(ssp_dir, tmp_path, args, message):
+    r = dmservo("simulate", str(ssp_dir / "step_facac.ssp"), *args, "--output-file", str(tmp_path / "r.csv"))
+    one_line_error(r, message)
+    assert len(r.stderr.strip().splitlines()) == 1 and not (tmp_path / "r.csv").exists()

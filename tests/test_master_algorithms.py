@@ -155,7 +155,7 @@ def test_output_interval_decimates_rows_and_keeps_the_final_time():
 
 @pytest.mark.parametrize("kw, message", [
     (dict(stop_time=1.0, step_size=0.3), "not a whole number of steps"),
-    (dict(stop_time=1.0, step_size=1e-10 / 3), "whole number of nanoseconds"),
+    (dict(stop_time=1.0, step_size=1e-8 / 3), "whole number of nanoseconds"),  # < 0.5 ns: "rounds to 0 ns"
     (dict(stop_time=-1.0, step_size=0.1), "before the start time"),
     (dict(stop_time=1.0, step_size=0.1, algorithm="newton"), "expected gauss-seidel or jacobi"),
 ])
