@@ -1,6 +1,6 @@
 """Checks of a system structure against its FMUs, before the first step; every problem at once.
 
-Errors: a missing or unreadable FMU, an unknown component, connector or variable, a connector
+Errors: a missing or unreadable FMU (also one the extraction of a run would refuse), an unknown component, connector or variable, a connector
 whose kind or type differs from the FMU variable's causality or type, a connection that does not
 go from an output to an input, types or units that differ on a connection, an input driven
 twice, a connection to the system's own connectors.  Warnings: unconnected inputs (their start
@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from pathlib import Path, PurePosixPath
 
+from .archive import check_archive
 from .components import ModelInfo, VariableInfo, read_model_info
 from .errors import Problem, error, warning
 from .structure import ComponentSpec, ConnectionSpec, SystemStructure
@@ -45,9 +46,11 @@ def load_model_infos(structure: SystemStructure) -> tuple[dict[str, ModelInfo | 
             continue
         paths[comp.name] = path
         try:
+            check_archive(path)  # what the extraction of a run would refuse, found before any run
             infos[comp.name] = read_model_info(path)
         except ValueError as exc:
-            problems.append(error(f"component {comp.name!r}", str(exc)))
+            # the FMU's path is in a temporary extraction of the SSP: name it as the SSD does
+            problems.append(error(f"component {comp.name!r}", str(exc).replace(str(path), comp.source)))
     return infos, paths, problems
 
 

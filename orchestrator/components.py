@@ -24,6 +24,7 @@ from __future__ import annotations
 import collections
 import ctypes
 import hashlib
+import io
 import itertools
 import logging
 import os
@@ -36,8 +37,8 @@ from pathlib import Path
 from typing import Callable, Mapping, Protocol, Sequence, runtime_checkable
 
 from . import accel
-from .archive import safe_extract
-from .errors import ERROR, FATAL, WARNING, FmiCallError
+from .archive import read_bounded, read_member, safe_extract
+from .errors import ERROR, FATAL, WARNING, ArchiveError, FmiCallError
 
 Value = float | int | bool | str
 LOG = logging.getLogger("dmservo_orchestrator.fmu")
@@ -149,18 +150,17 @@ _INFOS: "collections.OrderedDict[bytes, ModelInfo]" = collections.OrderedDict()
 _INFOS_KEPT = 64
 
 
-def _description_key(fmu_path: Path) -> bytes | None:
-    try:
-        if fmu_path.is_dir():
-            raw = (fmu_path / "modelDescription.xml").read_bytes()
-        elif zipfile.is_zipfile(fmu_path):
-            with zipfile.ZipFile(fmu_path) as z:
-                raw = z.read("modelDescription.xml")
-        else:
-            return None
-    except (OSError, KeyError, zipfile.BadZipFile, RuntimeError, NotImplementedError):
-        return None  # fmpy will say what is wrong
-    return hashlib.sha256(raw).digest()
+def model_description_bytes(fmu_path: Path | str) -> bytes:
+    """The modelDescription.xml of an FMU (archive or extracted folder), read with a bound
+    (:data:`~dmservo_orchestrator.archive.MAX_XML_BYTES`); ArchiveError (a ValueError) if the
+    archive is unusable, the file missing or too large."""
+    fmu_path = Path(fmu_path)
+    if fmu_path.is_dir():
+        md = fmu_path / "modelDescription.xml"
+        if not md.is_file():
+            raise ArchiveError(f"{fmu_path}: has no modelDescription.xml")
+        return read_bounded(md, f"{fmu_path.name}: modelDescription.xml")
+    return read_member(fmu_path, "modelDescription.xml")
 
 
 def _copy(info: ModelInfo) -> ModelInfo:
@@ -171,24 +171,31 @@ def _copy(info: ModelInfo) -> ModelInfo:
 def read_model_info(fmu_path: Path | str) -> ModelInfo:
     """The model description of an FMU (file or extracted folder); raises ValueError if unusable.
 
-    A description read before (the same bytes) is not parsed again."""
-    key = _description_key(Path(fmu_path))
-    if key is not None and key in _INFOS:
+    A description read before (the same bytes) is not parsed again.  Only the bounded bytes of
+    :func:`model_description_bytes` reach fmpy's parser (wrapped in a one-entry zip in memory:
+    fmpy takes a file object as an FMU), never the FMU itself, which fmpy would read unbounded."""
+    raw = model_description_bytes(fmu_path)
+    key = hashlib.sha256(raw).digest()
+    if key in _INFOS:
         _INFOS.move_to_end(key)
         return _copy(_INFOS[key])
-    info = _parse_model_info(fmu_path)
-    if key is not None:
-        _INFOS[key] = _copy(info)
-        while len(_INFOS) > _INFOS_KEPT:
-            _INFOS.popitem(last=False)
+    info = _parse_model_info(Path(fmu_path).name, raw)
+    _INFOS[key] = _copy(info)
+    while len(_INFOS) > _INFOS_KEPT:
+        _INFOS.popitem(last=False)
     return info
 
 
-def _parse_model_info(fmu_path: Path | str) -> ModelInfo:
+def _parse_model_info(name: str, raw: bytes) -> ModelInfo:
     from fmpy import read_model_description
 
+    buffer = io.BytesIO()
+    with zipfile.ZipFile(buffer, "w", zipfile.ZIP_STORED) as zf:
+        zf.writestr("modelDescription.xml", raw)
+    buffer.seek(0)
+    fmu_path = Path(name)  # for the messages below
     try:
-        md = read_model_description(str(fmu_path), validate=False)
+        md = read_model_description(buffer, validate=False)
     except Exception as exc:  # fmpy raises bare Exceptions for unreadable descriptions
         raise ValueError(f"cannot read the modelDescription of {Path(fmu_path).name}: {exc}") from None
     if md.fmiVersion != "2.0":

@@ -19,7 +19,8 @@ from pathlib import Path
 
 from lxml import etree
 
-from .errors import Problem, error, warning
+from .archive import read_bounded
+from .errors import ArchiveError, Problem, error, warning
 
 NS = {
     "ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
@@ -129,11 +130,16 @@ def schema_problems(tree: etree._ElementTree, xsd: str, where: str) -> list[Prob
 
 
 def parse_xml(path: Path, where: str) -> tuple[etree._ElementTree | None, list[Problem]]:
+    """The parsed file, read with a bound (:data:`~dmservo_orchestrator.archive.MAX_XML_BYTES`:
+    lxml needs several times a file's size), or None and why not."""
     if not path.is_file():
         return None, [error(where, f"file {path.name} is missing")]
     try:
+        data = read_bounded(path, f"file {path.name}")
         parser = etree.XMLParser(resolve_entities=False, no_network=True, huge_tree=False)
-        return etree.parse(str(path), parser), []
+        return etree.fromstring(data, parser, base_url=str(path)).getroottree(), []
+    except ArchiveError as exc:
+        return None, [error(where, str(exc))]
     except etree.XMLSyntaxError as exc:
         line = exc.lineno if exc.lineno else 0
         return None, [error(f"{where}:{line}", f"not well-formed XML: {exc.msg}")]

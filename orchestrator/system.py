@@ -16,7 +16,7 @@ from typing import Iterable, Iterator, Mapping, Sequence
 from .algorithms import GAUSS_SEIDEL, Link, to_ns, whole_multiple
 from .archive import unpacked_ssp
 from .checks import check_system, load_model_infos
-from .components import FmuComponent, ModelInfo, Value, read_model_info
+from .components import FmuComponent, ModelInfo, Value, model_description_bytes, read_model_info
 from .errors import Problem, SystemStructureError, errors_of
 from .master import Master, SimulationResult
 from .observers import CsvWriter, Observer
@@ -61,16 +61,14 @@ def system_problems(path: Path | str, overrides: Iterable[str] = (), validate_fm
             problems = list(system.problems)
             problems += resolve_parameters(system.structure, system.infos, overrides)[1]
             if validate_fmus:
-                from fmpy.validation import validate_fmu
-
                 for name, fmu in system.fmu_paths.items():
-                    for message in validate_fmu(str(fmu)):
-                        problems.append(error(f"component {name!r} ({fmu.name})", message.strip()))
+                    if system.infos.get(name) is not None:  # else its archive or description is reported
+                        problems += _fmpy_problems(fmu, f"component {name!r} ({fmu.name})")
             return problems
     except SystemStructureError as exc:
         return exc.problems
-    except ArchiveError as exc:
-        return [error(str(path), str(exc))]
+    except ArchiveError as exc:  # its message starts with the archive's path
+        return [error("", str(exc))]
 
 
 def experiment_settings(structure: SystemStructure, start_time: float | None, stop_time: float | None,
@@ -151,20 +149,37 @@ def parameter_report(resolved: Mapping[str, Mapping[str, ResolvedValue]]) -> lis
     return [f"{c}.{v} = {r.value!r}  ({r.origin})" for c, vals in resolved.items() for v, r in vals.items()]
 
 
-def fmu_problems(path: Path | str) -> list[Problem]:
-    """fmpy's validation of an FMU (schema, structure, InitialUnknowns, ...) as problems."""
+def _fmpy_problems(path: Path, where: str) -> list[Problem]:
+    """fmpy's validation of an FMU (schema, structure, InitialUnknowns, ...) as problems.  Called
+    only after :func:`~dmservo_orchestrator.archive.check_archive` and the bounded read of the
+    description passed: fmpy opens the archive and parses the description unchecked."""
     from fmpy.validation import validate_fmu
 
+    from .errors import error
+
+    try:
+        messages = validate_fmu(str(path))
+    except Exception as exc:  # noqa: BLE001 - fmpy raises bare Exceptions for unreadable archives
+        return [error(where, f"cannot be validated: {exc}")]
+    return [error(where, m.strip()) for m in messages]
+
+
+def fmu_problems(path: Path | str) -> list[Problem]:
+    """Every problem of an FMU: what a run's extraction would refuse
+    (:func:`~dmservo_orchestrator.archive.check_archive`), an unreadable or too large model
+    description, then fmpy's validation."""
+    from .archive import check_archive
     from .errors import error
 
     path = Path(path)
     if not path.is_file():
         return [error(str(path), "no such file")]
     try:
-        messages = validate_fmu(str(path))
-    except Exception as exc:  # noqa: BLE001 - fmpy raises bare Exceptions for unreadable archives
-        return [error(path.name, f"cannot be validated: {exc}")]
-    problems = [error(path.name, m.strip()) for m in messages]
+        check_archive(path)
+        model_description_bytes(path)
+    except ValueError as exc:  # its message starts with the archive's path
+        return [error("", str(exc))]
+    problems = _fmpy_problems(path, path.name)
     if not problems:
         try:
             read_model_info(path)

@@ -6,9 +6,18 @@ tests/test_cli_hardening.py; the list of what is checked is in orchestrator/READ
 """
 from __future__ import annotations
 
+import re
+import tracemalloc
+import zipfile
+from pathlib import Path
+
 import pytest
 
-from dmservo_orchestrator import JACOBI, Master, TimeGrid
+from dmservo_orchestrator import JACOBI, ArchiveError, Master, TimeGrid, read_model_info, simulate, system_problems
+from dmservo_orchestrator import archive
+from dmservo_orchestrator.archive import check_archive, safe_extract
+from dmservo_orchestrator.structure import read_system_structure
+from dmservo_orchestrator.system import fmu_problems
 from dmservo_orchestrator.components import FMI2_INTEGER_MAX, FMI2_INTEGER_MIN, VariableInfo
 from dmservo_orchestrator.parameters import convert
 from fakes import Fake
@@ -74,3 +83,107 @@ def test_a_step_that_rounds_to_0_ns_says_so(step):
 def test_the_largest_grid_that_fits_is_accepted():
     g = TimeGrid.from_seconds(0.0, 9.2e9, 1.0)
     assert g.n_steps == 9_200_000_000 and g.stop_time == 9.2e9
+
+
+# -- items 13, 14, 16: archives --------------------------------------------------------------------------
+def _zip(path: Path, entries: dict[str, bytes], compression=zipfile.ZIP_STORED) -> Path:
+    with zipfile.ZipFile(path, "w", compression) as zf:
+        for name, data in entries.items():
+            zf.writestr(name, data)
+    return path
+
+
+def test_a_truncated_archive_is_called_truncated_not_taken_for_the_archive_inside_it(tmp_path):
+    inner = _zip(tmp_path / "inner.fmu", {"modelDescription.xml": b"<x/>", "binaries/a.so": bytes(range(256)) * 64})
+    ssp = _zip(tmp_path / "s.ssp", {"SystemStructure.ssd": b"<ssd/>" * 100, "resources/A.fmu": inner.read_bytes(),
+                                    "resources/B.fmu": b"\1" * 30_000})
+    data = ssp.read_bytes()
+    cut = data.index(b"\1" * 100)  # right after the stored inner FMU: its directory is the last one in the file
+    half = tmp_path / "half.ssp"
+    half.write_bytes(data[:cut + 10])
+    assert zipfile.is_zipfile(half) and "modelDescription.xml" in zipfile.ZipFile(half).namelist()  # the trap
+    with pytest.raises(ArchiveError, match=r"half.ssp: truncated or corrupt zip archive: its directory describes "
+                                           r"only the data from byte \d+ on"):
+        check_archive(half)
+    with pytest.raises(ArchiveError, match="truncated or corrupt"):
+        simulate(half, stop_time=0.01)
+    [p] = system_problems(half)
+    assert "truncated or corrupt zip archive" in str(p) and "missing" not in str(p)
+    (tmp_path / "quarter.ssp").write_bytes(data[:len(data) // 4])
+    with pytest.raises(ArchiveError, match=r"not a zip archive, or a truncated one"):
+        safe_extract(tmp_path / "quarter.ssp", tmp_path / "out")
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("entries, refused", [
+    ({"../evil.txt": b"x"}, "'../evil.txt' leaves the extraction folder"),
+    ({"/abs.txt": b"x"}, "'/abs.txt' is an absolute path"),
+    ({"a\\b.txt": b"x"}, "contains a backslash"),
+])
+def test_check_archive_refuses_what_the_extraction_refuses(tmp_path, entries, refused):
+    bad = _zip(tmp_path / "x.fmu", {"modelDescription.xml": b"<x/>", **entries})
+    with pytest.raises(ArchiveError, match=re.escape(refused)):
+        check_archive(bad)
+    with pytest.raises(ArchiveError, match=re.escape(refused)):
+        safe_extract(bad, tmp_path / "out")
+
+
+def _padded_zip(path: Path, name: str, size: int) -> Path:
+    """A zip whose entry ``name`` is an XML document padded with ``size`` spaces (streamed: the
+    test itself never holds the padding)."""
+    with zipfile.ZipFile(path, "w", zipfile.ZIP_DEFLATED) as zf, zf.open(name, "w") as f:
+        f.write(b"<?xml version='1.0'?>\n<!--")
+        chunk = b" " * (1 << 20)
+        for _ in range(size // len(chunk)):
+            f.write(chunk)
+        f.write(b"-->\n<fmiModelDescription/>\n")
+    return path
+
+
+def _peak_traced(function) -> tuple[int, BaseException | None]:
+    tracemalloc.start()
+    try:
+        function()
+        caught = None
+    except BaseException as exc:  # noqa: BLE001 - returned to the test
+        caught = exc
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    return peak, caught
+
+
+def test_a_padded_model_description_is_refused_without_being_read(tmp_path, monkeypatch):
+    monkeypatch.setattr(archive, "MAX_XML_BYTES", 1 << 20)
+    fmu = _padded_zip(tmp_path / "padded.fmu", "modelDescription.xml", 24 << 20)
+    assert fmu.stat().st_size < 100_000
+    peak, exc = _peak_traced(lambda: read_model_info(fmu))
+    assert isinstance(exc, ArchiveError) and re.search(
+        r"padded.fmu: modelDescription.xml is \d+ bytes, more than the 1048576 allowed", str(exc)), exc
+    assert peak < 4 << 20, f"{peak} bytes traced: the description was read"
+    [p] = fmu_problems(fmu)
+    assert "more than the 1048576 allowed" in str(p)
+    # an extracted FMU: its description is read with a bound too
+    folder = tmp_path / "unpacked"
+    folder.mkdir()
+    (folder / "modelDescription.xml").write_bytes(b" " * (2 << 20))
+    peak, exc = _peak_traced(lambda: read_model_info(folder))
+    assert isinstance(exc, ArchiveError) and "more than the 1048576 allowed" in str(exc)
+    assert peak < 4 << 20
+
+
+def test_a_padded_system_structure_is_refused_without_being_read(tmp_path, monkeypatch):
+    monkeypatch.setattr(archive, "MAX_XML_BYTES", 1 << 20)
+    ssp = _padded_zip(tmp_path / "padded.ssp", "SystemStructure.ssd", 24 << 20)
+    peak, exc = _peak_traced(lambda: simulate(ssp, stop_time=0.01))
+    assert isinstance(exc, ArchiveError), exc
+    assert re.search(r"padded.ssp: SystemStructure.ssd is \d+ bytes, more than the 1048576 allowed", str(exc)), exc
+    assert peak < 4 << 20
+    folder = tmp_path / "system"
+    folder.mkdir()
+    (folder / "SystemStructure.ssd").write_bytes(b"<?xml version='1.0'?>\n" + b" " * (2 << 20))
+    peak, exc = _peak_traced(lambda: read_system_structure(folder / "SystemStructure.ssd"))
+    assert exc is None and peak < 4 << 20
+    structure, problems = read_system_structure(folder / "SystemStructure.ssd")
+    size = (folder / "SystemStructure.ssd").stat().st_size
+    assert structure is None
+    assert f"file SystemStructure.ssd is {size} bytes, more than the 1048576 allowed" in str(problems[0])

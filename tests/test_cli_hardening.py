@@ -88,3 +88,100 @@ def test_times_the_grid_cannot_hold_are_one_line_errors(ssp_dir, tmp_path, args,
     r = dmservo("simulate", str(ssp_dir / "step_facac.ssp"), *args, "--output-file", str(tmp_path / "r.csv"))
     one_line_error(r, message)
     assert len(r.stderr.strip().splitlines()) == 1 and not (tmp_path / "r.csv").exists()
+
+
+# -- items 12, 13, 14, 16: archives ---------------------------------------------------------------------
+def entries_of(path: Path) -> dict[str, bytes]:
+    with zipfile.ZipFile(path) as zf:
+        return {i.filename: zf.read(i) for i in zf.infolist()}
+
+
+def write_zip(path: Path, entries: dict[str, bytes], symlinks: dict[str, str] | None = None) -> Path:
+    with zipfile.ZipFile(path, "w") as zf:
+        for name, data in entries.items():
+            zf.writestr(name, data)
+        for name, target in (symlinks or {}).items():
+            info = zipfile.ZipInfo(name)
+            info.external_attr = 0o120777 << 16
+            zf.writestr(info, target)
+    return path
+
+
+def with_fmu(ssp_dir: Path, tmp_path: Path, name: str, fmu: bytes) -> Path:
+    """step_facac.ssp with the scenario's FMU replaced by ``fmu``."""
+    entries = entries_of(ssp_dir / "step_facac.ssp")
+    entries["resources/ServoScenario.fmu"] = fmu
+    return write_zip(tmp_path / name, entries)
+
+
+def test_validate_reports_an_embedded_fmu_that_is_no_zip_in_one_line(ssp_dir, tmp_path):
+    ssp = with_fmu(ssp_dir, tmp_path, "notzip.ssp", b"this is not a zip archive")
+    r = dmservo("validate", str(ssp))
+    assert r.returncode == 1 and "Traceback" not in r.stderr, r.stderr
+    assert r.stdout.strip() == ("error: component 'scenario': resources/ServoScenario.fmu: not a zip archive, "
+                                "or a truncated one (no zip directory at its end)")
+    one_line_error(dmservo("simulate", str(ssp), "--output-file", str(tmp_path / "r.csv")),
+                   "resources/ServoScenario.fmu: not a zip archive")
+
+
+@pytest.mark.parametrize("extra, symlinks, refused", [
+    ({"../evil.txt": b"x"}, None, "'../evil.txt' leaves the extraction folder"),
+    ({}, {"resources/passwd": "/etc/passwd"}, "'resources/passwd' is a symbolic link"),
+])
+def test_validate_refuses_the_fmu_that_simulate_would_refuse_to_extract(built_fmus, ssp_dir, tmp_path, extra, symlinks,
+                                                                         refused):
+    fmu = write_zip(tmp_path / "ServoScenario.fmu", {**entries_of(built_fmus["ServoScenario"]), **extra}, symlinks)
+    r = dmservo("validate", str(fmu))
+    assert r.returncode == 1 and refused in r.stdout, r.stdout + r.stderr
+    ssp = with_fmu(ssp_dir, tmp_path, "evil.ssp", fmu.read_bytes())
+    r = dmservo("validate", str(ssp))
+    assert r.returncode == 1 and f"component 'scenario': resources/ServoScenario.fmu: refused entry: {refused}" in r.stdout
+    r = dmservo("simulate", str(ssp), "--output-file", str(tmp_path / "r.csv"))
+    one_line_error(r, refused)
+    assert not (tmp_path / "r.csv").exists() and not (tmp_path / "evil.txt").exists()
+
+
+def _peak_rss(*args: str) -> tuple[subprocess.CompletedProcess, int]:
+    """Run the command line and return it with its peak resident memory in bytes."""
+    code = ("import resource, sys\nfrom dmservo.cli import main\nrc = main(sys.argv[1:])\n"
+            "print('maxrss', resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, file=sys.stderr)\nsys.exit(rc)")
+    r = subprocess.run([sys.executable, "-c", code, *args], capture_output=True, text=True, timeout=300)
+    return r, int(r.stderr.rsplit("maxrss ", 1)[1]) * 1024
+
+
+def test_a_padded_model_description_is_refused_with_bounded_memory(built_fmus, ssp_dir, tmp_path):
+    from dmservo_orchestrator.archive import MAX_XML_BYTES
+
+    entries = entries_of(built_fmus["ServoScenario"])
+    fmu = tmp_path / "ServoScenario.fmu"
+    with zipfile.ZipFile(fmu, "w", zipfile.ZIP_DEFLATED) as zf:
+        for name, data in entries.items():
+            if name != "modelDescription.xml":
+                zf.writestr(name, data)
+        with zf.open("modelDescription.xml", "w") as f:  # streamed: the test never holds it
+            head, tail = entries["modelDescription.xml"].split(b"?>", 1)
+            f.write(head + b"?>\n<!--")
+            for _ in range(MAX_XML_BYTES // (1 << 20) + 1):
+                f.write(b" " * (1 << 20))
+            f.write(b"-->" + tail)
+    assert fmu.stat().st_size < 1 << 20
+    ssp = with_fmu(ssp_dir, tmp_path, "padded.ssp", fmu.read_bytes())
+    _, baseline = _peak_rss("validate", str(ssp_dir / "step_facac.ssp"))
+    for args in (("validate", str(fmu)), ("validate", str(ssp)),
+                 ("simulate", str(ssp), "--output-file", str(tmp_path / "r.csv"))):
+        r, peak = _peak_rss(*args)
+        assert r.returncode == 1 and "Traceback" not in r.stderr, r.stderr
+        assert f"modelDescription.xml is {MAX_XML_BYTES + (1 << 20) + len(entries['modelDescription.xml']) + 8} " \
+               f"bytes, more than the {MAX_XML_BYTES} allowed" in r.stdout + r.stderr
+        # reading it would take more than its size (lxml: several times); refusing it takes nothing
+        assert peak - baseline < MAX_XML_BYTES // 4, (args, peak, baseline)
+
+
+def test_a_half_truncated_ssp_is_said_to_be_truncated(ssp_dir, tmp_path):
+    data = (ssp_dir / "step_facac.ssp").read_bytes()
+    half = tmp_path / "half.ssp"
+    half.write_bytes(data[:len(data) // 2])
+    r = dmservo("validate", str(half))
+    # (today's cut lands inside a stored FMU whose directory zipfile would take for the SSP's)
+    assert r.returncode == 1 and "truncated" in r.stdout and "missing" not in r.stdout, r.stdout
+    one_line_error(dmservo("simulate", str(half)), "half.ssp: ", "truncated")
