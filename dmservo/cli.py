@@ -25,7 +25,9 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 
     _setup_logging()
     ssp = Path(args.ssp)
-    output = Path(args.output_file) if args.output_file else Path("results") / f"{ssp.stem}.csv"
+    if args.output_file is not None and not args.output_file.strip():
+        raise ValueError(f"--output-file {args.output_file!r}: expected a file name (leave it out for the default)")
+    output = Path(args.output_file) if args.output_file is not None else Path("results") / f"{ssp.stem}.csv"
     result = simulate(
         ssp,
         start_time=args.start_time,

@@ -2,28 +2,9 @@
 from __future__ import annotations
 
 import math
-import os
-import tempfile
-from pathlib import Path
 
-
-def write_atomic(path: Path, data: bytes | str, mode: int = 0o644) -> Path:
-    """Write ``data`` to a temporary file beside ``path``, then rename it into place.
-
-    A failed or interrupted write leaves the previous file (or none), never a partial one.
-    ``mode`` is applied before the rename (mkstemp creates files readable by the owner only).
-    """
-    path = Path(path)
-    fd, partial = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".partial", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data.encode() if isinstance(data, str) else data)
-        os.chmod(partial, mode)
-        os.replace(partial, path)
-    except BaseException:
-        Path(partial).unlink(missing_ok=True)
-        raise
-    return path
+# one atomic writer for the whole project (umask, devices, links: see its module): the master's
+from dmservo_orchestrator.fileio import write_atomic  # noqa: F401  (re-exported for dmservo)
 
 
 def jsonable(obj):

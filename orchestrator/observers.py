@@ -5,16 +5,15 @@ output as read after the step that ended at ``t`` (the first row: after initiali
 Columns are ``component.variable``, time first.
 
 :class:`CsvWriter` streams rows to a temporary file next to the destination and renames it into
-place only when the run succeeded (``os.replace``, atomic on one file system): a failed run
-leaves the previous file, if any, untouched and no half-written one.
+place only when the run succeeded (:class:`~dmservo_orchestrator.fileio.AtomicOutput`: atomic on
+one file system, new files with the umask, devices written through, never replaced): a failed
+run leaves the previous file, if any, untouched and no half-written one.
 :class:`ArrayRecorder` preallocates the whole structured array at the start, so a long run with
 an output interval allocates nothing per step.
 """
 from __future__ import annotations
 
 import csv
-import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Protocol, Sequence
@@ -22,6 +21,7 @@ from typing import Protocol, Sequence
 import numpy as np
 
 from .components import Value
+from .fileio import AtomicOutput
 
 _NUMPY_TYPES = {"Real": np.float64, "Integer": np.int32, "Enumeration": np.int32, "Boolean": np.bool_,
                 "String": object}
@@ -83,20 +83,20 @@ class ArrayRecorder:
 
 
 class CsvWriter:
-    """Streams rows to ``path`` (time first, header ``time,component.variable,...``), atomically."""
+    """Streams rows to ``path`` (time first, header ``time,component.variable,...``), atomically.
+
+    The destination is checked when the writer is made, before the run (:class:`AtomicOutput`:
+    an empty name, a folder, a socket are refused; a device or FIFO is written through)."""
 
     def __init__(self, path: Path | str) -> None:
-        self.path = Path(path)
+        self._out = AtomicOutput(path)
+        self.path = self._out.path
         self._file = None
-        self._partial: Path | None = None
         self._writer = None
         self.rows = 0
 
     def start(self, columns: Sequence[Column], n_rows: int) -> None:
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        fd, partial = tempfile.mkstemp(prefix=f".{self.path.name}.", suffix=".partial", dir=self.path.parent)
-        self._partial = Path(partial)
-        self._file = os.fdopen(fd, "w", newline="", encoding="utf-8", buffering=1 << 16)
+        self._file = self._out.open("w", newline="", encoding="utf-8", buffering=1 << 16)
         self._writer = csv.writer(self._file)
         self._writer.writerow(["time"] + [c.name for c in columns])
         self._bool_positions = [i for i, c in enumerate(columns) if c.type == "Boolean"]
@@ -116,9 +116,7 @@ class CsvWriter:
         try:
             self._file.close()
             if ok:
-                os.chmod(self._partial, 0o644)
-                os.replace(self._partial, self.path)
+                self._out.commit()
         finally:
-            if self._partial is not None and self._partial.exists():
-                self._partial.unlink()
+            self._out.discard()
             self._file = None

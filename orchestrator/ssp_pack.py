@@ -8,12 +8,11 @@ from __future__ import annotations
 
 import io
 import logging
-import os
-import tempfile
 import zipfile
 from pathlib import Path, PurePosixPath
 
 from .errors import SystemStructureError, errors_of
+from .fileio import write_atomic
 from .structure import read_system_structure
 
 LOG = logging.getLogger("dmservo_orchestrator")
@@ -60,16 +59,7 @@ def pack_ssp(system_dir: Path, fmu_dir: Path, dest: Path) -> Path:
             info.compress_type = zipfile.ZIP_STORED if name.endswith(".fmu") else zipfile.ZIP_DEFLATED
             info.external_attr = 0o644 << 16
             zf.writestr(info, entries[name])
-    dest.parent.mkdir(parents=True, exist_ok=True)
-    fd, partial = tempfile.mkstemp(prefix=f".{dest.name}.", suffix=".partial", dir=dest.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(buffer.getvalue())
-        os.chmod(partial, 0o644)
-        os.replace(partial, dest)
-    except BaseException:
-        Path(partial).unlink(missing_ok=True)
-        raise
+    write_atomic(dest, buffer.getvalue(), "SSP")
     return dest
 
 

@@ -110,6 +110,7 @@ def simulate(
     ``osp:StepSizeHint``.  The CSV at ``output_file`` appears only if the run succeeds.
     ``timing``: also time each component's FMI calls of the steps (``result.timing.calls``).
     """
+    csv_writer = CsvWriter(output_file) if output_file is not None else None  # the destination, checked first
     with open_system(path) as system:
         structure = system.structure
         resolved, found = resolve_parameters(structure, system.infos, parameters)
@@ -131,8 +132,8 @@ def simulate(
             record = [f"{c.name}.{k.name}" for c in structure.components for k in c.connectors.values() if k.kind == "output"]
         components = [FmuComponent(c.name, system.fmu_paths[c.name], system.infos[c.name]) for c in structure.components]
         all_observers = list(observers)
-        if output_file is not None:
-            all_observers.append(CsvWriter(output_file))
+        if csv_writer is not None:
+            all_observers.append(csv_writer)
         master = Master(
             components, links, start_time=start, stop_time=stop, step_size=step, algorithm=algorithm, order=order,
             decimation=factors, output_interval=output_interval, record=record,

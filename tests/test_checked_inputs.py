@@ -6,7 +6,11 @@ tests/test_cli_hardening.py; the list of what is checked is in orchestrator/READ
 """
 from __future__ import annotations
 
+import os
 import re
+import socket
+import stat
+import threading
 import tracemalloc
 import zipfile
 from pathlib import Path
@@ -16,6 +20,8 @@ import pytest
 from dmservo_orchestrator import JACOBI, ArchiveError, Master, TimeGrid, read_model_info, simulate, system_problems
 from dmservo_orchestrator import archive
 from dmservo_orchestrator.archive import check_archive, safe_extract
+from dmservo_orchestrator.fileio import AtomicOutput, write_atomic
+from dmservo_orchestrator.observers import CsvWriter
 from dmservo_orchestrator.structure import read_system_structure
 from dmservo_orchestrator.system import fmu_problems
 from dmservo_orchestrator.components import FMI2_INTEGER_MAX, FMI2_INTEGER_MIN, VariableInfo
@@ -187,3 +193,89 @@ def test_a_padded_system_structure_is_refused_without_being_read(tmp_path, monke
     size = (folder / "SystemStructure.ssd").stat().st_size
     assert structure is None
     assert f"file SystemStructure.ssd is {size} bytes, more than the 1048576 allowed" in str(problems[0])
+
+
+# -- item 6: where a result file goes ---------------------------------------------------------------------
+def _written(path, data=b"a,b\n1,2\n"):
+    return write_atomic(path, data)
+
+
+@pytest.mark.parametrize("umask", [0o022, 0o077, 0o002])
+def test_a_new_file_gets_the_umask_and_a_replaced_one_keeps_its_mode(tmp_path, umask):
+    old = os.umask(umask)
+    try:
+        _written(tmp_path / "new.csv")
+        w = CsvWriter(tmp_path / "sub" / "run.csv")
+        w.start([], 1)
+        w.record(0.0, [])
+        w.finish(True)
+    finally:
+        os.umask(old)
+    assert stat.S_IMODE(os.stat(tmp_path / "new.csv").st_mode) == 0o666 & ~umask
+    assert stat.S_IMODE(os.stat(tmp_path / "sub" / "run.csv").st_mode) == 0o666 & ~umask
+    os.chmod(tmp_path / "new.csv", 0o640)
+    _written(tmp_path / "new.csv", b"again")
+    assert stat.S_IMODE(os.stat(tmp_path / "new.csv").st_mode) == 0o640
+    assert (tmp_path / "new.csv").read_bytes() == b"again"
+    assert sorted(p.name for p in tmp_path.rglob("*")) == ["new.csv", "run.csv", "sub"]
+
+
+def test_a_character_device_is_written_through_not_replaced(tmp_path):
+    # checked first: a regression must fail here, not replace the system's /dev/null (as root)
+    assert AtomicOutput("/dev/null").through
+    before = os.stat("/dev/null")
+    _written("/dev/null")
+    w = CsvWriter("/dev/null")
+    assert w._out.through
+    w.start([], 1)
+    w.finish(True)
+    after = os.stat("/dev/null")
+    assert stat.S_ISCHR(after.st_mode) and (after.st_ino, after.st_rdev) == (before.st_ino, before.st_rdev)
+    link = tmp_path / "null"
+    link.symlink_to("/dev/null")
+    _written(link)
+    assert link.is_symlink() and stat.S_ISCHR(os.stat(link).st_mode)
+
+
+def test_a_fifo_gets_the_rows_after_the_run_and_nothing_after_a_failed_one(tmp_path):
+    fifo = tmp_path / "pipe"
+    os.mkfifo(fifo)
+    got = []
+    reader = threading.Thread(target=lambda: got.append(fifo.read_bytes()))
+    reader.start()
+    _written(fifo, b"rows\n")
+    reader.join()
+    assert got == [b"rows\n"] and stat.S_ISFIFO(os.stat(fifo).st_mode)
+    w = CsvWriter(fifo)
+    w.start([], 1)
+    w.finish(False)  # a failed run: the FIFO is not even opened (this would block without a reader)
+    assert w._out._partial is None
+
+
+def test_a_symbolic_link_to_a_file_keeps_the_link_and_replaces_its_target(tmp_path):
+    (tmp_path / "real.csv").write_text("old")
+    (tmp_path / "link.csv").symlink_to("real.csv")
+    _written(tmp_path / "link.csv", b"new")
+    assert (tmp_path / "link.csv").is_symlink() and (tmp_path / "real.csv").read_bytes() == b"new"
+
+
+@pytest.mark.parametrize("make, kind", [
+    (lambda p: p.mkdir(), "is a folder"),
+    (lambda p: socket.socket(socket.AF_UNIX).bind(str(p)), "is a socket"),
+])
+def test_other_non_regular_destinations_are_refused_before_anything_is_written(tmp_path, make, kind):
+    dest = tmp_path / "dest"
+    make(dest)
+    with pytest.raises(ValueError, match=rf"output file {re.escape(str(dest))}: {kind}, expected a regular file"):
+        CsvWriter(dest)
+    with pytest.raises(ValueError, match=kind):
+        _written(dest)
+    assert [p.name for p in tmp_path.iterdir()] == ["dest"]
+
+
+@pytest.mark.parametrize("name", ["", "  "])
+def test_an_empty_output_name_is_refused(name):
+    with pytest.raises(ValueError, match=r"output file '\s*': expected a file name"):
+        CsvWriter(name)
+    with pytest.raises(ValueError, match="expected a file name"):
+        simulate("nowhere.ssp", output_file=name)

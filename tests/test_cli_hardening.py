@@ -185,3 +185,33 @@ def test_a_half_truncated_ssp_is_said_to_be_truncated(ssp_dir, tmp_path):
     # (today's cut lands inside a stored FMU whose directory zipfile would take for the SSP's)
     assert r.returncode == 1 and "truncated" in r.stdout and "missing" not in r.stdout, r.stdout
     one_line_error(dmservo("simulate", str(half)), "half.ssp: ", "truncated")
+
+
+# -- items 6 and 16: the output file ----------------------------------------------------------------------
+def test_an_empty_output_file_is_refused_not_replaced_by_the_default(ssp_dir, tmp_path):
+    r = dmservo("simulate", str(ssp_dir / "step_facac.ssp"), "--output-file", "", "--stop-time", "0.01", cwd=tmp_path)
+    one_line_error(r, "--output-file '': expected a file name")
+    assert list(tmp_path.iterdir()) == []  # no results/step_facac.csv
+
+
+def test_a_folder_as_output_file_is_refused_before_the_run(ssp_dir, tmp_path):
+    r = dmservo("simulate", str(ssp_dir / "step_facac.ssp"), "--output-file", str(tmp_path), "--stop-time", "0.01")
+    one_line_error(r, f"output file {tmp_path}: is a folder, expected a regular file")
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_fifo_as_output_file_gets_the_csv_and_stays_a_fifo(ssp_dir, tmp_path):
+    import stat
+    import threading
+
+    fifo = tmp_path / "rows"
+    os.mkfifo(fifo)
+    got = []
+    reader = threading.Thread(target=lambda: got.append(fifo.read_text()), daemon=True)
+    reader.start()
+    r = dmservo("simulate", str(ssp_dir / "step_facac.ssp"), "--output-file", str(fifo), "--stop-time", "0.01")
+    assert r.returncode == 0, r.stderr
+    reader.join(timeout=60)
+    assert stat.S_ISFIFO(os.stat(fifo).st_mode)
+    lines = got[0].splitlines()
+    assert lines[0].startswith("time,scenario.theta_ref,") and len(lines) == 1 + 11

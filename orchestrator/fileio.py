@@ -1,0 +1,136 @@
+"""Writing result files: whole or not at all, with the user's umask, never over a device.
+
+Every file the project writes for a user (the master's CSV, the packed SSPs, the built FMUs, the
+paper's report) goes through :class:`AtomicOutput`: the bytes go to a temporary file beside the
+destination, renamed into place only when the writer commits, so a reader (or a failed run)
+never sees half a file and a failed run leaves the previous file untouched.
+
+Decisions (issue 11, item 6):
+
+* **New files get the umask**: the temporary file is created with mode 0666 and the kernel
+  applies the umask (and a folder's default ACL), as ``open()`` would; ``mkstemp``'s 0600 and a
+  fixed 0644 afterwards ignored both.  A file that is **replaced** keeps its permission bits.
+* **A symbolic link is followed**: its target is replaced, the link stays.
+* **Character devices and FIFOs** (``/dev/null``, ``/dev/stdout``, a named pipe) are **written
+  through, never replaced**: the rows are collected in a temporary file in the temporary
+  folder and copied into the device only when the writer commits (so a failed run writes
+  nothing there either).  ``os.replace`` onto ``/dev/null`` would have swapped the system's
+  device for a CSV file (as root).
+* **Any other non-regular destination** (a folder, a socket, a block device) and an empty name
+  are refused before anything runs, with a one-line ``ValueError``.
+"""
+from __future__ import annotations
+
+import os
+import secrets
+import shutil
+import stat
+import tempfile
+from pathlib import Path
+from typing import IO
+
+_KINDS = {stat.S_IFDIR: "folder", stat.S_IFSOCK: "socket", stat.S_IFBLK: "block device"}
+
+
+class AtomicOutput:
+    """The destination ``path`` of one file, checked now; :meth:`open` the temporary file,
+    write, then :meth:`commit` (or :meth:`discard`, also safe after a commit)."""
+
+    def __init__(self, path: Path | str, what: str = "output file") -> None:
+        if not isinstance(path, (str, os.PathLike)) or not os.fspath(path).strip():
+            raise ValueError(f"{what} {path!r}: expected a file name")
+        self.path = Path(path)
+        # the file a link leads to (a dangling link: where it points); a device is opened by its
+        # own name at commit (/dev/stdout is a link into /proc whose target is no path)
+        self.target = Path(os.path.realpath(self.path))
+        self.through = False  # a character device or FIFO: written through at commit
+        self.mode: int | None = None  # the permission bits of a file that is replaced
+        try:
+            st = os.stat(self.path)
+        except FileNotFoundError:
+            st = None
+        if st is not None:
+            if stat.S_ISREG(st.st_mode):
+                self.mode = stat.S_IMODE(st.st_mode)
+            elif stat.S_ISCHR(st.st_mode) or stat.S_ISFIFO(st.st_mode):
+                self.through = True
+                self.target = self.path
+            else:
+                kind = _KINDS.get(stat.S_IFMT(st.st_mode), "special file")
+                raise ValueError(f"{what} {os.fspath(path)}: is a {kind}, expected a regular file "
+                                 "(or a character device or FIFO, written through)")
+        else:
+            folder = self.target.parent
+            while not folder.exists() and folder != folder.parent:
+                folder = folder.parent
+            if not folder.is_dir():
+                raise ValueError(f"{what} {os.fspath(path)}: {folder} is not a folder")
+        self._partial: Path | None = None
+
+    def open(self, mode: str = "wb", **kwargs) -> IO:
+        """A new temporary file (``os.fdopen(fd, mode, **kwargs)``) that :meth:`commit` puts in place."""
+        if self.through:
+            fd, name = tempfile.mkstemp(prefix="dmservo_", suffix=".partial")
+            self._partial = Path(name)
+        else:
+            self.target.parent.mkdir(parents=True, exist_ok=True)
+            flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_NOFOLLOW", 0)
+            while True:
+                name = self.target.parent / f".{self.target.name}.{secrets.token_hex(4)}.partial"
+                try:
+                    fd = os.open(name, flags, 0o666)  # the kernel applies the umask
+                    break
+                except FileExistsError:
+                    continue
+            self._partial = name
+        try:
+            return os.fdopen(fd, mode, **kwargs)
+        except BaseException:
+            os.close(fd)
+            self.discard()
+            raise
+
+    def commit(self) -> Path:
+        """Put the closed temporary file in place (or copy it into the device)."""
+        partial = self._partial
+        if partial is None:
+            raise RuntimeError(f"{self.path}: nothing to commit")
+        try:
+            if self.through:
+                # no O_CREAT, no O_TRUNC: a device is written to, never created or truncated
+                fd = os.open(self.target, os.O_WRONLY)
+                with open(fd, "wb") as out:
+                    kind = os.fstat(out.fileno()).st_mode
+                    if not (stat.S_ISCHR(kind) or stat.S_ISFIFO(kind)):
+                        raise ValueError(f"output file {self.path}: is no longer a device or FIFO")
+                    with open(partial, "rb") as src:
+                        shutil.copyfileobj(src, out, 1 << 20)
+                partial.unlink()
+            else:
+                if self.mode is not None:
+                    os.chmod(partial, self.mode)
+                os.replace(partial, self.target)
+            self._partial = None
+        finally:
+            self.discard()
+        return self.path
+
+    def discard(self) -> None:
+        """Remove the temporary file, if any (a failed or interrupted write)."""
+        if self._partial is not None:
+            self._partial.unlink(missing_ok=True)
+            self._partial = None
+
+
+def write_atomic(path: Path | str, data: bytes | str, what: str = "output file") -> Path:
+    """Write ``data`` to ``path`` through :class:`AtomicOutput`: the previous file, or none, until
+    the new one is complete; never a partial one, also when interrupted."""
+    out = AtomicOutput(path, what)
+    try:
+        with out.open("wb") as f:
+            f.write(data.encode() if isinstance(data, str) else data)
+        out.commit()
+    except BaseException:
+        out.discard()
+        raise
+    return Path(path)
