@@ -2,8 +2,60 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
+import signal
 import sys
 from pathlib import Path
+
+#: the exit status after SIGTERM (128 + the signal's number, the shell's convention)
+EXIT_TERMINATED = 128 + signal.SIGTERM
+
+
+class Terminated(BaseException):
+    """Raised in the main thread on SIGTERM, as KeyboardInterrupt is on Ctrl-C, so that every
+    ``finally`` runs: the FMUs are freed, their temporary folders and the SSP's extraction
+    removed, a ``.partial`` result file deleted.  (Python's default for SIGTERM is to die at
+    once, leaving all of those behind.)  A BaseException, so that no ``except Exception``
+    takes it for a failure."""
+
+
+class _StopWhenTerminated:
+    """An observer of the run that raises :class:`Terminated` at the next row once SIGTERM came.
+
+    The signal handler raises at once, but Python code that C calls may lose the exception: a
+    ctypes callback (the FMU's logger) prints and drops it, the FMU wrapper clears errors of its
+    log queue.  The run would then go on to its end; this makes it stop at the next row."""
+
+    def __init__(self, state: dict) -> None:
+        self.state = state
+
+    def start(self, columns, n_rows) -> None:
+        pass
+
+    def record(self, time, values) -> None:
+        if self.state["terminated"]:
+            raise Terminated()
+
+    def finish(self, ok: bool) -> None:
+        pass
+
+
+@contextlib.contextmanager
+def _sigterm_raises(state: dict):
+    def on_sigterm(signum, frame):
+        state["terminated"] = True
+        signal.signal(signal.SIGTERM, lambda *_: None)  # a second SIGTERM must not cut the cleanup short
+        raise Terminated()
+
+    try:
+        previous = signal.signal(signal.SIGTERM, on_sigterm)
+    except ValueError:  # not the main thread (main() called from a thread): keep the default
+        yield
+        return
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 def _cmd_build(args: argparse.Namespace) -> int:
@@ -20,7 +72,7 @@ def _setup_logging() -> None:
     logging.basicConfig(level=logging.WARNING, format="dmservo %(levelname)s: %(message)s")
 
 
-def _cmd_simulate(args: argparse.Namespace) -> int:
+def _cmd_simulate(args: argparse.Namespace, state: dict | None = None) -> int:
     from dmservo_orchestrator.system import parameter_report, simulate
 
     _setup_logging()
@@ -38,6 +90,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         output_interval=args.output_interval,
         output_file=output,
         keep_in_memory=False,
+        observers=[_StopWhenTerminated(state)] if state is not None else (),
     )
     if args.verbose:
         for line in parameter_report(result.parameters):
@@ -163,11 +216,26 @@ def make_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = make_parser().parse_args(argv)
-    try:
-        return args.func(args)
-    except (ValueError, RuntimeError, OSError) as exc:
-        print(f"dmservo {args.command}: error: {exc}", file=sys.stderr)
-        return 1
+    # SIGTERM stops a command as an exception, not by killing the process on the spot.  Not for
+    # the sweep, which stops its Dask cluster and keeps its part files on its own terms.
+    state = {"terminated": False}
+    guard = _sigterm_raises(state) if args.command != "sweep" else contextlib.nullcontext()
+    with guard:
+        try:
+            status = args.func(args, state) if args.func is _cmd_simulate else args.func(args)
+        except Terminated:
+            status = None
+        except (ValueError, RuntimeError, OSError) as exc:
+            # SIGTERM inside an FMU's Python code surfaces as that FMU's failure: it is still SIGTERM
+            if not state["terminated"]:
+                print(f"dmservo {args.command}: error: {exc}", file=sys.stderr)
+                return 1
+            status = None
+        if state["terminated"]:
+            print(f"dmservo {args.command}: terminated (SIGTERM); temporary files removed, no partial "
+                  "result written", file=sys.stderr)
+            return EXIT_TERMINATED
+        return status
 
 
 if __name__ == "__main__":

@@ -279,3 +279,22 @@ def test_an_empty_output_name_is_refused(name):
         CsvWriter(name)
     with pytest.raises(ValueError, match="expected a file name"):
         simulate("nowhere.ssp", output_file=name)
+
+
+# -- item 9: SIGTERM lost inside code that C calls still stops the run ---------------------------------------
+def test_a_sigterm_swallowed_inside_a_component_stops_the_run_at_the_next_row(tmp_path):
+    from dmservo.cli import Terminated, _StopWhenTerminated
+
+    state = {"terminated": False}
+
+    def step(t, h, values):
+        if t >= 0.5:  # as if the handler's exception had been dropped by a ctypes callback here
+            state["terminated"] = True
+        return {"y": t + h}
+
+    src = Fake("src", outputs={"y": 0.0}, step=step)
+    csv = CsvWriter(tmp_path / "r.csv")
+    with pytest.raises(Terminated):
+        Master([src], [], stop_time=10.0, step_size=0.1, algorithm=JACOBI,
+               observers=[_StopWhenTerminated(state), csv]).run()
+    assert src.freed and list(tmp_path.iterdir()) == []

@@ -215,3 +215,33 @@ def test_a_fifo_as_output_file_gets_the_csv_and_stays_a_fifo(ssp_dir, tmp_path):
     assert stat.S_ISFIFO(os.stat(fifo).st_mode)
     lines = got[0].splitlines()
     assert lines[0].startswith("time,scenario.theta_ref,") and len(lines) == 1 + 11
+
+
+# -- item 9: SIGTERM ----------------------------------------------------------------------------------------
+def test_sigterm_during_simulate_removes_the_partial_csv_and_the_fmu_folders(ssp_dir, tmp_path):
+    import signal
+    import time
+
+    tmp, out = tmp_path / "tmp", tmp_path / "out"
+    tmp.mkdir()
+    env = {**os.environ, "TMPDIR": str(tmp)}
+    p = subprocess.Popen([sys.executable, "-m", "dmservo.cli", "simulate", str(ssp_dir / "step_facac.ssp"),
+                          "--stop-time", "1000", "--output-file", str(out / "r.csv")],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    try:
+        # wait until the run is stepping: the CSV's partial file exists (the observers start after
+        # initialization); the deadline only keeps a broken build from hanging the suite
+        deadline = time.monotonic() + 240
+        while not list(out.glob(".r.csv.*.partial")) and p.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert p.poll() is None, p.communicate()
+        assert sorted(q.name.split("_")[1] for q in tmp.iterdir()) == ["fmu", "fmu", "fmu", "ssp"]
+        p.send_signal(signal.SIGTERM)
+        stdout, stderr = p.communicate(timeout=240)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    assert p.returncode == 143, stderr
+    assert stderr.strip().splitlines() == [
+        "dmservo simulate: terminated (SIGTERM); temporary files removed, no partial result written"], stderr
+    assert list(out.iterdir()) == [] and list(tmp.iterdir()) == []
