@@ -47,7 +47,7 @@ class AtomicOutput:
         self.mode: int | None = None  # the permission bits of a file that is replaced
         try:
             st = os.stat(self.path)
-        except FileNotFoundError:
+        except (FileNotFoundError, NotADirectoryError):
             st = None
         if st is not None:
             if stat.S_ISREG(st.st_mode):
@@ -59,12 +59,14 @@ class AtomicOutput:
                 kind = _KINDS.get(stat.S_IFMT(st.st_mode), "special file")
                 raise ValueError(f"{what} {os.fspath(path)}: is a {kind}, expected a regular file "
                                  "(or a character device or FIFO, written through)")
-        else:
+        if not self.through:  # the temporary file goes beside the target: its folder must take it
             folder = self.target.parent
             while not folder.exists() and folder != folder.parent:
                 folder = folder.parent
             if not folder.is_dir():
                 raise ValueError(f"{what} {os.fspath(path)}: {folder} is not a folder")
+            if not os.access(folder, os.W_OK | os.X_OK):
+                raise ValueError(f"{what} {os.fspath(path)}: the folder {folder} is not writable")
         self._partial: Path | None = None
 
     def open(self, mode: str = "wb", **kwargs) -> IO:

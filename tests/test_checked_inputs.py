@@ -298,3 +298,16 @@ def test_a_sigterm_swallowed_inside_a_component_stops_the_run_at_the_next_row(tm
         Master([src], [], stop_time=10.0, step_size=0.1, algorithm=JACOBI,
                observers=[_StopWhenTerminated(state), csv]).run()
     assert src.freed and list(tmp_path.iterdir()) == []
+
+
+def test_a_destination_in_a_file_or_an_unwritable_folder_is_refused_at_once(tmp_path, monkeypatch):
+    (tmp_path / "file").write_text("x")
+    with pytest.raises(ValueError, match=r"output file .*file/r.csv: .*file is not a folder"):
+        CsvWriter(tmp_path / "file" / "r.csv")
+    locked = tmp_path / "locked"
+    locked.mkdir(mode=0o500)
+    real_access = os.access
+    if real_access(locked, os.W_OK):  # as root every folder is writable: ask as a user would
+        monkeypatch.setattr(os, "access", lambda p, mode: Path(p) != locked and real_access(p, mode))
+    with pytest.raises(ValueError, match=r"the folder .*locked is not writable"):
+        CsvWriter(locked / "new" / "r.csv")
