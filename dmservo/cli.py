@@ -43,9 +43,12 @@ class _StopWhenTerminated:
 @contextlib.contextmanager
 def _sigterm_raises(state: dict):
     def on_sigterm(signum, frame):
+        first = not state["terminated"]
         state["terminated"] = True
-        signal.signal(signal.SIGTERM, lambda *_: None)  # a second SIGTERM must not cut the cleanup short
-        raise Terminated()
+        # once only, and not after the command returned: a second SIGTERM must not cut the
+        # cleanup short, nor one in main()'s last lines escape as a traceback
+        if first and state.get("armed", True):
+            raise Terminated()
 
     try:
         previous = signal.signal(signal.SIGTERM, on_sigterm)
@@ -221,16 +224,18 @@ def main(argv: list[str] | None = None) -> int:
     state = {"terminated": False}
     guard = _sigterm_raises(state) if args.command != "sweep" else contextlib.nullcontext()
     with guard:
+        status = None
         try:
-            status = args.func(args, state) if args.func is _cmd_simulate else args.func(args)
+            try:
+                status = args.func(args, state) if args.func is _cmd_simulate else args.func(args)
+            except (ValueError, RuntimeError, OSError) as exc:
+                # SIGTERM inside an FMU's Python code surfaces as that FMU's failure: it is still SIGTERM
+                if not state["terminated"]:
+                    print(f"dmservo {args.command}: error: {exc}", file=sys.stderr)
+                    status = 1
         except Terminated:
-            status = None
-        except (ValueError, RuntimeError, OSError) as exc:
-            # SIGTERM inside an FMU's Python code surfaces as that FMU's failure: it is still SIGTERM
-            if not state["terminated"]:
-                print(f"dmservo {args.command}: error: {exc}", file=sys.stderr)
-                return 1
-            status = None
+            pass
+        state["armed"] = False
         if state["terminated"]:
             print(f"dmservo {args.command}: terminated (SIGTERM); temporary files removed, no partial "
                   "result written", file=sys.stderr)
