@@ -24,6 +24,7 @@ from __future__ import annotations
 import collections
 import ctypes
 import hashlib
+import io
 import itertools
 import logging
 import os
@@ -36,8 +37,8 @@ from pathlib import Path
 from typing import Callable, Mapping, Protocol, Sequence, runtime_checkable
 
 from . import accel
-from .archive import safe_extract
-from .errors import ERROR, FATAL, WARNING, FmiCallError
+from .archive import read_bounded, read_member, safe_extract
+from .errors import ERROR, FATAL, WARNING, ArchiveError, FmiCallError
 
 Value = float | int | bool | str
 LOG = logging.getLogger("dmservo_orchestrator.fmu")
@@ -55,6 +56,21 @@ class VariableInfo:
     start: Value | None = None
     unit: str | None = None
     initial: str | None = None
+    min: float | int | None = None  # the modelDescription's bounds (inclusive, FMI 2.0), None when absent
+    max: float | int | None = None
+
+
+#: the range of fmi2Integer (a C int, 32 bits on every FMI 2.0 platform): ctypes wraps a larger
+#: Python int modulo 2**32 without a word, so every value is checked before it is set
+FMI2_INTEGER_MIN, FMI2_INTEGER_MAX = -(2 ** 31), 2 ** 31 - 1
+
+
+def integer_range_problem(value: int) -> str | None:
+    """Why the Python int ``value`` cannot be an fmi2Integer, or None."""
+    if not FMI2_INTEGER_MIN <= value <= FMI2_INTEGER_MAX:
+        return (f"{value} is outside the range of fmi2Integer (32 bits: "
+                f"{FMI2_INTEGER_MIN}..{FMI2_INTEGER_MAX})")
+    return None
 
 
 @dataclass(frozen=True)
@@ -116,24 +132,35 @@ def _convert_start(type_: str, start) -> Value | None:
     return str(start)
 
 
+def _bound(type_: str, *texts) -> float | int | None:
+    """The first of ``texts`` (the variable's min/max, then its declared type's) as a number."""
+    for text in texts:
+        if text is None:
+            continue
+        try:
+            return float(text) if type_ == "Real" else int(text)
+        except (TypeError, ValueError):
+            return None  # fmpy's validation reports a malformed bound
+    return None
+
+
 #: parsed model descriptions by the SHA-256 of modelDescription.xml (a run reads each FMU's
 #: description again from a fresh extraction of the SSP; parsing it is the costly part)
 _INFOS: "collections.OrderedDict[bytes, ModelInfo]" = collections.OrderedDict()
 _INFOS_KEPT = 64
 
 
-def _description_key(fmu_path: Path) -> bytes | None:
-    try:
-        if fmu_path.is_dir():
-            raw = (fmu_path / "modelDescription.xml").read_bytes()
-        elif zipfile.is_zipfile(fmu_path):
-            with zipfile.ZipFile(fmu_path) as z:
-                raw = z.read("modelDescription.xml")
-        else:
-            return None
-    except (OSError, KeyError, zipfile.BadZipFile, RuntimeError, NotImplementedError):
-        return None  # fmpy will say what is wrong
-    return hashlib.sha256(raw).digest()
+def model_description_bytes(fmu_path: Path | str) -> bytes:
+    """The modelDescription.xml of an FMU (archive or extracted folder), read with a bound
+    (:data:`~dmservo_orchestrator.archive.MAX_XML_BYTES`); ArchiveError (a ValueError) if the
+    archive is unusable, the file missing or too large."""
+    fmu_path = Path(fmu_path)
+    if fmu_path.is_dir():
+        md = fmu_path / "modelDescription.xml"
+        if not md.is_file():
+            raise ArchiveError(f"{fmu_path}: has no modelDescription.xml")
+        return read_bounded(md, f"{fmu_path.name}: modelDescription.xml")
+    return read_member(fmu_path, "modelDescription.xml")
 
 
 def _copy(info: ModelInfo) -> ModelInfo:
@@ -144,36 +171,47 @@ def _copy(info: ModelInfo) -> ModelInfo:
 def read_model_info(fmu_path: Path | str) -> ModelInfo:
     """The model description of an FMU (file or extracted folder); raises ValueError if unusable.
 
-    A description read before (the same bytes) is not parsed again."""
-    key = _description_key(Path(fmu_path))
-    if key is not None and key in _INFOS:
+    A description read before (the same bytes) is not parsed again.  Only the bounded bytes of
+    :func:`model_description_bytes` reach fmpy's parser (wrapped in a one-entry zip in memory:
+    fmpy takes a file object as an FMU), never the FMU itself, which fmpy would read unbounded."""
+    raw = model_description_bytes(fmu_path)
+    key = hashlib.sha256(raw).digest()
+    if key in _INFOS:
         _INFOS.move_to_end(key)
         return _copy(_INFOS[key])
-    info = _parse_model_info(fmu_path)
-    if key is not None:
-        _INFOS[key] = _copy(info)
-        while len(_INFOS) > _INFOS_KEPT:
-            _INFOS.popitem(last=False)
+    info = _parse_model_info(Path(fmu_path).name, raw)
+    _INFOS[key] = _copy(info)
+    while len(_INFOS) > _INFOS_KEPT:
+        _INFOS.popitem(last=False)
     return info
 
 
-def _parse_model_info(fmu_path: Path | str) -> ModelInfo:
+def _parse_model_info(name: str, raw: bytes) -> ModelInfo:
     from fmpy import read_model_description
 
+    buffer = io.BytesIO()
+    with zipfile.ZipFile(buffer, "w", zipfile.ZIP_STORED) as zf:
+        zf.writestr("modelDescription.xml", raw)
+    buffer.seek(0)
+    fmu_path = Path(name)  # for the messages below
     try:
-        md = read_model_description(str(fmu_path), validate=False)
+        md = read_model_description(buffer, validate=False)
     except Exception as exc:  # fmpy raises bare Exceptions for unreadable descriptions
         raise ValueError(f"cannot read the modelDescription of {Path(fmu_path).name}: {exc}") from None
     if md.fmiVersion != "2.0":
         raise ValueError(f"{Path(fmu_path).name} is FMI {md.fmiVersion}; only FMI 2.0 is supported")
     if md.coSimulation is None:
         raise ValueError(f"{Path(fmu_path).name} does not support co-simulation")
-    variables = {
-        v.name: VariableInfo(v.name, int(v.valueReference), v.type, v.causality or "local",
-                             v.variability or "continuous", _convert_start(v.type, v.start),
-                             v.unit or (v.declaredType.unit if v.declaredType is not None else None), v.initial)
-        for v in md.modelVariables
-    }
+    variables = {}
+    for v in md.modelVariables:
+        declared = v.declaredType
+        bounds = ((None, None) if v.type not in ("Real", "Integer", "Enumeration") else
+                  (_bound(v.type, v.min, getattr(declared, "min", None)),
+                   _bound(v.type, v.max, getattr(declared, "max", None))))
+        variables[v.name] = VariableInfo(
+            v.name, int(v.valueReference), v.type, v.causality or "local", v.variability or "continuous",
+            _convert_start(v.type, v.start), v.unit or (declared.unit if declared is not None else None), v.initial,
+            *bounds)
     units = {}
     for u in md.unitDefinitions:
         b = u.baseUnit
@@ -512,8 +550,14 @@ class FmuComponent:
                     strings = (ctypes.c_char_p * len(vrs))(*[str(values[i]).encode("utf-8") for i in idx])
                     self._check("fmi2SetString", function(self._cp, vrs, len(vrs), strings))
                     continue
+                chunk = [values[i] for i in idx]
+                if t == "Integer":  # ctypes would wrap an int beyond 32 bits silently
+                    for i, v in zip(idx, chunk):
+                        why = isinstance(v, int) and integer_range_problem(v)
+                        if why:
+                            raise FmiCallError("fmi2SetInteger", ERROR, f"{names[i]}: {why}")  # not called
                 try:
-                    buf[:] = [values[i] for i in idx]
+                    buf[:] = chunk
                 except Exception as exc:
                     raise self._fail(f"fmi2Set{t}", exc) from None
                 status = function(*addresses)
