@@ -4,16 +4,17 @@
 FMU instance (fmi2DoStep, fmi2GetReal, fmi2SetReal) without ctypes: about 0.5 us less per call,
 8 calls per step of the paper's system (``docs/benchmarks.md``).  :func:`load` compiles it with
 the C compiler of this Python (``sysconfig``'s ``CC``, else ``gcc``/``cc``) against this Python's
-headers, once per source, Python version and machine, into the first writable of
-
-1. ``$DMSERVO_CACHE_DIR/orchestrator-fmicall/<key>/``,
-2. ``$XDG_CACHE_HOME/dmservo/...`` or ``~/.cache/dmservo/...``,
-3. ``<tempdir>/dmservo-cache-<uid>/...``,
-
-writing to a temporary name and renaming it into place, so that processes starting together
-(a sweep's workers) do not trip over each other.  Without a compiler or the Python headers, or
+headers, once per source, Python version and machine, into
+``<cache>/orchestrator-fmicall/<key>/``, where ``<cache>`` is the first trusted cache folder of
+``dmservo_fmu_common.cachedir`` (``$DMSERVO_CACHE_DIR``, ``$XDG_CACHE_HOME/dmservo`` or
+``~/.cache/dmservo``, ``<tempdir>/dmservo-cache-<uid>``: owned by this user, not writable by
+others, created with mode 0700).  It writes to a temporary name and renames it into place, so
+that processes starting together (a sweep's workers) do not trip over each other, and records
+the SHA-256 of the library beside it (``.sha256``): a library whose bytes do not match is compiled
+again, never loaded.  With no trusted cache folder it is compiled into a fresh private temporary
+folder for this process only (a warning says so).  Without a compiler or the Python headers, or
 with ``DMSERVO_NO_ACCEL=1``, :func:`load` returns None and the master calls the FMUs through
-ctypes: the same calls and results, a little slower.
+ctypes: the same calls and results, a little slower (a warning says so, unless it was asked for).
 """
 from __future__ import annotations
 
@@ -29,6 +30,8 @@ import sysconfig
 import tempfile
 from pathlib import Path
 
+from dmservo_fmu_common import cachedir
+
 LOG = logging.getLogger("dmservo_orchestrator")
 SOURCE = Path(__file__).with_name("fmicall.c")
 FLAGS = ("-O2", "-shared", "-fPIC", "-std=c99", "-Wall", "-Wextra", "-fvisibility=hidden")
@@ -38,17 +41,6 @@ _loaded: list = []  # [module or None] once tried
 
 def disabled() -> bool:
     return os.environ.get("DMSERVO_NO_ACCEL", "0").strip() not in ("", "0")
-
-
-def _cache_roots() -> list[Path]:
-    roots = []
-    if os.environ.get("DMSERVO_CACHE_DIR"):
-        roots.append(Path(os.environ["DMSERVO_CACHE_DIR"]))
-    xdg = os.environ.get("XDG_CACHE_HOME")
-    roots.append((Path(xdg) if xdg else Path.home() / ".cache") / "dmservo")
-    uid = os.getuid() if hasattr(os, "getuid") else "user"
-    roots.append(Path(tempfile.gettempdir()) / f"dmservo-cache-{uid}")
-    return roots
 
 
 def _compiler() -> list[str] | None:
@@ -61,16 +53,39 @@ def _compiler() -> list[str] | None:
     return None
 
 
+def _digest(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
 def _compile(target: Path, cc: list[str], include: str) -> None:
+    """Compile into ``target`` and record its SHA-256 in ``target.sha256``, each renamed into place."""
     tmp = target.with_name(f".{target.name}.{os.getpid()}.tmp")
+    side = _sidecar(target)
+    side_tmp = side.with_name(f".{side.name}.{os.getpid()}.tmp")
     try:
         r = subprocess.run([*cc, *FLAGS, f"-I{include}", str(SOURCE), "-o", str(tmp)], capture_output=True, text=True)
         if r.returncode != 0:
             raise OSError(f"{' '.join(cc)} failed on {SOURCE.name}: {r.stderr.strip()[-2000:]}")
+        side_tmp.write_text(_digest(tmp) + "\n")
         os.replace(tmp, target)
+        os.replace(side_tmp, side)
     finally:
-        if tmp.exists():
-            tmp.unlink()
+        tmp.unlink(missing_ok=True)
+        side_tmp.unlink(missing_ok=True)
+
+
+def _sidecar(target: Path) -> Path:
+    return target.with_name(target.name + ".sha256")
+
+
+def _verified(target: Path) -> bool:
+    """True when ``target`` is a regular file whose SHA-256 is the one recorded at compile time."""
+    try:
+        if target.is_symlink() or not target.is_file():
+            return False
+        return _sidecar(target).read_text().strip() == _digest(target)
+    except OSError:
+        return False
 
 
 def _import(path: Path):
@@ -81,26 +96,53 @@ def _import(path: Path):
     return module
 
 
-def build() -> Path | None:
-    """The path of the compiled helper (compiled now if needed), or None if it cannot be made."""
+def _suffix() -> str:
+    return sysconfig.get_config_var("EXT_SUFFIX") or importlib.machinery.EXTENSION_SUFFIXES[0]
+
+
+def cache_key(cc: list[str]) -> str:
+    """The cache sub-folder of the helper: its source, this Python, the compiler and the flags."""
+    return hashlib.sha256(SOURCE.read_bytes() + repr((sys.version, _suffix(), cc, FLAGS)).encode()).hexdigest()[:16]
+
+
+def build(private: list | None = None) -> Path | None:
+    """The path of the compiled helper (compiled now if needed), or None if it cannot be made.
+
+    ``private``: when no cache folder can be trusted, the fresh temporary folder the helper was
+    compiled into is appended to it (the caller removes it once the library is loaded)."""
     cc = _compiler()
     include = sysconfig.get_paths().get("include", "")
     if cc is None or not (Path(include) / "Python.h").is_file():
-        LOG.debug("no C compiler or Python.h: the master calls the FMUs through ctypes")
+        LOG.warning("no C compiler or no Python.h: the master calls the FMUs through ctypes (a little slower)")
         return None
-    suffix = sysconfig.get_config_var("EXT_SUFFIX") or importlib.machinery.EXTENSION_SUFFIXES[0]
-    key = hashlib.sha256(SOURCE.read_bytes() + repr((sys.version, suffix, cc, FLAGS)).encode()).hexdigest()[:16]
-    for root in _cache_roots():
-        folder = root / "orchestrator-fmicall" / key
+    suffix = _suffix()
+    key = cache_key(cc)
+    reasons: list[str] = []
+    folder = cachedir.cache_folder("orchestrator-fmicall", key, reasons=reasons)
+    if folder is not None:
         target = folder / f"_fmicall{suffix}"
         try:
-            if not target.is_file():
-                folder.mkdir(parents=True, exist_ok=True)
+            if not _verified(target):
+                if target.exists() or target.is_symlink():
+                    LOG.warning("%s does not match the SHA-256 recorded when it was compiled: compiled again", target)
                 _compile(target, cc, include)
             return target
         except OSError as exc:
-            LOG.debug("cannot build the FMI call helper in %s: %s", folder, exc)
-    return None
+            reasons.append(f"{folder}: {exc}")
+    # Nowhere to keep it: a folder of our own that nobody else can know in advance (mkdtemp: a
+    # random name, mode 0700), for this process only.
+    tmp = Path(tempfile.mkdtemp(prefix="dmservo-fmicall-"))
+    if private is not None:
+        private.append(tmp)
+    LOG.warning("no trusted cache folder for the FMI call helper (%s): compiled for this process only",
+                "; ".join(reasons))
+    target = tmp / f"_fmicall{suffix}"
+    try:
+        _compile(target, cc, include)
+    except OSError as exc:
+        LOG.warning("cannot compile the FMI call helper (%s): the master calls the FMUs through ctypes", exc)
+        return None
+    return target
 
 
 def load():
@@ -108,11 +150,15 @@ def load():
     if not _loaded:
         module = None
         if not disabled():
+            private: list[Path] = []
             try:
-                path = build()
+                path = build(private)
                 module = _import(path) if path is not None else None
             except Exception as exc:  # noqa: BLE001 - without the helper the master still works
-                LOG.debug("the FMI call helper is not available: %s", exc)
+                LOG.warning("the FMI call helper is not available (%s): the master calls the FMUs through ctypes", exc)
                 module = None
+            finally:
+                for folder in private:  # the loaded library stays mapped; nothing else needs the file
+                    shutil.rmtree(folder, ignore_errors=True)
         _loaded.append(module)
     return _loaded[0]

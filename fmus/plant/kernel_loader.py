@@ -5,17 +5,19 @@ extracted into a fresh temporary folder every time it is loaded, so a cache next
 extracted ``kernel.py`` would never be found again and every process would compile the kernel
 anew (seconds, see ``README.md``).  With numba, this module therefore imports the kernel from a
 *stable copy*: the source's bytes, written once to ``<cache>/plant-kernel/<sha256[:16]>/`` with a
-fixed modification time, where ``<cache>`` is the first writable of
-
-1. ``$DMSERVO_CACHE_DIR``,
-2. ``$XDG_CACHE_HOME/dmservo`` or ``~/.cache/dmservo``,
-3. ``<tempdir>/dmservo-cache-<uid>``.
+fixed modification time, where ``<cache>`` is the first trusted cache folder of
+``dmservo_fmu_common.cachedir`` (``$DMSERVO_CACHE_DIR``, ``$XDG_CACHE_HOME/dmservo`` or
+``~/.cache/dmservo``, ``<tempdir>/dmservo-cache-<uid>``; only a folder owned by this user and not
+writable by others, created with mode 0700: numba's cache files are pickles, run when loaded).
 
 The same source then always has the same path and stamp, and numba's cache (``__pycache__`` next
 to the copy, or under ``$NUMBA_CACHE_DIR`` if the user set it) is hit by every FMU instance, in
 every process, wherever the FMU was extracted.  A changed kernel has a new hash, hence a new
 folder: no stale code can be loaded.  An existing copy is used only if its bytes are the
-source's.  If no location is writable the kernel is imported in place (compiled at each start).
+source's, and the module is compiled from the FMU's own source bytes (``compile``/``exec``),
+never from a ``.pyc`` that Python's import would pick up beside the copy (a ``.pyc`` header holds
+only the source's size and stamp, both known to anyone).  If no cache folder can be trusted the
+kernel is imported in place (compiled at each start) and a warning says so.
 
 Without numba (not installed, broken, or ``DMSERVO_NO_NUMBA=1``) the kernel runs as plain
 Python on lists, silently: the FMU works everywhere, only slower.
@@ -25,16 +27,18 @@ from __future__ import annotations
 import hashlib
 import importlib
 import importlib.util
+import logging
 import os
 import sys
-import tempfile
 from pathlib import Path
 
 import numpy as np
+from dmservo_fmu_common import cachedir
 
 SOURCE = Path(__file__).with_name("kernel.py")
 _FIXED_MTIME = 315532800  # 1980-01-01 00:00 UTC, the date the FMU archives carry
 _PACKAGE = __package__ or "dmservo_plant"
+LOG = logging.getLogger("dmservo_plant.kernel_loader")
 
 
 def numba_requested() -> bool:
@@ -48,47 +52,46 @@ def numba_requested() -> bool:
     return True
 
 
-def cache_roots() -> list[Path]:
-    """Candidate cache folders, first choice first."""
-    roots = []
-    if os.environ.get("DMSERVO_CACHE_DIR"):
-        roots.append(Path(os.environ["DMSERVO_CACHE_DIR"]))
-    xdg = os.environ.get("XDG_CACHE_HOME")
-    roots.append((Path(xdg) if xdg else Path.home() / ".cache") / "dmservo")
-    uid = os.getuid() if hasattr(os, "getuid") else "user"
-    roots.append(Path(tempfile.gettempdir()) / f"dmservo-cache-{uid}")
-    return roots
-
-
 def stable_copy(source: bytes) -> Path | None:
-    """The path of a copy of ``source`` under the first writable cache root, or None."""
+    """The path of a copy of ``source`` in a trusted cache folder (``dmservo_fmu_common.cachedir``),
+    or None when there is none."""
     digest = hashlib.sha256(source).hexdigest()[:16]
     name = f"dmservo_plant_kernel_{digest}.py"
-    for root in cache_roots():
-        folder = root / "plant-kernel" / digest
-        target = folder / name
-        try:
-            if target.is_file() and target.read_bytes() == source:
-                return target
-            folder.mkdir(parents=True, exist_ok=True)
-            # another process may write the same copy at the same time: write, then rename
-            tmp = folder / f".{name}.{os.getpid()}.tmp"
-            tmp.write_bytes(source)
-            os.utime(tmp, (_FIXED_MTIME, _FIXED_MTIME))
-            os.replace(tmp, target)
+    reasons: list[str] = []
+    folder = cachedir.cache_folder("plant-kernel", digest, reasons=reasons)
+    if folder is None:
+        LOG.warning("no trusted cache folder for the plant kernel (%s): compiled in place, without a lasting "
+                    "cache (seconds at each start)", "; ".join(reasons))
+        return None
+    target = folder / name
+    try:
+        if target.is_file() and not target.is_symlink() and target.read_bytes() == source:
             return target
-        except OSError:
-            continue
-    return None
+        # another process may write the same copy at the same time: write, then rename
+        tmp = folder / f".{name}.{os.getpid()}.tmp"
+        tmp.write_bytes(source)
+        os.utime(tmp, (_FIXED_MTIME, _FIXED_MTIME))
+        os.replace(tmp, target)
+        return target
+    except OSError as exc:
+        LOG.warning("cannot write the plant kernel's copy into %s (%s): compiled in place, without a lasting "
+                    "cache", folder, exc)
+        return None
 
 
-def _exec_module(name: str, path: Path, force_python: bool):
+def _exec_module(name: str, path: Path, force_python: bool, source: bytes | None = None):
+    """Run ``source`` (default: ``path``'s bytes, read once) as module ``name`` with ``__file__``
+    = ``path``.  Compiled here from those bytes: the import system would load a ``.pyc`` from
+    ``__pycache__`` beside ``path`` if its header matches, whoever wrote it."""
+    if source is None:
+        source = path.read_bytes()
     spec = importlib.util.spec_from_file_location(name, path)
     module = importlib.util.module_from_spec(spec)
     module.FORCE_PYTHON = force_python
+    code = compile(source, str(path), "exec", dont_inherit=True)
     sys.modules[name] = module  # numba's cache resolves the functions' globals through it
     try:
-        spec.loader.exec_module(module)
+        exec(code, module.__dict__)
     except BaseException:
         sys.modules.pop(name, None)
         raise
@@ -147,7 +150,7 @@ def backend(python: bool = False) -> Backend:
                 module = importlib.import_module(f"{_PACKAGE}.kernel")
                 path = SOURCE
             else:
-                module = _exec_module(path.stem, path, force_python=False)
+                module = _exec_module(path.stem, path, force_python=False, source=source)
             _BACKENDS[python] = Backend(module, path)
     return _BACKENDS[python]
 

@@ -1,0 +1,174 @@
+"""Private folders for what dmservo caches on disk, trusted before anything is loaded from them.
+
+Two caches hold code that is later run: the plant kernel's stable copy and numba's compiled
+functions beside it (``dmservo_plant.kernel_loader``; numba's ``.nbi``/``.nbc`` files are
+pickles) and the master's C helper (``dmservo_orchestrator.accel``, a shared library).  Anyone
+who can write into such a folder can make this user run their code.  The candidates, first
+choice first (:func:`cache_roots`):
+
+1. ``$DMSERVO_CACHE_DIR``,
+2. ``$XDG_CACHE_HOME/dmservo`` or ``~/.cache/dmservo``,
+3. ``<tempdir>/dmservo-cache-<uid>``: a predictable name in a folder everyone can write (service
+   accounts, Dask workers and CI often have no writable home), where another user may have
+   planted a folder, a link or files before us.
+
+A cache folder is used only if (:func:`folder_problem`, :func:`ancestor_problem`):
+
+* it and every folder below it that the cache uses is a real folder (not a symbolic link: the
+  links are not followed, ``lstat``), owned by this user and not writable by group or others;
+  missing ones are created with ``mkdir(0o700)``, which never follows a link planted at the
+  name (it fails with "exists" instead), and checked again after creation;
+* every existing folder above it (links resolved: the user chose them) is owned by this user or
+  by root, and not writable by group or others unless it has the sticky bit (``/tmp``): nobody
+  else can then rename our folder away and put theirs in its place.  That is as far as the check
+  goes: a root that replaces folders can do anything anyway.
+
+The environment-given roots (1, 2) are the user's choice: their links are resolved, and the
+folder they point to is then held to the same rules.  The temporary-folder root (3) is not
+resolved: a link planted at that name is refused.
+
+What is refused for trust (another owner, writable by others, a link) is logged at warning level
+(``dmservo_fmu_common.cachedir``); a folder that merely cannot be created (no write permission)
+at debug level, and the next candidate is tried.  When none is usable, :func:`cache_folder`
+returns None and its caller says at warning level what it does instead.  The callers also check
+what they load: the kernel is compiled from the bytes of its verified source (never from a
+``.pyc`` found beside it), the C helper only if its SHA-256 matches the one recorded when it was
+compiled.
+
+This module ships inside the FMUs (``dmservo_plant`` uses it) and is imported by the master too:
+standard library only.
+"""
+from __future__ import annotations
+
+import logging
+import os
+import stat
+import tempfile
+from pathlib import Path
+
+LOG = logging.getLogger("dmservo_fmu_common.cachedir")
+#: group and others may not write a cache folder
+_FOREIGN_WRITE = stat.S_IWGRP | stat.S_IWOTH
+
+
+def _uid() -> int | None:
+    return os.getuid() if hasattr(os, "getuid") else None
+
+
+def shared_temp_root(prefix: str = "dmservo-cache") -> Path:
+    """``<tempdir>/<prefix>-<uid>``: the predictable fallback name (its folder is not resolved)."""
+    uid = _uid()
+    return Path(os.path.realpath(tempfile.gettempdir())) / f"{prefix}-{uid if uid is not None else 'user'}"
+
+
+def cache_roots() -> list[tuple[Path, bool]]:
+    """Candidate cache roots, first choice first, each with ``follow``: whether links in its own
+    name may be resolved (the user's settings) or not (the shared temporary folder)."""
+    roots = []
+    if os.environ.get("DMSERVO_CACHE_DIR"):
+        roots.append((Path(os.path.realpath(os.path.expanduser(os.environ["DMSERVO_CACHE_DIR"]))), True))
+    xdg = os.environ.get("XDG_CACHE_HOME")
+    base = Path(xdg) if xdg else Path.home() / ".cache"
+    roots.append((Path(os.path.realpath(os.path.expanduser(str(base)))) / "dmservo", True))
+    roots.append((shared_temp_root(), False))
+    return roots
+
+
+def folder_problem(path: Path | str) -> str | None:
+    """Why the folder ``path`` itself is not to be trusted as a cache folder, or None
+    (the link itself is looked at, not what it points to)."""
+    path = Path(path)
+    try:
+        st = os.lstat(path)
+    except OSError as exc:
+        return f"{path}: {exc.strerror or exc}"
+    if stat.S_ISLNK(st.st_mode):
+        return f"{path} is a symbolic link"
+    if not stat.S_ISDIR(st.st_mode):
+        return f"{path} is not a folder"
+    uid = _uid()
+    if uid is not None and st.st_uid != uid:
+        return f"{path} is owned by uid {st.st_uid}, not by this user (uid {uid})"
+    if st.st_mode & _FOREIGN_WRITE:
+        return f"{path} is writable by group or others (mode {stat.S_IMODE(st.st_mode):o})"
+    return None
+
+
+def ancestor_problem(path: Path | str) -> str | None:
+    """Why an existing folder ``path`` (and those above it), that a cache folder is created under,
+    would let someone else swap the cache folder, or None."""
+    uid = _uid()
+    real = Path(os.path.realpath(path))
+    for p in (real, *real.parents):
+        try:
+            st = os.stat(p)
+        except OSError as exc:
+            return f"{p}: {exc.strerror or exc}"
+        if uid is not None and st.st_uid not in (uid, 0):
+            return f"{p}, above the cache folder, is owned by uid {st.st_uid} (neither this user, uid {uid}, nor root)"
+        if st.st_mode & _FOREIGN_WRITE and not st.st_mode & stat.S_ISVTX:
+            return (f"{p}, above the cache folder, is writable by group or others without the sticky bit "
+                    f"(mode {stat.S_IMODE(st.st_mode):o})")
+    return None
+
+
+class Untrusted(OSError):
+    """A folder that exists but is not to be trusted (see :func:`folder_problem`)."""
+
+
+def private_folder(root: Path | str, *sub: str, follow: bool = True) -> Path:
+    """``root/sub...``, created where missing (mode 0700) and checked: every folder from ``root``
+    down must pass :func:`folder_problem`, the folders above ``root`` :func:`ancestor_problem`.
+
+    Raises :class:`Untrusted` for a folder refused for trust, OSError when a folder cannot be
+    made (not writable, ...).  ``follow``: resolve links in ``root``'s own name first.
+    """
+    root = Path(os.path.realpath(root)) if follow else Path(os.path.abspath(root))
+    missing = []  # folders above root that do not exist yet (a fresh account has no ~/.cache)
+    top = root.parent
+    while not os.path.lexists(top) and top != top.parent:
+        missing.append(top)
+        top = top.parent
+    why = ancestor_problem(top)
+    if why:
+        raise Untrusted(why)
+    for p in reversed(missing):
+        try:
+            os.mkdir(p, 0o700)
+        except FileExistsError:
+            pass
+        why = folder_problem(p)
+        if why:
+            raise Untrusted(why)
+    for part in sub:
+        if not part or part in (".", "..") or "/" in part or os.sep in part:
+            raise ValueError(f"cache sub-folder {part!r}: expected a plain name")
+    folder = root
+    for p in (root, *(root.joinpath(*sub[:i + 1]) for i in range(len(sub)))):
+        folder = p
+        try:
+            os.mkdir(p, 0o700)  # never follows a link at p: an existing name fails with EEXIST
+        except FileExistsError:
+            pass
+        why = folder_problem(p)  # also after our own mkdir: a race may have put something else there
+        if why:
+            raise Untrusted(why)
+    return folder
+
+
+def cache_folder(*sub: str, reasons: list[str] | None = None) -> Path | None:
+    """The first trusted cache folder ``<root>/sub...`` of :func:`cache_roots` (created if
+    missing), or None when no root can be used.  Each refusal is logged (see the module doc) and,
+    with ``reasons``, appended to it for the caller's own fallback message."""
+    for root, follow in cache_roots():
+        try:
+            return private_folder(root, *sub, follow=follow)
+        except Untrusted as exc:
+            LOG.warning("not using the cache folder %s: %s", root, exc)
+            why = str(exc)
+        except OSError as exc:
+            LOG.debug("cannot use the cache folder %s: %s", root, exc)
+            why = f"{root}: {exc.strerror or exc}"
+        if reasons is not None:
+            reasons.append(why)
+    return None
