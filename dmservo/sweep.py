@@ -365,33 +365,59 @@ class ResultStore:
     # -- one writer at a time ------------------------------------------------------------------
     def lock(self) -> None:
         """Take the output's lock (``.<name>.lock`` beside it; the kernel drops it when the process
-        dies, so a killed study leaves no stale lock)."""
+        dies, so a killed study leaves no stale lock).
+
+        :meth:`unlock` removes the lock file while it still holds the lock.  A process that opened
+        the file just before may then lock the removed file, while a third one creates and locks a
+        new one: two holders.  So after locking, the lock counts only if the file locked is still
+        the one at the path (same device and inode); otherwise it is taken again on the new file."""
         import fcntl
 
         self.path.parent.mkdir(parents=True, exist_ok=True)
         lock_path = self.path.with_name(f".{self.path.name}.lock")
-        fd = os.open(lock_path, os.O_RDWR | os.O_CREAT, 0o644)
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            os.close(fd)
-            raise StudyBusyError(f"{self.path} is being written by another dmservo sweep (lock {lock_path}); "
-                                 "wait for it to end, or use another --output-file") from None
+        while True:
+            fd = os.open(lock_path, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW, 0o644)
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                os.close(fd)
+                raise StudyBusyError(f"{self.path} is being written by another dmservo sweep (lock {lock_path}); "
+                                     "wait for it to end, or use another --output-file") from None
+            mine = os.fstat(fd)
+            try:
+                now = os.stat(lock_path, follow_symlinks=False)
+            except FileNotFoundError:
+                now = None
+            if now is not None and (now.st_dev, now.st_ino) == (mine.st_dev, mine.st_ino):
+                break
+            os.close(fd)  # we locked a file its holder has just removed: try the path's file again
         self._lock = (fd, lock_path)
 
     def unlock(self) -> None:
         if self._lock is not None:
             fd, lock_path = self._lock
             self._lock = None
-            lock_path.unlink(missing_ok=True)
+            lock_path.unlink(missing_ok=True)  # while holding the lock: see lock()
             os.close(fd)
 
     # -- reading -----------------------------------------------------------------------------------
     def _stored_meta(self) -> tuple[dict | None, str]:
+        """The record of the study that wrote what is there, and where it was read: ``meta.json``
+        of the parts, else the output file's metadata, else the parts' own (each part carries it,
+        so a deleted ``meta.json`` does not skip the check)."""
         import pyarrow.parquet as pq
 
-        if self.parts.joinpath("meta.json").is_file():
-            return json.loads(self.parts.joinpath("meta.json").read_text()), str(self.parts / "meta.json")
+        meta_file = self.parts / "meta.json"
+        if meta_file.is_file():
+            try:
+                stored = json.loads(meta_file.read_bytes())
+                if not isinstance(stored, dict):
+                    raise ValueError(f"a JSON {type(stored).__name__}, not an object")
+            except (ValueError, UnicodeDecodeError) as exc:
+                raise StudyMismatchError(
+                    f"{meta_file}: not a valid record of the study that wrote the part files beside it ({exc}); "
+                    "delete it to check against the part files' own record, or use another --output-file") from None
+            return stored, str(meta_file)
         if self.path.exists():
             try:
                 md = pq.read_schema(self.path).metadata or {}
@@ -402,6 +428,25 @@ class ResultStore:
                 raise StudyMismatchError(f"{self.path} exists and is not a dmservo sweep table; "
                                          "choose another --output-file")
             return json.loads(md[META_KEY]), str(self.path)
+        records = {}
+        for f in self._part_files():
+            try:
+                md = pq.read_schema(f).metadata or {}
+            except Exception:  # noqa: BLE001 - a corrupt part: set aside by done()
+                continue
+            if META_KEY in md:
+                records.setdefault(md[META_KEY], f)
+        if len(records) > 1:
+            raise StudyMismatchError(f"{self.parts}: the part files were written by different studies "
+                                     f"({', '.join(p.name for p in records.values())}); not resumed: "
+                                     "delete the folder to start again, or use another --output-file")
+        if records:
+            (raw, f), = records.items()
+            return json.loads(raw), str(f)
+        if self._part_files():
+            raise StudyMismatchError(f"{self.parts} holds part files but no {meta_file.name}: cannot check that they "
+                                     "belong to this study; not resumed: restore the file, delete the folder to start "
+                                     "again, or use another --output-file")
         return None, ""
 
     def check(self) -> None:
@@ -436,14 +481,36 @@ class ResultStore:
         return sorted(self.parts.glob("part-*.parquet")) if self.parts.is_dir() else []
 
     def done(self) -> set[tuple[str, int]]:
-        """(system, sample_id) of every row already stored (output file and part files)."""
+        """(system, sample_id) of every row already stored (output file and part files).  A part
+        file that cannot be read whole is set aside (:meth:`set_aside`): its runs are run again."""
         import pyarrow.parquet as pq
 
         keys: set[tuple[str, int]] = set()
-        for f in ([self.path] if self.path.exists() else []) + self._part_files():
-            t = pq.read_table(f, columns=["system", "sample_id"])
+        if self.path.exists():
+            t = pq.read_table(self.path, columns=["system", "sample_id"])
+            keys.update(zip(t.column("system").to_pylist(), t.column("sample_id").to_pylist()))
+        for f in self._part_files():
+            try:
+                t = pq.read_table(f).cast(self.schema)
+            except Exception as exc:  # noqa: BLE001 - pyarrow raises several types for a bad file
+                self.set_aside(f, exc)
+                continue
             keys.update(zip(t.column("system").to_pylist(), t.column("sample_id").to_pylist()))
         return keys
+
+    def set_aside(self, part: Path, why: BaseException) -> Path:
+        """Move an unreadable part file out of the way (``<output>.parts-corrupt/``), say so."""
+        aside = self.path.with_name(self.path.name + ".parts-corrupt")
+        aside.mkdir(exist_ok=True)
+        dest = aside / part.name
+        n = 1
+        while dest.exists():
+            n += 1
+            dest = aside / f"{part.stem}.{n}{part.suffix}"
+        os.replace(part, dest)
+        LOG.warning("%s cannot be read (%s: %s): set aside as %s; its runs are run again",
+                    part, type(why).__name__, str(why)[:200], dest)
+        return dest
 
     # -- writing -----------------------------------------------------------------------------------
     def start(self) -> None:
@@ -461,12 +528,19 @@ class ResultStore:
 
         if not rows:
             return
-        table = pa.Table.from_pylist(list(rows), schema=self.schema)
+        # each part carries the study's record, so that the check on resuming survives a lost meta.json
+        table = pa.Table.from_pylist(list(rows), schema=self.schema).replace_schema_metadata(
+            {META_KEY: json.dumps(self.meta).encode()})
         self._seq += 1
         final = self.parts / f"part-{self._seq:06d}.parquet"
         tmp = self.parts / f".{final.name}.{os.getpid()}.tmp"
-        pq.write_table(table, tmp)
-        os.replace(tmp, final)
+        try:
+            pq.write_table(table, tmp)
+            with open(tmp, "rb") as f:  # on disk before it has its name: a crash leaves no empty part
+                os.fsync(f.fileno())
+            os.replace(tmp, final)
+        finally:
+            tmp.unlink(missing_ok=True)
 
     def consolidate(self, system_order: Sequence[str]):
         """Merge the output file and the parts into the output file (one row per key, sorted by
@@ -474,8 +548,13 @@ class ResultStore:
         import pyarrow as pa
         import pyarrow.parquet as pq
 
-        tables = [pq.read_table(f) for f in ([self.path] if self.path.exists() else []) + self._part_files()]
-        table = pa.concat_tables([t.cast(self.schema) for t in tables]) if tables else self.schema.empty_table()
+        tables = [pq.read_table(self.path).cast(self.schema)] if self.path.exists() else []
+        for f in self._part_files():
+            try:
+                tables.append(pq.read_table(f).cast(self.schema))
+            except Exception as exc:  # noqa: BLE001 - damaged since done() read it: its runs are left to redo
+                self.set_aside(f, exc)
+        table = pa.concat_tables(tables) if tables else self.schema.empty_table()
         systems = table.column("system").to_pylist()
         ids = table.column("sample_id").to_pylist()
         rank = {s: i for i, s in enumerate(system_order)}

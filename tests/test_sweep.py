@@ -382,3 +382,118 @@ def test_one_writer_per_output_file(tmp_path):
     b.lock()
     b.unlock()
     assert list(tmp_path.iterdir()) == []
+
+
+LOCK_STRESS = """
+import fcntl, os, sys, time
+from dmservo.sweep import ResultStore, StudyBusyError
+out, marker, n = sys.argv[1], sys.argv[2], int(sys.argv[3])
+_flock = fcntl.flock
+def slow_flock(fd, op):  # a process preempted between opening the lock file and locking it
+    time.sleep(0.001)
+    return _flock(fd, op)
+fcntl.flock = slow_flock
+store = ResultStore(out, None, {})
+taken = overlaps = 0
+while taken < n:
+    try:
+        store.lock()
+    except StudyBusyError:
+        time.sleep(0.0005)
+        continue
+    taken += 1
+    try:
+        os.close(os.open(marker, os.O_CREAT | os.O_EXCL | os.O_WRONLY))
+    except FileExistsError:
+        overlaps += 1  # another process holds the lock too
+    else:
+        time.sleep(0.0002)
+        os.unlink(marker)
+    store.unlock()
+print(overlaps)
+"""
+
+
+def test_the_output_lock_has_one_holder_under_contention(tmp_path):
+    """4 processes x 150 acquisitions each: never two holders at once (the lock file is removed
+    at each unlock while others have it open, about to lock it)."""
+    args = [str(tmp_path / "x.parquet"), str(tmp_path / "holder"), "150"]
+    procs = [subprocess.Popen([sys.executable, "-c", LOCK_STRESS, *args], stdout=subprocess.PIPE, text=True)
+             for _ in range(4)]
+    overlaps = [int(p.communicate(timeout=600)[0]) for p in procs]
+    assert all(p.returncode == 0 for p in procs)
+    assert overlaps == [0, 0, 0, 0]
+    assert list(tmp_path.iterdir()) == []
+
+
+# ----------------------------------------------------------------------------------------------
+# The result store on resuming: damaged or missing files (no FMU, no Dask)
+# ----------------------------------------------------------------------------------------------
+def _store(out: Path, seed: int = 0):
+    from dmservo.study_spec import identity_json
+    from dmservo.sweep import FORMAT, ResultStore, table_schema
+
+    spec = build_spec(systems=["s"], samples=4, seed=seed, vary=["p.a=uniform:0:1"])
+    schema = table_schema(spec, ["m"])
+    meta = {"format": FORMAT, "identity": spec.identity(), "samples": spec.samples, "ssp_sha256": {"s": "0" * 64},
+            "columns": schema.names}
+    meta["fingerprint"] = identity_json(meta)
+    return ResultStore(out, schema, meta)
+
+
+def _rows_of(ids):
+    return [{"system": "s", "sample_id": i, "p.a": 0.5, "status": "ok", "reason": None, "max_abs_e": 0.1,
+             "m": 1.0, "elapsed_s": 0.0} for i in ids]
+
+
+def test_a_corrupt_part_is_set_aside_and_its_runs_redone(tmp_path, caplog):
+    out = tmp_path / "x.parquet"
+    store = _store(out)
+    store.start()
+    store.append(_rows_of([0, 1]))
+    bad = store.parts / "part-000002.parquet"
+    bad.write_bytes(b"PAR1 not really")
+    again = _store(out)
+    again.check()
+    with caplog.at_level("WARNING", logger="dmservo.sweep"):
+        assert again.done() == {("s", 0), ("s", 1)}
+    aside = tmp_path / "x.parquet.parts-corrupt" / "part-000002.parquet"
+    assert aside.read_bytes() == b"PAR1 not really" and not bad.exists()
+    assert f"{bad} cannot be read" in caplog.text and f"set aside as {aside}; its runs are run again" in caplog.text
+    again.start()
+    again.append(_rows_of([2, 3]))
+    assert again.consolidate(["s"]).column("sample_id").to_pylist() == [0, 1, 2, 3]
+
+
+def test_a_corrupt_meta_json_is_named(tmp_path):
+    from dmservo.sweep import StudyMismatchError
+
+    out = tmp_path / "x.parquet"
+    store = _store(out)
+    store.start()
+    store.append(_rows_of([0]))
+    (store.parts / "meta.json").write_bytes(b"\x00\xff{garbage")
+    with pytest.raises(StudyMismatchError) as err:
+        _store(out).check()
+    assert str(err.value).startswith(f"{store.parts / 'meta.json'}: not a valid record of the study")
+    assert "delete it to check against the part files' own record" in str(err.value)
+
+
+def test_a_deleted_meta_json_still_checks_the_study(tmp_path):
+    from dmservo.sweep import StudyMismatchError
+
+    out = tmp_path / "x.parquet"
+    store = _store(out, seed=1)
+    store.start()
+    store.append(_rows_of([0, 1]))
+    (store.parts / "meta.json").unlink()
+    with pytest.raises(StudyMismatchError, match="seed: 1 there, 2 here"):
+        _store(out, seed=2).check()
+    same = _store(out, seed=1)
+    same.check()  # the same study resumes from its parts' own record
+    assert same.done() == {("s", 0), ("s", 1)}
+    # parts that carry no record at all (written by hand, or by an older version) are refused
+    pq.write_table(pq.read_table(store.parts / "part-000001.parquet").replace_schema_metadata(None),
+                   store.parts / "part-000001.parquet")
+    with pytest.raises(StudyMismatchError, match=r"holds part files but no meta\.json: cannot check that they belong"):
+        _store(out, seed=1).check()
