@@ -80,7 +80,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     extra = spec.extra
     output = args.output_file or extra.get("output_file") or "results/sweep.parquet"
     try:
-        outcome = run_study(spec, output, workers=args.workers or extra.get("workers"),
+        outcome = run_study(spec, output, workers=args.workers if args.workers is not None else extra.get("workers"),
                             scheduler=args.scheduler or extra.get("scheduler"), build_dir=Path(args.build_dir),
                             progress=not args.no_progress, plot_file=args.plot_file, plot=not args.no_plot,
                             log=lambda msg: print(msg, flush=True))

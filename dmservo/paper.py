@@ -11,7 +11,7 @@ import json
 import math
 import time
 from pathlib import Path
-from typing import Callable
+from typing import Any, Callable, Mapping
 
 import numpy as np
 
@@ -70,10 +70,42 @@ def run_systems(ssps: dict[str, Path], out_dir: Path, progress) -> dict[str, dic
     return runs
 
 
+def scenario_metrics(scenario: Mapping[str, Any], run: dict[str, np.ndarray]) -> dict[str, float]:
+    """The paper's metrics of ``run`` for what its scenario is, not what its system is called:
+    ``scenario`` holds the scenario component's parameter values (ServoScenario's names; at least
+    ``reference``).  A step reference (0) gets the step metrics of the step from ``theta_0`` to
+    ``theta_0 + step_amplitude`` at ``step_time``, a sum of sines (1) the tracking metrics; both
+    measure the disturbance from ``disturbance_time``."""
+    from dmservo_scenario.signals import SINES, STEP
+
+    kind = scenario.get("reference")
+    t_d = float(scenario.get("disturbance_time", T_DISTURBANCE))
+    if kind == STEP and not isinstance(kind, bool):
+        level = float(scenario.get("theta_0", 0.0)) + float(scenario.get("step_amplitude", 1.0))
+        return step_metrics(run["time"], run["theta_m"], run["u"], reference=level,
+                            t_step=float(scenario.get("step_time", 0.0)), t_disturbance=t_d)
+    if kind == SINES and not isinstance(kind, bool):
+        return tracking_metrics(run["time"], run["e"], t_disturbance=t_d, u=run["u"])
+    raise ValueError(f"scenario.reference = {kind!r}: expected {STEP} (step) or {SINES} (sum of sines)")
+
+
+def scenario_metric_names(reference: int) -> list[str]:
+    """The keys :func:`scenario_metrics` returns for the reference kind ``reference``."""
+    t = np.linspace(0.0, 10.0, 1001)
+    y = 1.0 - np.exp(-5.0 * t)
+    run = {"time": t, "theta_ref": np.ones_like(t), "theta_m": y, "u": np.zeros_like(t), "e": y - 1.0}
+    return list(scenario_metrics({"reference": reference}, run))
+
+
 def system_metrics(name: str, run: dict[str, np.ndarray]) -> dict[str, float]:
-    if name.startswith("step"):
-        return step_metrics(run["time"], run["theta_m"], run["u"], reference=1.0, t_disturbance=T_DISTURBANCE)
-    return tracking_metrics(run["time"], run["e"], t_disturbance=T_DISTURBANCE, u=run["u"])
+    """The metrics of one of the paper's runs (``run_systems``), chosen by its scenario's values."""
+    from dmservo_scenario.signals import ScenarioParameters
+
+    d = ScenarioParameters()
+    scenario = {"reference": d.reference, "theta_0": d.theta_0, "step_amplitude": d.step_amplitude,
+                "step_time": d.step_time, "disturbance_time": d.disturbance_time}
+    scenario.update(run.get("parameters", {}).get("scenario", {}))
+    return scenario_metrics(scenario, run)
 
 
 def in_process_check(runs) -> dict[str, float]:

@@ -47,6 +47,15 @@ ALGORITHMS = ("gauss-seidel", "jacobi")
 #: default |theta_m - theta_ref| beyond which a run counts as diverged, rad (the paper's references
 #: stay within 2 rad; a loop that lost the reference by 10 rad is not tracking it any more)
 DIVERGENCE_BOUND = 10.0
+#: a normal draw beyond MEAN +- NORMAL_REACH * STD has probability below 1e-300: the spec is
+#: refused when that reach is not a finite number (its draws could overflow to inf)
+NORMAL_REACH = 40.0
+#: the most runs (sample ids x systems) one study may have.  The client keeps one (system, id)
+#: key per run in memory while it runs and the whole table when it summarises (a few hundred bytes
+#: per run, about 0.3 GB at the limit); a million runs is days on one machine and still minutes
+#: on a large cluster.  A bigger study is a mistake far more often than a need: split it into
+#: studies with other seeds (or output files) and merge their tables.
+MAX_RUNS = 1_000_000
 #: keys a study file may have
 FILE_KEYS = ("systems", "samples", "seed", "vary", "grid", "stop_time", "step_size", "algorithm",
              "divergence_bound", "output_file", "workers", "scheduler")
@@ -150,6 +159,13 @@ def parse_distribution(text: str) -> Distribution:
             raise ValueError(f"{kind} needs LOW < HIGH, got LOW = {a!r}, HIGH = {b!r}")
         if kind == "loguniform" and not a > 0:
             raise ValueError(f"loguniform needs 0 < LOW, got LOW = {a!r}")
+        # numpy draws uniform values as LOW + (HIGH - LOW) * x: that difference must be a number
+        if kind == "uniform" and not math.isfinite(b - a):
+            raise ValueError(f"uniform needs HIGH - LOW to be a finite number, got {b!r} - {a!r} = inf; "
+                             "give a narrower range")
+        if kind == "normal" and not math.isfinite(abs(a) + NORMAL_REACH * b):
+            raise ValueError(f"normal:{a!r}:{b!r}: |MEAN| + {NORMAL_REACH:g} STD is not a finite number, so draws "
+                             "would not all be finite; give a smaller MEAN or STD")
         return Distribution(kind, (a, b))
     raise ValueError(f"unknown distribution {kind!r}")
 
@@ -261,6 +277,11 @@ def _check_spec(spec: StudySpec) -> list[str]:
         problems.append(f"a system is listed twice: {list(spec.systems)}")
     if not isinstance(spec.samples, int) or isinstance(spec.samples, bool) or spec.samples < 1:
         problems.append(f"samples = {spec.samples!r}: expected an integer >= 1")
+    elif spec.samples * spec.grid_points * max(1, len(spec.systems)) > MAX_RUNS:
+        runs = spec.samples * spec.grid_points * max(1, len(spec.systems))
+        problems.append(f"samples = {spec.samples}: the study would have {runs:.4g} runs ({spec.samples} samples x "
+                        f"{spec.grid_points} grid points x {max(1, len(spec.systems))} systems); at most {MAX_RUNS} runs "
+                        "per study: split it into studies with other seeds or output files")
     if not isinstance(spec.seed, int) or isinstance(spec.seed, bool) or spec.seed < 0:
         problems.append(f"seed = {spec.seed!r}: expected an integer >= 0")
     seen: dict[str, str] = {}
@@ -280,11 +301,25 @@ def _check_spec(spec: StudySpec) -> list[str]:
     return problems
 
 
+def workers_problem(value: Any) -> str | None:
+    """Why ``value`` is not a number of local worker processes, or None."""
+    if isinstance(value, bool) or not isinstance(value, int):
+        return "expected a whole number >= 1 of local worker processes"
+    if value < 1:
+        return f"expected a whole number >= 1 of local worker processes, got {value}"
+    return None
+
+
 def _file_values(path: Path) -> dict[str, Any]:
     try:
         data = tomllib.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
         raise StudySpecError([f"--spec {path}: no such file"]) from None
+    except UnicodeDecodeError as exc:
+        raise StudySpecError([f"--spec {path}: not a text file (UTF-8 TOML expected; byte {exc.start}: "
+                              f"{exc.reason})"]) from None
+    except OSError as exc:
+        raise StudySpecError([f"--spec {path}: cannot be read: {exc.strerror or exc}"]) from None
     except tomllib.TOMLDecodeError as exc:
         raise StudySpecError([f"--spec {path}: not valid TOML: {exc}"]) from None
     problems = []
@@ -300,6 +335,16 @@ def _file_values(path: Path) -> dict[str, Any]:
         elif not (isinstance(s, list) and all(isinstance(x, str) for x in s)):
             problems.append(f"{path}: systems = {s!r}: expected a list of system names or .ssp paths")
             out.pop("systems")
+    if "output_file" in out and (not isinstance(out["output_file"], str) or not out["output_file"].strip()):
+        problems.append(f"{path}: output_file = {out.pop('output_file')!r}: expected a file name (a string), "
+                        "e.g. \"results/sweep.parquet\"")
+    if "scheduler" in out and (not isinstance(out["scheduler"], str) or not out["scheduler"].strip()):
+        problems.append(f"{path}: scheduler = {out.pop('scheduler')!r}: expected the address of a Dask scheduler "
+                        "(a string), e.g. \"tcp://host:8786\"")
+    if "workers" in out:
+        why = workers_problem(out["workers"])
+        if why:
+            problems.append(f"{path}: workers = {out.pop('workers')!r}: {why}")
     for table in ("vary", "grid"):
         value = data.get(table, {})
         if not isinstance(value, dict):
@@ -426,19 +471,50 @@ def parameter_kinds(spec: StudySpec) -> dict[str, str]:
     return kinds
 
 
+class Design:
+    """The parameter values of every sample id, computed on demand: ``Design(spec)[id] =
+    {name: value}``, ``len()`` = ``spec.n_ids``.  Only the random draws are held (one array of
+    ``samples`` numbers per varied parameter), not a row per id."""
+
+    def __init__(self, spec: StudySpec):
+        self.spec = spec
+        self.kinds = parameter_kinds(spec)
+        self._draws = {}
+        for v in spec.vary:
+            rng = generator(spec.seed, v.name)
+            if v.distribution.kind == "choice":  # indices; the values are looked up per row
+                self._draws[v.name] = ("choice", rng.integers(0, len(v.distribution.args), spec.samples))
+            else:
+                self._draws[v.name] = ("number", np.asarray(v.distribution.draw(rng, spec.samples), dtype=float))
+        self._choices = {v.name: v.distribution.args for v in spec.vary}
+        self._sizes = [len(g.values) for g in spec.grid]
+        self._points = spec.grid_points
+
+    def __len__(self) -> int:
+        return self.spec.n_ids
+
+    def __getitem__(self, i: int) -> dict[str, Value]:
+        if not 0 <= i < len(self):
+            raise IndexError(f"sample id {i} is outside 0..{len(self) - 1}")
+        s, g = divmod(i, self._points)
+        row: dict[str, Value] = {}
+        for name, (how, values) in self._draws.items():
+            row[name] = self._choices[name][int(values[s])] if how == "choice" else float(values[s])
+        # grid point g in mixed radix, the last axis fastest (itertools.product's order)
+        digits = []
+        for size in reversed(self._sizes):
+            g, d = divmod(g, size)
+            digits.append(d)
+        for axis, d in zip(self.spec.grid, reversed(digits)):
+            row[axis.name] = axis.values[d]
+        return {k: _as_kind(row[k], self.kinds[k]) for k in self.spec.names}
+
+
 def design(spec: StudySpec) -> list[dict[str, Value]]:
-    """The parameter values of every sample id, ``design(spec)[id] = {name: value}``."""
-    kinds = parameter_kinds(spec)
-    draws = {v.name: v.distribution.draw(generator(spec.seed, v.name), spec.samples) for v in spec.vary}
-    points = list(itertools.product(*[g.values for g in spec.grid])) if spec.grid else [()]
-    rows = []
-    for s in range(spec.samples):
-        random_part = {name: values[s] for name, values in draws.items()}
-        for point in points:
-            row = dict(random_part)
-            row.update({g.name: x for g, x in zip(spec.grid, point)})
-            rows.append({k: _as_kind(row[k], kinds[k]) for k in spec.names})
-    return rows
+    """The parameter values of every sample id as a list, ``design(spec)[id] = {name: value}``
+    (:class:`Design` computes them one at a time)."""
+    d = Design(spec)
+    return [d[i] for i in range(len(d))]
 
 
 def identity_json(identity: dict) -> str:

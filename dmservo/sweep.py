@@ -54,7 +54,7 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 from .fileio import jsonable
-from .study_spec import StudySpec, StudySpecError, design, identity_json, parameter_kinds
+from .study_spec import Design, StudySpec, StudySpecError, identity_json, parameter_kinds, workers_problem
 
 OK, FAILED, DIVERGED = "ok", "failed", "diverged"
 STATUSES = (OK, FAILED, DIVERGED)
@@ -120,25 +120,65 @@ def resolve_systems(names: Sequence[str], build_dir: Path | str = "build") -> li
     return out
 
 
-def metric_names(system: str) -> list[str]:
-    """The metric columns of ``system``: the keys ``dmservo.paper.system_metrics`` returns."""
-    from .paper import system_metrics
-
-    t = np.linspace(0.0, 10.0, 1001)
-    y = 1.0 - np.exp(-5.0 * t)
-    run = {"time": t, "theta_ref": np.ones_like(t), "theta_m": y, "u": np.zeros_like(t), "e": y - 1.0}
-    return list(system_metrics(system, run))
+#: the component whose parameters say what a system's scenario is (its ``reference``: 0 step,
+#: 1 sum of sines); the recorded signals name it too (RECORD)
+SCENARIO = "scenario"
 
 
-def preflight(spec: StudySpec, systems: Sequence[SystemFile]) -> None:
+def metric_names(references: Sequence[int]) -> list[str]:
+    """The metric columns of a system whose runs have these scenario reference kinds."""
+    from .paper import scenario_metric_names
+
+    out: list[str] = []
+    for kind in references:
+        out += [m for m in scenario_metric_names(kind) if m not in out]
+    return out
+
+
+def scenario_kinds(spec: StudySpec, base: dict[str, Any]) -> list[int]:
+    """The reference kinds the runs of a system with scenario values ``base`` will have: its own,
+    or every value the study gives ``scenario.reference``."""
+    name = f"{SCENARIO}.reference"
+    for v in spec.vary:
+        if v.name == name:
+            return sorted(set(v.distribution.args), key=repr)
+    for g in spec.grid:
+        if g.name == name:
+            return sorted(set(g.values), key=repr)
+    return [base["reference"]]
+
+
+def scenario_values(loaded) -> dict[str, Any]:
+    """The parameters of the ``scenario`` component of an open system (``open_system``): the
+    SSP's parameter set, else the FMU's start values.  ValueError when there is no such component
+    with a ``reference`` parameter (0 step, 1 sum of sines): then no metrics can be chosen."""
+    from dmservo_orchestrator.parameters import resolve_parameters
+
+    info = loaded.infos.get(SCENARIO)
+    if info is None or "reference" not in info.variables:
+        raise ValueError(f"no component {SCENARIO!r} with a parameter 'reference' (0 step, 1 sum of sines): "
+                         "the sweep cannot tell which metrics apply")
+    base = {n: v.start for n, v in info.variables.items() if v.causality == "parameter"}
+    resolved, _ = resolve_parameters(loaded.structure, loaded.infos, {})
+    base.update({n: r.value for n, r in resolved.get(SCENARIO, {}).items()})
+    return base
+
+
+def preflight(spec: StudySpec, systems: Sequence[SystemFile]) -> dict[str, dict[str, Any]]:
     """Every problem a study would meet in every sample, before anything runs: unknown or
-    unsettable parameters, values of the wrong type, a time grid that does not fit."""
+    unsettable parameters, values of the wrong type or range, a time grid that does not fit, a
+    system whose scenario cannot be told.  Returns each system's scenario values (its
+    ``scenario`` component's parameters: the SSP's parameter set, else the FMU's start values),
+    which choose its metrics (:func:`dmservo.paper.scenario_metrics`)."""
     from dmservo_orchestrator.algorithms import TimeGrid
     from dmservo_orchestrator.errors import SystemStructureError, errors_of
     from dmservo_orchestrator.parameters import resolve_parameters
     from dmservo_orchestrator.system import experiment_settings, open_system
 
+    from .paper import scenario_metric_names
+
     problems = []
+    scenarios: dict[str, dict[str, Any]] = {}
     items = [("--vary", v.name, v.distribution.text(), list(v.distribution.args) if v.distribution.kind == "choice"
               else [float(v.distribution.args[0])]) for v in spec.vary]
     items += [("--grid", g.name, ",".join(map(str, g.values)), list(g.values)) for g in spec.grid]
@@ -149,6 +189,7 @@ def preflight(spec: StudySpec, systems: Sequence[SystemFile]) -> None:
                 if errs:
                     problems.append(f"--system {system.name}: {system.path}: " + "; ".join(str(p) for p in errs))
                     continue
+                bad_value = False
                 for where, name, text, values in items:
                     comp, _, var = name.partition(".")
                     info = loaded.infos.get(comp)
@@ -156,23 +197,39 @@ def preflight(spec: StudySpec, systems: Sequence[SystemFile]) -> None:
                     if vinfo is not None and where == "--vary" and not text.startswith("choice") and vinfo.type != "Real":
                         problems.append(f"{where} {name}={text}: system {system.name}: {name} is {vinfo.type}, and "
                                         f"{text.partition(':')[0]} draws real numbers; use choice:... or --grid")
+                        bad_value = True
                         continue
                     for value in values:
                         found = errors_of(resolve_parameters(None, loaded.infos, {name: value})[1])
                         if found:
                             problems.append(f"{where} {name}={text}: system {system.name}: " + "; ".join(p.message for p in found))
+                            bad_value = True
                             break
                 try:
                     start, stop, step = experiment_settings(loaded.structure, None, spec.stop_time, spec.step_size)
                     TimeGrid.from_seconds(start, stop, step)
                 except ValueError as exc:
                     problems.append(f"--stop-time/--step-size: system {system.name}: {exc}")
+                try:
+                    base = scenario_values(loaded)
+                except ValueError as exc:
+                    problems.append(f"--system {system.name}: {exc}")
+                    continue
+                scenarios[system.name] = base
+                if bad_value:
+                    continue
+                for kind in scenario_kinds(spec, base):
+                    try:
+                        scenario_metric_names(kind)
+                    except ValueError as exc:
+                        problems.append(f"--system {system.name}: {exc}")
         except SystemStructureError as exc:
             problems.append(f"--system {system.name}: {exc}")
         except ValueError as exc:  # ArchiveError
             problems.append(f"--system {system.name}: {exc}")
     if problems:
         raise StudySpecError(problems)
+    return scenarios
 
 
 # ----------------------------------------------------------------------------------------------
@@ -221,6 +278,19 @@ def system_folder(digest: str) -> Path:
     return folder
 
 
+_SCENARIOS: dict[str, dict[str, Any]] = {}
+
+
+def system_scenario(digest: str) -> dict[str, Any]:
+    """:func:`scenario_values` of the SSP ``digest`` in this process (read once per process)."""
+    if digest not in _SCENARIOS:
+        from dmservo_orchestrator.system import open_system
+
+        with open_system(system_folder(digest)) as loaded:
+            _SCENARIOS[digest] = scenario_values(loaded)
+    return _SCENARIOS[digest]
+
+
 try:  # the plugin base class only where Dask is installed; run_sample does not need Dask
     from distributed.diagnostics.plugin import WorkerPlugin as _WorkerPlugin
 except ImportError:  # pragma: no cover
@@ -250,6 +320,7 @@ class ShipSsps(_WorkerPlugin):
                 continue  # another study on this cluster still uses it
             _SSP_USERS.pop(digest)
             _SSP_BYTES.pop(digest, None)
+            _SCENARIOS.pop(digest, None)
             folder = _SSP_FOLDERS.pop(digest, None)
             if folder is not None:
                 shutil.rmtree(folder, ignore_errors=True)
@@ -273,10 +344,12 @@ def _diverged(data: np.ndarray, bound: float) -> tuple[str | None, float]:
 
 def run_sample(task: dict[str, Any]) -> dict[str, Any]:
     """One run: ``task`` has system, digest, sample_id, parameters ({"C.V": value}), stop_time,
-    step_size, algorithm, divergence_bound.  Never raises: the status and reason say what happened."""
+    step_size, algorithm, divergence_bound.  Its metrics are those of its scenario
+    (:func:`system_scenario` with the sample's ``scenario.*`` values).  A run that fails is data, not an exception: the status and reason say what
+    happened.  An interrupt (KeyboardInterrupt) is not a failed run: it is raised, never caught."""
     from dmservo_orchestrator import simulate
 
-    from .paper import system_metrics
+    from .paper import scenario_metrics
 
     t0 = time.perf_counter()
     row: dict[str, Any] = {"system": task["system"], "sample_id": task["sample_id"], "status": OK, "reason": None,
@@ -298,8 +371,12 @@ def run_sample(task: dict[str, Any]) -> dict[str, Any]:
            "T_d": np.asarray(d["scenario.T_d"], float)}
     run["e"] = run["theta_m"] - run["theta_ref"]
     try:
+        # the scenario of this run: the system's own values with the sample's scenario.* on top
+        scenario = dict(system_scenario(task["digest"]))
+        scenario.update({k.partition(".")[2]: v for k, v in task["parameters"].items()
+                         if k.partition(".")[0] == SCENARIO})
         with np.errstate(all="ignore"):
-            row["metrics"] = {k: float(v) for k, v in system_metrics(task["system"], run).items()}
+            row["metrics"] = {k: float(v) for k, v in scenario_metrics(scenario, run).items()}
     except Exception as exc:  # noqa: BLE001
         if row["status"] == OK:
             row["status"], row["reason"] = FAILED, f"metrics: {type(exc).__name__}: {exc}"
@@ -616,6 +693,26 @@ def default_workers() -> int:
         return os.cpu_count() or 1
 
 
+#: how long a study waits for a cluster with no worker to get one, s
+WAIT_FOR_WORKERS_S = 60.0
+#: how long the connection to ``--scheduler`` may take, s
+CONNECT_TIMEOUT_S = 20.0
+
+
+def scheduler_problem(address: str) -> str | None:
+    """Why ``address`` cannot be a Dask scheduler's address (found at once, without connecting:
+    no port, an unknown host), or None."""
+    from distributed.comm import resolve_address
+
+    try:
+        resolve_address(address)
+    except ValueError as exc:
+        return f"not a scheduler address ({exc}); expected e.g. tcp://host:8786"
+    except OSError as exc:  # socket.gaierror: the host is unknown
+        return f"cannot resolve its host ({exc.strerror or exc}); expected e.g. tcp://host:8786"
+    return None
+
+
 def start_client(workers: int | None = None, scheduler: str | None = None):
     """(client, cluster): a client of the cluster at ``scheduler``, else of a new LocalCluster
     with ``workers`` worker processes of one thread each (cluster None when not ours).  The client
@@ -623,14 +720,46 @@ def start_client(workers: int | None = None, scheduler: str | None = None):
     from dask.distributed import Client, LocalCluster
 
     if scheduler:
+        why = scheduler_problem(scheduler)
+        if why:
+            raise RuntimeError(f"--scheduler {scheduler}: {why}")
         try:
-            return Client(scheduler, timeout="20s", set_as_default=False), None
-        except (OSError, TimeoutError) as exc:
-            raise RuntimeError(f"--scheduler {scheduler}: cannot connect: {exc}") from None
+            return Client(scheduler, timeout=f"{CONNECT_TIMEOUT_S:g}s", set_as_default=False), None
+        except Exception as exc:  # noqa: BLE001 - OSError, TimeoutError and distributed's own kinds
+            raise RuntimeError(f"--scheduler {scheduler}: cannot connect within {CONNECT_TIMEOUT_S:g} s: "
+                               f"{type(exc).__name__}: {exc}") from None
+    why = workers_problem(workers) if workers is not None else None
+    if why:
+        raise ValueError(f"--workers {workers!r}: {why}")
     n = workers or default_workers()
     cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0",
                            silence_logs=logging.ERROR)
     return Client(cluster, set_as_default=False), cluster
+
+
+def check_workers(client, where: str) -> int:
+    """The number of worker threads, once there is at least one (waits up to
+    :data:`WAIT_FOR_WORKERS_S`), each with this dmservo importable.  RuntimeError saying what is
+    missing otherwise: without it a study would wait for ever or fail in every task."""
+    import importlib.metadata
+
+    if not client.nthreads():
+        try:
+            client.wait_for_workers(1, timeout=WAIT_FOR_WORKERS_S)
+        except Exception:  # noqa: BLE001 - TimeoutError (distributed's or asyncio's)
+            raise RuntimeError(f"the Dask cluster{where} has no worker (waited {WAIT_FOR_WORKERS_S:g} s); start "
+                               "workers for it (dask worker ADDRESS) or use local ones (--workers N)") from None
+    # importlib's own function, so that the probe itself unpickles on a worker without dmservo
+    found = client.run(importlib.metadata.version, "dmservo", on_error="return")
+    mine = importlib.metadata.version("dmservo")
+    missing = sorted(w for w, v in found.items() if isinstance(v, BaseException))
+    other = sorted(f"{w} ({v})" for w, v in found.items() if not isinstance(v, BaseException) and v != mine)
+    if missing or other:
+        raise RuntimeError("dmservo must be installed on every Dask worker, in the same version as here "
+                           f"({mine}): " + "; ".join(
+                               ([f"not installed on {', '.join(missing)}"] if missing else [])
+                               + ([f"another version on {', '.join(other)}"] if other else [])))
+    return sum(client.nthreads().values())
 
 
 def run_study(spec: StudySpec, output_file: Path | str, *, workers: int | None = None, scheduler: str | None = None,
@@ -646,10 +775,12 @@ def run_study(spec: StudySpec, output_file: Path | str, *, workers: int | None =
     """
     t_start = time.perf_counter()
     output_file = Path(output_file)
+    if client is None and scheduler is None and workers is not None and workers_problem(workers):
+        raise StudySpecError([f"--workers {workers!r}: {workers_problem(workers)}"])
     systems = resolve_systems(spec.systems, build_dir)
-    preflight(spec, systems)
-    table_rows = design(spec)
-    by_system = {s.name: metric_names(s.name) for s in systems}
+    scenarios = preflight(spec, systems)
+    table_rows = Design(spec)
+    by_system = {s.name: metric_names(scenario_kinds(spec, scenarios[s.name])) for s in systems}
     metrics: list[str] = []
     for names in by_system.values():
         metrics += [m for m in names if m not in metrics]
@@ -663,14 +794,17 @@ def run_study(spec: StudySpec, output_file: Path | str, *, workers: int | None =
     try:
         store.check()
         done = store.done()
-        todo = [(s, i) for i in range(spec.n_ids) for s in systems if (s.name, i) not in done]
-        skipped = spec.n_ids * len(systems) - len(todo)
+        names = {s.name for s in systems}
+        skipped = sum(1 for name, i in done if name in names and 0 <= i < spec.n_ids)
+        n_todo = spec.n_ids * len(systems) - skipped
+        # generated as the runs are submitted: a large study is never listed whole
+        todo = ((s, i) for i in range(spec.n_ids) for s in systems if (s.name, i) not in done)
         log(f"study: {len(systems)} system{'s' if len(systems) != 1 else ''} ({', '.join(s.name for s in systems)}) x "
             f"{spec.n_ids} sample ids = {spec.n_ids * len(systems)} runs, seed {spec.seed}"
-            + (f"; {skipped} already in {output_file}, {len(todo)} to run" if skipped else ""))
+            + (f"; {skipped} already in {output_file}, {n_todo} to run" if skipped else ""))
         store.start()
         ran, interrupted, n_workers = 0, False, 0
-        if todo:
+        if n_todo:
             own_client = client is None
             cluster = None
             if own_client:
@@ -680,11 +814,18 @@ def run_study(spec: StudySpec, output_file: Path | str, *, workers: int | None =
             plugin_name = f"dmservo-sweep-{uuid.uuid4().hex[:12]}"
             futures: dict = {}
             try:
+                where = f" at {scheduler}" if scheduler else ""
+                n_threads = check_workers(client, where)
                 client.register_plugin(ShipSsps({s.digest: s.data for s in systems}), name=plugin_name)
                 n_workers = len(client.nthreads())
                 log(f"running on {n_workers} Dask worker{'s' if n_workers != 1 else ''}"
-                    + (f" at {scheduler}" if scheduler else " (local processes)"))
-                ran, interrupted = _execute(client, spec, todo, table_rows, store, progress, on_batch, futures)
+                    + (where or " (local processes)"))
+                settings = {"stop_time": spec.stop_time, "step_size": spec.step_size, "algorithm": spec.algorithm,
+                            "divergence_bound": float(spec.divergence_bound)}
+                tasks = ({"system": system.name, "digest": system.digest, "sample_id": i, "parameters": table_rows[i],
+                          **settings} for system, i in todo)
+                ran, interrupted = _execute(client, tasks, n_todo, table_rows, store, progress, on_batch, futures,
+                                            window=max(MIN_IN_FLIGHT, IN_FLIGHT_PER_THREAD * n_threads))
             finally:
                 if futures:  # left over after an interruption: one message for all
                     try:
@@ -711,9 +852,12 @@ def run_study(spec: StudySpec, output_file: Path | str, *, workers: int | None =
     _write_atomic(summary_file, (json.dumps(jsonable(summary), indent=1) + "\n").encode())
     plot_path = None
     if plot and table.num_rows:
-        plot_path = Path(plot_file) if plot_file else output_file.with_suffix(".png")
-        plot_study(table, [s.name for s in systems], plot_path, title=_title(spec))
+        # plot_study returns None when no metric has a finite value in an ok run: nothing drawn
+        plot_path = plot_study(table, [s.name for s in systems], Path(plot_file) if plot_file
+                               else output_file.with_suffix(".png"), title=_title(spec))
     log(format_summary(summary))
+    if plot and table.num_rows and plot_path is None:
+        log("no plot: no run is ok with a finite metric")
     log(f"table: {output_file} ({table.num_rows} rows); summary: {summary_file}"
         + (f"; plot: {plot_path}" if plot_path else ""))
     if interrupted:
@@ -721,22 +865,50 @@ def run_study(spec: StudySpec, output_file: Path | str, *, workers: int | None =
     return StudyOutcome(table, output_file, ran, skipped, wall, n_workers, summary, plot_path, summary_file, interrupted)
 
 
-def _execute(client, spec, todo, table_rows, store, progress, on_batch, futures) -> tuple[int, bool]:
+#: runs submitted ahead of the results, per worker thread (and at least MIN_IN_FLIGHT): enough to
+#: keep every worker busy, while a study of a million runs is not handed to Dask at once
+IN_FLIGHT_PER_THREAD = 4
+MIN_IN_FLIGHT = 32
+#: the status of a run interrupted in its worker: no result, never stored (resuming runs it)
+INTERRUPTED = "interrupted"
+
+
+def run_task(task: dict[str, Any]) -> dict[str, Any]:
+    """The Dask task of one run: :func:`run_sample`, with an interrupt in the worker reported as
+    such (raised, it would kill the worker and, after 3 deaths, come back as a failed run)."""
+    try:
+        return run_sample(task)
+    except KeyboardInterrupt:
+        return {"system": task["system"], "sample_id": task["sample_id"], "status": INTERRUPTED,
+                "reason": "interrupted in its worker"}
+
+
+def _execute(client, tasks, n_todo, table_rows, store, progress, on_batch, futures, window) -> tuple[int, bool]:
+    """Submit ``tasks`` (at most ``window`` in flight), store each batch of results as it comes.
+    Returns (runs stored, interrupted)."""
+    import itertools
+
     from dask.distributed import as_completed
 
-    settings = {"stop_time": spec.stop_time, "step_size": spec.step_size, "algorithm": spec.algorithm,
-                "divergence_bound": float(spec.divergence_bound)}
-    for system, i in todo:
-        task = {"system": system.name, "digest": system.digest, "sample_id": i, "parameters": table_rows[i], **settings}
-        fut = client.submit(run_sample, task, pure=False, key=f"dmservo-sample-{system.name}-{i}-{uuid.uuid4().hex[:8]}")
-        futures[fut] = (system.name, i)
-    bar = _progress_bar(len(todo), progress)
+    def submit(k: int) -> list:
+        new = []
+        for task in itertools.islice(tasks, k):
+            key = (task["system"], task["sample_id"])
+            fut = client.submit(run_task, task, pure=False,
+                                key=f"dmservo-sample-{key[0]}-{key[1]}-{uuid.uuid4().hex[:8]}")
+            futures[fut] = key
+            new.append(fut)
+        return new
+
+    bar = _progress_bar(n_todo, progress)
     written: set[tuple[str, int]] = set()
     bad = 0
+    interrupted = False
     try:
+        pending = as_completed(submit(window), loop=client.loop)
         # Results are fetched per batch with one gather (as_completed(with_results=True) fetches
         # each future on its own; it was seen to hang with many quick tasks under heavy load).
-        for batch in as_completed(list(futures), loop=client.loop).batches():
+        for batch in pending.batches():
             finished = [f for f in batch if f.status == "finished"]
             results = dict(zip(finished, client.gather(finished))) if finished else {}
             rows = []
@@ -748,8 +920,14 @@ def _execute(client, spec, todo, table_rows, store, progress, on_batch, futures)
                     result = results[fut]
                 else:  # the task itself failed: the worker died 3 times running it (KilledWorker), ...
                     exc = fut.exception()
-                    result = {"system": key[0], "sample_id": key[1], "status": FAILED,
-                              "reason": f"{type(exc).__name__}: {exc}"}
+                    if not isinstance(exc, Exception):  # KeyboardInterrupt, SystemExit: no result
+                        result = {"status": INTERRUPTED}
+                    else:
+                        result = {"system": key[0], "sample_id": key[1], "status": FAILED,
+                                  "reason": f"{type(exc).__name__}: {exc}"}
+                if result["status"] == INTERRUPTED:
+                    interrupted = True  # not stored: resuming runs it again
+                    continue
                 written.add(key)
                 bad += result["status"] != OK
                 rows.append(flat_row(result, table_rows[key[1]]))
@@ -759,12 +937,16 @@ def _execute(client, spec, todo, table_rows, store, progress, on_batch, futures)
                 bar.set_postfix_str(f"not ok {bad}", refresh=False)
             if on_batch is not None:
                 on_batch(len(written))
+            if interrupted:
+                break
+            for fut in submit(len(batch)):
+                pending.add(fut)
     except KeyboardInterrupt:
         return len(written), True
     finally:
         if bar is not None:
             bar.close()
-    return len(written), False
+    return len(written), interrupted
 
 
 def _progress_bar(total: int, enabled: bool):
