@@ -742,6 +742,7 @@ def check_workers(client, where: str) -> int:
     :data:`WAIT_FOR_WORKERS_S`), each with this dmservo importable.  RuntimeError saying what is
     missing otherwise: without it a study would wait for ever or fail in every task."""
     import importlib.metadata
+    import importlib.util
 
     if not client.nthreads():
         try:
@@ -749,14 +750,21 @@ def check_workers(client, where: str) -> int:
         except Exception:  # noqa: BLE001 - TimeoutError (distributed's or asyncio's)
             raise RuntimeError(f"the Dask cluster{where} has no worker (waited {WAIT_FOR_WORKERS_S:g} s); start "
                                "workers for it (dask worker ADDRESS) or use local ones (--workers N)") from None
-    # importlib's own function, so that the probe itself unpickles on a worker without dmservo
-    found = client.run(importlib.metadata.version, "dmservo", on_error="return")
-    mine = importlib.metadata.version("dmservo")
-    missing = sorted(w for w, v in found.items() if isinstance(v, BaseException))
-    other = sorted(f"{w} ({v})" for w, v in found.items() if not isinstance(v, BaseException) and v != mine)
+    # the probes are importlib's own functions, so that they unpickle on a worker without dmservo
+    found = client.run(importlib.util.find_spec, "dmservo", on_error="return")
+    missing = sorted(w for w, spec in found.items() if spec is None or isinstance(spec, BaseException))
+    other = []
+    try:
+        mine = importlib.metadata.version("dmservo")
+    except importlib.metadata.PackageNotFoundError:  # run from a checkout: no version to compare
+        mine = None
+    if mine is not None and len(missing) < len(found):
+        versions = client.run(importlib.metadata.version, "dmservo", workers=[w for w in found if w not in missing],
+                              on_error="return")
+        other = sorted(f"{w} ({v})" for w, v in versions.items() if not isinstance(v, BaseException) and v != mine)
     if missing or other:
-        raise RuntimeError("dmservo must be installed on every Dask worker, in the same version as here "
-                           f"({mine}): " + "; ".join(
+        raise RuntimeError("dmservo must be installed on every Dask worker, in the same version as here"
+                           + (f" ({mine})" if mine else "") + ": " + "; ".join(
                                ([f"not installed on {', '.join(missing)}"] if missing else [])
                                + ([f"another version on {', '.join(other)}"] if other else [])))
     return sum(client.nthreads().values())
@@ -775,8 +783,11 @@ def run_study(spec: StudySpec, output_file: Path | str, *, workers: int | None =
     """
     t_start = time.perf_counter()
     output_file = Path(output_file)
-    if client is None and scheduler is None and workers is not None and workers_problem(workers):
+    # what the options say is checked before anything is built, opened or started
+    if client is None and not scheduler and workers is not None and workers_problem(workers):
         raise StudySpecError([f"--workers {workers!r}: {workers_problem(workers)}"])
+    if client is None and scheduler and scheduler_problem(scheduler):
+        raise StudySpecError([f"--scheduler {scheduler}: {scheduler_problem(scheduler)}"])
     systems = resolve_systems(spec.systems, build_dir)
     scenarios = preflight(spec, systems)
     table_rows = Design(spec)

@@ -107,6 +107,12 @@ def test_study_file_says_the_same_as_the_options(tmp_path):
     ('samples = 2\n[vary]\n"plant.alpha" = 0.3\n', "[vary] plant.alpha = 0.3: expected a string such as \"uniform:0.2:0.6\""),
     ('[grid]\n"plant.k_0" = 5\n', "[grid] plant.k_0 = 5: expected a non-empty list of values"),
     ('samples = = 2\n', "not valid TOML"),
+    ('workers = "two"\n', 'workers = \'two\': expected a whole number >= 1 of local worker processes'),
+    ('workers = 1.5\n', "workers = 1.5: expected a whole number >= 1 of local worker processes"),
+    ('workers = -2\n', "workers = -2: expected a whole number >= 1 of local worker processes, got -2"),
+    ('workers = true\n', "workers = True: expected a whole number >= 1"),
+    ('scheduler = 5\n', "scheduler = 5: expected the address of a Dask scheduler (a string)"),
+    ('output_file = 5\n', "output_file = 5: expected a file name (a string)"),
 ])
 def test_bad_study_file(tmp_path, content, says):
     f = tmp_path / "study.toml"
@@ -114,6 +120,53 @@ def test_bad_study_file(tmp_path, content, says):
     with pytest.raises(StudySpecError) as err:
         build_spec(spec_file=f, systems=["sine_acac"])
     assert says in str(err.value) and str(f) in str(err.value)
+
+
+def test_a_binary_study_file_is_named(tmp_path):
+    f = tmp_path / "study.toml"
+    f.write_bytes(b"samples = 2\n\x89PNG\r\n\x1a\n\x00\xff")
+    with pytest.raises(StudySpecError) as err:
+        build_spec(spec_file=f, systems=["sine_acac"])
+    assert str(err.value).startswith(f"--spec {f}: not a text file (UTF-8 TOML expected; byte ")
+    with pytest.raises(StudySpecError, match=f"--spec {tmp_path}: cannot be read: Is a directory"):
+        build_spec(spec_file=tmp_path, systems=["sine_acac"])
+
+
+@pytest.mark.parametrize("text, says", [
+    ("plant.J_m=uniform:-1e308:1e308", "uniform needs HIGH - LOW to be a finite number, got 1e+308 - -1e+308 = inf"),
+    ("plant.J_m=normal:0:1e307", "normal:0.0:1e+307: |MEAN| + 40 STD is not a finite number"),
+])
+def test_distributions_whose_draws_would_overflow_are_refused(text, says):
+    with pytest.raises(StudySpecError) as err:
+        parse_vary(text)
+    assert says in str(err.value)
+
+
+def test_an_absurd_number_of_samples_is_refused_at_once():
+    from dmservo.study_spec import MAX_RUNS
+
+    with pytest.raises(StudySpecError) as err:
+        build_spec(systems=["a", "b"], samples=99999999999999999999999, vary=["p.a=uniform:0:1"], grid=["p.k=1,2"])
+    assert err.value.problems == [
+        "samples = 99999999999999999999999: the study would have 4e+23 runs (99999999999999999999999 samples x 2 grid "
+        f"points x 2 systems); at most {MAX_RUNS} runs per study: split it into studies with other seeds or output files"]
+    assert build_spec(systems=["a"], samples=MAX_RUNS, vary=["p.a=uniform:0:1"]).n_ids == MAX_RUNS
+
+
+def test_the_design_is_computed_per_row_without_listing_every_id():
+    """A study at the limit: its design holds the draws (8 bytes per sample), not a row per id."""
+    from dmservo.study_spec import MAX_RUNS, Design
+
+    spec = build_spec(systems=["s"], samples=MAX_RUNS // 4, seed=5, vary=["p.a=uniform:0:1", "p.c=choice:1,2"],
+                      grid=["p.k=1,2", "p.f=true,false"])
+    d = Design(spec)
+    assert len(d) == MAX_RUNS
+    small = build_spec(systems=["s"], samples=3, seed=5, vary=["p.a=uniform:0:1", "p.c=choice:1,2"],
+                       grid=["p.k=1,2", "p.f=true,false"])
+    assert [d[i] for i in range(12)] == design(small)  # the first draws do not depend on N
+    assert d[MAX_RUNS - 1]["p.k"] == 2 and d[MAX_RUNS - 1]["p.f"] is False
+    with pytest.raises(IndexError):
+        d[MAX_RUNS]
 
 
 def test_the_table_depends_on_seed_name_and_index_only():
@@ -318,6 +371,26 @@ def _dmservo(*args, cwd=None):
                           timeout=300)
 
 
+@pytest.mark.parametrize("args, says", [
+    (["--workers", "-1"], "--workers -1: expected a whole number >= 1 of local worker processes, got -1"),
+    (["--workers", "0"], "--workers 0: expected a whole number >= 1 of local worker processes, got 0"),
+    (["--scheduler", "notaurl"], "--scheduler notaurl: not a scheduler address (missing port number in address "
+                                 "'notaurl'); expected e.g. tcp://host:8786"),
+    (["--scheduler", "tcp://no-such-host.invalid:8786"], "--scheduler tcp://no-such-host.invalid:8786: cannot resolve "
+                                                         "its host"),
+    (["--samples", "99999999999999999999999"], "samples = 99999999999999999999999: the study would have 1e+23 runs"),
+    (["--vary", "plant.J_m=uniform:-1e308:1e308"], "uniform needs HIGH - LOW to be a finite number"),
+])
+def test_cli_bad_options_are_one_line_before_anything_runs(tmp_path, args, says):
+    r = _dmservo("sweep", "--system", "sine_acac", "--build-dir", str(tmp_path / "never-built"),
+                 "--output-file", str(tmp_path / "x.parquet"), *(["--samples", "2"] if "--samples" not in args else []),
+                 *args)
+    assert r.returncode == 1, r.stdout
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("dmservo sweep: error: ") and says in lines[0], r.stderr
+    assert not (tmp_path / "never-built").exists() and list(tmp_path.iterdir()) == []
+
+
 def test_cli_bad_vary_is_one_clear_error():
     r = _dmservo("sweep", "--system", "sine_acac", "--samples", "2", "--vary", "plant.alpha=uniform:0.6:0.2")
     assert r.returncode == 1
@@ -497,3 +570,158 @@ def test_a_deleted_meta_json_still_checks_the_study(tmp_path):
                    store.parts / "part-000001.parquet")
     with pytest.raises(StudyMismatchError, match=r"holds part files but no meta\.json: cannot check that they belong"):
         _store(out, seed=1).check()
+
+
+# ----------------------------------------------------------------------------------------------
+# Hardening (issue 11): metrics by scenario, no plot claimed, interrupts, clusters without
+# workers or without dmservo, integers beyond 32 bits
+# ----------------------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def one_worker():
+    """A client of a LocalCluster with one worker process (shared by the tests below)."""
+    from dask.distributed import Client, LocalCluster
+
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=":0") as cluster, \
+            Client(cluster, set_as_default=False) as client:
+        yield client
+
+
+@pytest.mark.integration
+def test_metrics_follow_the_scenario_not_the_file_name(build_dir, tmp_path, one_worker):
+    from dmservo.sweep import run_study
+
+    renamed = tmp_path / "stepper_sine.ssp"  # a sine system whose name says step
+    renamed.write_bytes((build_dir / "ssp" / "sine_facac.ssp").read_bytes())
+    out = run_study(build_spec(systems=[str(renamed)], stop_time=STOP_TIME), tmp_path / "a.parquet", client=one_worker,
+                    build_dir=build_dir, progress=False, log=lambda m: None)
+    (row,) = out.table.to_pylist()
+    assert row["status"] == "ok" and 0 < row["rms_error_before"] < 0.05
+    assert "overshoot" not in row and "settling_time" not in row
+    # the scenario varied: each run gets the metrics of its own reference
+    out = run_study(build_spec(systems=["sine_facac"], grid=["scenario.reference=0,1"], stop_time=6.0),
+                    tmp_path / "b.parquet", client=one_worker, build_dir=build_dir, progress=False, log=lambda m: None)
+    step, sines = out.table.to_pylist()
+    assert (step["scenario.reference"], sines["scenario.reference"]) == (0, 1)
+    assert step["overshoot"] is not None and step["rms_error_before"] is None
+    assert sines["rms_error_before"] is not None and sines["overshoot"] is None
+    assert set(out.summary["systems"]["sine_facac"]["metrics"]) >= {"overshoot", "rms_error_before"}
+
+
+@pytest.mark.integration
+def test_no_plot_is_claimed_when_none_was_written(build_dir, tmp_path, one_worker):
+    from dmservo.sweep import run_study
+
+    said = []
+    out = run_study(build_spec(systems=["sine_acac"], grid=["plant.J_m=-1"], stop_time=STOP_TIME),
+                    tmp_path / "f.parquet", client=one_worker, build_dir=build_dir, progress=False, log=said.append)
+    assert [r["status"] for r in out.table.to_pylist()] == ["failed"]
+    assert out.plot_file is None and not (tmp_path / "f.png").exists()
+    assert "no plot: no run is ok with a finite metric" in said
+    assert not any("; plot: " in m for m in said)
+
+
+@pytest.mark.integration
+def test_an_interrupt_in_a_worker_is_not_stored_as_a_failed_run(build_dir, tmp_path, monkeypatch):
+    """Worker threads in this process, so that the run can be interrupted from here."""
+    from dask.distributed import Client, LocalCluster
+
+    import dmservo.sweep as sweep
+
+    real = sweep.run_sample
+
+    def interrupted_at_2(task):
+        if task["sample_id"] == 2:
+            raise KeyboardInterrupt
+        return real(task)
+
+    spec = build_spec(systems=["sine_acac"], samples=4, seed=3, vary=["plant.w=uniform:20:60"], stop_time=1.0)
+    out = tmp_path / "i.parquet"
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=False, dashboard_address=":0") as cluster, \
+            Client(cluster, set_as_default=False) as client:
+        monkeypatch.setattr(sweep, "run_sample", interrupted_at_2)
+        first = sweep.run_study(spec, out, client=client, build_dir=build_dir, progress=False, log=lambda m: None)
+        monkeypatch.setattr(sweep, "run_sample", real)
+        rows = first.table.to_pylist()
+        assert first.interrupted and 2 not in [r["sample_id"] for r in rows]
+        assert all(r["status"] == "ok" for r in rows)
+        second = sweep.run_study(spec, out, client=client, build_dir=build_dir, progress=False, log=lambda m: None)
+    assert not second.interrupted and second.ran == 4 - len(rows)
+    assert sorted(r["sample_id"] for r in second.table.to_pylist()) == [0, 1, 2, 3]
+
+
+def test_run_sample_lets_an_interrupt_through(monkeypatch):
+    import dmservo.sweep as sweep
+
+    def interrupted(digest):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(sweep, "system_folder", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        sweep.run_sample(_task("sine_acac", "0" * 64))
+    assert sweep.run_task(_task("sine_acac", "0" * 64))["status"] == sweep.INTERRUPTED
+
+
+@pytest.mark.integration
+def test_a_cluster_without_workers_is_an_error_not_a_hang(build_dir, tmp_path, monkeypatch):
+    from dask.distributed import Client, LocalCluster
+
+    import dmservo.sweep as sweep
+
+    monkeypatch.setattr(sweep, "WAIT_FOR_WORKERS_S", 0.5)
+    with LocalCluster(n_workers=0, processes=True, dashboard_address=":0") as cluster, \
+            Client(cluster, set_as_default=False) as client:
+        with pytest.raises(RuntimeError, match=r"the Dask cluster has no worker \(waited 0.5 s\); start workers"):
+            sweep.run_study(build_spec(systems=["sine_acac"], stop_time=STOP_TIME), tmp_path / "w.parquet",
+                            client=client, build_dir=build_dir, progress=False, log=lambda m: None)
+
+
+WORKER_WITHOUT_DMSERVO = """
+import sys
+sys.modules["dmservo"] = None  # as if it were not installed: import dmservo fails
+from distributed.cli.dask_worker import main
+sys.argv = ["dask worker", sys.argv[1], "--nthreads", "1", "--no-nanny", "--no-dashboard"]
+main()
+"""
+
+
+@pytest.mark.integration
+@pytest.mark.slow
+def test_a_worker_without_dmservo_is_named(build_dir, tmp_path):
+    from dask.distributed import Client, LocalCluster
+
+    from dmservo.sweep import run_study
+
+    with LocalCluster(n_workers=0, processes=True, dashboard_address=":0") as cluster, \
+            Client(cluster, set_as_default=False) as client:
+        worker = subprocess.Popen([sys.executable, "-c", WORKER_WITHOUT_DMSERVO, cluster.scheduler_address],
+                                  stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        try:
+            client.wait_for_workers(1, timeout=120)
+            with pytest.raises(RuntimeError) as err:
+                run_study(build_spec(systems=["sine_acac"], stop_time=STOP_TIME), tmp_path / "n.parquet",
+                          scheduler=cluster.scheduler_address, build_dir=build_dir, progress=False, log=lambda m: None)
+        finally:
+            worker.terminate()
+            worker.wait(timeout=60)
+    msg = str(err.value)
+    assert msg.startswith("dmservo must be installed on every Dask worker, in the same version as here")
+    assert "not installed on tcp://" in msg and "\n" not in msg
+
+
+@pytest.mark.integration
+def test_integers_beyond_32_bits_are_refused_before_running(build_dir, tmp_path):
+    """The sweep checks its values with the orchestrator's parameter resolution (``convert``)."""
+    from dmservo_orchestrator import components
+
+    from dmservo.sweep import run_study
+
+    if not hasattr(components, "integer_range_problem"):
+        pytest.skip("needs the orchestrator's fmi2Integer range check (issue 11 item 3, in parameters.convert)")
+    for how in (dict(grid=["scenario.reference=4294967296"]),
+                dict(samples=2, vary=["scenario.reference=choice:0,-2147483649"])):
+        with pytest.raises(StudySpecError) as err:
+            run_study(build_spec(systems=["sine_acac"], stop_time=STOP_TIME, **how), tmp_path / "r.parquet",
+                      build_dir=build_dir, progress=False, log=lambda m: None)
+        (problem,) = err.value.problems
+        assert "system sine_acac: reference is Integer" in problem or "reference" in problem, problem
+        assert not (tmp_path / "r.parquet").exists()
