@@ -717,11 +717,12 @@ def test_integers_beyond_32_bits_are_refused_before_running(build_dir, tmp_path)
 
     if not hasattr(components, "integer_range_problem"):
         pytest.skip("needs the orchestrator's fmi2Integer range check (issue 11 item 3, in parameters.convert)")
-    for how in (dict(grid=["scenario.reference=4294967296"]),
-                dict(samples=2, vary=["scenario.reference=choice:0,-2147483649"])):
+    for how, value in ((dict(grid=["scenario.reference=4294967296"]), 4294967296),
+                       (dict(samples=2, vary=["scenario.reference=choice:0,-2147483649"]), -2147483649)):
         with pytest.raises(StudySpecError) as err:
             run_study(build_spec(systems=["sine_acac"], stop_time=STOP_TIME, **how), tmp_path / "r.parquet",
                       build_dir=build_dir, progress=False, log=lambda m: None)
         (problem,) = err.value.problems
-        assert "system sine_acac: reference is Integer" in problem or "reference" in problem, problem
+        assert problem.startswith(f"{'--grid' if 'grid' in how else '--vary'} scenario.reference=")
+        assert f"system sine_acac: " in problem and f"{value} is outside the range of fmi2Integer" in problem, problem
         assert not (tmp_path / "r.parquet").exists()
