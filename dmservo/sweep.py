@@ -291,6 +291,104 @@ def system_scenario(digest: str) -> dict[str, Any]:
     return _SCENARIOS[digest]
 
 
+# -- each worker's scratch folder: what a crashed worker leaves is removed by the next one ------
+#: ``<tempdir>/dmservo-sweep-<uid>/``: one folder per worker process (``w<pid>-<random>``) holding
+#: its unpacked SSPs and every temporary folder its runs make (``tempfile.tempdir`` points there
+#: while the worker serves a study: the master's FMU folders, ...).  The worker holds an ``flock``
+#: on ``.alive`` inside for as long as it lives; the kernel drops it when the process dies, however
+#: it dies, so a folder whose ``.alive`` can be locked is a dead worker's: :func:`clean_leftovers`
+#: removes it, at every worker's start and at the end of a study on a local cluster.
+SCRATCH_PREFIX = "dmservo-sweep"
+#: a folder without ``.alive`` is being created (or its creation crashed): removed once this old, s
+UNCLAIMED_AGE_S = 3600.0
+_SCRATCH: dict[str, Any] = {}  # folder, fd, users, tempdir (the one it replaced)
+
+
+def scratch_root() -> Path | None:
+    """The trusted per-user parent of the workers' scratch folders on this machine, or None."""
+    from dmservo_fmu_common import cachedir
+
+    try:
+        return cachedir.private_folder(cachedir.shared_temp_root(SCRATCH_PREFIX), follow=False)
+    except OSError as exc:  # Untrusted or not writable: then each worker gets a private folder
+        LOG.warning("no shared scratch folder for sweep workers (%s): a crashed worker's files stay in %s", exc,
+                    tempfile.gettempdir())
+        return None
+
+
+def clean_leftovers(root: Path | None = None) -> int:
+    """Remove the scratch folders of dead workers under ``root`` (default :func:`scratch_root`);
+    returns how many.  A live worker's folder is never touched (its ``.alive`` is locked)."""
+    import fcntl
+
+    root = scratch_root() if root is None else root
+    if root is None:
+        return 0
+    removed = 0
+    for d in root.iterdir():
+        if d.is_symlink() or not d.is_dir() or not d.name.startswith("w"):
+            continue
+        try:
+            fd = os.open(d / ".alive", os.O_RDWR | os.O_NOFOLLOW)
+        except FileNotFoundError:
+            try:
+                if time.time() - d.stat().st_mtime > UNCLAIMED_AGE_S:
+                    shutil.rmtree(d, ignore_errors=True)
+                    removed += 1
+            except OSError:
+                pass
+            continue
+        except OSError:
+            continue
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            os.close(fd)
+            continue  # its worker is alive
+        try:
+            shutil.rmtree(d, ignore_errors=True)
+            removed += 1
+        finally:
+            os.close(fd)
+    return removed
+
+
+def claim_scratch() -> Path:
+    """This process's scratch folder (made on first use; see :data:`SCRATCH_PREFIX`), with
+    ``tempfile.tempdir`` pointing at its ``tmp``; dead workers' folders are removed first."""
+    import fcntl
+
+    if _SCRATCH:
+        _SCRATCH["users"] += 1
+        return _SCRATCH["folder"]
+    root = scratch_root()
+    if root is not None:
+        try:
+            clean_leftovers(root)
+        except OSError as exc:
+            LOG.warning("cannot clean the sweep scratch folder %s: %s", root, exc)
+    folder = Path(tempfile.mkdtemp(prefix=f"w{os.getpid()}-", dir=root))
+    fd = os.open(folder / ".alive", os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW, 0o600)
+    fcntl.flock(fd, fcntl.LOCK_EX)  # held until this process ends or releases it
+    (folder / "tmp").mkdir(mode=0o700)
+    _SCRATCH.update(folder=folder, fd=fd, users=1, tempdir=tempfile.tempdir)
+    tempfile.tempdir = str(folder / "tmp")
+    return folder
+
+
+def release_scratch() -> None:
+    """Undo one :func:`claim_scratch`; the last one removes the folder and restores ``tempfile``."""
+    if not _SCRATCH:
+        return
+    _SCRATCH["users"] -= 1
+    if _SCRATCH["users"] > 0:
+        return
+    tempfile.tempdir = _SCRATCH["tempdir"]
+    shutil.rmtree(_SCRATCH["folder"], ignore_errors=True)
+    os.close(_SCRATCH["fd"])
+    _SCRATCH.clear()
+
+
 try:  # the plugin base class only where Dask is installed; run_sample does not need Dask
     from distributed.diagnostics.plugin import WorkerPlugin as _WorkerPlugin
 except ImportError:  # pragma: no cover
@@ -307,11 +405,10 @@ class ShipSsps(_WorkerPlugin):
         for digest, data in self.ssps.items():
             register_ssp(digest, data)
             _SSP_USERS[digest] = _SSP_USERS.get(digest, 0) + 1
-        # unpack into the worker's own scratch folder, which Dask removes with the worker (also
-        # when it is killed and its nanny cleans up), rather than into /tmp
-        local = getattr(worker, "local_directory", None)
-        if local and not _CACHE_ROOT:
-            _CACHE_ROOT.append(Path(local) / "dmservo-sweep-ssp")
+        # everything this worker writes goes into its scratch folder (see SCRATCH_PREFIX)
+        folder = claim_scratch()
+        if not _CACHE_ROOT:
+            _CACHE_ROOT.append(folder / "ssp")
 
     def teardown(self, worker=None) -> None:
         for digest in self.ssps:
@@ -324,6 +421,9 @@ class ShipSsps(_WorkerPlugin):
             folder = _SSP_FOLDERS.pop(digest, None)
             if folder is not None:
                 shutil.rmtree(folder, ignore_errors=True)
+        if not _SSP_USERS and _SCRATCH and _SCRATCH["users"] == 1:
+            _CACHE_ROOT.clear()
+        release_scratch()
 
 
 def _diverged(data: np.ndarray, bound: float) -> tuple[str | None, float]:
@@ -852,6 +952,11 @@ def run_study(spec: StudySpec, output_file: Path | str, *, workers: int | None =
                     client.close()
                     if cluster is not None:
                         cluster.close()
+                        # our workers are gone: whatever a killed one left on this machine goes too
+                        try:
+                            clean_leftovers()
+                        except OSError as exc:
+                            LOG.warning("cannot clean the sweep workers' scratch folders: %s", exc)
         table = store.consolidate([s.name for s in systems])
     finally:
         store.unlock()

@@ -726,3 +726,54 @@ def test_integers_beyond_32_bits_are_refused_before_running(build_dir, tmp_path)
         assert problem.startswith(f"{'--grid' if 'grid' in how else '--vary'} scenario.reference=")
         assert f"system sine_acac: " in problem and f"{value} is outside the range of fmi2Integer" in problem, problem
         assert not (tmp_path / "r.parquet").exists()
+
+
+@pytest.mark.integration
+@pytest.mark.slow
+def test_a_killed_workers_files_are_removed(build_dir, tmp_path, monkeypatch):
+    """Workers keep every file in their scratch folder; one killed mid-study leaves its FMU
+    folders there, and the worker that replaces it removes them; a dead worker's folder from an
+    earlier study is removed too, a live one's is kept."""
+    import fcntl
+
+    from dask.distributed import Client, LocalCluster
+
+    from dmservo.sweep import SCRATCH_PREFIX, run_study
+
+    shared = tmp_path / "tmp"
+    shared.mkdir()
+    shared.chmod(0o1777)
+    monkeypatch.setenv("TMPDIR", str(shared))  # the worker processes inherit it
+    root = shared / f"{SCRATCH_PREFIX}-{os.getuid()}"
+    root.mkdir(mode=0o700)
+    dead = root / "w999999-earlier"
+    (dead / "tmp" / "dmservo_fmu_plant_x").mkdir(parents=True)
+    (dead / ".alive").write_text("")
+    alive = root / "w999998-alive"
+    alive.mkdir()
+    fd = os.open(alive / ".alive", os.O_RDWR | os.O_CREAT)
+    fcntl.flock(fd, fcntl.LOCK_EX)
+    killed = []
+    try:
+        with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0") as cluster, \
+                Client(cluster, set_as_default=False) as client:
+            pids = list(client.run(os.getpid).values())
+
+            def kill_one(n_written):
+                if not killed:
+                    folders = list(root.glob(f"w{pids[0]}-*"))
+                    os.kill(pids[0], signal.SIGKILL)
+                    killed.append(folders)
+
+            outcome = run_study(build_spec(**STUDY), tmp_path / "k.parquet", client=client, build_dir=build_dir,
+                                progress=False, log=lambda m: None, on_batch=kill_one)
+            assert outcome.table.num_rows == 8
+            client.wait_for_workers(2, timeout=120)  # the nanny's new worker: its start cleans up
+            client.run(lambda: None)  # and its plugins are set up
+            assert killed and killed[0] and not any(f.exists() for f in killed[0]), "the killed worker's files stay"
+            assert not dead.exists() and alive.is_dir()
+        # the cluster closed: its workers removed their own folders
+        assert sorted(p.name for p in root.iterdir()) == [alive.name]
+        assert not [p for p in shared.iterdir() if p != root], list(shared.iterdir())
+    finally:
+        os.close(fd)

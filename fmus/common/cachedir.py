@@ -55,10 +55,24 @@ def _uid() -> int | None:
     return os.getuid() if hasattr(os, "getuid") else None
 
 
+def system_tempdir() -> Path:
+    """The system's temporary folder as ``tempfile`` finds it ($TMPDIR, $TEMP, $TMP, /tmp, ...),
+    whatever a host set ``tempfile.tempdir`` to (a sweep worker points it at its own scratch
+    folder: the shared cache must not move with it)."""
+    for name in ("TMPDIR", "TEMP", "TMP"):
+        d = os.environ.get(name)
+        if d and os.path.isdir(d):
+            return Path(os.path.realpath(d))
+    for d in ("/tmp", "/var/tmp", "/usr/tmp"):
+        if os.path.isdir(d):
+            return Path(os.path.realpath(d))
+    return Path(os.path.realpath(tempfile.gettempdir()))
+
+
 def shared_temp_root(prefix: str = "dmservo-cache") -> Path:
     """``<tempdir>/<prefix>-<uid>``: the predictable fallback name (its folder is not resolved)."""
     uid = _uid()
-    return Path(os.path.realpath(tempfile.gettempdir())) / f"{prefix}-{uid if uid is not None else 'user'}"
+    return system_tempdir() / f"{prefix}-{uid if uid is not None else 'user'}"
 
 
 def cache_roots() -> list[tuple[Path, bool]]:
