@@ -90,14 +90,20 @@ class Distribution:
 
     def draw(self, rng: np.random.Generator, n: int) -> list[Value]:
         """``n`` values, in order (the first k do not depend on n)."""
-        if self.kind == "uniform":
-            return [float(x) for x in rng.uniform(self.args[0], self.args[1], n)]
-        if self.kind == "loguniform":
-            return [float(x) for x in np.exp(rng.uniform(math.log(self.args[0]), math.log(self.args[1]), n))]
-        if self.kind == "normal":
-            return [float(x) for x in rng.normal(self.args[0], self.args[1], n)]
         if self.kind == "choice":
-            return [self.args[i] for i in rng.integers(0, len(self.args), n)]
+            return [self.args[i] for i in self.draw_array(rng, n)]
+        return [float(x) for x in self.draw_array(rng, n)]
+
+    def draw_array(self, rng: np.random.Generator, n: int) -> np.ndarray:
+        """What :meth:`draw` draws, as an array: the numbers, or for ``choice`` the indices."""
+        if self.kind == "uniform":
+            return rng.uniform(self.args[0], self.args[1], n)
+        if self.kind == "loguniform":
+            return np.exp(rng.uniform(math.log(self.args[0]), math.log(self.args[1]), n))
+        if self.kind == "normal":
+            return rng.normal(self.args[0], self.args[1], n)
+        if self.kind == "choice":
+            return rng.integers(0, len(self.args), n)
         raise AssertionError(self.kind)
 
 
@@ -280,8 +286,8 @@ def _check_spec(spec: StudySpec) -> list[str]:
     elif spec.samples * spec.grid_points * max(1, len(spec.systems)) > MAX_RUNS:
         runs = spec.samples * spec.grid_points * max(1, len(spec.systems))
         problems.append(f"samples = {spec.samples}: the study would have {runs:.4g} runs ({spec.samples} samples x "
-                        f"{spec.grid_points} grid points x {max(1, len(spec.systems))} systems); at most {MAX_RUNS} runs "
-                        "per study: split it into studies with other seeds or output files")
+                        f"{spec.grid_points} grid point(s) x {max(1, len(spec.systems))} system(s)); at most {MAX_RUNS} "
+                        "runs per study: split it into studies with other seeds or output files")
     if not isinstance(spec.seed, int) or isinstance(spec.seed, bool) or spec.seed < 0:
         problems.append(f"seed = {spec.seed!r}: expected an integer >= 0")
     seen: dict[str, str] = {}
@@ -481,11 +487,9 @@ class Design:
         self.kinds = parameter_kinds(spec)
         self._draws = {}
         for v in spec.vary:
-            rng = generator(spec.seed, v.name)
-            if v.distribution.kind == "choice":  # indices; the values are looked up per row
-                self._draws[v.name] = ("choice", rng.integers(0, len(v.distribution.args), spec.samples))
-            else:
-                self._draws[v.name] = ("number", np.asarray(v.distribution.draw(rng, spec.samples), dtype=float))
+            # for choice the indices: the values are looked up per row
+            self._draws[v.name] = ("choice" if v.distribution.kind == "choice" else "number",
+                                   v.distribution.draw_array(generator(spec.seed, v.name), spec.samples))
         self._choices = {v.name: v.distribution.args for v in spec.vary}
         self._sizes = [len(g.values) for g in spec.grid]
         self._points = spec.grid_points

@@ -149,7 +149,8 @@ def test_an_absurd_number_of_samples_is_refused_at_once():
         build_spec(systems=["a", "b"], samples=99999999999999999999999, vary=["p.a=uniform:0:1"], grid=["p.k=1,2"])
     assert err.value.problems == [
         "samples = 99999999999999999999999: the study would have 4e+23 runs (99999999999999999999999 samples x 2 grid "
-        f"points x 2 systems); at most {MAX_RUNS} runs per study: split it into studies with other seeds or output files"]
+        f"point(s) x 2 system(s)); at most {MAX_RUNS} runs per study: split it into studies with other seeds or output "
+        "files"]
     assert build_spec(systems=["a"], samples=MAX_RUNS, vary=["p.a=uniform:0:1"]).n_ids == MAX_RUNS
 
 
