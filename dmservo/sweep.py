@@ -1094,30 +1094,42 @@ def summarize(table, metrics: dict[str, Sequence[str]]) -> dict:
     """Per system of ``metrics`` ({system: its metric columns}): runs, counts per status, success
     rate, the commonest reasons of the runs not ok, and per metric the number of finite values,
     the median and the 95th percentile over the ok runs."""
-    cols = table.to_pydict()
+    # column by column as numpy arrays (a table of a million rows as Python objects would take GBs)
+    system = _strings(table, "system")
+    status = _strings(table, "status")
+    reason = _strings(table, "reason")
     out = {"systems": {}}
     for name, names in metrics.items():
-        idx = [i for i, s in enumerate(cols["system"]) if s == name]
-        status = [cols["status"][i] for i in idx]
-        counts = {s: status.count(s) for s in STATUSES}
-        reasons: dict[str, int] = {}
-        for i in idx:
-            if cols["status"][i] != OK:
-                reasons[str(cols["reason"][i])] = reasons.get(str(cols["reason"][i]), 0) + 1
-        ok = [i for i in idx if cols["status"][i] == OK]
+        mine = system == name
+        counts = {s: int(np.count_nonzero(mine & (status == s))) for s in STATUSES}
+        runs = int(np.count_nonzero(mine))
+        why, n = np.unique(reason[mine & (status != OK)].astype(str), return_counts=True)
+        reasons = {str(w): int(k) for w, k in sorted(zip(why, n), key=lambda wk: -wk[1])[:5]}
+        ok = mine & (status == OK)
         per_metric = {}
         for m in names:
-            values = np.array([cols[m][i] for i in ok if cols[m][i] is not None], dtype=float)
+            values = _floats(table, m)[ok]
             values = values[np.isfinite(values)]
             per_metric[m] = {"n": int(len(values)),
                              "median": float(np.median(values)) if len(values) else math.nan,
                              "p95": float(np.percentile(values, 95)) if len(values) else math.nan}
         out["systems"][name] = {
-            "runs": len(idx), **counts, "success_rate": counts[OK] / len(idx) if idx else math.nan,
-            "reasons": dict(sorted(reasons.items(), key=lambda kv: -kv[1])[:5]),
-            "metrics": per_metric,
+            "runs": runs, **counts, "success_rate": counts[OK] / runs if runs else math.nan,
+            "reasons": reasons, "metrics": per_metric,
         }
     return out
+
+
+def _strings(table, name: str) -> np.ndarray:
+    """A string column as a numpy object array (None where null)."""
+    return np.array(table.column(name).to_pylist(), dtype=object)
+
+
+def _floats(table, name: str) -> np.ndarray:
+    """A float column as a numpy array, nan where null (or where the table has no such column)."""
+    if name not in table.column_names:
+        return np.full(table.num_rows, math.nan)
+    return np.asarray(table.column(name).to_numpy(zero_copy_only=False), dtype=float)
 
 
 def _g(x: float) -> str:
@@ -1177,15 +1189,16 @@ def plot_study(table, systems: Sequence[str], path: Path | str, metrics: Sequenc
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    cols = table.to_pydict()
-    ok = [i for i, s in enumerate(cols["status"]) if s == OK]
+    system = _strings(table, "system")
+    ok = _strings(table, "status") == OK
     panels = []
     for m in metrics:
-        if m not in cols:
+        if m not in table.column_names:
             continue
+        column = _floats(table, m)
         data = {}
         for name in systems:
-            v = np.array([cols[m][i] for i in ok if cols["system"][i] == name and cols[m][i] is not None], float)
+            v = column[ok & (system == name)]
             v = v[np.isfinite(v)]
             if len(v):
                 data[name] = v
