@@ -50,10 +50,10 @@ DIVERGENCE_BOUND = 10.0
 #: a normal draw beyond MEAN +- NORMAL_REACH * STD has probability below 1e-300: the spec is
 #: refused when that reach is not a finite number (its draws could overflow to inf)
 NORMAL_REACH = 40.0
-#: the most runs (sample ids x systems) one study may have.  The client keeps one (system, id)
-#: key per run in memory while it runs and the whole table when it summarises (a few hundred bytes
-#: per run, about 0.3 GB at the limit); a million runs is days on one machine and still minutes
-#: on a large cluster.  A bigger study is a mistake far more often than a need: split it into
+#: the most runs (sample ids x systems) one study may have.  The client keeps the draws (8 bytes
+#: per sample and varied parameter), one (system, id) key per stored run and, at the end, the table
+#: (summarised column by column: about 1 s and 85 MB for a million rows, measured); a million runs
+#: is days on one machine and still minutes on a large cluster.  A bigger study is a mistake far more often than a need: split it into
 #: studies with other seeds (or output files) and merge their tables.
 MAX_RUNS = 1_000_000
 #: keys a study file may have
