@@ -9,7 +9,8 @@ Conventions (see ``ssp/README.md``): SSP 1.0 with the prefixes ssd:, ssc:, ssv:,
 matches them literally), typed connectors with units, one inline parameter binding per component
 whose ParameterSet name is the system's name (Ecos applies one named set), a DefaultExperiment
 0..10 s, and the base step both as ``osp:FixedStepAlgorithm baseStepSize`` (libcosim needs it)
-and as the step the project's master uses.
+and as the step the project's master uses, and OMSimulator's own annotation on the System
+(``oms:FixedStepMaster stepSize``), which it requires to import an SSP at all.
 """
 from __future__ import annotations
 
@@ -23,6 +24,9 @@ SSD = "http://ssp-standard.org/SSP1/SystemStructureDescription"
 SSC = "http://ssp-standard.org/SSP1/SystemStructureCommon"
 SSV = "http://ssp-standard.org/SSP1/SystemStructureParameterValues"
 OSP = "http://opensimulationplatform.com/SSP/OSPAnnotations"
+#: OMSimulator's annotation namespace: without its annotation on the System, OMSimulator (2.x)
+#: refuses the SSP ("[NewSystem] internal error", then an uncaught std::logic_error)
+OMS = "https://raw.githubusercontent.com/OpenModelica/OMSimulator/master/schema/oms.xsd"
 NSMAP = {"ssd": SSD, "ssc": SSC, "ssv": SSV, "osp": OSP}
 
 STOP_TIME = 10.0
@@ -84,6 +88,15 @@ def _component(elements, name, model, connectors, parameters, set_name):
             _e(_e(params, SSV, "Parameter", name=pname), SSV, type_, value=_literal(type_, value))
 
 
+def _oms_annotation(system) -> None:
+    """OMSimulator's annotation, the last child of the System (the SSD schema's order), in the form
+    OMSimulator writes it; the other masters ignore an annotation type they do not know."""
+    annotation = _e(_e(system, SSD, "Annotations"), SSC, "Annotation", type="org.openmodelica")
+    oms = etree.SubElement(annotation, f"{{{OMS}}}Annotations", nsmap={"oms": OMS})
+    _e(_e(oms, OMS, "SimulationInformation"), OMS, "FixedStepMaster", description="oms-ma",
+       stepSize=f"{BASE_STEP:f}", relativeTolerance=f"{1e-4:f}")
+
+
 def system_ssd(name: str) -> bytes:
     from dmservo_fmu_common.units import UNITS
 
@@ -99,6 +112,7 @@ def system_ssd(name: str) -> bytes:
     connections = _e(system, SSD, "Connections")
     for se, sc, ee, ec in CONNECTIONS:
         _e(connections, SSD, "Connection", startElement=se, startConnector=sc, endElement=ee, endConnector=ec)
+    _oms_annotation(system)
     units = _e(root, SSD, "Units")
     used = sorted({u for group in (SCENARIO, CONTROLLER, PLANT) for *_, u in group if u is not None})
     for unit in used:

@@ -74,6 +74,25 @@ def test_shipped_ssd_validates_against_the_ssp_1_0_schema(name):
     assert ts == pytest.approx(10 * exp.step_size)
 
 
+OMS = "https://raw.githubusercontent.com/OpenModelica/OMSimulator/master/schema/oms.xsd"
+
+
+@pytest.mark.parametrize("name", SYSTEMS)
+def test_the_system_carries_omsimulators_annotation_with_the_base_step(name):
+    # OMSimulator refuses an SSP whose System lacks this annotation (FINDINGS.md, "Other FMI
+    # importers"); its step must be the base step the other masters read from the osp: annotation.
+    root = etree.parse(str(SSP_SOURCES / name / "SystemStructure.ssd")).getroot()
+    ns = {"ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
+          "ssc": "http://ssp-standard.org/SSP1/SystemStructureCommon", "oms": OMS}
+    system = root.find("ssd:System", ns)
+    assert etree.QName(system[-1]).localname == "Annotations"  # last, as the schema orders them
+    (master,) = system.findall("ssd:Annotations/ssc:Annotation[@type='org.openmodelica']/oms:Annotations/"
+                               "oms:SimulationInformation/oms:FixedStepMaster", ns)
+    base = root.find("ssd:DefaultExperiment//{*}FixedStepAlgorithm", ns).get("baseStepSize")
+    assert float(master.get("stepSize")) == float(base) == 0.001
+    assert master.get("description") == "oms-ma"
+
+
 def test_shipped_ssds_are_what_the_generator_writes():
     sys.path.insert(0, str(SSP_SOURCES))
     try:
