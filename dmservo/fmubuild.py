@@ -8,7 +8,8 @@ post-processed here (see ``fmus/common/README.md`` for the reasons, measured):
 * a stable GUID and no generation date, so the same sources give the same modelDescription
   (and the same archive bytes: entries sorted, fixed timestamps);
 * the native FMI wrapper of this project replaces pythonfmu's binary, which turns every Python
-  exception into fmi2Fatal and frees the instance (the host then crashes on the next call).
+  exception into fmi2Fatal and frees the instance (the host then crashes on the next call);
+* ``needsExecutionTool="false"`` where pythonfmu writes "true" (see ``_annotate_model_description``).
 
 An FMU is written to a temporary file next to its destination and renamed into place, so a
 failed or interrupted build never leaves a half-written FMU, and a rerun is safe.
@@ -129,6 +130,14 @@ def finish_fmu(raw_fmu: Path, spec: tuple[Var, ...], description: str, native_wr
 
 def _annotate_model_description(md: ET.Element, spec: tuple[Var, ...], description: str) -> None:
     md.attrib.pop("generationDateAndTime", None)
+    # FMI 2.0 defines needsExecutionTool="true" as "a tool is needed to execute the model and the
+    # FMU just contains the communication to this tool" (a tool coupling FMU). These FMUs contain
+    # the model itself: the binary runs it in the importer's own process, through an interpreter
+    # library it loads like any other shared library it depends on (libpython, as a C FMU depends
+    # on libc), and nothing is launched or talked to. So "false", the standard's default. pythonfmu
+    # writes "true", which PyFMI (2.5 and its current source) refuses outright ("requires an
+    # external execution tool ... not supported"); tests/test_compliance.py checks the attribute.
+    md.find("CoSimulation").set("needsExecutionTool", "false")
     if description:
         md.set("description", description)
     table = by_name(spec)

@@ -64,6 +64,26 @@ def unzipped(all_fmus, tmp_path_factory) -> dict[str, str]:
 
 
 # -- the checkers -----------------------------------------------------------------------------------------
+def pyfmi_accepts(md) -> bool:
+    """PyFMI's test at load (pyfmi/fmi.pyx, FMUModelCS2.__init__, 2.5 and its current source):
+    ``if self.get_capability_flags()['needsExecutionTool']: raise FMUException("The FMU specifies
+    'needsExecutionTool=true' which implies that it requires an external execution tool to
+    simulate, this is not supported.")`` -- an absent attribute means the XSD's default, false."""
+    return not md.coSimulation.needsExecutionTool
+
+
+@pytest.mark.parametrize("model", OURS)
+def test_the_fmus_need_no_execution_tool_so_pyfmi_style_importers_load_them(model, all_fmus):
+    # FMI 2.0 (fmi2ModelDescription.xsd): needsExecutionTool "If true, a tool is needed to execute the
+    # model and the FMU just contains the communication to this tool". These FMUs hold the model and
+    # run it in the importer's process through libpython, a library like any other the binary loads;
+    # nothing external is launched. pythonfmu writes "true"; dmservo/fmubuild.py writes "false".
+    with zipfile.ZipFile(all_fmus[model]) as zf:
+        xml = zf.read("modelDescription.xml").decode()
+    assert re.search(r'<CoSimulation [^>]*needsExecutionTool="false"', xml), xml[:600]
+    assert pyfmi_accepts(read_model_description(str(all_fmus[model])))
+
+
 @pytest.mark.parametrize("model", OURS + NATIVE)
 def test_fmpy_validate_finds_no_problem(model, all_fmus):
     from fmpy.validation import validate_fmu
