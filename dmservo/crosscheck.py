@@ -15,12 +15,18 @@ FMI-CROSS-CHECK-RULES.md) into ``<out_dir>/cross-check/fmus/2.0/cs/linux64/dmser
 CSV rules: comma separated, the header quoted, time first and non-decreasing, numbers as C
 floating point literals (shortest round-trip repr), Booleans as 0/1, below 1 MB per file.
 
-Inputs that change in steps are written with two rows at the same time (the value before and the
-value after), which is how the rules express a discontinuity: an importer that interpolates
-linearly (as the rules ask) then gives the FMU the same piecewise-constant signal at any
-communication step that divides ``StepSize``. Smooth inputs are sampled at every ``StepSize``;
-the FMUs here read them only at communication points (the plant holds its inputs over a step, the
-controller samples at ``Ts``), so an importer using ``StepSize`` feeds exactly the written samples.
+Inputs are written one row per communication step: the row at t_k holds the value the FMU is
+given at t_k (and, for the plant, holds over [t_k, t_k+1)). The rules express a jump as two rows
+at the same time, but importers that interpolate at a time they add up in floats read such pairs
+wrongly: fmuCheck (``fmi2_update_input_interpolation``: the first row whose time is >= its
+accumulated t, interpolated with the row before) takes the value *before* the jump whenever its t
+falls one rounding below t_k, which happened at 16 of the plant's 200 steps, 0.94 rad off the
+reference (FINDINGS.md; OMSimulator and PyFMI did the same). With one row per step any
+interpolating importer that steps at ``StepSize`` gets each value to within a rounding, and
+fmusim and fmpy, at exact grid times, get it exactly. An importer stepping finer than
+``StepSize`` would ramp the plant's command between rows: ``_ref.opt``'s ``StepSize`` is the
+step the reference was made with, as the rules require. ``tests/test_compliance.py`` replays the
+files as fmpy does and as fmuCheck does.
 
 The reference is computed with fmpy's ``simulate_fmu`` (co-simulation, ``output_interval =
 StepSize``), what a cross-check importer does; ``tests/test_compliance.py`` replays the files.
@@ -63,18 +69,8 @@ class CrossCheckCase:
         return np.array([self.start_time + k * self.step_size for k in range(n + 1)])
 
 
-def _held(case: CrossCheckCase, signals: dict[str, Callable[[float], float]]) -> np.ndarray:
-    """Signals held constant over each [t_k, t_k+1): two rows per inner communication point."""
-    t = case.grid()
-    rows = [(t[0], *(f(t[0]) for f in signals.values()))]
-    for k in range(1, len(t)):
-        rows.append((t[k], *(f(t[k - 1]) for f in signals.values())))  # value before the step ...
-        if k < len(t) - 1:
-            rows.append((t[k], *(f(t[k]) for f in signals.values())))  # ... and after it
-    return np.array(rows, dtype=[("time", float)] + [(n, float) for n in signals])
-
-
 def _sampled(case: CrossCheckCase, signals: dict[str, Callable[[float], float]]) -> np.ndarray:
+    """One row per communication point t_k with each signal's value there (see the module docstring)."""
     t = case.grid()
     return np.array([(tk, *(f(tk) for f in signals.values())) for tk in t],
                     dtype=[("time", float)] + [(n, float) for n in signals])
@@ -84,7 +80,7 @@ def _plant_inputs(case: CrossCheckCase) -> np.ndarray:
     # A sampled command as a controller sends it (held over 10 ms), large enough that the load
     # torque (mostly b_m*omega_m at up to 95 rad/s) exceeds the 2 x 50 N.m bias: each gear leaves its
     # flank, crosses the backlash and re-engages, twice a second; and a 5 N.m load step at 1 s.
-    return _held(case, {"u": lambda t: 300.0 * math.sin(2.0 * math.pi * t),
+    return _sampled(case, {"u": lambda t: 300.0 * math.sin(2.0 * math.pi * t),
                         "T_d": lambda t: 5.0 if t >= 1.0 - 1e-12 else 0.0})
 
 
@@ -163,10 +159,11 @@ def _readme(case: CrossCheckCase, has_inputs: bool) -> str:
         f"`{case.model}_ref.opt` (settings). Made by `dmservo build` (module `dmservo.crosscheck`), which ran "
         f"the FMU with fmpy's `simulate_fmu` from {case.start_time:g} s to {case.stop_time:g} s with a "
         f"communication step of {case.step_size:g} s, one row per step.\n\n"
-        "Inputs that change in steps have two rows at the same time (before and after). The FMU is a "
-        "pythonfmu FMU with the project's native wrapper: the host needs Python 3.11 with the packages of "
-        "dmservo (a C/C++ host on Linux: `LD_PRELOAD=<libpython3.11.so>`; see the project README, "
-        "\"Using the FMUs in another tool\").\n"
+        "Inputs have one row per communication step: the value given to the FMU at that time (held by "
+        "the FMU over the step); replay them at the StepSize of the `_ref.opt`. The FMU is a pythonfmu FMU "
+        "with the project's native wrapper: it runs in the host's Python or, in a C/C++ host, loads "
+        "Python 3.11 with the packages of dmservo itself (see the project README, \"Using the FMUs in "
+        "another tool\").\n"
     )
 
 

@@ -296,8 +296,10 @@ def test_replaying_the_cross_check_inputs_reproduces_the_reference(model, cross_
         diff = np.abs(result[name] - ref[name])
         assert (diff <= ATOL + RTOL * np.abs(ref[name])).all(), f"{model}.{name}: max |diff| {diff.max():.3g}"
     assert validate_result(result, ref, stop_time=opts["StopTime"]) == 0  # fmpy's band: no outliers
-    # An importer may choose a finer communication step: the held inputs (two rows at each change)
-    # and the FMUs' sampling make the result the same, up to the plant's integration tolerance.
+    if model == "DualMotorPlant":
+        return  # one input row per step: a finer step would ramp u between rows (dmservo/crosscheck.py)
+    # The controller reads its inputs only at its sample instants (multiples of StepSize) and the
+    # scenario has none: an importer may choose a finer communication step and gets the same result.
     _, _, fine = replay(fmu, folder, model, step=opts["StepSize"] / 10)
     fine = fine[::10]
     assert np.allclose(fine["time"], ref["time"], rtol=0, atol=1e-9)
@@ -308,3 +310,129 @@ def test_replaying_the_cross_check_inputs_reproduces_the_reference(model, cross_
         worst = max(worst, float(diff.max()))
     assert validate_result(fine, ref, stop_time=opts["StopTime"]) == 0
     print(f"{model}: replay at StepSize/10 differs by at most {worst:.3g}")
+
+
+# -- the cross-check files read as the FMI Compliance Checker reads them -----------------------------------
+class FmuCheckInput:
+    """fmuCheck's input reader (modelica-tools/FMUComplianceChecker, src/FMI2/fmi2_input_reader.c,
+    ``fmi2_update_input_interpolation``), for continuous Real inputs: the rows are read in order;
+    for a time t it advances an index that only grows to the first row whose time is >= t and
+    interpolates linearly between that row and the one before it (lambda = (t - t1)/(t2 - t1));
+    before the first row it takes the first, from the last row on the last. A time equal to the
+    last one asked is not recomputed. Two rows at the same time t_k (a jump) therefore give the
+    value *before* the jump to any t a rounding below t_k."""
+
+    def __init__(self, table: np.ndarray):
+        self.t = table[table.dtype.names[0]]
+        self.values = np.column_stack([table[n] for n in table.dtype.names[1:]])
+        self.index2 = 0
+        self.last_t = None
+        self.data = self.values[0].copy()
+
+    def at(self, t: float) -> np.ndarray:
+        if t == self.last_t:
+            return self.data
+        self.last_t = t
+        if t <= self.t[0]:
+            self.data = self.values[0].copy()
+        elif t >= self.t[-1]:
+            self.data = self.values[-1].copy()
+        else:
+            while self.t[self.index2] < t:
+                self.index2 += 1
+            i1, i2 = self.index2 - 1, self.index2
+            lam = (t - self.t[i1]) / (self.t[i2] - self.t[i1])
+            self.data = self.values[i1] * (1.0 - lam) + self.values[i2] * lam
+        return self.data
+
+
+def fmucheck_times(opts: dict, can_vary_step: bool) -> list[tuple[float, float]]:
+    """(t, h) of each fmi2DoStep of fmuCheck's co-simulation loop (src/FMI2/fmi2_cs_sim.c,
+    ``fmi2_cs_simulate``): t adds up h in doubles, and the step that would pass the stop time by
+    more than 1e-3 h' is shortened to end on it when the FMU can vary its step."""
+    tcur, h, tend, steps = opts["StartTime"], opts["StepSize"], opts["StopTime"], []
+    while tcur < tend:
+        tnext = tcur + h
+        if tnext > tend - 1e-3 * h and can_vary_step:
+            h, tnext = tend - tcur, tend
+        steps.append((tcur, h))
+        tcur = tnext
+    return steps
+
+
+def test_the_two_row_form_misleads_fmuchecks_reader_the_one_row_form_does_not():
+    # What the issue measured, with the reader alone: the plant's command held over 10 ms steps,
+    # written as two rows per step (the old files) and as one row per step (what the build writes).
+    from dmservo.crosscheck import CASES
+
+    case = CASES["DualMotorPlant"]
+    one_row = case.inputs(case)
+    t = one_row["time"]
+    two_rows = np.concatenate([one_row[:1]] + [np.array([(t[k], *list(one_row[k - 1])[1:]), tuple(one_row[k])],
+                                                          dtype=one_row.dtype) for k in range(1, len(t))])
+    steps = fmucheck_times({"StartTime": case.start_time, "StopTime": case.stop_time,
+                            "StepSize": case.step_size}, can_vary_step=True)
+    intended = np.column_stack([one_row[n] for n in one_row.dtype.names[1:]])[:len(steps)]
+    for table, form in ((two_rows, "two rows"), (one_row, "one row")):
+        reader = FmuCheckInput(table)
+        got = np.array([reader.at(tcur).copy() for tcur, _ in steps])
+        wrong = np.abs(got - intended) > 1e-9 * (1 + np.abs(intended))
+        if form == "two rows":
+            assert wrong.any(axis=1).sum() > 0  # 16 of the 200 steps (the issue measured the same in fmuCheck)
+        else:
+            assert not wrong.any(), f"{form}: {wrong.any(axis=1).sum()} steps read wrongly"
+
+
+@pytest.mark.parametrize("model", OURS)
+def test_replaying_the_cross_check_files_as_fmucheck_reproduces_the_reference(model, cross_check_root, tmp_path):
+    from fmpy.util import read_csv, read_ref_opt_file
+
+    from dmservo import __version__
+
+    folder = cross_check_root / "fmus" / "2.0" / "cs" / "linux64" / "dmservo" / __version__ / model
+    opts = read_ref_opt_file(str(folder / f"{model}_ref.opt"))
+    ref = read_csv(str(folder / f"{model}_ref.csv"))
+    in_csv = folder / f"{model}_in.csv"
+    reader = FmuCheckInput(read_csv(str(in_csv))) if in_csv.exists() else None
+    slave = LoggedSlave(unpack(folder / f"{model}.fmu", tmp_path / model), f"fmucheck-{model}")
+    md = slave.model_description
+    inputs = [slave.vr[n] for n in reader_names(in_csv)] if reader else []
+    types = {v.name: v.type for v in md.modelVariables}
+    reals = [slave.vr[n] for n in ref.dtype.names[1:] if types[n] == "Real"]
+    integers = [slave.vr[n] for n in ref.dtype.names[1:] if types[n] == "Integer"]
+    assert len(reals) + len(integers) == len(ref.dtype.names) - 1
+
+    def outputs():  # in the reference's column order: the Reals, then the Integers
+        return [*slave.getReal(reals), *(slave.getInteger(integers) if integers else [])]
+
+    def set_inputs(t):
+        if reader:
+            slave.setReal(inputs, list(reader.at(t)))
+
+    # fmuCheck: inputs at the start time, setup (no tolerance, no stop time), initialization
+    slave.instantiate(callbacks=slave._callbacks, loggingOn=False)
+    set_inputs(opts["StartTime"])
+    slave.setupExperiment(startTime=opts["StartTime"])
+    slave.enterInitializationMode()
+    slave.exitInitializationMode()
+    rows = [(opts["StartTime"], *outputs())]
+    try:
+        for tcur, h in fmucheck_times(opts, md.coSimulation.canHandleVariableCommunicationStepSize):
+            set_inputs(tcur)
+            slave.doStep(tcur, h)
+            rows.append((tcur + h, *outputs()))
+        slave.terminate()
+    finally:
+        slave.freeInstance()
+    got = np.array(rows)
+    assert len(got) == len(ref)
+    assert np.allclose(got[:, 0], ref["time"], rtol=0, atol=1e-9)
+    names = [n for n in ref.dtype.names[1:] if types[n] == "Real"] + [n for n in ref.dtype.names[1:]
+                                                                      if types[n] == "Integer"]
+    for j, name in enumerate(names, start=1):
+        diff = np.abs(got[:, j] - ref[name])
+        assert (diff <= ATOL + RTOL * np.abs(ref[name])).all(), f"{model}.{name}: max |diff| {diff.max():.3g}"
+
+
+def reader_names(in_csv: Path) -> list[str]:
+    return [n.strip('"') for n in in_csv.read_text().splitlines()[0].split(",")[1:]]
