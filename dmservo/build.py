@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from .fmubuild import build_fmu
+from .fmubuild import NativeBinaries, build_fmu
 from .targets import TARGETS
 
 
@@ -15,13 +15,9 @@ def build_all(out_dir: Path, stock_binary: bool = False, only: list[str] | None 
         unknown = sorted(set(only) - known)
         if unknown:
             raise ValueError(f"unknown FMU {', '.join(unknown)}; expected one of {', '.join(sorted(known))}")
-    wrapper = None
-    if not stock_binary:
-        from .native import compile_wrapper
-
-        wrapper = compile_wrapper(out_dir)
+    native = None if stock_binary else NativeBinaries.compile(out_dir)
     fmus = [
-        build_fmu(t, out_dir / "fmus", wrapper)
+        build_fmu(t, out_dir / "fmus", native)
         for t in TARGETS
         if not only or t.model_identifier in only
     ]

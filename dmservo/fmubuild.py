@@ -38,6 +38,27 @@ _ZIP_DATE = (1980, 1, 1, 0, 0, 0)
 
 
 @dataclass(frozen=True)
+class NativeBinaries:
+    """The project's binaries of an FMU (dmservo/native.py): the loader becomes
+    ``binaries/linux64/<model>.so``, the wrapper ``binaries/linux64/fmi2_python.so`` next to it,
+    with ``record`` (the build's Python, for the loader) as ``fmi2_python.txt``."""
+
+    loader: Path
+    wrapper: Path
+    record: str
+
+    @classmethod
+    def compile(cls, build_dir: Path) -> "NativeBinaries":
+        from .native import compile_loader, compile_wrapper, python_record
+
+        return cls(compile_loader(build_dir), compile_wrapper(build_dir), python_record())
+
+
+#: not part of the GUID's digest: where the build's Python lives says nothing about the model
+_MACHINE_ENTRIES = ("binaries/linux64/fmi2_python.txt",)
+
+
+@dataclass(frozen=True)
 class FmuTarget:
     """One FMU of the project.
 
@@ -63,7 +84,7 @@ def _copy_package(src: Path, dest: Path) -> None:
     shutil.copytree(src, dest, ignore=shutil.ignore_patterns("__pycache__", "*.pyc", "native"))
 
 
-def build_fmu(target: FmuTarget, out_dir: Path, native_wrapper: Path | None) -> Path:
+def build_fmu(target: FmuTarget, out_dir: Path, native: NativeBinaries | None) -> Path:
     """Build ``target`` into ``out_dir/<model_identifier>.fmu`` and return its path."""
     from pythonfmu.builder import FmuBuilder
 
@@ -90,12 +111,12 @@ def build_fmu(target: FmuTarget, out_dir: Path, native_wrapper: Path | None) -> 
         except Exception as exc:  # pythonfmu raises bare Exceptions and asserts
             raise BuildError(f"pythonfmu could not build {target.model_identifier}: {exc}") from exc
         spec = target.slave_class().VARIABLES
-        data = finish_fmu(Path(raw), spec, target.description, native_wrapper)
+        data = finish_fmu(Path(raw), spec, target.description, native)
         write_atomic(dest, data)
     return dest
 
 
-def finish_fmu(raw_fmu: Path, spec: tuple[Var, ...], description: str, native_wrapper: Path | None) -> bytes:
+def finish_fmu(raw_fmu: Path, spec: tuple[Var, ...], description: str, native: NativeBinaries | None) -> bytes:
     """Return the bytes of the finished FMU made from pythonfmu's ``raw_fmu``."""
     with zipfile.ZipFile(raw_fmu) as zf:
         entries = {info.filename: zf.read(info) for info in zf.infolist() if not info.is_dir()}
@@ -103,15 +124,17 @@ def finish_fmu(raw_fmu: Path, spec: tuple[Var, ...], description: str, native_wr
     model_identifier = md.find("CoSimulation").get("modelIdentifier")
     _annotate_model_description(md, spec, description)
 
-    if native_wrapper is not None:
-        # pythonfmu's binaries are replaced by the project's wrapper; only linux64 is built here.
+    if native is not None:
+        # pythonfmu's binaries are replaced by the project's; only linux64 is built here.
         entries = {name: data for name, data in entries.items() if not name.startswith("binaries/")}
-        entries[f"binaries/linux64/{model_identifier}.so"] = native_wrapper.read_bytes()
+        entries[f"binaries/linux64/{model_identifier}.so"] = native.loader.read_bytes()
+        entries["binaries/linux64/fmi2_python.so"] = native.wrapper.read_bytes()
+        entries["binaries/linux64/fmi2_python.txt"] = native.record.encode()
 
     digest = hashlib.sha256()
     md.set("guid", "")
     digest.update(ET.tostring(md, encoding="utf-8"))
-    for name in sorted(entries):
+    for name in sorted(set(entries) - set(_MACHINE_ENTRIES)):
         digest.update(name.encode())
         digest.update(hashlib.sha256(entries[name]).digest())
     md.set("guid", "{%s}" % uuid.uuid5(_GUID_NAMESPACE, digest.hexdigest()))

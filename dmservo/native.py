@@ -1,14 +1,25 @@
-"""Compile the project's native FMI 2.0 wrapper (``fmus/common/native/fmi2_python.c``) with gcc.
+"""Compile the project's native FMI 2.0 libraries (``fmus/common/native/``) with gcc.
 
-The wrapper replaces pythonfmu's ``libpythonfmu-export.so`` inside the FMUs (see the comment at
-the top of the C file). It is compiled against the headers of the Python running the build and
-the FMI 2.0 headers shipped by fmpy, and it is not linked against libpython: the Python symbols
-come from the host process (a C host must ``LD_PRELOAD`` libpython).
+Two libraries replace pythonfmu's ``libpythonfmu-export.so`` inside the FMUs (see the comments at
+the top of the C files):
+
+* the wrapper ``fmi2_python.c``, compiled against the headers of the Python running the build and
+  the FMI 2.0 headers shipped by fmpy, not linked against libpython (the Python symbols come from
+  the process); shipped as ``binaries/linux64/fmi2_python.so``;
+* the loader ``fmi2_loader.c``, which uses no Python symbol and is the FMU's
+  ``binaries/linux64/<model>.so``: in a C host it loads a libpython first (the search order is in
+  the C file and in ``fmus/common/README.md``), then the wrapper, and forwards every call to it.
+  :func:`python_record` is the text of ``binaries/linux64/fmi2_python.txt``, the Python of the build
+  that the loader tries.
+
+The C sources are package data of ``dmservo_fmu_common`` (``native/*.c``), so that ``dmservo
+build`` works from a wheel as from a checkout.
 
 Usage::
 
-    from dmservo.native import compile_wrapper
+    from dmservo.native import compile_loader, compile_wrapper
     so = compile_wrapper(Path("build"))   # -> build/native/fmi2_python.so
+    loader = compile_loader(Path("build"))   # -> build/native/fmi2_loader.so
 """
 from __future__ import annotations
 
@@ -16,15 +27,26 @@ import json
 import os
 import shutil
 import subprocess
+import sys
 import sysconfig
 import tempfile
 from pathlib import Path
 
 from .fileio import write_atomic
 
-REPO_ROOT = Path(__file__).resolve().parent.parent
-SOURCE = REPO_ROOT / "fmus" / "common" / "native" / "fmi2_python.c"
-FLAGS = ("-O2", "-shared", "-fPIC", "-std=c99", "-Wall", "-Wextra", "-Werror", "-fvisibility=hidden")
+import dmservo_fmu_common
+
+NATIVE_DIR = Path(dmservo_fmu_common.__file__).resolve().parent / "native"
+SOURCE = NATIVE_DIR / "fmi2_python.c"
+LOADER_SOURCE = NATIVE_DIR / "fmi2_loader.c"
+# -Bsymbolic: the wrapper's own FMI functions are never interposed by the loader's (same names)
+# when a host loads the loader with RTLD_GLOBAL.
+FLAGS = ("-O2", "-shared", "-fPIC", "-std=c99", "-Wall", "-Wextra", "-Werror", "-fvisibility=hidden",
+         "-Wl,-Bsymbolic")
+PY_VERSION = f"{sys.version_info.major}.{sys.version_info.minor}"
+LOADER_FLAGS = ("-O2", "-shared", "-fPIC", "-std=c99", "-Wall", "-Wextra", "-Werror", "-fvisibility=hidden",
+                f'-DDMSERVO_PY_VERSION="{PY_VERSION}"')
+LOADER_LIBS = ("-ldl", "-pthread")
 _FMI2_HEADERS = ("fmi2Functions.h", "fmi2FunctionTypes.h", "fmi2TypesPlatform.h")
 
 
@@ -61,20 +83,57 @@ def compile_wrapper(build_dir: Path, *, source: Path = SOURCE) -> Path:
     to a temporary file and renamed into place, so a failed build never leaves a broken one.
     Raises ``RuntimeError`` (with gcc's stderr) when gcc, the headers or the compilation fail.
     """
-    source = Path(source).resolve()
-    out_dir = Path(build_dir) / "native"
-    out = out_dir / "fmi2_python.so"
-    stamp_file = out_dir / "fmi2_python.stamp.json"
+    return _compile(Path(source), Path(build_dir) / "native" / "fmi2_python.so", "the native FMI wrapper",
+                    [find_python_headers(), find_fmi2_headers()], FLAGS, ())
+
+
+def compile_loader(build_dir: Path, *, source: Path = LOADER_SOURCE) -> Path:
+    """Compile the loader into ``build_dir/native/fmi2_loader.so`` (as :func:`compile_wrapper`)."""
+    return _compile(Path(source), Path(build_dir) / "native" / "fmi2_loader.so", "the FMUs' Python loader",
+                    [find_fmi2_headers()], LOADER_FLAGS, LOADER_LIBS)
+
+
+def find_libpython() -> Path | None:
+    """The running Python's shared libpython (sysconfig LIBDIR[/MULTIARCH] with INSTSONAME or
+    LDLIBRARY), or None when this Python has none (built without ``--enable-shared``)."""
+    cfg = sysconfig.get_config_var
+    dirs = [cfg("LIBDIR"), os.path.join(cfg("LIBDIR") or "", cfg("MULTIARCH") or ""), cfg("LIBPL")]
+    for name in (cfg("INSTSONAME"), cfg("LDLIBRARY")):
+        if not name or not (name.endswith(".so") or ".so." in name):
+            continue  # a static libpython3.X.a cannot be loaded into a C host
+        for d in dirs:
+            if d and (Path(d) / name).is_file():
+                return (Path(d) / name).resolve()
+    return None
+
+
+def python_record() -> str:
+    """The text of ``fmi2_python.txt``: the Python running the build, for the loader to try.
+
+    ``executable`` is what the embedded interpreter starts as (a venv's python brings the venv's
+    packages), ``libpython`` the library to load, ``prefix`` the home to use if the executable has
+    gone. Without a shared libpython the line is left out and the loader searches further."""
+    lib = find_libpython()
+    lines = ["# The Python that built this FMU (dmservo build), tried by the loader in a host without",
+             "# Python (fmus/common/native/fmi2_loader.c); see the project's fmus/common/README.md.",
+             f"version={PY_VERSION}", f"executable={sys.executable}", f"prefix={sys.base_prefix}"]
+    if lib is not None:
+        lines.append(f"libpython={lib}")
+    return "\n".join(lines) + "\n"
+
+
+def _compile(source: Path, out: Path, what: str, includes: list[Path], flags: tuple[str, ...],
+             libs: tuple[str, ...]) -> Path:
+    source = source.resolve()
+    out_dir = out.parent
+    stamp_file = out.with_suffix(".stamp.json")
     if not source.is_file():
-        raise RuntimeError(f"the wrapper source {source} does not exist")
+        raise RuntimeError(f"the source of {what}, {source}, does not exist")
     gcc = shutil.which("gcc")
     if gcc is None:
-        raise RuntimeError("gcc was not found on PATH: it is needed to compile the native FMI wrapper "
-                           "(apt-get install gcc)")
-    py_inc, fmi_inc = find_python_headers(), find_fmi2_headers()
-    stamp = {"source": str(source), "python_include": str(py_inc), "fmi2_include": str(fmi_inc), "gcc": gcc,
-             "flags": list(FLAGS)}
-
+        raise RuntimeError(f"gcc was not found on PATH: it is needed to compile {what} (apt-get install gcc)")
+    stamp = {"source": str(source), "includes": [str(i) for i in includes], "gcc": gcc,
+             "flags": list(flags) + list(libs)}
     try:
         up_to_date = (out.stat().st_mtime_ns > source.stat().st_mtime_ns
                       and json.loads(stamp_file.read_text()) == stamp)
@@ -84,9 +143,9 @@ def compile_wrapper(build_dir: Path, *, source: Path = SOURCE) -> Path:
         return out
 
     out_dir.mkdir(parents=True, exist_ok=True)
-    fd, partial = tempfile.mkstemp(prefix=".fmi2_python.", suffix=".so.partial", dir=out_dir)
+    fd, partial = tempfile.mkstemp(prefix=f".{out.stem}.", suffix=".so.partial", dir=out_dir)
     os.close(fd)
-    cmd = [gcc, *FLAGS, "-I", str(py_inc), "-I", str(fmi_inc), str(source), "-o", partial]
+    cmd = [gcc, *flags, *(a for i in includes for a in ("-I", str(i))), str(source), "-o", partial, *libs]
     try:
         try:
             proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
@@ -94,8 +153,8 @@ def compile_wrapper(build_dir: Path, *, source: Path = SOURCE) -> Path:
             raise RuntimeError(f"could not run gcc to compile {source}: {exc}") from exc
         if proc.returncode != 0:
             raise RuntimeError(
-                f"gcc failed to compile the native FMI wrapper {source} (exit code {proc.returncode}; "
-                f"Python headers: {py_inc}, FMI 2.0 headers: {fmi_inc}).\n"
+                f"gcc failed to compile {what} {source} (exit code {proc.returncode}; "
+                f"include folders: {', '.join(map(str, includes))}).\n"
                 f"command: {' '.join(cmd)}\n{proc.stderr.strip()}"
             )
         os.chmod(partial, 0o755)

@@ -340,7 +340,7 @@ def test_compile_wrapper_is_cached_and_reports_errors(tmp_path):
     built = so.stat().st_mtime_ns
     assert compile_wrapper(tmp_path) == so and so.stat().st_mtime_ns == built  # up to date
     stamp = tmp_path / "native" / "fmi2_python.stamp.json"
-    stamp.write_text(stamp.read_text().replace("python_include", "other_include"))
+    stamp.write_text(stamp.read_text().replace("\"includes\"", "\"other_includes\""))
     assert compile_wrapper(tmp_path).stat().st_mtime_ns > built  # stamp differs: rebuilt
     broken = tmp_path / "broken.c"
     broken.write_text("int f(void) { return undefined_thing; }\n")

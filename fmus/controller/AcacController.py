@@ -12,6 +12,11 @@ Thin glue: the law is in :mod:`dmservo_controller.law`.  Sampling (README.md, "S
 """
 from __future__ import annotations
 
+# first, before anything imports them: a missing package is named with the command that installs it
+from dmservo_fmu_common.requirements import require
+
+require("AcacController", "pythonfmu")
+
 import math
 from typing import Any
 

@@ -4,6 +4,11 @@ Module name == class name == model identifier (the project's build convention).
 """
 from __future__ import annotations
 
+# first, before anything imports them: a missing package is named with the command that installs it
+from dmservo_fmu_common.requirements import require
+
+require("DualMotorPlant", "pythonfmu", "numpy")
+
 import math
 
 from dmservo_fmu_common.slave import FmuInputError, SpecSlave

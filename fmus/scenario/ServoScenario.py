@@ -6,6 +6,11 @@ values at the start time.  No inputs: the FMU is a pure function of time.
 """
 from __future__ import annotations
 
+# first, before anything imports them: a missing package is named with the command that installs it
+from dmservo_fmu_common.requirements import require
+
+require("ServoScenario", "pythonfmu")
+
 from dmservo_fmu_common.slave import FmuInputError, SpecSlave
 from dmservo_fmu_common.spec import Var, parameter, real
 from dmservo_scenario.signals import (

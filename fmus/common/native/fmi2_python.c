@@ -12,11 +12,11 @@
  * messages of Fmi2Slave.log() are taken from the object's log_queue after every call.
  *
  * Linking: the library is NOT linked against libpython (neither is pythonfmu's). The Python API
- * symbols come from the host process: a Python host (fmpy, ...) provides them. A C host must make
- * libpython's symbols global before it loads the FMU, for example
- *     LD_PRELOAD=/usr/lib/x86_64-linux-gnu/libpython3.11.so.1.0 ./host model.fmu
- * (or dlopen it with RTLD_GLOBAL first); fmi2Instantiate then initializes Python itself (set
- * PYTHONHOME too when that Python is not installed at its configured prefix, e.g. pyenv).
+ * symbols come from the process: a Python host (fmpy, ...) provides them. In the FMUs this file is
+ * binaries/linux64/fmi2_python.so, loaded by fmi2_loader.c (binaries/linux64/<model>.so), which
+ * first loads a libpython into a C host that has none and tells ensure_python() which interpreter
+ * to start as (dmservo_fmi2_python_start_as). Loaded directly by a C host, it needs libpython made
+ * global first (LD_PRELOAD, or dlopen with RTLD_GLOBAL); fmi2Instantiate then starts Python itself.
  *
  * Build (done by dmservo.native.compile_wrapper):
  *     gcc -O2 -shared -fPIC -std=c99 -Wall -Wextra -Werror -fvisibility=hidden \
@@ -316,16 +316,47 @@ static char *read_module_name(Instance *c) {
     return name;
 }
 
-/* Python is initialized once per process; the lock is the only mutable global. */
+/* Python is initialized once per process; the lock guards it and the interpreter to start as. */
 static pthread_mutex_t py_init_lock = PTHREAD_MUTEX_INITIALIZER;
+static char py_executable[PATH_MAX], py_home[PATH_MAX];
 
-static void ensure_python(void) {
+/* Called by the loader (fmi2_loader.c) when it loaded libpython into a process that had none:
+ * the python executable to start as (a venv's python brings its site-packages, as when it runs a
+ * script) or, when that is empty, the installation prefix to use as home. Either may be empty. */
+__attribute__((visibility("default"))) void dmservo_fmi2_python_start_as(const char *executable, const char *home) {
     pthread_mutex_lock(&py_init_lock);
-    if (!Py_IsInitialized()) { /* a C host (libpython preloaded): start Python, drop the GIL */
-        Py_InitializeEx(0);
-        PyEval_SaveThread();
+    snprintf(py_executable, sizeof py_executable, "%s", executable ? executable : "");
+    snprintf(py_home, sizeof py_home, "%s", home ? home : "");
+    pthread_mutex_unlock(&py_init_lock);
+}
+
+/* Starts Python in a C host (libpython loaded by the loader or preloaded) and drops the GIL; in a
+ * Python host there is nothing to do. The configuration reads the environment (PYTHONHOME,
+ * PYTHONPATH) as python does; signal handlers stay the host's. Returns 0, logged, on failure. */
+static int ensure_python(Instance *c) {
+    int ok = 1;
+    pthread_mutex_lock(&py_init_lock);
+    if (!Py_IsInitialized()) {
+        PyConfig config;
+        PyStatus st;
+        PyConfig_InitPythonConfig(&config);
+        config.install_signal_handlers = 0;
+        st = py_executable[0] ? PyConfig_SetBytesString(&config, &config.executable, py_executable)
+             : (py_home[0] && !getenv("PYTHONHOME")) ? PyConfig_SetBytesString(&config, &config.home, py_home)
+                                                     : PyStatus_Ok();
+        if (!PyStatus_Exception(st)) st = Py_InitializeFromConfig(&config);
+        PyConfig_Clear(&config);
+        if (PyStatus_Exception(st)) {
+            log_fmt(c, fmi2Error, "fmi2Instantiate: Python could not start (executable %s, home %s): %s%s%s",
+                    py_executable[0] ? py_executable : "(default)", py_home[0] ? py_home : "(default)",
+                    st.func ? st.func : "", st.func ? ": " : "", st.err_msg ? st.err_msg : "exit requested");
+            ok = 0;
+        } else {
+            PyEval_SaveThread();
+        }
     }
     pthread_mutex_unlock(&py_init_lock);
+    return ok;
 }
 
 /* sys.path[0] = resources (if absent), import the module, cls = module.<module>. GIL held. */
@@ -445,7 +476,10 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
         goto fail;
     }
     if (!(module = read_module_name(c))) goto fail;
-    ensure_python();
+    if (!ensure_python(c)) {
+        free(module);
+        goto fail;
+    }
     {
         PyGILState_STATE g = PyGILState_Ensure();
         int i;

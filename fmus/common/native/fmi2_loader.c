@@ -1,0 +1,376 @@
+/* fmi2_loader.c -- the FMUs' binaries/linux64/<model>.so: makes sure Python is in the process,
+ * then forwards every FMI 2.0 call to the wrapper (fmi2_python.so, shipped next to this file).
+ *
+ * Why a second library: the wrapper uses the Python C API and is not linked against libpython
+ * (a Python host provides the symbols, and must not get a second libpython). A C host has no
+ * Python: loading the wrapper there fails at once ("undefined symbol: PyFloat_Type", a data
+ * symbol, resolved at load time). This library uses no Python symbol, so it loads anywhere; on
+ * the first fmi2Instantiate it loads libpython with RTLD_GLOBAL when the process has none, and
+ * only then the wrapper, whose Python symbols then resolve.
+ *
+ * Where libpython comes from (the first that loads wins; fmus/common/README.md):
+ *   0. the process already has Python (a Python host, or libpython preloaded): it is used (a
+ *      preloaded libpython that is the build's, see 3, starts as the build's python);
+ *   1. DMSERVO_LIBPYTHON=<path of libpython3.X.so>, with DMSERVO_PYTHON=<python executable>
+ *      naming the interpreter to start as (its venv's packages), if set;
+ *   2. DMSERVO_PYTHON=<python3.X executable>: the libpython of its installation;
+ *   3. the Python the FMU was built with, recorded by dmservo build in fmi2_python.txt next to
+ *      this library (executable, libpython, prefix);
+ *   4. python3.X on PATH, then /usr/local/bin, /usr/bin: the libpython of its installation;
+ *   5. libpython3.X.so.1.0 in /usr/local/lib, /usr/lib/x86_64-linux-gnu, /usr/lib64, /usr/lib.
+ * An override (1, 2) that does not load is an error, not a reason to try the others. When
+ * nothing loads, fmi2Instantiate logs every place searched and what to install, and returns NULL.
+ *
+ * Which interpreter starts: the wrapper starts Python as if it were the chosen executable
+ * (PyConfig.executable), so a virtual environment's python brings its site-packages exactly as
+ * when it runs a script; PYTHONHOME and PYTHONPATH, when set, still apply as usual.
+ *
+ * Build (done by dmservo.native.compile_loader; X.Y is the Python the wrapper was built for):
+ *     gcc -O2 -shared -fPIC -std=c99 -Wall -Wextra -Werror -fvisibility=hidden \
+ *         -DDMSERVO_PY_VERSION='"X.Y"' -I<fmpy>/c-code fmi2_loader.c -o fmi2_loader.so -ldl -pthread
+ */
+#define _GNU_SOURCE /* dladdr, realpath */
+#include <dlfcn.h>
+#include <errno.h>
+#include <limits.h>
+#include <pthread.h>
+#include <stdarg.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <sys/stat.h>
+#include <unistd.h>
+
+#include "fmi2Functions.h"
+
+#ifndef DMSERVO_PY_VERSION
+#error "compile with -DDMSERVO_PY_VERSION='\"3.11\"' (the Python the wrapper was built for)"
+#endif
+#define LIBPYTHON "libpython" DMSERVO_PY_VERSION ".so.1.0"
+#define PYTHON_EXE "python" DMSERVO_PY_VERSION
+#define WRAPPER_FILE "fmi2_python.so"
+#define RECORD_FILE "fmi2_python.txt"
+
+/* the wrapper's functions, resolved once */
+#define FMI2_FUNCTIONS(X)                                                                                         \
+    X(SetDebugLogging) X(Instantiate) X(FreeInstance) X(SetupExperiment) X(EnterInitializationMode)                \
+    X(ExitInitializationMode) X(Terminate) X(Reset) X(GetReal) X(GetInteger) X(GetBoolean) X(GetString) X(SetReal) \
+    X(SetInteger) X(SetBoolean) X(SetString) X(GetFMUstate) X(SetFMUstate) X(FreeFMUstate)                         \
+    X(SerializedFMUstateSize) X(SerializeFMUstate) X(DeSerializeFMUstate) X(GetDirectionalDerivative)              \
+    X(SetRealInputDerivatives) X(GetRealOutputDerivatives) X(DoStep) X(CancelStep) X(GetStatus) X(GetRealStatus)   \
+    X(GetIntegerStatus) X(GetBooleanStatus) X(GetStringStatus)
+
+static struct {
+#define FIELD(name) fmi2##name##TYPE *name;
+    FMI2_FUNCTIONS(FIELD)
+#undef FIELD
+} api;
+
+static pthread_mutex_t load_lock = PTHREAD_MUTEX_INITIALIZER;
+static int loaded;            /* the wrapper is loaded and api filled (under load_lock) */
+static char failure[8192];    /* why the last attempt failed: what was searched */
+
+typedef struct {
+    char executable[PATH_MAX], libpython[PATH_MAX], prefix[PATH_MAX];
+} Python;
+
+static void add(char *buf, size_t n, const char *fmt, ...) __attribute__((format(printf, 3, 4)));
+static void add(char *buf, size_t n, const char *fmt, ...) {
+    size_t used = strlen(buf);
+    va_list ap;
+    if (used + 1 >= n) return;
+    va_start(ap, fmt);
+    vsnprintf(buf + used, n - used, fmt, ap);
+    va_end(ap);
+}
+
+static int is_file(const char *p) {
+    struct stat st;
+    return p && *p && stat(p, &st) == 0 && S_ISREG(st.st_mode);
+}
+
+static void set(char *dst, const char *src) { snprintf(dst, PATH_MAX, "%s", src ? src : ""); }
+
+/* The folder of this library (binaries/linux64 of the unpacked FMU), without the slash. */
+static int own_folder(char *out) {
+    Dl_info info;
+    char *slash;
+    if (!dladdr((void *)&own_folder, &info) || !info.dli_fname) return 0;
+    set(out, info.dli_fname);
+    if (!(slash = strrchr(out, '/'))) return 0;
+    *slash = '\0';
+    return 1;
+}
+
+/* The libpython of the installation the executable exe belongs to: <prefix>/lib[/<multiarch>|64]. */
+static int libpython_of(const char *exe, Python *py) {
+    static const char *const LIBDIRS[] = {"lib", "lib/x86_64-linux-gnu", "lib64"};
+    char real[PATH_MAX], *slash;
+    size_t i;
+    if (!realpath(exe, real) || !(slash = strrchr(real, '/'))) return 0;
+    *slash = '\0';                                      /* <prefix>/bin */
+    if (!(slash = strrchr(real, '/'))) return 0;
+    *slash = '\0';                                      /* <prefix> */
+    for (i = 0; i < sizeof LIBDIRS / sizeof *LIBDIRS; i++) {
+        if (snprintf(py->libpython, PATH_MAX, "%s/%s/%s", real, LIBDIRS[i], LIBPYTHON) >= PATH_MAX) continue;
+        if (is_file(py->libpython)) {
+            set(py->executable, exe);
+            set(py->prefix, real);
+            return 1;
+        }
+    }
+    py->libpython[0] = '\0';
+    return 0;
+}
+
+/* dlopen(libpython, RTLD_GLOBAL); notes the outcome in `failure`. */
+static int open_python(const Python *py, const char *what) {
+    void *h;
+    if (!is_file(py->libpython)) {
+        add(failure, sizeof failure, "\n  %s: %s: no such file", what, py->libpython);
+        return 0;
+    }
+    if (!(h = dlopen(py->libpython, RTLD_NOW | RTLD_GLOBAL | RTLD_NODELETE))) {
+        add(failure, sizeof failure, "\n  %s: %s", what, dlerror());
+        return 0;
+    }
+    return 1;
+}
+
+/* fmi2_python.txt: "key=value" lines written by dmservo build (dmservo/fmubuild.py). */
+static int read_record(const char *folder, Python *py) {
+    char file[PATH_MAX], line[PATH_MAX + 32];
+    FILE *f;
+    snprintf(file, sizeof file, "%s/%s", folder, RECORD_FILE);
+    if (!(f = fopen(file, "r"))) {
+        add(failure, sizeof failure, "\n  the Python the FMU was built with: %s: %s", file, strerror(errno));
+        return 0;
+    }
+    while (fgets(line, sizeof line, f)) {
+        char *eq = strchr(line, '='), *end = line + strlen(line);
+        while (end > line && (end[-1] == '\n' || end[-1] == '\r')) *--end = '\0';
+        if (line[0] == '#' || !eq) continue;
+        *eq++ = '\0';
+        if (!strcmp(line, "executable")) set(py->executable, eq);
+        else if (!strcmp(line, "libpython")) set(py->libpython, eq);
+        else if (!strcmp(line, "prefix")) set(py->prefix, eq);
+    }
+    fclose(f);
+    return 1;
+}
+
+/* The search of the file comment; fills py->executable/prefix (may stay empty) on success. */
+static int find_python(const char *folder, Python *py) {
+    static const char *const FIXED_BIN[] = {"/usr/local/bin", "/usr/bin"};
+    static const char *const FIXED_LIB[] = {"/usr/local/lib", "/usr/lib/x86_64-linux-gnu", "/usr/lib64", "/usr/lib"};
+    const char *lib = getenv("DMSERVO_LIBPYTHON"), *exe = getenv("DMSERVO_PYTHON"), *path = getenv("PATH");
+    char candidate[PATH_MAX];
+    size_t i;
+    memset(py, 0, sizeof *py);
+    if (lib && *lib) {
+        set(py->libpython, lib);
+        set(py->executable, exe);
+        return open_python(py, "DMSERVO_LIBPYTHON");
+    }
+    add(failure, sizeof failure, "\n  DMSERVO_LIBPYTHON: not set");
+    if (exe && *exe) {
+        if (!libpython_of(exe, py)) {
+            add(failure, sizeof failure, "\n  DMSERVO_PYTHON=%s: no %s in its installation's lib folder", exe, LIBPYTHON);
+            return 0;
+        }
+        return open_python(py, "DMSERVO_PYTHON");
+    }
+    add(failure, sizeof failure, "\n  DMSERVO_PYTHON: not set");
+    if (read_record(folder, py)) {
+        if (open_python(py, "the Python the FMU was built with")) {
+            if (!is_file(py->executable)) py->executable[0] = '\0'; /* moved: start from its prefix */
+            return 1;
+        }
+        memset(py, 0, sizeof *py);
+    }
+    /* python3.X on PATH, then the usual bin folders */
+    {
+        char *dirs = strdup(path ? path : ""), *save = NULL, *d;
+        int found = 0;
+        for (d = dirs ? strtok_r(dirs, ":", &save) : NULL; d && !found; d = strtok_r(NULL, ":", &save)) {
+            snprintf(candidate, sizeof candidate, "%s/%s", *d ? d : ".", PYTHON_EXE);
+            if (access(candidate, X_OK) == 0 && libpython_of(candidate, py))
+                found = open_python(py, "python" DMSERVO_PY_VERSION " on PATH");
+        }
+        free(dirs);
+        if (found) return 1;
+        add(failure, sizeof failure, "\n  %s on PATH: none with a %s in its installation", PYTHON_EXE, LIBPYTHON);
+    }
+    for (i = 0; i < sizeof FIXED_BIN / sizeof *FIXED_BIN; i++) {
+        snprintf(candidate, sizeof candidate, "%s/%s", FIXED_BIN[i], PYTHON_EXE);
+        if (access(candidate, X_OK) == 0 && libpython_of(candidate, py) && open_python(py, candidate)) return 1;
+    }
+    add(failure, sizeof failure, "\n  %s, %s: no %s with a %s", FIXED_BIN[0], FIXED_BIN[1], PYTHON_EXE, LIBPYTHON);
+    memset(py, 0, sizeof *py);
+    for (i = 0; i < sizeof FIXED_LIB / sizeof *FIXED_LIB; i++) {
+        snprintf(py->libpython, PATH_MAX, "%s/%s", FIXED_LIB[i], LIBPYTHON);
+        if (open_python(py, "a usual place")) return 1;
+    }
+    py->libpython[0] = '\0';
+    return 0;
+}
+
+/* Loads Python if needed, then the wrapper; 1 on success, else 0 with `failure` filled. */
+static int load(void) {
+    char folder[PATH_MAX], wrapper[PATH_MAX];
+    Python py;
+    void *h;
+    int started_here = 0;
+    int (*is_initialized)(void);
+    void (*start_as)(const char *, const char *);
+    failure[0] = '\0';
+    if (!own_folder(folder)) {
+        snprintf(failure, sizeof failure, "cannot tell the folder of the FMU's binary (dladdr failed)");
+        return 0;
+    }
+    memset(&py, 0, sizeof py);
+    if (!(is_initialized = (int (*)(void))dlsym(RTLD_DEFAULT, "Py_IsInitialized"))) {
+        /* a C host: no Python in the process yet */
+        if (!find_python(folder, &py)) return 0;
+        started_here = 1;
+    } else if (!is_initialized()) {
+        /* libpython preloaded into a C host: if it is the one the FMU was built with, start as
+         * that build's python (its venv's packages) instead of a bare interpreter */
+        Dl_info info;
+        char loaded_lib[PATH_MAX], recorded_lib[PATH_MAX];
+        Python rec;
+        memset(&rec, 0, sizeof rec);
+        if (dladdr((void *)is_initialized, &info) && info.dli_fname && realpath(info.dli_fname, loaded_lib)
+            && read_record(folder, &rec) && realpath(rec.libpython, recorded_lib) && !strcmp(loaded_lib, recorded_lib)
+            && is_file(rec.executable)) {
+            py = rec;
+            started_here = 1;
+        }
+        failure[0] = '\0';
+    }
+    if (snprintf(wrapper, sizeof wrapper, "%s/%s", folder, WRAPPER_FILE) >= (int)sizeof wrapper) {
+        snprintf(failure, sizeof failure, "the FMU's folder %s is too long a path", folder);
+        return 0;
+    }
+    /* RTLD_NODELETE: Python keeps pointers into the wrapper (its objects' code) after a dlclose */
+    if (!(h = dlopen(wrapper, RTLD_NOW | RTLD_LOCAL | RTLD_NODELETE))) {
+        snprintf(failure, sizeof failure, "cannot load the FMU's Python wrapper %s: %s", wrapper, dlerror());
+        return 0;
+    }
+#define RESOLVE(name)                                                                               \
+    if (!(api.name = (fmi2##name##TYPE *)dlsym(h, "fmi2" #name))) {                                 \
+        snprintf(failure, sizeof failure, "the wrapper %s lacks fmi2" #name, wrapper);              \
+        return 0;                                                                                   \
+    }
+    FMI2_FUNCTIONS(RESOLVE)
+#undef RESOLVE
+    if (started_here) {
+        *(void **)&start_as = dlsym(h, "dmservo_fmi2_python_start_as");
+        if (!start_as) {
+            snprintf(failure, sizeof failure, "the wrapper %s lacks dmservo_fmi2_python_start_as", wrapper);
+            return 0;
+        }
+        start_as(py.executable, py.prefix);
+    }
+    return 1;
+}
+
+/* ---------------------------------------------------------------------------------------------
+ * the FMI 2.0 functions
+ * ------------------------------------------------------------------------------------------- */
+const char *fmi2GetTypesPlatform(void) { return fmi2TypesPlatform; }
+const char *fmi2GetVersion(void) { return fmi2Version; }
+
+fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2String fmuGUID,
+                              fmi2String fmuResourceLocation, const fmi2CallbackFunctions *functions,
+                              fmi2Boolean visible, fmi2Boolean loggingOn) {
+    int ok;
+    pthread_mutex_lock(&load_lock);
+    ok = loaded || (loaded = load());
+    pthread_mutex_unlock(&load_lock);
+    if (!ok) {
+        if (functions && functions->logger)
+            functions->logger(functions->componentEnvironment, instanceName ? instanceName : "", fmi2Error,
+                              "logStatusError",
+                              "%s%s%s", "fmi2Instantiate: this FMU runs its model in Python " DMSERVO_PY_VERSION
+                              " inside the importing process, and no usable Python " DMSERVO_PY_VERSION
+                              " was found. Searched:",
+                              failure,
+                              "\nInstall Python " DMSERVO_PY_VERSION " with its shared library (Debian: apt-get "
+                              "install libpython" DMSERVO_PY_VERSION "; a source or pyenv build: configure "
+                              "--enable-shared) and the FMU's packages (python" DMSERVO_PY_VERSION " -m pip "
+                              "install numpy pythonfmu==0.7.0), or set DMSERVO_PYTHON to such a python "
+                              "executable (DMSERVO_LIBPYTHON to its libpython if it lives elsewhere).");
+        return NULL;
+    }
+    return api.Instantiate(instanceName, fmuType, fmuGUID, fmuResourceLocation, functions, visible, loggingOn);
+}
+
+/* Every other call needs an instance, which only the wrapper makes: before a successful
+ * fmi2Instantiate api is empty and the call is an error (there is nothing to log it to). */
+#define CALL(name, ...) return api.name ? api.name(__VA_ARGS__) : fmi2Error
+
+void fmi2FreeInstance(fmi2Component c) {
+    if (api.FreeInstance) api.FreeInstance(c);
+}
+fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean on, size_t n, const fmi2String cat[]) {
+    CALL(SetDebugLogging, c, on, n, cat);
+}
+fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean tolDef, fmi2Real tol, fmi2Real start, fmi2Boolean stopDef,
+                               fmi2Real stop) {
+    CALL(SetupExperiment, c, tolDef, tol, start, stopDef, stop);
+}
+fmi2Status fmi2EnterInitializationMode(fmi2Component c) { CALL(EnterInitializationMode, c); }
+fmi2Status fmi2ExitInitializationMode(fmi2Component c) { CALL(ExitInitializationMode, c); }
+fmi2Status fmi2Terminate(fmi2Component c) { CALL(Terminate, c); }
+fmi2Status fmi2Reset(fmi2Component c) { CALL(Reset, c); }
+
+#define ACCESSORS(T)                                                                                        \
+    fmi2Status fmi2Get##T(fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2##T v[]) {          \
+        CALL(Get##T, c, vr, n, v);                                                                          \
+    }                                                                                                       \
+    fmi2Status fmi2Set##T(fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2##T v[]) {    \
+        CALL(Set##T, c, vr, n, v);                                                                          \
+    }
+ACCESSORS(Real)
+ACCESSORS(Integer)
+ACCESSORS(Boolean)
+ACCESSORS(String)
+
+fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *s) { CALL(GetFMUstate, c, s); }
+fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate s) { CALL(SetFMUstate, c, s); }
+fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *s) { CALL(FreeFMUstate, c, s); }
+fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate s, size_t *n) {
+    CALL(SerializedFMUstateSize, c, s, n);
+}
+fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate s, fmi2Byte b[], size_t n) {
+    CALL(SerializeFMUstate, c, s, b, n);
+}
+fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte b[], size_t n, fmi2FMUstate *s) {
+    CALL(DeSerializeFMUstate, c, b, n, s);
+}
+fmi2Status fmi2GetDirectionalDerivative(fmi2Component c, const fmi2ValueReference u[], size_t nu,
+                                        const fmi2ValueReference k[], size_t nk, const fmi2Real dk[], fmi2Real du[]) {
+    CALL(GetDirectionalDerivative, c, u, nu, k, nk, dk, du);
+}
+fmi2Status fmi2SetRealInputDerivatives(fmi2Component c, const fmi2ValueReference vr[], size_t n,
+                                       const fmi2Integer order[], const fmi2Real v[]) {
+    CALL(SetRealInputDerivatives, c, vr, n, order, v);
+}
+fmi2Status fmi2GetRealOutputDerivatives(fmi2Component c, const fmi2ValueReference vr[], size_t n,
+                                        const fmi2Integer order[], fmi2Real v[]) {
+    CALL(GetRealOutputDerivatives, c, vr, n, order, v);
+}
+fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolean noSetPrior) { CALL(DoStep, c, t, h, noSetPrior); }
+fmi2Status fmi2CancelStep(fmi2Component c) { CALL(CancelStep, c); }
+fmi2Status fmi2GetStatus(fmi2Component c, const fmi2StatusKind s, fmi2Status *v) { CALL(GetStatus, c, s, v); }
+fmi2Status fmi2GetRealStatus(fmi2Component c, const fmi2StatusKind s, fmi2Real *v) { CALL(GetRealStatus, c, s, v); }
+fmi2Status fmi2GetIntegerStatus(fmi2Component c, const fmi2StatusKind s, fmi2Integer *v) {
+    CALL(GetIntegerStatus, c, s, v);
+}
+fmi2Status fmi2GetBooleanStatus(fmi2Component c, const fmi2StatusKind s, fmi2Boolean *v) {
+    CALL(GetBooleanStatus, c, s, v);
+}
+fmi2Status fmi2GetStringStatus(fmi2Component c, const fmi2StatusKind s, fmi2String *v) {
+    CALL(GetStringStatus, c, s, v);
+}
