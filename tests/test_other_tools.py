@@ -226,19 +226,20 @@ def readme_commands() -> list[str]:
 
 
 def test_readme_ecos_recipe_runs_in_the_ecos_program(ssp_dir, background, tmp_path):
-    """The README's commands for a C/C++ host, run as written (six-decimal CSV, as a user gets it)."""
+    """The README's command for a C/C++ host, run as written (six-decimal CSV, as a user gets it),
+    in an environment with no Python set up: the FMUs load their Python themselves."""
     ecos, _lib, _shim = background.ecos_ready.result()
     lines = readme_commands()
-    assert any(line.startswith("export LD_PRELOAD=") for line in lines), lines
+    assert not any(line.startswith("export ") for line in lines), lines  # nothing to set any more
     assert any(line.startswith("ecos simulate") for line in lines), lines
-    # the README's "python3" and "ecos" are this interpreter and the copied binary; its build/ssp is ours
+    # the README's "ecos" is the copied binary; its build/ssp is ours
     bin_dir = tmp_path / "bin"
     bin_dir.mkdir()
-    (bin_dir / "python3").symlink_to(sys.executable)
     (bin_dir / "ecos").symlink_to(ecos)
     (tmp_path / "build").mkdir()
     (tmp_path / "build" / "ssp").symlink_to(ssp_dir)
-    env = {k: v for k, v in os.environ.items() if k not in ("LD_PRELOAD", "PYTHONHOME", "PYTHONPATH")}
+    env = {k: v for k, v in os.environ.items()
+           if k not in ("LD_PRELOAD", "PYTHONHOME", "PYTHONPATH", "DMSERVO_LIBPYTHON", "DMSERVO_PYTHON")}
     env["PATH"] = f"{bin_dir}{os.pathsep}{env.get('PATH', '')}"
     script = "set -euo pipefail\n" + "\n".join(lines) + "\n"
     run(["bash", "-c", script], cwd=tmp_path, env=env)
