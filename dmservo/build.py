@@ -23,10 +23,9 @@ def build_all(out_dir: Path, stock_binary: bool = False, only: list[str] | None 
     ]
     # The SSPs whose FMUs are all in out_dir/fmus (a system with a missing FMU is skipped, logged).
     from dmservo_orchestrator.ssp_pack import pack_all
+    from dmservo_ssp import SOURCES
 
-    from .fmubuild import REPO_ROOT
-
-    ssps, _skipped = pack_all(REPO_ROOT / "ssp", out_dir / "fmus", out_dir / "ssp")
+    ssps, _skipped = pack_all(SOURCES, out_dir / "fmus", out_dir / "ssp")
     # Compile the plant's numba kernel now (cached per machine and kernel version), so that the
     # first simulation does not pay the few seconds of JIT compilation.
     from dmservo_plant.kernel_loader import warm_up

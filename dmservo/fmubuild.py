@@ -32,7 +32,6 @@ from dmservo_fmu_common.spec import Var, by_name
 from .fileio import write_atomic
 from dmservo_fmu_common.units import UNITS
 
-REPO_ROOT = Path(__file__).resolve().parent.parent
 _GUID_NAMESPACE = uuid.UUID("6f1d5b2e-8a43-4d7e-9c1b-3f0e2a9d7c55")
 _ZIP_DATE = (1980, 1, 1, 0, 0, 0)
 
