@@ -196,7 +196,15 @@ def test_a_fresh_fmu_instance_runs_with_and_without_numba(built_fmus, tmp_path, 
         assert r["numba_imported"] and kernel_modules[0].startswith("dmservo_plant_kernel_")
     else:
         assert not r["numba_imported"] and kernel_modules == ["dmservo_plant._kernel_python"]
-    assert r["messages"] == [] and r["stderr"] == ""  # nothing logged, nothing printed
+    assert r["stderr"] == ""  # nothing printed
+    if how == "numba":
+        assert r["messages"] == []  # nothing logged
+    else:  # one warning at instantiation: the factor and what to install
+        (status, category, message), = r["messages"]
+        assert status == 1 and category == "logStatusWarning", r["messages"]  # fmi2Warning
+        why = "DMSERVO_NO_NUMBA is set" if env else "numba does not import in"
+        assert message.startswith("DualMotorPlant: the plant kernel runs as plain Python, about 35 times slower "
+                                  f"than compiled ({why}") and message.endswith("-m pip install numba"), message
     # the same numbers as the plant's integrator here, with the FMU's tolerances
     X, _ = _run(COMPILED, PlantParameters(), T=1.0, rtol=1e-8, atol=1e-10, h_max=0.01)
     assert np.abs(np.array(r["x"]) - X[-1]).max() <= SAME_KERNEL * max(1.0, np.abs(X[-1]).max())

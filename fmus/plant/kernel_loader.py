@@ -18,7 +18,8 @@ folder: no stale code can be loaded.  An existing copy is used only if its bytes
 source's.  If no location is writable the kernel is imported in place (compiled at each start).
 
 Without numba (not installed, broken, or ``DMSERVO_NO_NUMBA=1``) the kernel runs as plain
-Python on lists, silently: the FMU works everywhere, only slower.
+Python on lists: the FMU works everywhere, about 35 times slower, and the plant FMU says so once
+per instance at warning level with what to install (:func:`slow_path_warning`).
 """
 from __future__ import annotations
 
@@ -33,6 +34,9 @@ from pathlib import Path
 import numpy as np
 
 SOURCE = Path(__file__).with_name("kernel.py")
+#: the plain-Python kernel's time over numba's per 10 ms step of the plant (docs/benchmarks.md,
+#: table 5: 346.6 against 9.6 us)
+PYTHON_SLOWDOWN = 35
 _FIXED_MTIME = 315532800  # 1980-01-01 00:00 UTC, the date the FMU archives carry
 _PACKAGE = __package__ or "dmservo_plant"
 
@@ -150,6 +154,19 @@ def backend(python: bool = False) -> Backend:
                 module = _exec_module(path.stem, path, force_python=False)
             _BACKENDS[python] = Backend(module, path)
     return _BACKENDS[python]
+
+
+def slow_path_warning(who: str) -> str | None:
+    """None when the plant's kernel is compiled; else the warning the plant FMU logs: the factor,
+    why, and the command that installs numba into this interpreter."""
+    if backend().compiled:
+        return None
+    if os.environ.get("DMSERVO_NO_NUMBA", "0").strip() not in ("", "0"):
+        why = "DMSERVO_NO_NUMBA is set"
+    else:
+        why = f"numba does not import in {sys.executable}"
+    return (f"{who}: the plant kernel runs as plain Python, about {PYTHON_SLOWDOWN} times slower than compiled "
+            f"({why}); for the compiled kernel: {sys.executable} -m pip install numba")
 
 
 def warm_up() -> float:
