@@ -1,15 +1,14 @@
 """Running the ``ecos`` command-line program (a C++ co-simulation host with no Python of its own).
 
-What a C/C++ host needs to load the project's pythonfmu FMUs on Linux (README, "Using the FMUs in
-another tool"), measured here with ecospy 0.7.2's ``ecos``:
+A C/C++ host needs nothing set to load the project's FMUs: their loader binary finds and loads
+a libpython itself (README, "Using the FMUs in another tool"; tests/test_c_host.py, and
+``test_readme_ecos_recipe_runs_in_the_ecos_program`` runs ``ecos`` so). The comparisons at 1e-9
+here keep the former recipe, which a user may still have in a script, so that it stays tested:
 
-* ``LD_PRELOAD`` of this Python's shared libpython, so that the FMU's wrapper, which is not linked
-  against libpython, finds the Python API (without it the host crashes on fmi2Instantiate);
-* ``PYTHONHOME=<sys.base_prefix>``, so that the embedded interpreter finds its standard library
-  whatever the host executable's location (a pyenv or relocated Python needs it);
-* ``PYTHONPATH`` with this environment's site-packages: in a virtual environment the embedded
-  interpreter starts from the base installation and would not see the venv's pythonfmu, numpy,
-  numba (outside one the same folders are on its path anyway).
+* ``LD_PRELOAD`` of this Python's shared libpython (the loader then uses the Python already in
+  the process, starting it as the build's python when it is the recorded library);
+* ``PYTHONHOME=<sys.base_prefix>`` and ``PYTHONPATH`` with this environment's site-packages,
+  which an embedded interpreter reads as python does.
 
 The ecospy wheel ships ``ecos`` and ``proxyfmu`` without their execute bit (FINDINGS.md), so they
 are copied into a folder of the test and made executable there.
@@ -27,7 +26,6 @@ import site
 import stat
 import subprocess
 import sys
-import sysconfig
 from pathlib import Path
 
 import numpy as np
@@ -64,16 +62,10 @@ def require(module: str):
 
 
 def libpython() -> Path | None:
-    """This Python's shared libpython (sysconfig LIBDIR / LDLIBRARY, or INSTSONAME), or None."""
-    cfg = sysconfig.get_config_var
-    dirs = [cfg("LIBDIR"), os.path.join(cfg("LIBDIR") or "", cfg("MULTIARCH") or ""), cfg("LIBPL")]
-    for name in (cfg("LDLIBRARY"), cfg("INSTSONAME")):
-        if not name or not (name.endswith(".so") or ".so." in name):
-            continue  # a static libpython3.11.a: this Python cannot be loaded into a C host
-        for d in dirs:
-            if d and (Path(d) / name).is_file():
-                return (Path(d) / name).resolve()
-    return None
+    """This Python's shared libpython, or None (the one the build records: dmservo.native)."""
+    from dmservo.native import find_libpython
+
+    return find_libpython()
 
 
 def host_environment(*preload: Path) -> dict[str, str]:

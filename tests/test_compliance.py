@@ -11,7 +11,10 @@
   FMUs and with the two native C FMUs of the swap tests.
 * The FMI cross-check folders written by ``dmservo build`` (``dmservo/crosscheck.py``): valid by
   fmpy's cross-check repository validator, and replaying ``<Model>_in.csv`` with the settings of
-  ``<Model>_ref.opt`` reproduces ``<Model>_ref.csv``.
+  ``<Model>_ref.opt`` reproduces ``<Model>_ref.csv``, read by fmpy and read as the FMI Compliance
+  Checker reads it (its input interpolation and stepping loop, ported from its source below).
+* ``needsExecutionTool="false"``, so that PyFMI-style importers load the FMUs (the reasoning is
+  next to the test).
 """
 from __future__ import annotations
 
