@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from .fmubuild import build_fmu
+from .fmubuild import NativeBinaries, build_fmu
 from .targets import TARGETS
 
 
@@ -15,22 +15,17 @@ def build_all(out_dir: Path, stock_binary: bool = False, only: list[str] | None 
         unknown = sorted(set(only) - known)
         if unknown:
             raise ValueError(f"unknown FMU {', '.join(unknown)}; expected one of {', '.join(sorted(known))}")
-    wrapper = None
-    if not stock_binary:
-        from .native import compile_wrapper
-
-        wrapper = compile_wrapper(out_dir)
+    native = None if stock_binary else NativeBinaries.compile(out_dir)
     fmus = [
-        build_fmu(t, out_dir / "fmus", wrapper)
+        build_fmu(t, out_dir / "fmus", native)
         for t in TARGETS
         if not only or t.model_identifier in only
     ]
     # The SSPs whose FMUs are all in out_dir/fmus (a system with a missing FMU is skipped, logged).
     from dmservo_orchestrator.ssp_pack import pack_all
+    from dmservo_ssp import SOURCES
 
-    from .fmubuild import REPO_ROOT
-
-    ssps, _skipped = pack_all(REPO_ROOT / "ssp", out_dir / "fmus", out_dir / "ssp")
+    ssps, _skipped = pack_all(SOURCES, out_dir / "fmus", out_dir / "ssp")
     # Compile the plant's numba kernel now (cached per machine and kernel version), so that the
     # first simulation does not pay the few seconds of JIT compilation.
     from dmservo_plant.kernel_loader import warm_up

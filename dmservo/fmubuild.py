@@ -8,7 +8,8 @@ post-processed here (see ``fmus/common/README.md`` for the reasons, measured):
 * a stable GUID and no generation date, so the same sources give the same modelDescription
   (and the same archive bytes: entries sorted, fixed timestamps);
 * the native FMI wrapper of this project replaces pythonfmu's binary, which turns every Python
-  exception into fmi2Fatal and frees the instance (the host then crashes on the next call).
+  exception into fmi2Fatal and frees the instance (the host then crashes on the next call);
+* ``needsExecutionTool="false"`` where pythonfmu writes "true" (see ``_annotate_model_description``).
 
 An FMU is written to a temporary file next to its destination and renamed into place, so a
 failed or interrupted build never leaves a half-written FMU, and a rerun is safe.
@@ -32,9 +33,29 @@ from dmservo_fmu_common.spec import Var, by_name
 from .fileio import write_atomic
 from dmservo_fmu_common.units import UNITS
 
-REPO_ROOT = Path(__file__).resolve().parent.parent
 _GUID_NAMESPACE = uuid.UUID("6f1d5b2e-8a43-4d7e-9c1b-3f0e2a9d7c55")
 _ZIP_DATE = (1980, 1, 1, 0, 0, 0)
+
+
+@dataclass(frozen=True)
+class NativeBinaries:
+    """The project's binaries of an FMU (dmservo/native.py): the loader becomes
+    ``binaries/linux64/<model>.so``, the wrapper ``binaries/linux64/fmi2_python.so`` next to it,
+    with ``record`` (the build's Python, for the loader) as ``fmi2_python.txt``."""
+
+    loader: Path
+    wrapper: Path
+    record: str
+
+    @classmethod
+    def compile(cls, build_dir: Path) -> "NativeBinaries":
+        from .native import compile_loader, compile_wrapper, python_record
+
+        return cls(compile_loader(build_dir), compile_wrapper(build_dir), python_record())
+
+
+#: not part of the GUID's digest: where the build's Python lives says nothing about the model
+_MACHINE_ENTRIES = ("binaries/linux64/fmi2_python.txt",)
 
 
 @dataclass(frozen=True)
@@ -67,7 +88,7 @@ def _copy_package(src: Path, dest: Path) -> None:
     shutil.copytree(src, dest, ignore=shutil.ignore_patterns("__pycache__", "*.pyc", "native"))
 
 
-def build_fmu(target: FmuTarget, out_dir: Path, native_wrapper: Path | None) -> Path:
+def build_fmu(target: FmuTarget, out_dir: Path, native: NativeBinaries | None) -> Path:
     """Build ``target`` into ``out_dir/<model_identifier>.fmu`` and return its path."""
     from pythonfmu.builder import FmuBuilder
 
@@ -102,12 +123,12 @@ def build_fmu(target: FmuTarget, out_dir: Path, native_wrapper: Path | None) -> 
                 if str(stage) in str(getattr(sys.modules[name], "__file__", None) or ""):
                     del sys.modules[name]
         spec = target.slave_class().VARIABLES
-        data = finish_fmu(Path(raw), spec, target.description, native_wrapper)
+        data = finish_fmu(Path(raw), spec, target.description, native)
         write_atomic(dest, data)
     return dest
 
 
-def finish_fmu(raw_fmu: Path, spec: tuple[Var, ...], description: str, native_wrapper: Path | None) -> bytes:
+def finish_fmu(raw_fmu: Path, spec: tuple[Var, ...], description: str, native: NativeBinaries | None) -> bytes:
     """Return the bytes of the finished FMU made from pythonfmu's ``raw_fmu``."""
     with zipfile.ZipFile(raw_fmu) as zf:
         entries = {info.filename: zf.read(info) for info in zf.infolist() if not info.is_dir()}
@@ -115,15 +136,17 @@ def finish_fmu(raw_fmu: Path, spec: tuple[Var, ...], description: str, native_wr
     model_identifier = md.find("CoSimulation").get("modelIdentifier")
     _annotate_model_description(md, spec, description)
 
-    if native_wrapper is not None:
-        # pythonfmu's binaries are replaced by the project's wrapper; only linux64 is built here.
+    if native is not None:
+        # pythonfmu's binaries are replaced by the project's; only linux64 is built here.
         entries = {name: data for name, data in entries.items() if not name.startswith("binaries/")}
-        entries[f"binaries/linux64/{model_identifier}.so"] = native_wrapper.read_bytes()
+        entries[f"binaries/linux64/{model_identifier}.so"] = native.loader.read_bytes()
+        entries["binaries/linux64/fmi2_python.so"] = native.wrapper.read_bytes()
+        entries["binaries/linux64/fmi2_python.txt"] = native.record.encode()
 
     digest = hashlib.sha256()
     md.set("guid", "")
     digest.update(ET.tostring(md, encoding="utf-8"))
-    for name in sorted(entries):
+    for name in sorted(set(entries) - set(_MACHINE_ENTRIES)):
         digest.update(name.encode())
         digest.update(hashlib.sha256(entries[name]).digest())
     guid = "{%s}" % uuid.uuid5(_GUID_NAMESPACE, digest.hexdigest())
@@ -147,6 +170,14 @@ def finish_fmu(raw_fmu: Path, spec: tuple[Var, ...], description: str, native_wr
 
 def _annotate_model_description(md: ET.Element, spec: tuple[Var, ...], description: str) -> None:
     md.attrib.pop("generationDateAndTime", None)
+    # FMI 2.0 defines needsExecutionTool="true" as "a tool is needed to execute the model and the
+    # FMU just contains the communication to this tool" (a tool coupling FMU). These FMUs contain
+    # the model itself: the binary runs it in the importer's own process, through an interpreter
+    # library it loads like any other shared library it depends on (libpython, as a C FMU depends
+    # on libc), and nothing is launched or talked to. So "false", the standard's default. pythonfmu
+    # writes "true", which PyFMI (2.5 and its current source) refuses outright ("requires an
+    # external execution tool ... not supported"); tests/test_compliance.py checks the attribute.
+    md.find("CoSimulation").set("needsExecutionTool", "false")
     if description:
         md.set("description", description)
     table = by_name(spec)
