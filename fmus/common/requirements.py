@@ -8,7 +8,6 @@ host shows.
 """
 from __future__ import annotations
 
-import importlib.util
 import platform
 import shlex
 import sys
@@ -26,10 +25,23 @@ def missing_message(fmu: str, missing: list[str]) -> str:
             f"{sys.prefix}). Install with: {command}")
 
 
+def _importable(module: str) -> bool:
+    # Through the import statement's own machinery (``__import__`` of this module's builtins), not
+    # importlib.util.find_spec: the wrapper redirects imports of the packages shipped in the FMU's
+    # resources/ (pythonfmu among them) to the FMU's private copies, which find_spec cannot see.
+    try:
+        __import__(module)
+    except ModuleNotFoundError as exc:
+        if exc.name == module or (exc.name and module.startswith(exc.name + ".")):
+            return False
+        raise
+    return True
+
+
 def require(fmu: str, *modules: str) -> None:
     """Raise ``ModuleNotFoundError`` naming ``fmu``, this interpreter and the pip command when
     any of ``modules`` cannot be imported here."""
-    missing = [m for m in modules if importlib.util.find_spec(m) is None]
+    missing = [m for m in modules if not _importable(m)]
     if missing:
         message = missing_message(fmu, missing)
         print(f"dmservo: {message}", file=sys.stderr, flush=True)
