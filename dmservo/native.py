@@ -127,6 +127,15 @@ def find_libpython() -> Path | None:
     return None
 
 
+def build_python() -> str:
+    """The executable of the Python running the build, named the same however it was started
+    (``python``, ``python3``, a pyenv shim): ``<prefix>/bin/python3.X`` where it exists (a venv's
+    prefix is the venv, so its packages come along), else ``sys.executable``. The same sources
+    then give the same FMU bytes from any invocation on one machine."""
+    candidate = Path(sys.prefix) / "bin" / f"python{PY_VERSION}"
+    return str(candidate) if candidate.exists() else sys.executable
+
+
 def python_record() -> str:
     """The text of ``fmi2_python.txt``: the Python running the build, for the loader to try.
 
@@ -136,7 +145,7 @@ def python_record() -> str:
     lib = find_libpython()
     lines = ["# The Python that built this FMU (dmservo build), tried by the loader in a host without",
              "# Python (fmus/common/native/fmi2_loader.c); see the project's fmus/common/README.md.",
-             f"version={PY_VERSION}", f"executable={sys.executable}", f"prefix={sys.base_prefix}"]
+             f"version={PY_VERSION}", f"executable={build_python()}", f"prefix={sys.base_prefix}"]
     if lib is not None:
         lines.append(f"libpython={lib}")
     return "\n".join(lines) + "\n"
