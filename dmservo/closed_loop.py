@@ -16,7 +16,7 @@ import numpy as np
 
 from dmservo_controller.law import AcacLaw, AcacParameters
 from dmservo_plant.integrator import PlantIntegrator
-from dmservo_plant.model import THM, PlantParameters, preloaded_state
+from dmservo_plant.model import REGIMES, THM, W1, W2, PlantParameters, contact_torques, preloaded_state
 from dmservo_scenario.signals import SINES, STEP, ScenarioParameters, disturbance, reference
 
 #: the paper's four systems (section 4): reference, disturbance and controller variant
@@ -26,6 +26,8 @@ SYSTEMS: dict[str, dict[str, Any]] = {
     "sine_acac": {"scenario": {"reference": SINES, "disturbance": 8.0}, "controller": {"feedforward": False}},
     "sine_facac": {"scenario": {"reference": SINES, "disturbance": 8.0}, "controller": {"feedforward": True}},
 }
+# the same four in the preloaded regime (ssp/generate.py: the plant parameter set PRELOADED)
+SYSTEMS.update({f"{name}_preloaded": {**spec, "plant": dict(REGIMES["preloaded"])} for name, spec in list(SYSTEMS.items())})
 
 _PLANT_SETTINGS = ("rtol", "atol", "h_max", "theta_m_0", "preload_at_start")
 _PLANT_DEFAULT_SETTINGS = {"rtol": 1e-8, "atol": 1e-10, "h_max": 0.01, "theta_m_0": 0.0, "preload_at_start": True}
@@ -46,8 +48,9 @@ def run(system: str, *, plant: Mapping[str, Any] | None = None, controller: Mapp
         scenario: Mapping[str, Any] | None = None, stop_time: float = 10.0, base_step: float | None = None
         ) -> dict[str, np.ndarray]:
     """Run one of :data:`SYSTEMS` with parameter overrides per component; returns arrays
-    ``time`` (s), ``theta_ref``, ``theta_m``, ``e`` (rad), ``u`` (V), ``T_d`` (N.m) at the grid
-    points t_n (u is the command held on [t_n, t_n + h))."""
+    ``time`` (s), ``theta_ref``, ``theta_m``, ``e`` (rad), ``u`` (V), ``T_d`` (N.m), the gear
+    contact torques ``tau_1``, ``tau_2`` (N.m) and the motor speeds ``omega_1``, ``omega_2``
+    (rad/s) at the grid points t_n (u is the command held on [t_n, t_n + h))."""
     if system not in SYSTEMS:
         raise ValueError(f"unknown system {system!r}; expected one of {', '.join(SYSTEMS)}")
     spec = SYSTEMS[system]
@@ -56,7 +59,7 @@ def run(system: str, *, plant: Mapping[str, Any] | None = None, controller: Mapp
     c_values, _ = _split({**spec["controller"], **(controller or {})}, AcacParameters)
     cp = AcacParameters(**c_values)
     cp.check()
-    p_values, settings = _split(dict(plant or {}), PlantParameters, _PLANT_SETTINGS)
+    p_values, settings = _split({**spec.get("plant", {}), **(plant or {})}, PlantParameters, _PLANT_SETTINGS)
     pp = PlantParameters(**p_values)
     problems = pp.problems()
     if problems:
@@ -83,6 +86,7 @@ def run(system: str, *, plant: Mapping[str, Any] | None = None, controller: Mapp
     u_out = np.empty(n_steps + 1)
     e_out = np.empty(n_steps + 1)
     td_out = np.empty(n_steps + 1)
+    gears = np.empty((n_steps + 1, 4))  # tau_1, tau_2 (N.m), omega_1, omega_2 (rad/s)
     u = 0.0
     e = 0.0
     for n in range(n_steps + 1):
@@ -94,7 +98,11 @@ def run(system: str, *, plant: Mapping[str, Any] | None = None, controller: Mapp
             u = law.sample(r, y)
             e = y - r
         theta_ref[n], theta_m[n], u_out[n], e_out[n], td_out[n] = r, y, u, e, td
+        x = plant_int.x
+        gears[n, :2] = contact_torques(t, x, pp, plant_int.modes)
+        gears[n, 2], gears[n, 3] = x[W1], x[W2]
         if n < n_steps:
             plant_int.advance((n + 1) * h, u, td)
     return {"time": time, "theta_ref": theta_ref, "theta_m": theta_m, "e": theta_m - theta_ref,
-            "e_sampled": e_out, "u": u_out, "T_d": td_out}
+            "e_sampled": e_out, "u": u_out, "T_d": td_out,
+            "tau_1": gears[:, 0], "tau_2": gears[:, 1], "omega_1": gears[:, 2], "omega_2": gears[:, 3]}

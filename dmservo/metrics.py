@@ -104,8 +104,9 @@ def tracking_metrics(t, e, t_disturbance: float = 5.0, t_start: float = 1.0, t_e
                      u=None) -> dict[str, float]:
     """Metrics of a tracking error e = theta_m - theta_r (rad).
 
-    RMS and max |e| over [t_start, t_disturbance) and [t_disturbance, t_end], and max |e| in
-    the second after the disturbance; with u, also max |u| and RMS u (V).
+    max |e| over the first second of the run (the start-up, ``max_error_first_second``), RMS
+    and max |e| over [t_start, t_disturbance) and [t_disturbance, t_end], and max |e| in the
+    second after the disturbance; with u, also max |u| and RMS u (V).
     """
     if u is None:
         t, e = _as_arrays(t, e)
@@ -114,7 +115,9 @@ def tracking_metrics(t, e, t_disturbance: float = 5.0, t_start: float = 1.0, t_e
     rms_before, max_before = _window(t, e, t_start, t_disturbance)
     rms_after, max_after = _window(t, e, t_disturbance, t_end, closed=True)
     _, max_second = _window(t, e, t_disturbance, t_disturbance + 1.0)
+    _, max_first = _window(t, e, t[0], t[0] + 1.0)
     out = {
+        "max_error_first_second": max_first,
         "rms_error_before": rms_before,
         "max_error_before": max_before,
         "rms_error_after": rms_after,
@@ -125,3 +128,40 @@ def tracking_metrics(t, e, t_disturbance: float = 5.0, t_start: float = 1.0, t_e
         out["u_max_abs"] = float(np.max(np.abs(u)))
         out["u_rms"] = float(np.sqrt(np.mean(u * u)))
     return out
+
+
+def contact_metrics(t, tau_1, tau_2, omega_1, omega_2) -> dict[str, float]:
+    """How the backlash and the friction acted, from the plant's sampled outputs.
+
+    A gear is out of contact at a sample where its contact torque is exactly 0 (the plant's
+    gap mode: in contact the torque is k(z -+ alpha) + c z_dot, which is 0 only at the instant of
+    separation); a motor sticks where its speed is exactly 0 (the stick mode holds omega at 0,
+    a sliding motor crosses 0 only at an instant).  Shares are fractions of the samples;
+    a change shorter than the sampling step can be missed.
+
+    gear_i_out_share, both_out_share: share of samples with gear i / both gears out of contact
+    (both out: the load is free in the gap); contact_changes_i: number of engagements plus
+    separations of gear i; stick_events_i: number of intervals in which motor i sticks (a stick
+    that is already there at the first sample counts); stick_share_i: share of samples stuck.
+    """
+    t, tau_1, tau_2, omega_1, omega_2 = _as_arrays(t, tau_1, tau_2, omega_1, omega_2)
+    out1, out2 = tau_1 == 0.0, tau_2 == 0.0
+    stuck1, stuck2 = omega_1 == 0.0, omega_2 == 0.0
+
+    def changes(b):
+        return int(np.count_nonzero(b[1:] != b[:-1]))
+
+    def onsets(b):
+        return int(b[0]) + int(np.count_nonzero(b[1:] & ~b[:-1]))
+
+    return {
+        "gear_1_out_share": float(np.mean(out1)),
+        "gear_2_out_share": float(np.mean(out2)),
+        "both_out_share": float(np.mean(out1 & out2)),
+        "contact_changes_1": changes(out1),
+        "contact_changes_2": changes(out2),
+        "stick_events_1": onsets(stuck1),
+        "stick_events_2": onsets(stuck2),
+        "stick_share_1": float(np.mean(stuck1)),
+        "stick_share_2": float(np.mean(stuck2)),
+    }

@@ -1,6 +1,7 @@
-"""Writes the SystemStructure.ssd of the paper's four systems (section 4) from one description.
+"""Writes the SystemStructure.ssd of the paper's systems (section 4) from one description.
 
-The four SSDs differ only in the scenario's and the controller's parameters; writing them from
+The four scenarios (step/sine x ACAC/FACAC), each in the default regime of Assumption 1 and in
+the preloaded regime (``*_preloaded``, the plant parameter set ``PRELOADED``).  The SSDs differ only in the scenario's and the controller's parameters; writing them from
 one table keeps their connectors and connections identical.  The .ssd files are committed
 (they are the SSP sources ``dmservo build`` packs); ``tests/test_ssp.py`` fails when they differ
 from what this script writes.  Run ``python ssp/generate.py`` after editing it.
@@ -49,12 +50,26 @@ SINE = {"reference": ("Integer", 1), "sine_1_amplitude": ("Real", 1.0), "sine_1_
         "sine_2_amplitude": ("Real", 1.0), "sine_2_omega": ("Real", 1.5707963267948966),
         "disturbance": ("Real", 8.0), "disturbance_time": ("Real", 5.0)}
 
+#: name -> (description, scenario parameters, FACAC?, plant regime); the plant regime names a
+#: parameter set of ``dmservo_plant.model.REGIMES`` ("alternating" = the plant's defaults)
 SYSTEMS = {
-    "step_acac": ("Unit step with a 5 N.m load disturbance at 5 s, ACAC (paper Fig. 4)", STEP, False),
-    "step_facac": ("Unit step with a 5 N.m load disturbance at 5 s, FACAC (paper Fig. 4)", STEP, True),
-    "sine_acac": ("Tracking sin(2 pi t) + sin(0.5 pi t), 8 N.m disturbance at 5 s, ACAC (paper Figs. 5, 6)", SINE, False),
-    "sine_facac": ("Tracking sin(2 pi t) + sin(0.5 pi t), 8 N.m disturbance at 5 s, FACAC (paper Figs. 7, 8)", SINE, True),
+    "step_acac": ("Unit step with a 5 N.m load disturbance at 5 s, ACAC (paper Fig. 4)", STEP, False, "alternating"),
+    "step_facac": ("Unit step with a 5 N.m load disturbance at 5 s, FACAC (paper Fig. 4)", STEP, True, "alternating"),
+    "sine_acac": ("Tracking sin(2 pi t) + sin(0.5 pi t), 8 N.m disturbance at 5 s, ACAC (paper Figs. 5, 6)", SINE, False,
+                  "alternating"),
+    "sine_facac": ("Tracking sin(2 pi t) + sin(0.5 pi t), 8 N.m disturbance at 5 s, FACAC (paper Figs. 7, 8)", SINE, True,
+                   "alternating"),
 }
+for _name, (_desc, _scen, _ff, _) in list(SYSTEMS.items()):
+    SYSTEMS[f"{_name}_preloaded"] = (_desc + "; preloaded regime (w = 50 N.m per motor, gears never open)",
+                                     _scen, _ff, "preloaded")
+
+
+def plant_parameters(regime: str) -> dict:
+    """The plant's ParameterSet entries of a regime (empty for the defaults)."""
+    from dmservo_plant.model import REGIMES
+
+    return {k: ("Real", float(v)) for k, v in REGIMES[regime].items()}
 
 
 def _e(parent, ns, tag, **attrib):
@@ -87,7 +102,7 @@ def _component(elements, name, model, connectors, parameters, set_name):
 def system_ssd(name: str) -> bytes:
     from dmservo_fmu_common.units import UNITS
 
-    description, scenario, feedforward = SYSTEMS[name]
+    description, scenario, feedforward, regime = SYSTEMS[name]
     root = etree.Element(f"{{{SSD}}}SystemStructureDescription", nsmap=NSMAP, version="1.0", name=name,
                          generationTool="dmservo ssp/generate.py")
     system = _e(root, SSD, "System", name=name, description=description)
@@ -95,7 +110,7 @@ def system_ssd(name: str) -> bytes:
     _component(elements, "scenario", "ServoScenario", SCENARIO, scenario, name)
     _component(elements, "controller", "AcacController", CONTROLLER,
                {"Ts": ("Real", TS), "feedforward": ("Boolean", feedforward)}, name)
-    _component(elements, "plant", "DualMotorPlant", PLANT, {}, name)
+    _component(elements, "plant", "DualMotorPlant", PLANT, plant_parameters(regime), name)
     connections = _e(system, SSD, "Connections")
     for se, sc, ee, ec in CONNECTIONS:
         _e(connections, SSD, "Connection", startElement=se, startConnector=sc, endElement=ee, endConnector=ec)

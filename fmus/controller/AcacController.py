@@ -71,6 +71,8 @@ VARIABLES: tuple[Var, ...] = (
     _p("k_f", "V/rad", "feedforward gain k_f (paper: 115)", True, min=0.0),
     _bool("feedforward", "true: FACAC u = u_gs + u_i + u_f (17); false: ACAC u = u_gs + u_i (14)"),
     _bool("ui_reset", "paper's rule: u_i(k) = 0 when theta_ref(k) = theta_ref(k-1)"),
+    _bool("gs_literal", "true: (15) fed with its unsaturated u_gs(k-1) (paper literally); "
+          "false: with the applied share u(k-1) - u_i(k-1) - u_f(k-1) (anti-windup)"),
     _p("lambda_rls", "1", "RLS forgetting factor (paper: 0.97)", True, min=0.0, min_open=True, max=1.0),
     _p("u_max", "V", "saturation |u| <= u_max, with anti-windup of u_i", True, min=0.0, min_open=True),
     *_box("f1", "1", "f1"),

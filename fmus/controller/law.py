@@ -80,6 +80,10 @@ class AcacParameters:
     P0_g: float = 1e-6  # (rad/V)^2, P(0) diagonal for g0, g1
     P_trace_max: float = 10.0  # bound on trace(P) (mixed units, see README)
     gs_pole_max: float = 0.9  # 1, |g1_hat| <= gs_pole_max*(g0_hat + eta) (README)
+    # what the golden-section recursion (15) is fed as u_gs(k-1) (README, "Anti-windup"):
+    # False (default) the share of the *applied* command, u(k-1) - u_i(k-1) - u_f(k-1);
+    # True the paper read literally, its own unsaturated u_gs(k-1)
+    gs_literal: bool = False
 
     @classmethod
     def names(cls) -> tuple[str, ...]:
@@ -315,7 +319,11 @@ class AcacLaw:
 
         self.y2, self.y1 = self.y1, y
         self.u2, self.u1 = self.u1, u
-        self.e1, self.ugs1, self.ui1, self.r1 = e, u_gs, u_i, r
+        # anti-windup of (15): the recursion remembers the part of u(k) that reached the plant
+        # (equal to u_gs when nothing saturates); the literal reading winds up in saturation and
+        # makes the first step samples go +u_max, -u_max, +u_max
+        ugs_fed = u_gs if p.gs_literal else u - u_i - u_f
+        self.e1, self.ugs1, self.ui1, self.r1 = e, ugs_fed, u_i, r
         self.e, self.u_gs, self.u_i, self.u_f, self.v, self.u = e, u_gs, u_i, u_f, v, u
         self.saturated = v > u_max or v < -u_max
         self.k += 1

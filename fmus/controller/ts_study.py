@@ -17,9 +17,21 @@ import time
 from dataclasses import dataclass, replace
 
 from dmservo_plant.integrator import IntegrationError, PlantIntegrator
-from dmservo_plant.model import THM, PlantParameters, preloaded_state
+from dmservo_plant.model import REGIMES, THM, PlantParameters, preloaded_state
 
 from .law import AcacLaw, AcacParameters
+
+#: the plant regime and the reading of (15) the study runs with (``--regime``, ``--gs-literal``):
+#: the tables of README.md were made with ``--regime preloaded --gs-literal`` (before issue 16)
+SETTINGS = {"regime": "alternating", "gs_literal": False}
+
+
+def default_plant() -> PlantParameters:
+    return PlantParameters(**REGIMES[SETTINGS["regime"]])
+
+
+def default_law() -> AcacParameters:
+    return AcacParameters(gs_literal=SETTINGS["gs_literal"])
 
 #: |theta_m| beyond this (rad) counts as divergence and stops the run
 DIVERGED_RAD = 100.0
@@ -50,7 +62,7 @@ def parameters_for(Ts: float, base: AcacParameters | None = None, scale_box: boo
     discrete pole a = exp(-Ts/tau), a(Ts) = a(TS_REF)^(Ts/TS_REF); at TS_REF this is the
     defaults.  The gains (eta, k_i, k_f) are kept, as the paper gives them.
     """
-    p = base if base is not None else AcacParameters()
+    p = base if base is not None else default_law()
     p = replace(p, Ts=Ts)
     if not scale_box:
         return p
@@ -95,7 +107,7 @@ def closed_loop(Ts: float, feedforward: bool, scenario: str, stop_time: float = 
     if substeps < 1:
         raise ValueError(f"substeps = {substeps!r}: expected an integer >= 1")
     lp = replace(law if law is not None else parameters_for(Ts), Ts=Ts, feedforward=feedforward)
-    pp = plant if plant is not None else PlantParameters()
+    pp = plant if plant is not None else default_plant()
     integ = PlantIntegrator(pp, preloaded_state(0.0, pp), 0.0, rtol=rtol, atol=atol)
     ctrl = AcacLaw(lp)
     n = round(stop_time / Ts)
@@ -242,7 +254,7 @@ def decisions(stop_time: float = 10.0) -> str:
     lines = ["| variant (Ts = 10 ms) | step: settle (s) | overshoot (%) | peak e after 5 s | e(10 s) "
              "| sine: RMS e 1-10 s | peak e 1-5 s | peak e 5-10 s |", "|---|---|---|---|---|---|---|---|"]
     for label, change in DECISIONS:
-        p = replace(AcacParameters(), **change)
+        p = replace(default_law(), **change)
         cells: list[list[str]] = [[] for _ in range(7)]
         for ff in (False, True):
             s = step_metrics(closed_loop(p.Ts, ff, "step", stop_time, p))
@@ -268,7 +280,7 @@ def identify(periods, duration: float = 6.0, seed: int = 1) -> str:
 
     import numpy as np
 
-    pp = PlantParameters()
+    pp = default_plant()
     lines = ["| Ts (ms) | f1 | f2 | f1 + f2 | g0 (rad/V) | g1 (rad/V) | g0 + g1 (rad/V) | RMS residual (rad) |",
              "|---|---|---|---|---|---|---|---|"]
     for Ts in periods:
@@ -308,7 +320,12 @@ def main(argv: list[str] | None = None) -> int:
                     help="instead of the Ts table, run the variants behind README's decisions at the default Ts")
     ap.add_argument("--identify", action="store_true",
                     help="instead of the Ts table, fit the characteristic model to open-loop plant data at each Ts")
+    ap.add_argument("--regime", choices=sorted(REGIMES), default=SETTINGS["regime"],
+                    help="plant parameter set (default: %(default)s; README's tables: preloaded)")
+    ap.add_argument("--gs-literal", action="store_true",
+                    help="feed (15) with its unsaturated u_gs(k-1), the paper read literally (README's tables)")
     args = ap.parse_args(argv)
+    SETTINGS.update(regime=args.regime, gs_literal=args.gs_literal)
     periods = [float(s) for s in args.periods.split(",") if s]
     if args.identify:
         print(identify(periods))
@@ -318,7 +335,7 @@ def main(argv: list[str] | None = None) -> int:
         print(decisions(args.stop_time))
         print(f"\n{4 * len(DECISIONS)} runs in {time.perf_counter() - t0:.0f} s; a cell 'a / b' is ACAC / FACAC")
         return 0
-    law = AcacParameters()
+    law = default_law()
     if args.u_max is not None:
         law = replace(law, u_max=args.u_max)
     if args.no_reset:

@@ -74,11 +74,11 @@ class PlantParameters:
     c_a: float = 0.01  # N.m.s/rad
     c_w: float = math.pi  # rad/s
     alpha: float = 0.5  # rad, half of the backlash 2*alpha, Table 1
-    w: float = 50.0  # N.m, bias (preload) torque of each motor, Table 1 "w"
-    R: float = 1.0  # Ohm, chosen
-    L: float = 0.005  # H, chosen
-    C_e: float = 1.0  # V.s/rad, chosen (= k_d in SI for a DC motor)
-    k_d: float = 1.0  # N.m/A, chosen
+    w: float = 5.0  # N.m, bias torque of each motor, chosen for Assumption 1's regime (README)
+    R: float = 2.0  # Ohm, chosen (README, "The regime of Assumption 1")
+    L: float = 0.01  # H, chosen: L/R = 5 ms
+    C_e: float = 2.0  # V.s/rad, chosen (= k_d in SI for a DC motor)
+    k_d: float = 2.0  # N.m/A, chosen: k_d/R = 1 N.m/V at stall, the controller's command scale
     F_c: float = 1.0  # N.m, chosen
     F_s: float = 1.5  # N.m, chosen
     omega_s: float = 0.05  # rad/s, paper: "usually 0.05"
@@ -123,6 +123,16 @@ class PlantParameters:
         if self.U_bias > self.U_max:
             out.append(f"bias voltage R*w/k_d = {self.U_bias!r} V exceeds U_max = {self.U_max!r} V")
         return out
+
+
+#: The regime before issue 16, kept as its own parameter set (systems ``*_preloaded``): Table 1's
+#: w = 50 N.m read as each motor's preload, with R = 1 Ohm, k_d = C_e = 1, L = 5 mH.  In the
+#: paper's scenarios no gear ever leaves its flank there (the plant is, in effect, linear).
+PRELOADED: dict[str, float] = {"w": 50.0, "R": 1.0, "L": 0.005, "C_e": 1.0, "k_d": 1.0}
+
+#: The plant parameter sets of the systems: name -> overrides of the defaults ({} = defaults).
+#: ``alternating`` is the default regime of Assumption 1 (README.md, "The regime of Assumption 1").
+REGIMES: dict[str, dict[str, float]] = {"alternating": {}, "preloaded": PRELOADED}
 
 
 if PlantParameters.names() != _K.PARAM_NAMES:  # the kernel reads P by position

@@ -25,6 +25,8 @@ SCENARIO_VARIABLES: tuple[Var, ...] = (
     parameter("theta_0", _D.theta_0, "rad", "Offset added to the reference", tunable=True, **_ANGLE),
     parameter("step_amplitude", _D.step_amplitude, "rad", "Height of the step reference", tunable=True, **_ANGLE),
     parameter("step_time", _D.step_time, "s", "Time of the step of the reference", tunable=True, **_TIME),
+    parameter("step_rate", _D.step_rate, "rad/s", "Slope of the smoothed step (0: an ideal step)", tunable=True,
+              min=0.0),
     parameter("sine_1_amplitude", _D.sines[0].amplitude, "rad", "Amplitude of the first sine", tunable=True, **_ANGLE),
     parameter("sine_1_omega", _D.sines[0].omega, "rad/s", "Angular frequency of the first sine (paper: 2 pi)", tunable=True, **_OMEGA),
     parameter("sine_1_phase", _D.sines[0].phase, "rad", "Phase of the first sine", tunable=True, **_ANGLE),
@@ -55,6 +57,7 @@ class ServoScenario(SpecSlave):
             theta_0=self.theta_0,
             step_amplitude=self.step_amplitude,
             step_time=self.step_time,
+            step_rate=self.step_rate,
             sines=(
                 Sine(self.sine_1_amplitude, self.sine_1_omega, self.sine_1_phase),
                 Sine(self.sine_2_amplitude, self.sine_2_omega, self.sine_2_phase),

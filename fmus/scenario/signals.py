@@ -3,7 +3,8 @@
 Reference ``theta_ref(t)`` (rad), one of:
 
 * a step: ``theta_0`` before ``step_time``, ``theta_0 + step_amplitude`` from ``step_time`` on
-  (Fig. 4: a unit step at t = 0);
+  (Fig. 4: a unit step at t = 0); with ``step_rate`` > 0 the step is smoothed into a ramp of
+  that slope (rad/s) to the same height;
 * a sum of sines: ``theta_0 + sum_j A_j sin(omega_j t + phi_j)`` (Figs. 5-8:
   ``sin(2 pi t) + sin(0.5 pi t)``).
 
@@ -51,6 +52,7 @@ class ScenarioParameters:
     theta_0: float = 0.0  # rad, offset of the reference
     step_amplitude: float = 1.0  # rad
     step_time: float = 0.0  # s
+    step_rate: float = 0.0  # rad/s, 0: an ideal step; > 0: the step as a ramp of this slope
     sines: tuple[Sine, ...] = field(
         default_factory=lambda: (Sine(1.0, 2.0 * math.pi), Sine(1.0, 0.5 * math.pi))
     )
@@ -60,6 +62,8 @@ class ScenarioParameters:
     def problems(self) -> list[str]:
         """Every inconsistency, as messages naming the parameter (empty when fine)."""
         out = []
+        if not (self.step_rate >= 0.0):
+            out.append(f"step_rate = {self.step_rate!r}: expected >= 0 rad/s (0: an ideal step)")
         if self.reference not in REFERENCE_KINDS:
             kinds = ", ".join(f"{k} ({v})" for k, v in REFERENCE_KINDS.items())
             out.append(f"reference = {self.reference!r}: expected one of {kinds}")
@@ -69,6 +73,9 @@ class ScenarioParameters:
 def reference(t: float, p: ScenarioParameters) -> float:
     """Reference angle theta_ref(t) in rad."""
     if p.reference == STEP:
+        if p.step_rate > 0.0:  # the smoothed (rate-limited) step: a ramp to the same height
+            travel = p.step_rate * max(0.0, t - p.step_time)
+            return p.theta_0 + math.copysign(min(abs(p.step_amplitude), travel), p.step_amplitude)
         return p.theta_0 + (p.step_amplitude if reached(t, p.step_time) else 0.0)
     value = p.theta_0
     for s in p.sines:
