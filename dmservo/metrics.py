@@ -141,7 +141,8 @@ def contact_metrics(t, tau_1, tau_2, omega_1, omega_2) -> dict[str, float]:
 
     gear_i_out_share, both_out_share: share of samples with gear i / both gears out of contact
     (both out: the load is free in the gap); contact_changes_i: number of engagements plus
-    separations of gear i; stick_events_i: number of intervals in which motor i sticks (a stick
+    separations of gear i; flank_crossings_i: how often gear i engages the other flank than the
+    one it touched last (it crossed the whole gap 2 alpha); stick_events_i: number of intervals in which motor i sticks (a stick
     that is already there at the first sample counts); stick_share_i: share of samples stuck.
     """
     t, tau_1, tau_2, omega_1, omega_2 = _as_arrays(t, tau_1, tau_2, omega_1, omega_2)
@@ -154,12 +155,18 @@ def contact_metrics(t, tau_1, tau_2, omega_1, omega_2) -> dict[str, float]:
     def onsets(b):
         return int(b[0]) + int(np.count_nonzero(b[1:] & ~b[:-1]))
 
+    def crossings(tau):
+        flank = np.sign(tau[tau != 0.0])  # +1 forward flank, -1 backward, at the samples in contact
+        return int(np.count_nonzero(flank[1:] != flank[:-1]))
+
     return {
         "gear_1_out_share": float(np.mean(out1)),
         "gear_2_out_share": float(np.mean(out2)),
         "both_out_share": float(np.mean(out1 & out2)),
         "contact_changes_1": changes(out1),
         "contact_changes_2": changes(out2),
+        "flank_crossings_1": crossings(tau_1),
+        "flank_crossings_2": crossings(tau_2),
         "stick_events_1": onsets(stuck1),
         "stick_events_2": onsets(stuck2),
         "stick_share_1": float(np.mean(stuck1)),

@@ -191,6 +191,7 @@ def robustness(regime: str, base_step: float = 0.001) -> dict[str, dict]:
                 row["sine_gear_1_out_share"] = sine["gear_1_out_share"]
                 row["sine_gear_2_out_share"] = sine["gear_2_out_share"]
                 row["step_gear_out_share"] = max(step["gear_1_out_share"], step["gear_2_out_share"])
+                row["flank_crossings"] = sum(m[f"flank_crossings_{i}"] for m in (sine, step) for i in (1, 2))
         out[case] = row
     nominal = out["nominal"]
     keys = [k for k in nominal if k.startswith(("acac_", "facac_"))]
@@ -207,6 +208,9 @@ def _why_equal(case: str, row: dict, nominal: dict) -> str:
         return "the backlash never opens here (no gear leaves its flank in either run), so alpha and w do not enter"
     if never_open:
         return "the backlash never opens here; this parameter changes nothing the printed metrics see"
+    if "alpha" in case and row["flank_crossings"] == 0 and nominal["flank_crossings"] == 0:
+        return ("a gear that leaves its flank re-engages the same flank (no gear crosses the gap in either run), "
+                "and the dynamics depend on z - alpha only: the width of the gap does not enter")
     return "no mechanism identified: the printed metrics do not see this parameter"
 
 
@@ -298,6 +302,8 @@ def open_choices(base_step: float = 0.01) -> dict[str, list[dict]]:
             out[f"{variant}_settling_time"] = sm["settling_time"]
             out[f"{variant}_overshoot"] = sm["overshoot"]
             out[f"{variant}_rms_error"] = wm["rms_error_before"]
+        for key in ("gear_1_out_share", "gear_2_out_share", "both_out_share"):
+            out[f"facac_sine_{key}"] = wm[key]  # on the 10 ms grid of these runs
         return out
 
     def law_for(Ts):
@@ -311,7 +317,7 @@ def open_choices(base_step: float = 0.01) -> dict[str, list[dict]]:
             row("fed with its unsaturated value (the paper literally)", controller={"gs_literal": True})],
         "sample period Ts (s)": [row(Ts, controller=law_for(Ts)) for Ts in (0.005, 0.01, 0.02)],
         "saturation u_max (V)": [row(v, controller={"u_max": v}) for v in (25.0, 50.0, 100.0)],
-        "bias torque w (N.m)": [row(v, plant={"w": v}) for v in (2.5, 5.0, 10.0, 50.0)],
+        "bias torque w (N.m)": [row(v, plant={"w": v}) for v in (2.5, 4.0, 5.0, 6.0, 8.0, 10.0, 50.0)],
         "friction F_c, F_s (N.m)": [row(f"{fc:g}, {1.5 * fc:g}", plant={"F_c": fc, "F_s": 1.5 * fc})
                                     for fc in (0.5, 1.0, 3.0)],
     }
@@ -422,6 +428,8 @@ CONTACT_COLUMNS = (("gear_1_out_share", "gear 1 out of contact (%)", _pct),
                    ("both_out_share", "both out, load free (%)", _pct),
                    ("contact_changes_1", "contact changes gear 1", _fmt),
                    ("contact_changes_2", "contact changes gear 2", _fmt),
+                   ("flank_crossings_1", "gap crossings gear 1", _fmt),
+                   ("flank_crossings_2", "gap crossings gear 2", _fmt),
                    ("stick_events_1", "stick events motor 1", _fmt),
                    ("stick_events_2", "stick events motor 2", _fmt),
                    ("stick_share_1", "motor 1 stuck (%)", _pct),
@@ -537,11 +545,14 @@ def report(out_dir: Path, metrics, claim_rows, fmu_check, robust, quicker, choic
     for title, rows in choices.items():
         lines += [f"### {title}", "",
                   "| value | ACAC settling (s) | FACAC settling (s) | ACAC overshoot (%) | FACAC overshoot (%) "
-                  "| ACAC sine RMS (rad) | FACAC sine RMS (rad) |", "|---|---|---|---|---|---|---|"]
+                  "| ACAC sine RMS (rad) | FACAC sine RMS (rad) | FACAC sine: gear 1 / gear 2 / both out (%) |",
+                  "|---|---|---|---|---|---|---|---|"]
         for r in rows:
             lines.append(f"| {_fmt(r['value'])} | {_fmt(r['acac_settling_time'])} | {_fmt(r['facac_settling_time'])} "
                          f"| {_fmt(r['acac_overshoot'])} | {_fmt(r['facac_overshoot'])} "
-                         f"| {_fmt(r['acac_rms_error'])} | {_fmt(r['facac_rms_error'])} |")
+                         f"| {_fmt(r['acac_rms_error'])} | {_fmt(r['facac_rms_error'])} "
+                         f"| {_pct(r['facac_sine_gear_1_out_share'])} / {_pct(r['facac_sine_gear_2_out_share'])} "
+                         f"/ {_pct(r['facac_sine_both_out_share'])} |")
         lines.append("")
     text = "\n".join(lines) + "\n"
     write_atomic(out_dir / "report.md", text)

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from scipy.optimize import brentq
 
-from dmservo.metrics import step_metrics, tracking_metrics
+from dmservo.metrics import contact_metrics, step_metrics, tracking_metrics
 
 TAU = 0.2  # s, time constant of the first-order test response
 DT = 1e-4  # s, sampling of the test signals
@@ -66,3 +66,20 @@ def test_bad_signals_are_refused_with_a_clear_message():
         tracking_metrics([0, 2, 1], [0, 1, 2])
     with pytest.raises(ValueError, match="non-zero"):
         step_metrics([0, 1], [0, 1], [0, 0], reference=0.0)
+
+
+def test_contact_metrics_count_gaps_crossings_and_sticks():
+    t = np.arange(10) * 0.1
+    # gear 1: in contact forward, out for 3 samples, back on the same flank
+    tau_1 = np.array([5.0, 4.0, 0.0, 0.0, 0.0, 3.0, 2.0, 2.0, 2.0, 2.0])
+    # gear 2: backward, out for 2 samples, then on the forward flank (it crossed the gap)
+    tau_2 = np.array([-5.0, -4.0, -3.0, 0.0, 0.0, 1.0, 1.0, 1.0, 1.0, 1.0])
+    omega_1 = np.array([0.0, 0.0, 1.0, 1.0, 0.0, 0.0, 0.0, 1.0, 1.0, 1.0])  # stuck from the start, then again
+    omega_2 = np.ones(10)
+    m = contact_metrics(t, tau_1, tau_2, omega_1, omega_2)
+    assert m["gear_1_out_share"] == pytest.approx(0.3) and m["gear_2_out_share"] == pytest.approx(0.2)
+    assert m["both_out_share"] == pytest.approx(0.2)
+    assert (m["contact_changes_1"], m["contact_changes_2"]) == (2, 2)
+    assert (m["flank_crossings_1"], m["flank_crossings_2"]) == (0, 1)
+    assert (m["stick_events_1"], m["stick_events_2"]) == (2, 0)
+    assert m["stick_share_1"] == pytest.approx(0.5) and m["stick_share_2"] == 0.0
