@@ -234,17 +234,17 @@ def claims(metrics: dict[str, dict[str, float]], robust: dict[str, dict[str, dic
         n = len(rb)
         spec = [
             ("quicker response", "step (Fig. 4)", "rise time 10-90 % (s)", a["rise_time"], f["rise_time"]),
-            ("quicker response", "sine (Figs. 5-8)", "max |e| over the first second (s < 1), the start-up (rad)",
+            ("quicker response", "sine (Figs. 5-8)", "max abs e over the first second (s < 1), the start-up (rad)",
              sa["max_error_first_second"], sf["max_error_first_second"]),
-            ("higher steady accuracy", "step (Fig. 4)", "|mean error| over the 0.5 s before the disturbance (rad)",
+            ("higher steady accuracy", "step (Fig. 4)", "abs mean error over the 0.5 s before the disturbance (rad)",
              abs(a["steady_state_error"]), abs(f["steady_state_error"])),
             ("higher steady accuracy", "sine (Figs. 5-8)", "RMS error over [1 s, 5 s) (rad)",
              sa["rms_error_before"], sf["rms_error_before"]),
-            ("stronger anti-interference", "step (Fig. 4)", "max |e| after the 5 N.m step (rad)",
+            ("stronger anti-interference", "step (Fig. 4)", "max abs e after the 5 N.m step (rad)",
              a["disturbance_deviation"], f["disturbance_deviation"]),
-            ("stronger anti-interference", "sine (Figs. 5-8)", "max |e| in the second after the 8 N.m step (rad)",
+            ("stronger anti-interference", "sine (Figs. 5-8)", "max abs e in the second after the 8 N.m step (rad)",
              sa["max_error_disturbance_second"], sf["max_error_disturbance_second"]),
-            ("better robustness", "step (Fig. 4)", f"worst max |e| after the disturbance across {n} plant variants (rad)",
+            ("better robustness", "step (Fig. 4)", f"worst max abs e after the disturbance across {n} plant variants (rad)",
              max(r["acac_step_deviation"] for r in rb.values()), max(r["facac_step_deviation"] for r in rb.values())),
             ("better robustness", "sine (Figs. 5-8)", f"worst RMS error over [1, 10] s across {n} plant variants (rad)",
              max(r["acac_sine_rms"] for r in rb.values()), max(r["facac_sine_rms"] for r in rb.values())),
@@ -516,7 +516,7 @@ def report(out_dir: Path, metrics, claim_rows, fmu_check, robust, quicker, choic
                      f"| {_fmt(q['alternating_facac_overshoot'])} |")
     lines += ["", "## Robustness: plant variants", "",
               "Each variant scales the regime's value of one parameter (friction: F_c and F_s). Sine RMS error over "
-              "[1, 10] s and step max |e| after the disturbance (rad), share of the sine run with gear 1 / gear 2 "
+              "[1, 10] s and step max abs e after the disturbance (rad), share of the sine run with gear 1 / gear 2 "
               "out of contact (FACAC). A variant whose numbers equal the nominal ones to all printed digits is "
               "flagged, with the reason.", ""]
     for regime in REGIMES:

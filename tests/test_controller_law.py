@@ -20,6 +20,8 @@ STEP_BAND = 0.02  # rad, 2 % of the unit step
 LINEAR_SINE_PEAK = 0.05  # rad, peak |e| after 1 s with the in-process linear plant
 PLANT_SINE_PEAK = 0.1  # rad, peak |e| after 1 s with the pure plant model (measured 0.015-0.02)
 PLANT_STEP_END = 0.05  # rad, |e(10 s)| with the pure plant model (measured 0.008)
+#: rad, peak |e| after 1 s in the default regime, where the gears open (measured 0.17-0.18 after 5 s)
+ALTERNATING_SINE_PEAK = 0.3
 
 WIDE_BOX = dict(f1_min=-10.0, f1_max=10.0, f2_min=-10.0, f2_max=10.0, g0_min=1e-9, g0_max=10.0,
                 g1_min=-10.0, g1_max=10.0)
@@ -186,7 +188,8 @@ def test_paper_reset_rule_zeroes_the_integral_while_the_reference_is_constant():
 
 
 def test_saturation_and_anti_windup():
-    p = replace(AcacParameters(), u_max=50.0, ui_reset=False)
+    # the integral's anti-windup, on the literal (15), whose wound-up u_gs lets u_i reach the limit
+    p = replace(AcacParameters(), u_max=50.0, ui_reset=False, gs_literal=True)
     law = AcacLaw(p)
     for k in range(200):
         u = law.sample(1.0, 0.0)  # a large error held: the loop is open, u saturates
@@ -204,6 +207,13 @@ def test_saturation_and_anti_windup():
     for _ in range(20):
         law.sample(1.0, 1.2)
         assert law.u_i >= 0.0 or law.v >= -50.0
+
+
+def test_conditional_integration_holds_u_i_while_u_gs_alone_saturates():
+    law = AcacLaw(replace(AcacParameters(), u_max=50.0, ui_reset=False))  # (15) with anti-windup
+    for _ in range(50):
+        law.sample(1.0, 0.0)
+        assert law.saturated and law.u_gs > 50.0 and law.u_i == 0.0
 
 
 def test_u_is_bounded_from_the_first_sample():
@@ -307,12 +317,55 @@ def test_linear_plant_tracks_the_paper_sine_with_bounded_error(feedforward):
     assert max(late) < LINEAR_SINE_PEAK
 
 
+@pytest.mark.parametrize("regime, sine_peak", [("preloaded", PLANT_SINE_PEAK), ("alternating", ALTERNATING_SINE_PEAK)])
 @pytest.mark.parametrize("feedforward", [False, True])
-def test_pure_plant_loop_is_stable_at_the_default_Ts(feedforward):
+def test_pure_plant_loop_is_stable_at_the_default_Ts(feedforward, regime, sine_peak):
+    from dmservo_plant.model import REGIMES, PlantParameters
+
     Ts = AcacParameters().Ts
-    step = step_metrics(closed_loop(Ts, feedforward, "step", 10.0))
-    sine = sine_metrics(closed_loop(Ts, feedforward, "sine", 10.0))
+    plant = PlantParameters(**REGIMES[regime])
+    step = step_metrics(closed_loop(Ts, feedforward, "step", 10.0, plant=plant))
+    sine = sine_metrics(closed_loop(Ts, feedforward, "sine", 10.0, plant=plant))
     print(f"feedforward={feedforward}: step {step}\n sine {sine}")
     assert "diverged" not in step and "diverged" not in sine
     assert step["settle_s"] < 1.0 and abs(step["e_end"]) < PLANT_STEP_END
-    assert sine["peak_1_5"] < PLANT_SINE_PEAK and sine["peak_5_10"] < PLANT_SINE_PEAK
+    assert sine["peak_1_5"] < sine_peak and sine["peak_5_10"] < sine_peak
+
+
+# ---------------------------------------------------------------------------------------------
+# Anti-windup of the golden-section recursion (15): what u_gs(k-1) is (issue 16)
+# ---------------------------------------------------------------------------------------------
+def test_15_is_fed_with_the_applied_share_of_a_saturated_command():
+    law = AcacLaw(replace(AcacParameters(), feedforward=True))
+    u0 = law.sample(1.0, 0.0)  # a unit step: u_gs(0) ~ 1650 V, clamped to 50 V
+    assert law.saturated and u0 == law.p.u_max
+    assert law.ugs1 == pytest.approx(u0 - law.u_i - law.u_f, rel=HAND_COMPUTATION_RTOL)
+    literal = AcacLaw(replace(AcacParameters(), feedforward=True, gs_literal=True))
+    literal.sample(1.0, 0.0)
+    assert literal.ugs1 == literal.u_gs > 1000.0  # the paper read literally: the unsaturated value
+
+
+def test_both_readings_of_15_agree_while_nothing_saturates():
+    p = replace(AcacParameters(), u_max=1e6)
+    a, b = AcacLaw(p), AcacLaw(replace(p, gs_literal=True))
+    rng = random.Random(7)
+    for k in range(200):
+        r, y = math.sin(0.05 * k), math.sin(0.05 * k) + rng.uniform(-0.01, 0.01)
+        assert a.sample(r, y) == pytest.approx(b.sample(r, y), rel=1e-12, abs=1e-9)
+
+
+def test_anti_windup_removes_the_alternating_first_commands_and_settles_sooner():
+    """The unit step on the preloaded plant: with (15) fed by its unsaturated value the first
+    three commands are +50, -50, +50 V; fed by what was applied they stay at +50 V and the
+    step settles sooner (measured 0.141 s against 0.166 s)."""
+    from dmservo import closed_loop
+    from dmservo.metrics import step_metrics
+
+    def run(gs_literal):
+        r = closed_loop.run("step_acac_preloaded", controller={"gs_literal": gs_literal}, base_step=0.01)
+        return r["u"][:3], step_metrics(r["time"], r["theta_m"], r["u"])["settling_time"]
+
+    (u_aw, settle_aw), (u_lit, settle_lit) = run(False), run(True)
+    assert list(u_aw) == [50.0, 50.0, 50.0]
+    assert list(u_lit) == [50.0, -50.0, 50.0]
+    assert settle_aw == pytest.approx(0.141, abs=0.002) and settle_lit == pytest.approx(0.166, abs=0.002)
