@@ -30,6 +30,12 @@ def test_step_scenario():
     assert disturbance(5.0, ScenarioParameters(disturbance=5.0)) == 5.0
 
 
+def test_a_smoothed_step_is_a_ramp_to_the_same_height():
+    p = ScenarioParameters(reference=STEP, theta_0=0.5, step_amplitude=-2.0, step_time=1.0, step_rate=4.0)
+    assert [reference(t, p) for t in (0.5, 1.0, 1.25, 1.5, 3.0)] == pytest.approx([0.5, 0.5, -0.5, -1.5, -1.5])
+    assert ScenarioParameters(step_rate=-1.0).problems() and not ScenarioParameters(step_rate=0.0).problems()
+
+
 def test_an_accumulated_float_time_reaches_the_step_at_the_same_communication_point():
     t = 0.0
     for _ in range(5000):
