@@ -9,7 +9,11 @@ post-processed here (see ``fmus/common/README.md`` for the reasons, measured):
   (and the same archive bytes: entries sorted, fixed timestamps);
 * the native FMI wrapper of this project replaces pythonfmu's binary, which turns every Python
   exception into fmi2Fatal and frees the instance (the host then crashes on the next call);
-* ``needsExecutionTool="false"`` where pythonfmu writes "true" (see ``_annotate_model_description``).
+* ``needsExecutionTool="false"`` where pythonfmu writes "true" (see ``_annotate_model_description``);
+* Model Exchange, which pythonfmu does not know, for a slave class that offers it
+  (``MODEL_EXCHANGE``, the plant): ``<ModelExchange>`` beside ``<CoSimulation>`` in the same
+  modelDescription (one archive, one GUID), the ``derivative=`` attributes, ``<Derivatives>``,
+  ``<InitialUnknowns>`` and ``numberOfEventIndicators`` (see :class:`ModelExchange`).
 
 An FMU is written to a temporary file next to its destination and renamed into place, so a
 failed or interrupted build never leaves a half-written FMU, and a rerun is safe.
@@ -76,6 +80,26 @@ class FmuTarget:
         return getattr(module, self.model_identifier)
 
 
+@dataclass(frozen=True)
+class ModelExchange:
+    """What the modelDescription declares for Model Exchange, from the slave class: the state
+    variables (model.py's order), their derivative variables (same order), the number of event
+    indicators, and for each output the states it is computed from (an output not named depends
+    on none: it is set by the host's states only through the state it is)."""
+
+    states: tuple[str, ...]
+    derivatives: tuple[str, ...]
+    n_event_indicators: int
+    output_dependencies: dict[str, tuple[str, ...]] = field(default_factory=dict)
+
+    @classmethod
+    def of(cls, slave_class) -> "ModelExchange | None":
+        if not getattr(slave_class, "MODEL_EXCHANGE", False):
+            return None
+        return cls(tuple(slave_class.STATES), tuple(slave_class.DERIVATIVES), int(slave_class.N_EVENT_INDICATORS),
+                   dict(getattr(slave_class, "OUTPUT_DEPENDENCIES", {})))
+
+
 class BuildError(RuntimeError):
     """The build of an FMU failed; the message names the FMU and the cause."""
 
@@ -122,19 +146,22 @@ def build_fmu(target: FmuTarget, out_dir: Path, native: NativeBinaries | None) -
             for name in set(sys.modules) - modules:
                 if str(stage) in str(getattr(sys.modules[name], "__file__", None) or ""):
                     del sys.modules[name]
-        spec = target.slave_class().VARIABLES
-        data = finish_fmu(Path(raw), spec, target.description, native)
+        cls = target.slave_class()
+        data = finish_fmu(Path(raw), cls.VARIABLES, target.description, native, ModelExchange.of(cls))
         write_atomic(dest, data)
     return dest
 
 
-def finish_fmu(raw_fmu: Path, spec: tuple[Var, ...], description: str, native: NativeBinaries | None) -> bytes:
+def finish_fmu(raw_fmu: Path, spec: tuple[Var, ...], description: str, native: NativeBinaries | None,
+               model_exchange: ModelExchange | None = None) -> bytes:
     """Return the bytes of the finished FMU made from pythonfmu's ``raw_fmu``."""
     with zipfile.ZipFile(raw_fmu) as zf:
         entries = {info.filename: zf.read(info) for info in zf.infolist() if not info.is_dir()}
     md = ET.fromstring(entries.pop("modelDescription.xml"))
     model_identifier = md.find("CoSimulation").get("modelIdentifier")
     _annotate_model_description(md, spec, description)
+    if model_exchange is not None:
+        _declare_model_exchange(md, model_exchange)
 
     if native is not None:
         # pythonfmu's binaries are replaced by the project's; only linux64 is built here.
@@ -215,3 +242,47 @@ def _annotate_model_description(md: ET.Element, spec: tuple[Var, ...], descripti
 
 def _fmt(value: float, type_: str) -> str:
     return str(int(value)) if type_ == "Integer" else repr(float(value))
+
+
+#: attributes FMI 2.0 gives both <CoSimulation> and <ModelExchange>, copied from the former
+_SHARED_CAPABILITIES = ("needsExecutionTool", "canBeInstantiatedOnlyOncePerProcess",
+                        "canNotUseMemoryManagementFunctions", "canGetAndSetFMUstate", "canSerializeFMUstate",
+                        "providesDirectionalDerivative")
+
+
+def _declare_model_exchange(md: ET.Element, me: ModelExchange) -> None:
+    """Add Model Exchange to pythonfmu's co-simulation modelDescription (FMI 2.0, 2.2.1, 3.3)."""
+    cs = md.find("CoSimulation")
+    attrib = {"modelIdentifier": cs.get("modelIdentifier")}
+    attrib.update({k: cs.get(k) for k in _SHARED_CAPABILITIES if cs.get(k) is not None})
+    # the plant has no step events: the host need not call fmi2CompletedIntegratorStep
+    attrib["completedIntegratorStepNotNeeded"] = "true"
+    md.insert(list(md).index(cs), ET.Element("ModelExchange", attrib))  # the schema puts it first
+    md.set("numberOfEventIndicators", str(me.n_event_indicators))
+    variables = list(md.find("ModelVariables"))
+    index = {sv.get("name"): i + 1 for i, sv in enumerate(variables)}  # FMI indices are 1-based
+    missing = [n for n in me.states + me.derivatives if n not in index]
+    if missing or len(me.states) != len(me.derivatives):
+        raise BuildError(f"Model Exchange: states {me.states} and derivatives {me.derivatives} must be variables "
+                         f"of the modelDescription, one derivative per state (missing: {missing})")
+    for state, der in zip(me.states, me.derivatives):
+        typed = variables[index[der] - 1][0]
+        if typed.tag != "Real":
+            raise BuildError(f"Model Exchange: the derivative {der} must be a Real")
+        typed.set("derivative", str(index[state]))
+    structure = md.find("ModelStructure")
+    # In Model Exchange the knowns are the inputs and the states: every output is computed from
+    # states alone (no input feeds through, as in co-simulation), so its dependencies are states.
+    outputs = structure.find("Outputs")
+    for unknown in (outputs if outputs is not None else ()):
+        name = variables[int(unknown.get("index")) - 1].get("name")
+        deps = me.output_dependencies.get(name, (name,) if name in me.states else ())
+        unknown.set("dependencies", " ".join(str(i) for i in sorted(index[d] for d in deps)))
+    derivatives = ET.Element("Derivatives")
+    initial = ET.Element("InitialUnknowns")
+    for der in me.derivatives:  # computed from states and inputs: no dependencies attribute = all
+        ET.SubElement(derivatives, "Unknown", index=str(index[der]))
+        ET.SubElement(initial, "Unknown", index=str(index[der]))
+    position = 1 if outputs is not None else 0
+    structure.insert(position, derivatives)
+    structure.insert(position + 1, initial)

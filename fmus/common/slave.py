@@ -199,7 +199,8 @@ class SpecSlave(Fmi2Slave):
     # -- FMU state (complete: variables, phase, and the subclass's internal state) ---------------
     def _get_fmu_state(self) -> dict[str, Any]:
         return {
-            "variables": {var.name: getattr(self, var.name) for var in self.VARIABLES},
+            # calculated locals (state derivatives) are computed from the rest, not stored
+            "variables": {var.name: getattr(self, var.name) for var in self.VARIABLES if var.initial != "calculated"},
             "phase": self._phase,
             "start_time": self.start_time,
             "internal": self.save_internal(),

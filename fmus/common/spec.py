@@ -54,10 +54,11 @@ class Var:
 
     @property
     def initial(self) -> str | None:
-        """FMI 2.0 ``initial`` attribute: parameters and inputs have none, outputs are exact."""
+        """FMI 2.0 ``initial`` attribute: parameters and inputs have none, outputs are exact;
+        a local without a start value (a state derivative) is calculated."""
         if self.causality in ("parameter", "input"):
             return None
-        if self.causality == "calculatedParameter":
+        if self.causality == "calculatedParameter" or (self.causality == "local" and self.start is None):
             return "calculated"
         return "exact"
 

@@ -17,7 +17,8 @@ from dmservo_fmu_common.slave import FmuInputError, SpecSlave
 from dmservo_fmu_common.spec import Var, parameter, real
 from dmservo_plant.integrator import IntegrationError, PlantIntegrator
 from dmservo_plant.kernel_loader import slow_path_warning
-from dmservo_plant.model import I1, I2, TH1, TH2, THM, W1, W2, WM, PlantParameters, preloaded_state
+from dmservo_plant.model import (I1, I2, N_STATES, STATE_NAMES, TH1, TH2, THM, W1, W2, WM, PlantParameters,
+                                 preloaded_state)
 
 _D = PlantParameters()
 _POS = dict(min=0.0, min_open=True)
@@ -73,6 +74,17 @@ PLANT_VARIABLES: tuple[Var, ...] = (
     parameter("h_max", 0.01, "s", "Largest internal integration step", max=1.0, **_POS),
 )
 
+#: Model Exchange: the continuous states are the outputs named STATE_NAMES (model.py's order) and
+#: their derivatives these locals, computed when read (the build writes <Derivatives> from them).
+_DER_UNITS = {"theta": "rad/s", "omega": "rad/s2", "i": "A/s"}
+DERIVATIVE_NAMES = tuple(f"der({name})" for name in STATE_NAMES)
+PLANT_VARIABLES += tuple(
+    real(der, "local", "continuous", None, _DER_UNITS[name.split("_")[0]], f"Time derivative of {name}")
+    for name, der in zip(STATE_NAMES, DERIVATIVE_NAMES)
+)
+#: the event indicators of Model Exchange, kernel.event_values in this order
+EVENT_INDICATORS = ("contact of gear 1", "contact of gear 2", "stick/slip of motor 1", "stick/slip of motor 2")
+
 _PHYSICAL = PlantParameters.names()
 
 
@@ -84,9 +96,29 @@ class DualMotorPlant(SpecSlave):
     author = "dmservo"
     version = "0.1.0"
 
+    #: the wrapper (native/fmi2_python.c) instantiates it as fmi2ModelExchange too
+    MODEL_EXCHANGE = True
+    STATES = STATE_NAMES
+    DERIVATIVES = DERIVATIVE_NAMES
+    N_EVENT_INDICATORS = len(EVENT_INDICATORS)
+    #: the states each output is computed from besides itself (k(t), c(t) also depend on time)
+    OUTPUT_DEPENDENCIES = {"tau_1": ("theta_1", "omega_1", "theta_m", "omega_m"),
+                           "tau_2": ("theta_2", "omega_2", "theta_m", "omega_m")}
+
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
         self._integrator: PlantIntegrator | None = None
+        self._me = False
+        # The derivatives depend on the inputs, which the wrapper stores without a Python call:
+        # they are computed when read (get_real), never served from a stale attribute.
+        self._der_vr = {vr: DERIVATIVE_NAMES.index(name) for vr, name in self._real_attr.items()
+                        if name in DERIVATIVE_NAMES}
+        for vr in self._der_vr:
+            del self._real_attr[vr]
+        self._fmi2_real_attributes = tuple(None if vr in self._der_vr else name
+                                           for vr, name in enumerate(self._fmi2_real_attributes))
+        self._me_entry = [1.0] * self.N_EVENT_INDICATORS  # indicators where continuous time began
+        self._me_switched: list[int] = []  # event functions switched in the current event
         slow = slow_path_warning(type(self).__name__)
         if slow:  # a host that would silently run 35 times slower must hear it (fmi2Warning)
             self.log(slow, status=Fmi2Status.warning)
@@ -137,8 +169,92 @@ class DualMotorPlant(SpecSlave):
         self.i_1, self.i_2 = x[I1], x[I2]
         self.tau_1, self.tau_2 = integ.contact_torques()
 
+    def get_real(self, vrs):
+        der = self._der_vr
+        if not any(vr in der for vr in vrs):
+            return super().get_real(vrs)
+        if self._integrator is None:
+            names = ", ".join(DERIVATIVE_NAMES[der[vr]] for vr in vrs if vr in der)
+            raise FmuInputError(f"{names}: the derivatives are computed from the state, which exists "
+                                "after fmi2ExitInitializationMode")
+        dx = self._integrator.derivatives(self.u, self.T_d)
+        return [dx[der[vr]] if vr in der else super().get_real([vr])[0] for vr in vrs]
+
+    # -- Model Exchange (FMI 2.0 ch. 3): the host integrates x; this class holds t, x and the modes
+    # in the integrator's containers and calls the kernel's rhs, event_values and switch_mode
+    # through it, the functions advance() uses in co-simulation.  The wrapper checks the calling
+    # sequence; these methods only check values.
+    def me_instantiate(self) -> None:
+        self._me = True
+
+    def me_set_time(self, t: float) -> None:
+        if not math.isfinite(t):
+            raise FmuInputError(f"fmi2SetTime: time = {t!r} is not a finite number")
+        self._integrator.t = t
+        self.tau_1, self.tau_2 = self._integrator.contact_torques()  # k(t), c(t)
+
+    def me_set_states(self, x) -> None:
+        if len(x) != N_STATES:
+            raise FmuInputError(f"fmi2SetContinuousStates: nx = {len(x)}, expected {N_STATES}")
+        bad = [f"{name} = {v!r}" for name, v in zip(STATE_NAMES, x) if not math.isfinite(v)]
+        if bad:
+            raise FmuInputError("fmi2SetContinuousStates: not finite: " + ", ".join(bad))
+        self._integrator.x = x
+        self._publish()
+
+    def me_get_states(self) -> list[float]:
+        return self._integrator.x
+
+    def me_get_derivatives(self) -> list[float]:
+        return self._integrator.derivatives(self.u, self.T_d)
+
+    def me_get_event_indicators(self) -> list[float]:
+        return self._integrator.event_indicators()
+
+    def me_get_nominals(self) -> list[float]:
+        # rad, rad/s and A of order one in the paper's scenarios: the FMI default
+        return [1.0] * N_STATES
+
+    def me_enter_event_mode(self) -> None:
+        self._me_switched = []
+
+    def _me_crossed(self, g) -> list[int]:
+        # An event function switches its mode once it is < 0, or exactly 0 after it was > 0 when
+        # continuous time began: one that starts at 0 in its new mode (a motor that reverses
+        # starts with s*omega = 0) is where the kernel's advance() starts it too, not an event.
+        entry = self._me_entry
+        return [j for j, v in enumerate(g) if j not in self._me_switched and (v < 0.0 or (v == 0.0 and entry[j] > 0.0))]
+
+    def me_new_discrete_states(self):
+        """One mode switch per call, as advance() makes one per located event; a further crossed
+        function asks the host for another call.  Returns fmi2EventInfo's fields
+        (newDiscreteStatesNeeded, terminateSimulation, nominalsOfContinuousStatesChanged,
+        valuesOfContinuousStatesChanged, nextEventTimeDefined, nextEventTime)."""
+        integ = self._integrator
+        crossed = self._me_crossed(integ.event_indicators())
+        if not crossed:
+            return False, False, False, False, False, 0.0
+        x_before = integ.x
+        integ.switch(crossed[0])
+        self._me_switched.append(crossed[0])
+        self._publish()
+        more = bool(self._me_crossed(integ.event_indicators()))
+        return more, False, False, integ.x != x_before, False, 0.0
+
+    def me_enter_continuous_time_mode(self) -> None:
+        self._me_entry = self._integrator.event_indicators()
+
+    def me_completed_integrator_step(self):
+        """(enterEventMode, terminateSimulation): the plant has no step events."""
+        return False, False
+
     def save_internal(self) -> dict:
-        return {} if self._integrator is None else {"integrator": self._integrator.save()}
+        if self._integrator is None:
+            return {}
+        internal = {"integrator": self._integrator.save()}
+        if self._me:
+            internal["me"] = {"entry": list(self._me_entry), "switched": list(self._me_switched)}
+        return internal
 
     def load_internal(self, internal: dict) -> None:
         if "integrator" not in internal:
@@ -147,5 +263,12 @@ class DualMotorPlant(SpecSlave):
         if self._integrator is None:
             p = self._parameters()
             self._integrator = PlantIntegrator(p, [0.0] * 8, 0.0, rtol=self.rtol, atol=self.atol, h_max=self.h_max)
+        me = internal.get("me", {"entry": [1.0] * self.N_EVENT_INDICATORS, "switched": []})
+        entry, switched = me.get("entry"), me.get("switched")
+        if (not isinstance(entry, list) or len(entry) != self.N_EVENT_INDICATORS
+                or not all(isinstance(v, (int, float)) and math.isfinite(v) for v in entry)
+                or not isinstance(switched, list) or not all(v in range(self.N_EVENT_INDICATORS) for v in switched)):
+            raise FmuInputError(f"not an FMU state of the plant: Model Exchange part {me!r}")
         self._integrator.p = self._parameters()
         self._integrator.load(internal["integrator"])
+        self._me_entry, self._me_switched = [float(v) for v in entry], list(switched)

@@ -83,6 +83,8 @@ class PlantIntegrator:
         self._S = b.vector([t0, min(h_max, 1e-4), t0, 0.0])  # t, h, t and h of a failure
         self._N = b.ivector([0, 0, 0])  # n_steps, n_rejected, n_events
         self._W = b.zeros(b.kernel.WORK_SIZE)
+        self._dx = b.zeros(b.kernel.N_STATES)  # Model Exchange: derivatives and event indicators
+        self._g = b.zeros(4)
 
     # -- state --------------------------------------------------------------------------------
     @property
@@ -154,6 +156,26 @@ class PlantIntegrator:
     def contact_torques(self) -> tuple[float, float]:
         """tau_1, tau_2 (N.m) at the current state."""
         return self._k.contact_torques(self._S[0], self._x, 0, self._P, self._modes)
+
+    # -- Model Exchange: the host integrates, with the kernel functions advance() uses ---------
+    def derivatives(self, u: float, T_d: float) -> list[float]:
+        """dx/dt at (t, x) in the current modes with u (V) and T_d (N.m): ``kernel.rhs``."""
+        self._k.rhs(self._S[0], self._x, 0, self._dx, 0, float(u), float(T_d), self._P, self._modes)
+        return [float(v) for v in self._dx]
+
+    def event_indicators(self) -> list[float]:
+        """The event functions of the current modes at (t, x): ``kernel.event_values`` (> 0 while
+        the mode holds; the mode must switch where one reaches zero)."""
+        self._k.event_values(self._S[0], self._x, 0, self._P, self._modes, self._g, 0)
+        return [float(v) for v in self._g]
+
+    def switch(self, which: int) -> None:
+        """Switch the mode of event function ``which`` at (t, x): ``kernel.switch_mode`` (it may
+        set a motor speed to exactly 0); counted in ``n_events`` as advance() counts its own."""
+        if which not in (0, 1, 2, 3):
+            raise ValueError(f"event index {which!r} is not one of 0..3")
+        self._k.switch_mode(self._S[0], self._x, 0, self._P, self._modes, int(which))
+        self._N[2] += 1
 
     # -- integration --------------------------------------------------------------------------
     def advance(self, t_end: float, u: float, T_d: float) -> None:

@@ -58,7 +58,9 @@
     X(SetInteger) X(SetBoolean) X(SetString) X(GetFMUstate) X(SetFMUstate) X(FreeFMUstate)                         \
     X(SerializedFMUstateSize) X(SerializeFMUstate) X(DeSerializeFMUstate) X(GetDirectionalDerivative)              \
     X(SetRealInputDerivatives) X(GetRealOutputDerivatives) X(DoStep) X(CancelStep) X(GetStatus) X(GetRealStatus)   \
-    X(GetIntegerStatus) X(GetBooleanStatus) X(GetStringStatus)
+    X(GetIntegerStatus) X(GetBooleanStatus) X(GetStringStatus) X(EnterEventMode) X(NewDiscreteStates)               \
+    X(EnterContinuousTimeMode) X(CompletedIntegratorStep) X(SetTime) X(SetContinuousStates) X(GetDerivatives)       \
+    X(GetEventIndicators) X(GetContinuousStates) X(GetNominalsOfContinuousStates)
 
 static struct {
 #define FIELD(name) fmi2##name##TYPE *name;
@@ -371,6 +373,23 @@ fmi2Status fmi2GetIntegerStatus(fmi2Component c, const fmi2StatusKind s, fmi2Int
 fmi2Status fmi2GetBooleanStatus(fmi2Component c, const fmi2StatusKind s, fmi2Boolean *v) {
     CALL(GetBooleanStatus, c, s, v);
 }
+/* Model Exchange */
+fmi2Status fmi2EnterEventMode(fmi2Component c) { CALL(EnterEventMode, c); }
+fmi2Status fmi2NewDiscreteStates(fmi2Component c, fmi2EventInfo *info) { CALL(NewDiscreteStates, c, info); }
+fmi2Status fmi2EnterContinuousTimeMode(fmi2Component c) { CALL(EnterContinuousTimeMode, c); }
+fmi2Status fmi2CompletedIntegratorStep(fmi2Component c, fmi2Boolean noSetPrior, fmi2Boolean *enterEventMode,
+                                       fmi2Boolean *terminate) {
+    CALL(CompletedIntegratorStep, c, noSetPrior, enterEventMode, terminate);
+}
+fmi2Status fmi2SetTime(fmi2Component c, fmi2Real t) { CALL(SetTime, c, t); }
+fmi2Status fmi2SetContinuousStates(fmi2Component c, const fmi2Real x[], size_t n) { CALL(SetContinuousStates, c, x, n); }
+fmi2Status fmi2GetDerivatives(fmi2Component c, fmi2Real dx[], size_t n) { CALL(GetDerivatives, c, dx, n); }
+fmi2Status fmi2GetEventIndicators(fmi2Component c, fmi2Real z[], size_t n) { CALL(GetEventIndicators, c, z, n); }
+fmi2Status fmi2GetContinuousStates(fmi2Component c, fmi2Real x[], size_t n) { CALL(GetContinuousStates, c, x, n); }
+fmi2Status fmi2GetNominalsOfContinuousStates(fmi2Component c, fmi2Real x[], size_t n) {
+    CALL(GetNominalsOfContinuousStates, c, x, n);
+}
+
 fmi2Status fmi2GetStringStatus(fmi2Component c, const fmi2StatusKind s, fmi2String *v) {
     CALL(GetStringStatus, c, s, v);
 }
