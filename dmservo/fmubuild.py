@@ -160,7 +160,7 @@ def finish_fmu(raw_fmu: Path, spec: tuple[Var, ...], description: str, native: N
     md = ET.fromstring(entries.pop("modelDescription.xml"))
     model_identifier = md.find("CoSimulation").get("modelIdentifier")
     _annotate_model_description(md, spec, description)
-    if model_exchange is not None:
+    if model_exchange is not None and native is not None:  # pythonfmu's own binary has no ME functions
         _declare_model_exchange(md, model_exchange)
 
     if native is not None:

@@ -6,7 +6,7 @@ from pathlib import Path
 
 from fmpy import extract, read_model_description
 from fmpy.fmi2 import (
-    FMU2Slave, calloc, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
+    FMU2Model, FMU2Slave, calloc, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
     fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, free,
 )
 
@@ -88,4 +88,32 @@ def unpack(fmu: Path, dest: Path) -> str:
     return extract(str(fmu), str(dest))
 
 
+class FMU2LoggedModel(FMU2Model):
+    """The same for Model Exchange: fmpy's FMU2Model, instantiated as fmi2ModelExchange, keeping
+    every log message (instance names unique among the live instances)."""
+
+    def __init__(self, fmu_dir: str, instance_name: str = "instance"):
+        md = read_model_description(fmu_dir)
+        super().__init__(guid=md.guid, unzipDirectory=fmu_dir,
+                         modelIdentifier=md.modelExchange.modelIdentifier, instanceName=instance_name)
+        self.model_description = md
+        self.vr = {v.name: v.valueReference for v in md.modelVariables}
+        _MESSAGES[instance_name] = self.messages = []
+        self._callbacks = fmi2CallbackFunctions()
+        self._callbacks.logger = _LOGGER
+        self._callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+        self._callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+        from ctypes import byref
+
+        from fmpy.logging import addLoggerProxy
+
+        addLoggerProxy(byref(self._callbacks))
+
+    start = FMU2LoggedSlave.start
+    set = FMU2LoggedSlave.set
+    get = FMU2LoggedSlave.get
+    log_text = FMU2LoggedSlave.log_text
+
+
 LoggedSlave = FMU2LoggedSlave
+LoggedModel = FMU2LoggedModel

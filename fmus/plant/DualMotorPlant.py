@@ -178,7 +178,8 @@ class DualMotorPlant(SpecSlave):
             raise FmuInputError(f"{names}: the derivatives are computed from the state, which exists "
                                 "after fmi2ExitInitializationMode")
         dx = self._integrator.derivatives(self.u, self.T_d)
-        return [dx[der[vr]] if vr in der else super().get_real([vr])[0] for vr in vrs]
+        base = super().get_real  # (zero-argument super() does not work inside the comprehension)
+        return [dx[der[vr]] if vr in der else base([vr])[0] for vr in vrs]
 
     # -- Model Exchange (FMI 2.0 ch. 3): the host integrates x; this class holds t, x and the modes
     # in the integrator's containers and calls the kernel's rhs, event_values and switch_mode
