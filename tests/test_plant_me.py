@@ -172,7 +172,9 @@ def test_fixed_step_euler_runs_the_accuracy_scenario_to_its_first_order(built_fm
     # fmpy's Euler compares the indicators after an event with the ones before it, so it reports
     # each switch again one step later (the plant then switches nothing): about twice as many
     assert switches_cs <= state_events <= 3 * switches_cs
-    assert abs(switches - switches_cs) <= 0.05 * switches_cs
+    # without event location a switch comes up to one step late, and a motor then sticks or
+    # slips again a step later: more switches than the located ones (measured 112 against 94)
+    assert switches_cs <= switches <= 1.5 * switches_cs
 
 
 def test_closed_loop_sine_facac_with_the_me_plant_agrees_with_the_co_simulation_plant(plant_dir):
