@@ -327,7 +327,9 @@ def test_bad_instantiation_returns_null(open_slave, probe, tmp_path):
     assert instantiate("missing", "file:///no/such%20folder/resources") is None
     assert "cannot read /no/such folder/resources/slavemodule.txt" in messages("missing")[0]
     assert instantiate("me", (probe[0] / "resources").as_uri(), fmi2ModelExchange) is None
-    assert "only fmi2CoSimulation" in messages("me")[0]
+    assert "is a co-simulation FMU only (its modelDescription has no <ModelExchange>)" in messages("me")[0]
+    assert instantiate("kind7", (probe[0] / "resources").as_uri(), 7) is None
+    assert "fmuType = 7 is neither fmi2ModelExchange (0) nor fmi2CoSimulation (1)" in messages("kind7")[0]
     bad = tmp_path / "bad fmu" / "resources"
     shutil.copytree(probe[0], bad.parent)
     (bad / "slavemodule.txt").write_text("NoSuchSlave\n")
