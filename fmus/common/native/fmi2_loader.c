@@ -1,5 +1,6 @@
 /* fmi2_loader.c -- the FMUs' binaries/linux64/<model>.so: makes sure Python is in the process,
- * then forwards every FMI 2.0 call to the wrapper (fmi2_python.so, shipped next to this file).
+ * then forwards every FMI 2.0 call to the wrapper (fmi2_python.so, shipped next to this file):
+ * the co-simulation and the Model Exchange functions (the wrapper decides which an FMU offers).
  *
  * Why a second library: the wrapper uses the Python C API and is not linked against libpython
  * (a Python host provides the symbols, and must not get a second libpython). A C host has no
