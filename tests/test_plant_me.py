@@ -280,38 +280,19 @@ def test_calling_sequence_is_checked_for_each_interface(plant_dir):
 
 
 def test_a_co_simulation_only_fmu_refuses_model_exchange(built_fmus, tmp_path):
+    from fmpy import read_model_description
     from fmpy.fmi2 import FMU2Model
 
     d = unpack(built_fmus["ServoScenario"], tmp_path / "scen")
-    from fmpy import read_model_description
-
     md = read_model_description(d)
     m = FMU2Model(guid=md.guid, unzipDirectory=d, modelIdentifier=md.coSimulation.modelIdentifier,
                   instanceName="scen_me")
-    messages = []
+    # the harness's logger: fmpy's logger proxy keeps one logger for the process, which must outlive m
+    probe = LoggedSlave(d, "scen_me")
     with pytest.raises(Exception):  # fmpy: "Failed to instantiate model" on NULL
-        _instantiate_logged(m, messages)
-    assert any("co-simulation FMU only" in msg for msg in messages), messages
-    m.freeLibrary()
-
-
-def _instantiate_logged(m, messages):
-    from ctypes import byref
-
-    from fmpy.fmi2 import (calloc, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
-                           fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, free)
-    from fmpy.logging import addLoggerProxy
-
-    def log(env, name, status, category, message):
-        messages.append(message.decode())
-
-    cb = fmi2CallbackFunctions()
-    cb.logger = fmi2CallbackLoggerTYPE(log)
-    cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
-    cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
-    addLoggerProxy(byref(cb))
-    m._keep = cb
-    m.instantiate(callbacks=cb, loggingOn=True)
+        m.instantiate(callbacks=probe._callbacks, loggingOn=True)
+    assert "ServoScenario is a co-simulation FMU only (its modelDescription has no <ModelExchange>): " \
+        "instantiate it with fmi2CoSimulation" in probe.log_text()
 
 
 def test_fmu_state_covers_the_model_exchange_state(plant_dir):
@@ -354,5 +335,23 @@ def test_fmu_state_covers_the_model_exchange_state(plant_dir):
         fresh.fmu.setFMUstate(fresh.fmu.deSerializeFMUstate(cs_blob))
     fresh.terminate()
     cs.freeFMUstate(cs_state)
+    cs.terminate()
+    cs.freeInstance()
+
+
+def test_the_derivative_variables_are_the_derivatives(plant_dir):
+    """der(x) read by fmi2GetReal is fmi2GetDerivatives' value (ME) and the kernel's rhs (CS)."""
+    stepper = ModelExchangeStepper(plant_dir, "me_der")
+    stepper.set(u=120.0, T_d=1.0)
+    stepper.do_step(0.0, 0.3)
+    dx = np.empty(8)
+    stepper.fmu.getDerivatives(dx.ctypes.data_as(POINTER(c_double)), 8)
+    assert stepper.get(*(f"der({n})" for n in STATE_NAMES)) == list(dx)
+    assert dx[4] == stepper.get("omega_m")[0] and dx[0] == stepper.get("omega_1")[0]
+    stepper.terminate()
+    cs = LoggedSlave(plant_dir, "cs_der").start()
+    cs.set("u", 120.0)
+    cs.doStep(0.0, 0.3)
+    assert cs.get("der(theta_m)", "der(theta_2)") == cs.get("omega_m", "omega_2")
     cs.terminate()
     cs.freeInstance()

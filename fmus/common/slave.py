@@ -47,7 +47,8 @@ class SpecSlave(Fmi2Slave):
         self.start_time = 0.0
         first = len(self.vars)
         for var in self.VARIABLES:
-            setattr(self, var.name, var.start)
+            if var.initial != "calculated":  # a calculated value is the subclass's to provide
+                setattr(self, var.name, var.start)
             self.register_variable(self._make_variable(var), nested=False)
         # The fast paths of get_real/set_real (they run every communication step): value
         # reference -> attribute, for the Reals registered above (pythonfmu numbers them in order).

@@ -109,14 +109,6 @@ class DualMotorPlant(SpecSlave):
         super().__init__(**kwargs)
         self._integrator: PlantIntegrator | None = None
         self._me = False
-        # The derivatives depend on the inputs, which the wrapper stores without a Python call:
-        # they are computed when read (get_real), never served from a stale attribute.
-        self._der_vr = {vr: DERIVATIVE_NAMES.index(name) for vr, name in self._real_attr.items()
-                        if name in DERIVATIVE_NAMES}
-        for vr in self._der_vr:
-            del self._real_attr[vr]
-        self._fmi2_real_attributes = tuple(None if vr in self._der_vr else name
-                                           for vr, name in enumerate(self._fmi2_real_attributes))
         self._me_entry = [1.0] * self.N_EVENT_INDICATORS  # indicators where continuous time began
         self._me_switched: list[int] = []  # event functions switched in the current event
         slow = slow_path_warning(type(self).__name__)
@@ -169,17 +161,16 @@ class DualMotorPlant(SpecSlave):
         self.i_1, self.i_2 = x[I1], x[I2]
         self.tau_1, self.tau_2 = integ.contact_torques()
 
-    def get_real(self, vrs):
-        der = self._der_vr
-        if not any(vr in der for vr in vrs):
-            return super().get_real(vrs)
-        if self._integrator is None:
-            names = ", ".join(DERIVATIVE_NAMES[der[vr]] for vr in vrs if vr in der)
-            raise FmuInputError(f"{names}: the derivatives are computed from the state, which exists "
-                                "after fmi2ExitInitializationMode")
-        dx = self._integrator.derivatives(self.u, self.T_d)
-        base = super().get_real  # (zero-argument super() does not work inside the comprehension)
-        return [dx[der[vr]] if vr in der else base([vr])[0] for vr in vrs]
+    def __getattr__(self, name):
+        # Only for names no attribute has: the derivatives der(theta_1) ... der(i_2).  They depend
+        # on the inputs, which the wrapper stores without a Python call, so they are computed when
+        # read (by pythonfmu's getter, get_real or the wrapper's attribute fast path alike).
+        if name.startswith("der(") and name in DERIVATIVE_NAMES:
+            integ = self.__dict__.get("_integrator")
+            if integ is None:
+                raise FmuInputError(f"{name} is computed from the state, which exists after fmi2ExitInitializationMode")
+            return integ.derivatives(self.u, self.T_d)[DERIVATIVE_NAMES.index(name)]
+        raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
 
     # -- Model Exchange (FMI 2.0 ch. 3): the host integrates x; this class holds t, x and the modes
     # in the integrator's containers and calls the kernel's rhs, event_values and switch_mode
