@@ -47,7 +47,8 @@ class SpecSlave(Fmi2Slave):
         self.start_time = 0.0
         first = len(self.vars)
         for var in self.VARIABLES:
-            setattr(self, var.name, var.start)
+            if var.initial != "calculated":  # a calculated value is the subclass's to provide
+                setattr(self, var.name, var.start)
             self.register_variable(self._make_variable(var), nested=False)
         # The fast paths of get_real/set_real (they run every communication step): value
         # reference -> attribute, for the Reals registered above (pythonfmu numbers them in order).
@@ -199,7 +200,8 @@ class SpecSlave(Fmi2Slave):
     # -- FMU state (complete: variables, phase, and the subclass's internal state) ---------------
     def _get_fmu_state(self) -> dict[str, Any]:
         return {
-            "variables": {var.name: getattr(self, var.name) for var in self.VARIABLES},
+            # calculated locals (state derivatives) are computed from the rest, not stored
+            "variables": {var.name: getattr(self, var.name) for var in self.VARIABLES if var.initial != "calculated"},
             "phase": self._phase,
             "start_time": self.start_time,
             "internal": self.save_internal(),
