@@ -161,8 +161,10 @@ static void switch_mode(double t, double *x, const double *P, int64_t *modes, in
         double net = P[P_K_D] * x[I1 + j] - (j == 0 ? tau1 : tau2);
         int64_t s = modes[S1 + j];
         x[2 * j + 1] = 0.0;
-        if (s != 0)
-            modes[S1 + j] = fabs(net) < P[P_F_S] ? 0 : -s;
+        /* Karnopp: sticks if its speed reached 0 and friction holds the torque; else slides
+           (on) in the direction of the torque (kernel.switch_mode) */
+        if (s != 0 && fabs(net) < P[P_F_S])
+            modes[S1 + j] = 0;
         else
             modes[S1 + j] = net > 0.0 ? 1 : -1;
     }
@@ -223,14 +225,20 @@ static double locate(double t, const double *x, double h, const double *P, const
     int best_j = -1;
     for (int j = 0; j < 4; j++) {
         if (!(W[W_GN + j] < 0.0)) continue;
-        double a = 0.0, b = 1.0, ga = W[W_GO + j], theta;
+        double a = 0.0, b = 1.0, ga = W[W_GO + j], theta = 0.0;
         event_values(t + h, W + W_XN, P, modes, W + W_GT);
         double gb = W[W_GT + j];
-        if (ga <= 0.0) {
-            theta = 0.0;
-        } else {
+        double tol = event_tol / h;
+        if (ga == 0.0) { /* entered on its surface: look just past the start (kernel.locate) */
+            a = tol < 1.0 ? tol : 1.0;
+            dense(x, h, a, W);
+            event_values(t + a * h, W + W_XD, P, modes, W + W_GT);
+            ga = W[W_GT + j];
+            theta = a;
+        }
+        /* ga < 0: through its surface at the start, theta = 0 */
+        if (ga > 0.0) {
             int side = 0;
-            double tol = event_tol / h;
             for (int it = 0; it < 100; it++) {
                 if (b - a <= tol) break;
                 double m = b - gb * (b - a) / (gb - ga);

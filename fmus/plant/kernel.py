@@ -331,9 +331,12 @@ def switch_mode(t, x, xo, P, modes, which):
         net = P[P_K_D] * x[xo + I1 + j] - (tau1 if j == 0 else tau2)
         s = modes[S1 + j]
         x[xo + 2 * j + 1] = 0.0
-        if s != 0:
-            modes[S1 + j] = 0 if abs(net) < P[P_F_S] else -s
+        if s != 0 and abs(net) < P[P_F_S]:
+            modes[S1 + j] = 0  # its speed reached 0 and friction holds the torque on it: sticks
         else:
+            # breaks away, or reaches 0 while sliding and friction cannot hold it: slides (on)
+            # in the direction of the torque.  Not -s: at a genuine zero crossing the two agree,
+            # and where they do not the motor would be sent against the torque (README.md)
             modes[S1 + j] = 1 if net > 0.0 else -1
 
 
@@ -455,6 +458,13 @@ def locate(t, x, h, P, modes, event_tol, W):
     Illinois (modified regula falsi) on each function along the continuous extension, to
     event_tol in time; the point returned is on the far side of the zero (g <= 0).  Returns
     (t_event, index) and leaves the state at the event in W[W_XD:W_XD+8].
+
+    A function that is exactly 0 at the step start was entered on its surface (a motor that
+    breaks away or reverses starts its slip mode at omega = 0): only a return to the surface
+    after leaving it on the valid side is an event, so it is bracketed from event_tol past the
+    start; if it is not positive there it left on the invalid side, and the event is put there
+    (not at the start, where the same switch would be taken again at the same instant: the
+    chattering of README.md, "Stick/slip at a reversal").
     """
     best_theta = 2.0
     best_j = -1
@@ -463,14 +473,21 @@ def locate(t, x, h, P, modes, event_tol, W):
             continue
         a = 0.0
         b = 1.0
+        theta = 0.0
         ga = W[W_GO + j]
         event_values(t + h, W, W_XN, P, modes, W, W_GT)
         gb = W[W_GT + j]
-        if ga <= 0.0:
-            theta = 0.0  # already at (or through) the switching surface at the step start
-        else:
+        tol = event_tol / h
+        if ga == 0.0:  # on its surface at the start (also -0.0): look just past it
+            a = tol if tol < 1.0 else 1.0
+            dense(x, h, a, W)
+            event_values(t + a * h, W, W_XD, P, modes, W, W_GT)
+            ga = W[W_GT + j]
+            theta = a
+        # ga < 0: through its surface at the start, theta = 0: a switch of the other element
+        # moved it there (a gear's engagement changed the torque on its stuck motor above F_s)
+        if ga > 0.0:
             side = 0
-            tol = event_tol / h
             for _ in range(100):
                 if b - a <= tol:
                     break
