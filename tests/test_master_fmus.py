@@ -84,8 +84,9 @@ def test_gauss_seidel_loop_does_not_depend_on_the_communication_step(ssp_dir, gs
 
 
 def test_jacobi_delay_costs_at_ts_and_little_at_ts_over_10(ssp_dir):
-    # on the preloaded system: in the default regime Jacobi at Ts stops on the plant's stick/slip
-    # chattering (fmus/plant/README.md, "Known limitation")
+    # on the preloaded system, where the loop is linear enough for a clean comparison (the default
+    # regime's Jacobi at Ts, which once stopped on the plant's stick/slip chattering, is run in
+    # tests/test_stick_slip.py)
     ssp = ssp_dir / "sine_facac_preloaded.ssp"
     gs = tracking_error(simulate(ssp).data)
     at_ts = tracking_error(simulate(ssp, algorithm="jacobi", step_size=0.01).data)

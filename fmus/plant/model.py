@@ -257,6 +257,8 @@ def event_values(t: float, x, u: float, T_d: float, p: PlantParameters, modes) -
     g+ = min(z - alpha, (k (z - alpha) + c z_dot) / k) is positive iff the gear is on its
     forward flank and pushing (damping never pulls), g- its mirror image;
     for motor i, slip s: s*omega_i ; stick: F_s - |k_d i_i - tau_i|.
+    A slip mode entered at omega_i = 0 (breakaway, reversal) starts with its function at 0:
+    it switches only when the speed comes back to 0 after leaving it (``kernel.locate``).
     """
     return make_event_values(p, modes, u, T_d)(t, x)
 
@@ -266,9 +268,9 @@ def switch_mode(t: float, x, u: float, T_d: float, p: PlantParameters, modes, wh
 
     Contact: the gear enters the flank it reached or leaves contact.  Friction (Karnopp):
     a sliding motor whose speed reaches zero sticks if the torque on it, |k_d i - tau|, is
-    below F_s (so never without friction, F_s = 0), otherwise it slides on in the other
-    direction; a sticking motor breaks away in the direction of that torque when it exceeds
-    F_s.  omega_i is set to exactly 0 at these events (it is 0 to the root-finding tolerance),
+    below F_s (so never without friction, F_s = 0), otherwise it slides on in the direction of
+    that torque (it reverses); a sticking motor breaks away in the direction of that torque
+    when it reaches F_s.  omega_i is set to exactly 0 at these events (it is 0 to the root-finding tolerance),
     so that the new mode starts consistently.
     """
     if which not in (0, 1, 2, 3):
