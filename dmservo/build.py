@@ -17,7 +17,7 @@ def build_all(out_dir: Path, stock_binary: bool = False, only: list[str] | None 
             raise ValueError(f"unknown FMU {', '.join(unknown)}; expected one of {', '.join(sorted(known))}")
     native = None if stock_binary else NativeBinaries.compile(out_dir)
     fmus = [
-        build_fmu(t, out_dir / "fmus", native)
+        build_fmu(t, out_dir / "fmus", native, work_dir=out_dir)
         for t in TARGETS
         if not only or t.model_identifier in only
     ]
@@ -26,8 +26,9 @@ def build_all(out_dir: Path, stock_binary: bool = False, only: list[str] | None 
     from dmservo_ssp import SOURCES
 
     ssps, _skipped = pack_all(SOURCES, out_dir / "fmus", out_dir / "ssp")
-    # Compile the plant's numba kernel now (cached per machine and kernel version), so that the
-    # first simulation does not pay the few seconds of JIT compilation.
+    # The plant FMU carries its kernel compiled ahead of time (dmservo/kernel_aot.py); in-process
+    # callers of the checkout (dmservo paper's studies, the tests) run numba's. Compile that one now
+    # (cached per machine and kernel version), so that their first run does not pay for it.
     from dmservo_plant.kernel_loader import warm_up
 
     warm_up()

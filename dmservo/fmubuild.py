@@ -26,6 +26,7 @@ import uuid
 import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Callable
 from xml.etree import ElementTree as ET
 
 from dmservo_fmu_common.spec import Var, by_name
@@ -63,13 +64,16 @@ class FmuTarget:
     """One FMU of the project.
 
     ``script`` is the pythonfmu script (module name == class name == model identifier);
-    ``packages`` maps import names to the source folders shipped into ``resources/``.
+    ``packages`` maps import names to the source folders shipped into ``resources/``;
+    ``compiled`` makes files that are built, not copied (the plant's ahead-of-time kernel): called
+    with the build's work folder, it returns ``{path under resources/: file}``.
     """
 
     model_identifier: str
     script: Path
     packages: dict[str, Path] = field(default_factory=dict)
     description: str = ""
+    compiled: Callable[[Path], dict[str, Path]] | None = None
 
     def slave_class(self):
         module = importlib.import_module(f"{next(iter(self.packages))}.{self.model_identifier}")
@@ -85,11 +89,13 @@ GUID_FILE = "resources/fmu_guid.txt"
 
 
 def _copy_package(src: Path, dest: Path) -> None:
-    shutil.copytree(src, dest, ignore=shutil.ignore_patterns("__pycache__", "*.pyc", "native"))
+    # compiled files (an extension module left in a checkout) come only from target.compiled
+    shutil.copytree(src, dest, ignore=shutil.ignore_patterns("__pycache__", "*.pyc", "native", "*.so", "*.pyd"))
 
 
-def build_fmu(target: FmuTarget, out_dir: Path, native: NativeBinaries | None) -> Path:
-    """Build ``target`` into ``out_dir/<model_identifier>.fmu`` and return its path."""
+def build_fmu(target: FmuTarget, out_dir: Path, native: NativeBinaries | None, work_dir: Path | None = None) -> Path:
+    """Build ``target`` into ``out_dir/<model_identifier>.fmu`` and return its path (``work_dir``,
+    default ``out_dir``'s parent, is where compiled parts are made when no cache folder is trusted)."""
     from pythonfmu.builder import FmuBuilder
 
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -104,6 +110,15 @@ def build_fmu(target: FmuTarget, out_dir: Path, native: NativeBinaries | None) -
         for import_name, src in target.packages.items():
             _copy_package(src, stage / import_name)
             project_files.append(stage / import_name)
+        if target.compiled is not None:
+            try:
+                made = target.compiled(Path(work_dir or out_dir.parent))
+            except RuntimeError as exc:  # KernelBuildError: names what is missing
+                raise BuildError(f"{target.model_identifier}: {exc}") from exc
+            for rel, path in made.items():
+                if rel.split("/")[0] not in target.packages:
+                    raise BuildError(f"{target.model_identifier}: compiled file {rel} is outside its packages")
+                shutil.copyfile(path, stage / rel)
         # pythonfmu's builder imports the script from the stage with the stage put on sys.path;
         # the stage is deleted below: neither the path nor the module may stay behind
         path, modules = list(sys.path), set(sys.modules)

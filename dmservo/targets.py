@@ -9,6 +9,7 @@ import dmservo_plant
 import dmservo_scenario
 
 from .fmubuild import FmuTarget
+from .kernel_aot import resources as plant_kernel_aot
 
 
 def _folder(package) -> Path:
@@ -26,6 +27,7 @@ TARGETS: tuple[FmuTarget, ...] = (
         PLANT / "DualMotorPlant.py",
         {"dmservo_plant": PLANT, "dmservo_fmu_common": COMMON},
         "Dual-motor driving servo with backlash, Stribeck friction and bias torque (paper eqs. 1-4, Table 1)",
+        compiled=plant_kernel_aot,  # resources/dmservo_plant/_kernel_aot<EXT_SUFFIX>
     ),
     FmuTarget(
         "ServoScenario",

@@ -16,7 +16,7 @@ from pythonfmu.enums import Fmi2Status
 from dmservo_fmu_common.slave import FmuInputError, SpecSlave
 from dmservo_fmu_common.spec import Var, parameter, real
 from dmservo_plant.integrator import IntegrationError, PlantIntegrator
-from dmservo_plant.kernel_loader import slow_path_warning
+from dmservo_plant.kernel_loader import fallback_warning
 from dmservo_plant.model import I1, I2, TH1, TH2, THM, W1, W2, WM, PlantParameters, preloaded_state
 
 _D = PlantParameters()
@@ -87,9 +87,9 @@ class DualMotorPlant(SpecSlave):
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
         self._integrator: PlantIntegrator | None = None
-        slow = slow_path_warning(type(self).__name__)
-        if slow:  # a host that would silently run 35 times slower must hear it (fmi2Warning)
-            self.log(slow, status=Fmi2Status.warning)
+        fallback = fallback_warning(type(self).__name__)
+        if fallback:  # a host that would silently wait for numba or run 35 times slower must hear it
+            self.log(fallback, status=Fmi2Status.warning)
 
     def _parameters(self) -> PlantParameters:
         return PlantParameters(**{name: getattr(self, name) for name in _PHYSICAL})

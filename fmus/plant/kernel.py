@@ -13,7 +13,10 @@ run as Python, which index faster in CPython), no allocation in the hot path, no
 Each function is decorated with :func:`jit`, which is numba's ``njit(cache=True)`` when numba
 imports and ``DMSERVO_NO_NUMBA`` is unset or ``0``, and the identity otherwise: the same source
 runs compiled or as plain Python (:mod:`dmservo_plant.kernel_loader` picks, and keeps the
-compiled code in a stable cache).
+compiled code in a stable cache).  ``dmservo build`` also compiles this very file ahead of time
+with Cython (pure-Python mode: the C types are in ``kernel.pxd``, ``dmservo/kernel_aot.py``
+explains the build); in that module ``cython.compiled`` is true, ``jit`` is the identity and
+numba is never imported.
 
 Containers (SI units)
     P      parameters, ``len(PARAM_NAMES)`` floats in the order of :data:`PARAM_NAMES`
@@ -35,10 +38,16 @@ import os
 #: The loader sets this module attribute to True before executing the module to get the plain
 #: Python kernel even when numba is installed (the tests compare both).
 FORCE_PYTHON = globals().get("FORCE_PYTHON", False)
+try:  # True only in the module Cython compiled from this file ahead of time (kernel.pxd)
+    import cython
+
+    AOT = bool(cython.compiled)
+except ImportError:  # Cython is needed to build, not to run
+    AOT = False
 
 
 def _numba():
-    if FORCE_PYTHON or os.environ.get("DMSERVO_NO_NUMBA", "0").strip() not in ("", "0"):
+    if AOT or FORCE_PYTHON or os.environ.get("DMSERVO_NO_NUMBA", "0").strip() not in ("", "0"):
         return None
     try:
         import numba
@@ -48,9 +57,10 @@ def _numba():
 
 
 _nb = _numba()
-COMPILED = _nb is not None
-#: "numba <version>" or "python"
-BACKEND = f"numba {_nb.__version__}" if COMPILED else "python"
+COMPILED = AOT or _nb is not None
+#: "numba <version>", "python", or in the ahead-of-time module "aot" (the build appends its
+#: record: BACKEND = "aot (Cython <version>, ...)" and SOURCE_SHA256, see dmservo/kernel_aot.py)
+BACKEND = f"numba {_nb.__version__}" if _nb is not None else ("aot" if AOT else "python")
 
 
 def jit(func):

@@ -1,4 +1,24 @@
-"""Loads the plant kernel (``kernel.py``) compiled with numba, or as plain Python.
+"""Loads the plant kernel (``kernel.py``): compiled ahead of time, compiled by numba, or as plain Python.
+
+Which kernel, in this order (:func:`backend`):
+
+1. **aot**: the extension module ``_kernel_aot<EXT_SUFFIX>`` beside ``kernel.py``, which
+   ``dmservo build`` compiles from ``kernel.py`` with Cython (``dmservo/kernel_aot.py``) and ships
+   in the plant FMU. Nothing is compiled and numba is not imported: loading it takes milliseconds.
+   It is used only if it loads in this interpreter (its file suffix names the CPython version and
+   platform it was built for; a file for another one is not even tried) and if it was built from
+   exactly the ``kernel.py`` beside it (the SHA-256 recorded in the module at build time).
+   A checkout has no such module (``dmservo build`` puts it into the FMU only): there the order
+   starts at numba, without a word.
+2. **numba**: ``kernel.py`` compiled at its first call, cached (below).
+3. **python**: ``kernel.py`` run as plain Python on lists, about 35 times slower.
+
+A kernel that is shipped but cannot be used, and the plain-Python kernel, are reported by
+:func:`fallback_warning` (the plant FMU logs it at fmi2Warning): what it fell back to, why, and
+what to do. ``DMSERVO_NO_NUMBA=1`` takes numba out of the order (the aot kernel is still used
+when valid: it does not need numba). ``DMSERVO_KERNEL=aot|numba|python`` forces one kernel, for
+tests and benchmarks: if that one cannot be loaded, :class:`KernelUnavailable` says why (no
+silent substitute for an explicit request).
 
 numba's on-disk cache is keyed by the source file's path and modification time.  An FMU is
 extracted into a fresh temporary folder every time it is loaded, so a cache next to the
@@ -18,15 +38,12 @@ source's, and the module is compiled from the FMU's own source bytes (``compile`
 never from a ``.pyc`` that Python's import would pick up beside the copy (a ``.pyc`` header holds
 only the source's size and stamp, both known to anyone).  If no cache folder can be trusted the
 kernel is imported in place (compiled at each start) and a warning says so.
-
-Without numba (not installed, broken, or ``DMSERVO_NO_NUMBA=1``) the kernel runs as plain
-Python on lists: the FMU works everywhere, about 35 times slower, and the plant FMU says so once
-per instance at warning level with what to install (:func:`slow_path_warning`).
 """
 from __future__ import annotations
 
 import hashlib
 import importlib
+import importlib.machinery
 import importlib.util
 import logging
 import os
@@ -37,6 +54,10 @@ import numpy as np
 from dmservo_fmu_common import cachedir
 
 SOURCE = Path(__file__).with_name("kernel.py")
+#: the ahead-of-time kernel's import name in this package (dmservo/kernel_aot.py builds it)
+AOT_MODULE = "_kernel_aot"
+#: the kernels, in the order they are tried
+KINDS = ("aot", "numba", "python")
 #: the plain-Python kernel's time over numba's per 10 ms step of the plant (docs/benchmarks.md,
 #: table 5: 346.6 against 9.6 us)
 PYTHON_SLOWDOWN = 35
@@ -45,15 +66,58 @@ _PACKAGE = __package__ or "dmservo_plant"
 LOG = logging.getLogger("dmservo_plant.kernel_loader")
 
 
-def numba_requested() -> bool:
-    """False when ``DMSERVO_NO_NUMBA`` is set (to anything but ``0``) or numba does not import."""
-    if os.environ.get("DMSERVO_NO_NUMBA", "0").strip() not in ("", "0"):
-        return False
+class KernelUnavailable(ImportError):
+    """A kernel cannot be loaded here; the message says which, why and what to do."""
+
+
+class _NotShipped(KernelUnavailable):
+    """No ahead-of-time kernel beside kernel.py (a checkout): not a fallback worth a warning."""
+
+
+def _no_numba_env() -> bool:
+    return os.environ.get("DMSERVO_NO_NUMBA", "0").strip() not in ("", "0")
+
+
+def forced_kind() -> str | None:
+    """The kernel ``DMSERVO_KERNEL`` forces (``aot``, ``numba`` or ``python``), or None."""
+    value = os.environ.get("DMSERVO_KERNEL", "").strip()
+    if not value:
+        return None
+    if value.lower() not in KINDS:
+        raise KernelUnavailable(f"DMSERVO_KERNEL={value!r} is not a plant kernel: expected one of {', '.join(KINDS)} "
+                                "(or unset, to take the first that loads)")
+    return value.lower()
+
+
+def _numba_problem() -> str | None:
+    """Why numba is not used (``DMSERVO_NO_NUMBA``, or its import error), or None."""
+    if _no_numba_env():
+        return "DMSERVO_NO_NUMBA is set"
     try:
         import numba  # noqa: F401
-    except Exception:  # not installed, or broken (e.g. an llvmlite mismatch)
-        return False
-    return True
+    except Exception as exc:  # not installed, or broken (e.g. an llvmlite mismatch)
+        return f"numba does not import in {sys.executable} ({type(exc).__name__}: {exc})"
+    return None
+
+
+def numba_requested() -> bool:
+    """False when ``DMSERVO_NO_NUMBA`` is set (to anything but ``0``) or numba does not import."""
+    return _numba_problem() is None
+
+
+def _interpreter() -> str:
+    return (f"{sys.implementation.name} {sys.version.split()[0]} ({sys.implementation.cache_tag}), "
+            f"which loads {importlib.machinery.EXTENSION_SUFFIXES[0]}")
+
+
+def aot_files(folder: Path | None = None) -> list[Path]:
+    """The ahead-of-time kernel files in ``folder`` (default: beside kernel.py), for any interpreter."""
+    folder = SOURCE.parent if folder is None else folder
+    try:
+        return sorted(f for f in folder.iterdir() if f.name.startswith(AOT_MODULE + ".")
+                      and f.suffix in (".so", ".pyd", ".dylib") and f.is_file())
+    except OSError:
+        return []
 
 
 def stable_copy(source: bytes) -> Path | None:
@@ -103,13 +167,18 @@ def _exec_module(name: str, path: Path, force_python: bool, source: bytes | None
 
 
 class Backend:
-    """A loaded kernel module and the containers it works on (numpy arrays or lists)."""
+    """A loaded kernel module and the containers it works on (numpy arrays or lists).
 
-    def __init__(self, module, origin: Path):
+    ``kind`` is ``aot``, ``numba`` or ``python``; ``skipped`` the kernels tried before it that are
+    present but could not be used, as ``(kind, reason)``."""
+
+    def __init__(self, module, origin: Path, kind: str, skipped: tuple[tuple[str, str], ...] = ()):
         self.kernel = module
         self.compiled: bool = module.COMPILED
         self.name: str = module.BACKEND
         self.origin = origin
+        self.kind = kind
+        self.skipped = skipped
 
     def vector(self, values) -> "np.ndarray | list[float]":
         """A fresh float container with ``values``."""
@@ -136,38 +205,124 @@ class Backend:
         return f"Backend({self.name!r}, {str(self.origin)!r})"
 
 
-_BACKENDS: dict[bool, Backend] = {}
+def _load_aot() -> Backend:
+    """The ahead-of-time kernel beside kernel.py, checked: for this interpreter, from this kernel.py."""
+    files = aot_files()
+    if not files:
+        raise _NotShipped(f"no {AOT_MODULE} module beside {SOURCE} (dmservo build compiles it into the plant FMU)")
+    path = next((p for p in (SOURCE.with_name(AOT_MODULE + suffix)
+                             for suffix in importlib.machinery.EXTENSION_SUFFIXES) if p.is_file()), None)
+    if path is None:
+        raise KernelUnavailable(f"the kernel compiled ahead of time ({', '.join(f.name for f in files)}) is for another "
+                                f"Python than this {_interpreter()}: rebuild the FMU with this Python "
+                                "(dmservo build)")
+    return load_aot(path, f"{_PACKAGE}.{AOT_MODULE}")
 
 
-def backend(python: bool = False) -> Backend:
-    """The kernel backend: compiled when numba is available (the default), or ``python=True``
-    for the plain-Python kernel (also when numba is installed; the tests compare the two)."""
-    python = python or not numba_requested()
-    if python not in _BACKENDS:
-        if python:
-            module = _exec_module(f"{_PACKAGE}._kernel_python", SOURCE, force_python=True)
-            _BACKENDS[python] = Backend(module, SOURCE)
-        else:
-            source = SOURCE.read_bytes()
-            path = stable_copy(source)
-            if path is None:  # nowhere to write: compile in place, without a lasting cache
-                module = importlib.import_module(f"{_PACKAGE}.kernel")
-                path = SOURCE
-            else:
-                module = _exec_module(path.stem, path, force_python=False, source=source)
-            _BACKENDS[python] = Backend(module, path)
-    return _BACKENDS[python]
+def load_aot(path: Path, name: str | None = None) -> Backend:
+    """The ahead-of-time kernel in the extension file ``path``, imported as ``name`` (default: a
+    name of its own, for tests and benchmarks), if it was built from this ``kernel.py``.
+
+    The last component of ``name`` must be ``_kernel_aot`` (the extension's ``PyInit__kernel_aot``).
+    Raises :class:`KernelUnavailable` when it does not load or was built from another source."""
+    path = Path(path)
+    expected = hashlib.sha256(SOURCE.read_bytes()).hexdigest()
+    name = name or f"{_PACKAGE}._aot_{hashlib.sha256(str(path).encode()).hexdigest()[:12]}.{AOT_MODULE}"
+    module = sys.modules.get(name)
+    if module is None:
+        try:
+            spec = importlib.util.spec_from_file_location(
+                name, path, loader=importlib.machinery.ExtensionFileLoader(name, str(path)))
+            module = importlib.util.module_from_spec(spec)
+            spec.loader.exec_module(module)
+        except Exception as exc:  # ImportError (undefined symbol, wrong ELF), or anything its init raised
+            raise KernelUnavailable(f"the kernel compiled ahead of time ({path.name}) does not load in this "
+                                    f"{_interpreter()} ({type(exc).__name__}: {exc}): rebuild the FMU with this "
+                                    "Python (dmservo build)") from exc
+        finally:
+            # Cython's module init also enters itself in sys.modules under its own name, if free;
+            # nothing needs that entry, and an FMU's code must not claim host names.
+            if module is not None and sys.modules.get(AOT_MODULE) is module and name != AOT_MODULE:
+                del sys.modules[AOT_MODULE]
+    built_from = getattr(module, "SOURCE_SHA256", None)
+    if built_from != expected or getattr(module, "AOT", False) is not True:
+        raise KernelUnavailable(f"the kernel compiled ahead of time ({path.name}) was built from another kernel.py "
+                                f"(SHA-256 {str(built_from)[:16]}..., the kernel.py beside it has {expected[:16]}...): "
+                                "rebuild the FMU (dmservo build)")
+    sys.modules[name] = module
+    return Backend(module, path, "aot")
 
 
-def slow_path_warning(who: str) -> str | None:
-    """None when the plant's kernel is compiled; else the warning the plant FMU logs: the factor,
-    why, and the command that installs numba into this interpreter."""
-    if backend().compiled:
-        return None
-    if os.environ.get("DMSERVO_NO_NUMBA", "0").strip() not in ("", "0"):
-        why = "DMSERVO_NO_NUMBA is set"
+def _load_numba() -> Backend:
+    problem = _numba_problem()
+    if problem:
+        raise KernelUnavailable(problem)
+    source = SOURCE.read_bytes()
+    path = stable_copy(source)
+    if path is None:  # nowhere to write: compile in place, without a lasting cache
+        module = importlib.import_module(f"{_PACKAGE}.kernel")
+        path = SOURCE
     else:
-        why = f"numba does not import in {sys.executable}"
+        module = _exec_module(path.stem, path, force_python=False, source=source)
+    if not module.COMPILED:  # numba imported here but not in the kernel module
+        raise KernelUnavailable(f"numba did not compile {path}")
+    return Backend(module, path, "numba")
+
+
+def _load_python() -> Backend:
+    return Backend(_exec_module(f"{_PACKAGE}._kernel_python", SOURCE, force_python=True), SOURCE, "python")
+
+
+_LOADERS = {"aot": _load_aot, "numba": _load_numba, "python": _load_python}
+_BY_KIND: dict[str, Backend] = {}
+_CHOSEN: dict[str, Backend] = {}
+
+
+def _get(kind: str) -> Backend:
+    if kind not in _BY_KIND:
+        _BY_KIND[kind] = _LOADERS[kind]()
+    return _BY_KIND[kind]
+
+
+def backend(python: bool = False, kind: str | None = None) -> Backend:
+    """The kernel backend.
+
+    By default the first of :data:`KINDS` that loads (``DMSERVO_KERNEL`` forces one); ``kind``
+    asks for one (``python=True`` is ``kind="python"``; the tests compare them). An explicitly
+    requested kernel that cannot be loaded raises :class:`KernelUnavailable` with the reason."""
+    if python:
+        kind = "python"
+    if kind is None:
+        kind = forced_kind()
+    elif kind not in KINDS:
+        raise ValueError(f"kind={kind!r}: expected one of {', '.join(KINDS)}")
+    if kind is not None:
+        return _get(kind)
+    if "auto" not in _CHOSEN:
+        skipped: list[tuple[str, str]] = []
+        for k in KINDS:
+            try:
+                chosen = _get(k)
+                break
+            except _NotShipped:
+                continue
+            except KernelUnavailable as exc:
+                skipped.append((k, str(exc)))
+        _CHOSEN["auto"] = Backend(chosen.kernel, chosen.origin, chosen.kind, tuple(skipped))
+    return _CHOSEN["auto"]
+
+
+def fallback_warning(who: str) -> str | None:
+    """None when the plant runs the kernel it should (ahead of time, or numba where none is
+    shipped); else the warning the plant FMU logs: what the kernel fell back to, why, and what
+    to do (for the plain-Python kernel, the factor and the command that installs numba)."""
+    b = backend()
+    if b.kind == "aot" or (b.kind == "numba" and not b.skipped):
+        return None
+    why = "; ".join(reason for _, reason in b.skipped) or f"DMSERVO_KERNEL={forced_kind()}"
+    if b.kind == "numba":
+        return (f"{who}: {why}; the plant kernel is compiled by numba instead (its first use on this machine "
+                "compiles it for seconds, then it is cached)")
     return (f"{who}: the plant kernel runs as plain Python, about {PYTHON_SLOWDOWN} times slower than compiled "
             f"({why}); for the compiled kernel: {sys.executable} -m pip install numba")
 
@@ -197,3 +352,5 @@ if __name__ == "__main__":
     seconds = _loader.warm_up()
     b = _loader.backend()
     print(f"plant kernel: {b.name}, from {b.origin}; first call {seconds:.2f} s")
+    for kind, reason in b.skipped:
+        print(f"not used: {kind}: {reason}")
