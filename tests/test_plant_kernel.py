@@ -1,5 +1,6 @@
-"""The plant kernel: compiled (numba) and plain Python give the same results; the loader's cache
-location is stable; the plant works without numba.  No wall-clock assertions."""
+"""The plant kernel: compiled ahead of time (Cython), compiled by numba and plain Python give the
+same results; the loader takes the ahead-of-time kernel only when it is valid and says why it fell
+back; numba's cache location is stable; the plant works without numba.  No wall-clock assertions."""
 from __future__ import annotations
 
 import dataclasses
@@ -19,12 +20,22 @@ from dmservo_plant.model import PlantParameters, preloaded_state
 from test_plant_model import accuracy_scenario
 
 # Tolerances, named once
-SAME_KERNEL = 1e-12  # compiled vs Python kernel: the same arithmetic, so bits apart at most
+# compiled (Cython or numba) vs Python kernel: the same arithmetic in the same order, IEEE doubles,
+# libm's functions, no fused multiply-add (-ffp-contract=off), so bits apart at most (measured: 0)
+SAME_KERNEL = 1e-12
 
 COMPILED = kernel_loader.backend()
 PYTHON = kernel_loader.backend(python=True)
 needs_numba = pytest.mark.skipif(not COMPILED.compiled, reason="numba is not installed (or DMSERVO_NO_NUMBA is set)")
 PLANT_DIR = Path(__file__).resolve().parent.parent / "fmus" / "plant"
+
+
+@pytest.fixture(scope="module")
+def aot(tmp_path_factory):
+    """The ahead-of-time kernel, compiled by dmservo build's own function (cached per input)."""
+    from dmservo.kernel_aot import compile_kernel
+
+    return kernel_loader.load_aot(compile_kernel(tmp_path_factory.mktemp("aot")))
 
 
 def _run(be, p, T=1.0, H=0.01, **kw):
@@ -56,13 +67,68 @@ def test_compiled_and_python_kernels_agree(variant):
         assert a.n_events > 0  # the run crossed contact and stick events
 
 
+@pytest.mark.parametrize("variant", ["exact", "smooth backlash", "smooth friction"])
+def test_aot_and_python_kernels_agree(aot, variant):
+    changes = {"exact": {}, "smooth backlash": {"backlash_model": 1}, "smooth friction": {"friction_model": 1}}[variant]
+    p = dataclasses.replace(PlantParameters(), **changes)
+    X_aot, a = _run(aot, p, T=1.5, rtol=1e-8, atol=1e-10)
+    X_py, b = _run(PYTHON, p, T=1.5, rtol=1e-8, atol=1e-10)
+    assert np.abs(X_aot - X_py).max() <= SAME_KERNEL * max(1.0, np.abs(X_py).max())
+    assert (a.n_steps, a.n_rejected, a.n_events, a.modes) == (b.n_steps, b.n_rejected, b.n_events, b.modes)
+    if variant == "exact":
+        assert a.n_events > 0
+
+
 @needs_numba
-def test_compiled_and_python_elements_agree_on_random_states():
+def test_aot_and_numba_kernels_agree(aot):
+    X_aot, a = _run(aot, PlantParameters(), T=2.0, rtol=1e-8, atol=1e-10)
+    X_nb, b = _run(COMPILED, PlantParameters(), T=2.0, rtol=1e-8, atol=1e-10)
+    assert np.abs(X_aot - X_nb).max() <= SAME_KERNEL * max(1.0, np.abs(X_nb).max())
+    assert (a.n_steps, a.n_rejected, a.n_events) == (b.n_steps, b.n_rejected, b.n_events)
+
+
+def test_the_aot_kernel_is_compiled_code_without_numba(aot):
+    assert aot.kind == "aot" and aot.compiled and aot.name.startswith("aot (Cython 3")
+    assert type(aot.kernel.advance).__name__ == "cython_function_or_method"
+    assert aot.kernel.SOURCE_SHA256 == __import__("hashlib").sha256(kernel_loader.SOURCE.read_bytes()).hexdigest()
+    # a wrong container is refused by the typed signature, not read out of bounds
+    with pytest.raises((TypeError, ValueError)):
+        aot.kernel.stiffness(0.0, [1.0, 2.0])
+
+
+def test_the_aot_kernel_propagates_a_zero_division(aot):
+    # Python's division, on purpose (dmservo/kernel_aot.py): an exception, as the Python kernel raises
+    P = PlantParameters().packed(aot)
+    P[kernel_loader.backend(python=True).kernel.PARAM_NAMES.index("J_1")] = 0.0
+    x, d, modes = aot.vector(preloaded_state(0.0, PlantParameters())), aot.zeros(8), aot.ivector([1, -1, 1, 1])
+    with pytest.raises(ZeroDivisionError):
+        aot.kernel.rhs(0.0, x, 0, d, 0, 1.0, 0.0, P, modes)
+
+
+def test_the_aot_kernel_refuses_another_source(aot, tmp_path, monkeypatch):
+    changed = tmp_path / "kernel.py"
+    changed.write_bytes(kernel_loader.SOURCE.read_bytes() + b"\n# changed\n")
+    monkeypatch.setattr(kernel_loader, "SOURCE", changed)
+    with pytest.raises(kernel_loader.KernelUnavailable, match="was built from another kernel.py"):
+        kernel_loader.load_aot(aot.origin, name=f"test_refuses.{kernel_loader.AOT_MODULE}")
+
+
+def test_a_bad_kernel_choice_is_one_clear_error(monkeypatch):
+    monkeypatch.setenv("DMSERVO_KERNEL", "fortran")
+    with pytest.raises(kernel_loader.KernelUnavailable, match="DMSERVO_KERNEL='fortran' is not a plant kernel: "
+                                                               "expected one of aot, numba, python"):
+        kernel_loader.forced_kind()
+
+
+@pytest.mark.parametrize("backend_kind", ["aot", "numba"])
+def test_compiled_and_python_elements_agree_on_random_states(aot, backend_kind):
+    if backend_kind == "numba" and not COMPILED.compiled:
+        pytest.skip("numba is not installed (or DMSERVO_NO_NUMBA is set)")
     rng = np.random.default_rng(2)
     cases = [(float(rng.uniform(0, 10)), rng.normal(size=8) * [1, 5, 1, 5, 1, 5, 20, 20],
               rng.integers(-1, 2, size=4), float(rng.normal() * 100)) for _ in range(50)]
     out = []
-    for be in (COMPILED, PYTHON):
+    for be in (aot if backend_kind == "aot" else COMPILED, PYTHON):
         K, P = be.kernel, PlantParameters().packed(be)
         rows = []
         for t, x, modes, u in cases:
@@ -160,13 +226,31 @@ def test_a_fresh_copy_of_the_package_hits_the_compiled_cache(tmp_path):
     assert first["x"] == second["x"]
 
 
+def test_a_copy_of_the_package_with_the_aot_module_beside_it_uses_it(aot, tmp_path):
+    # as a regular package (not an FMU's private one): found beside kernel.py, checked, numba not imported
+    import shutil
+
+    where = tmp_path / "copy"
+    shutil.copytree(PLANT_DIR, where / "dmservo_plant", ignore=shutil.ignore_patterns("__pycache__"))
+    shutil.copyfile(aot.origin, where / "dmservo_plant" / aot.origin.name)
+    r = _subprocess(_PLANT_RUN.format(prelude=f"sys.path.insert(0, {str(where)!r})"), {}, where)
+    assert r["package"].startswith(str(where)) and r["backend"].startswith("aot (Cython")
+    assert r["origin"] == str(where / "dmservo_plant" / aot.origin.name)
+    assert not r["numba_imported"] and r["stderr"] == ""
+    X, _ = _run(PYTHON, PlantParameters(), T=1.0, rtol=1e-9, atol=1e-11)
+    assert np.abs(np.array(r["x"]) - X[-1]).max() <= SAME_KERNEL * max(1.0, np.abs(X[-1]).max())
+
+
 _FMU_RUN = """
     import json, math, sys
     sys.path.insert(0, {tests!r})
     {prelude}
     from fmu_harness import LoggedSlave, unpack
     from pathlib import Path
-    s = LoggedSlave(unpack(Path({fmu!r}), Path({where!r})), "fresh").start(logging=True)
+    where = unpack(Path({fmu!r}), Path({where!r}))
+    plant = Path(where) / "resources" / "dmservo_plant"
+    {tamper}
+    s = LoggedSlave(where, "fresh").start(logging=True)
     for k in range(100):
         s.set("u", 250.0 * math.sin(2 * math.pi * k * 0.01))
         s.doStep(k * 0.01, 0.01)
@@ -177,40 +261,101 @@ _FMU_RUN = """
     private = {{k.partition(".")[2]: getattr(m, "__file__", "") for k, m in sys.modules.items()
                if k.startswith("_dmservo_fmu_") and k.partition(".")[2].startswith("dmservo_plant")}}
     kernels = {{k: getattr(m, "__file__", "") for k, m in sys.modules.items() if k.startswith("dmservo_plant_kernel_")}}
-    host = [k for k in sys.modules if k.startswith("dmservo_plant") and k not in kernels]
+    host = [k for k in sys.modules if (k.startswith("dmservo_plant") or k == "_kernel_aot") and k not in kernels]
     print(json.dumps({{"x": out, "messages": s.messages, "modules": {{**private, **kernels}}, "host": host,
                       "numba_imported": "numba" in sys.modules and sys.modules["numba"] is not None}}))
 """
 
+_NO_NUMBA = "sys.modules['numba'] = None  # import numba raises ImportError"
+_OTHER_PYTHON = """for f in plant.glob("_kernel_aot.*.so"):
+        f.rename(f.with_name("_kernel_aot.cpython-39-x86_64-linux-gnu.so"))"""
+_OTHER_SOURCE = """(plant / "kernel.py").write_bytes((plant / "kernel.py").read_bytes() + b"# changed after the build\\n")"""
+#: how -> (environment, prelude, tamper with the extracted FMU, kernel expected, warning expected or None)
+FMU_CASES = {
+    "default": ({}, "", "", "aot", None),
+    "DMSERVO_NO_NUMBA=1": ({"DMSERVO_NO_NUMBA": "1"}, "", "", "aot", None),
+    "numba not importable": ({}, _NO_NUMBA, "", "aot", None),
+    "DMSERVO_KERNEL=numba": ({"DMSERVO_KERNEL": "numba"}, "", "", "numba", None),
+    "DMSERVO_KERNEL=python": ({"DMSERVO_KERNEL": "python"}, "", "", "python",
+                              "the plant kernel runs as plain Python, about 35 times slower than compiled "
+                              "(DMSERVO_KERNEL=python); for the compiled kernel: "),
+    "aot for another Python": ({}, "", _OTHER_PYTHON, "numba",
+                               "the kernel compiled ahead of time (_kernel_aot.cpython-39-x86_64-linux-gnu.so) is "
+                               "for another Python than this cpython 3."),
+    "aot for another Python, no numba": ({}, _NO_NUMBA, _OTHER_PYTHON, "python",
+                                         "the plant kernel runs as plain Python, about 35 times slower than compiled "
+                                         "(the kernel compiled ahead of time (_kernel_aot.cpython-39-x86_64-linux-gnu.so)"
+                                         " is for another Python"),
+    "aot from another kernel.py, DMSERVO_NO_NUMBA=1": ({"DMSERVO_NO_NUMBA": "1"}, "", _OTHER_SOURCE, "python",
+                                                       "the plant kernel runs as plain Python, about 35 times slower "
+                                                       "than compiled (the kernel compiled ahead of time "
+                                                       "(_kernel_aot.cpython-"),
+}
+
 
 @pytest.mark.integration
-@pytest.mark.parametrize("how", ["numba", "DMSERVO_NO_NUMBA=1", "numba not importable"])
-def test_a_fresh_fmu_instance_runs_with_and_without_numba(built_fmus, tmp_path, how):
-    if how == "numba" and not COMPILED.compiled:
+@pytest.mark.parametrize("how", list(FMU_CASES))
+def test_a_fresh_fmu_instance_takes_the_right_kernel(built_fmus, tmp_path, how):
+    env, prelude, tamper, kind, warning = FMU_CASES[how]
+    if kind == "numba" and not COMPILED.compiled:
         pytest.skip("numba is not installed (or DMSERVO_NO_NUMBA is set)")
-    env = {"DMSERVO_NO_NUMBA": "1"} if how.startswith("DMSERVO") else {}
-    prelude = "sys.modules['numba'] = None" if how == "numba not importable" else ""
-    code = _FMU_RUN.format(tests=str(Path(__file__).parent), prelude=prelude,
+    code = _FMU_RUN.format(tests=str(Path(__file__).parent), prelude=prelude, tamper=tamper,
                            fmu=str(built_fmus["DualMotorPlant"]), where=str(tmp_path / "fmu"))
     r = _subprocess(code, env, tmp_path)
     # the FMU's own copy of the plant package ran, not the repository's, and nothing of it was
-    # imported under the names of the repository's package
+    # imported under the names of the repository's package (nor under the extension's own name)
     assert r["modules"]["dmservo_plant.model"].startswith(str(tmp_path / "fmu")), r["modules"]
     assert r["host"] == []
     kernel_modules = [k for k in r["modules"] if "kernel" in k and k != "dmservo_plant.kernel_loader"]
-    if how == "numba":
-        assert r["numba_imported"] and kernel_modules[0].startswith("dmservo_plant_kernel_")
+    if kind == "aot":  # loaded from the FMU's resources, under the private package
+        assert kernel_modules == ["dmservo_plant._kernel_aot"], kernel_modules
+        assert r["modules"]["dmservo_plant._kernel_aot"].startswith(str(tmp_path / "fmu" / "resources"))
+        assert not r["numba_imported"]
+    elif kind == "numba":
+        assert r["numba_imported"] and [k for k in kernel_modules if k.startswith("dmservo_plant_kernel_")]
     else:
-        assert not r["numba_imported"] and kernel_modules == ["dmservo_plant._kernel_python"]
+        assert kernel_modules == ["dmservo_plant._kernel_python"], kernel_modules
     assert r["stderr"] == ""  # nothing printed
-    if how == "numba":
+    if warning is None:
         assert r["messages"] == []  # nothing logged
-    else:  # one warning at instantiation: the factor and what to install
+    else:  # one warning at instantiation: what it fell back to, why, what to do
         (status, category, message), = r["messages"]
         assert status == 1 and category == "logStatusWarning", r["messages"]  # fmi2Warning
-        why = "DMSERVO_NO_NUMBA is set" if env else "numba does not import in"
-        assert message.startswith("DualMotorPlant: the plant kernel runs as plain Python, about 35 times slower "
-                                  f"than compiled ({why}") and message.endswith("-m pip install numba"), message
+        assert message.startswith("DualMotorPlant: " + warning), message
+        if kind == "python":
+            assert message.endswith("-m pip install numba"), message
+        else:
+            assert "rebuild the FMU with this Python (dmservo build)" in message
+            assert message.endswith("the plant kernel is compiled by numba instead (its first use on this machine "
+                                    "compiles it for seconds, then it is cached)"), message
     # the same numbers as the plant's integrator here, with the FMU's tolerances
-    X, _ = _run(COMPILED, PlantParameters(), T=1.0, rtol=1e-8, atol=1e-10, h_max=0.01)
+    X, _ = _run(PYTHON, PlantParameters(), T=1.0, rtol=1e-8, atol=1e-10, h_max=0.01)
     assert np.abs(np.array(r["x"]) - X[-1]).max() <= SAME_KERNEL * max(1.0, np.abs(X[-1]).max())
+
+
+_FORCED_RUN = """
+    import json, sys
+    sys.path.insert(0, {tests!r})
+    from fmu_harness import LoggedSlave, unpack
+    from pathlib import Path
+    where = unpack(Path({fmu!r}), Path({where!r}))
+    plant = Path(where) / "resources" / "dmservo_plant"
+    {tamper}
+    s = LoggedSlave(where, "forced")
+    try:
+        s.start(logging=True)
+        started = True
+    except Exception:
+        started = False
+    print(json.dumps({{"started": started, "messages": s.messages}}))
+"""
+
+
+@pytest.mark.integration
+def test_a_forced_kernel_that_cannot_load_fails_instantiation_with_the_reason(built_fmus, tmp_path):
+    code = _FORCED_RUN.format(tests=str(Path(__file__).parent), tamper=_OTHER_PYTHON,
+                              fmu=str(built_fmus["DualMotorPlant"]), where=str(tmp_path / "fmu"))
+    r = _subprocess(code, {"DMSERVO_KERNEL": "aot"}, tmp_path)
+    assert not r["started"]  # no silent substitute for an explicit request
+    text = "\n".join(m for _, _, m in r["messages"])
+    assert "is for another Python than this cpython 3." in text, r["messages"]
