@@ -8,6 +8,8 @@ separate and re-engage twice a second; 5 N.m load step at 5 s).  Rows:
 * python  -- ``kernel.py`` run as plain Python (``PlantIntegrator``, backend python)
 * numba   -- ``kernel.py`` compiled by numba, through ``PlantIntegrator.advance`` as the FMU calls it
 * numba, direct -- the compiled ``kernel.advance`` called from a bare Python loop (no wrapper)
+* aot -- ``kernel.py`` compiled ahead of time by Cython (``dmservo/kernel_aot.py``, what the plant
+  FMU ships), through ``PlantIntegrator.advance`` and called directly
 * C, ctypes -- ``plant_kernel.c`` (a port of kernel.py, built here with gcc), one call per step
 * C, loop -- the same C, the whole 10 s loop inside C (the compiled floor)
 
@@ -38,7 +40,7 @@ import numpy as np
 
 from dmservo_plant import reference
 from dmservo_plant.integrator import PlantIntegrator
-from dmservo_plant.kernel_loader import backend
+from dmservo_plant.kernel_loader import backend, load_aot
 from dmservo_plant.model import THM, PlantParameters, preloaded_state
 
 HERE = Path(__file__).resolve().parent
@@ -107,7 +109,7 @@ def run_numba_direct(be, u, td):
     t0 = time.perf_counter()
     for k in range(len(u)):
         if adv((k + 1) * H, u[k], td[k], P, RTOL, ATOL, H_MAX, EVENT_TOL, S, x, modes, N, W):
-            raise RuntimeError("numba kernel failed")
+            raise RuntimeError(f"the {be.name} kernel failed")
         theta[k] = x[THM]
     el = time.perf_counter() - t0
     return el / len(u), theta, tuple(int(v) for v in N)
@@ -209,6 +211,12 @@ def report(repeats: int = 5, compile_time: bool = True) -> list[str]:
         candidates += [("numba (PlantIntegrator.advance)", lambda: run_integrator(nb, u, td)),
                        ("numba, direct kernel.advance", lambda: run_numba_direct(nb, u, td))]
     with tempfile.TemporaryDirectory(prefix="dmservo_bench_c_") as tmp:
+        # the kernel the plant FMU ships, compiled ahead of time by dmservo build's own function
+        from dmservo.kernel_aot import compile_kernel
+
+        aot = load_aot(compile_kernel(Path(tmp)))
+        candidates += [("aot, Cython (PlantIntegrator.advance)", lambda: run_integrator(aot, u, td)),
+                       ("aot, Cython, direct kernel.advance", lambda: run_numba_direct(aot, u, td))]
         lib = build_c(Path(tmp))
         if lib is not None:
             candidates += [("C (gcc -O3), one ctypes call per step", lambda: run_c_calls(lib, u, td)),

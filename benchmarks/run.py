@@ -91,13 +91,15 @@ def targets(system: dict, memory: dict, kernel_rows: list[str]) -> list[str]:
         out.append(f"| this master no slower than fmpy's runner or libcosim, same SSP, {ms} | Jacobi {ours:.3f} s, "
                    f"Gauss-Seidel {ours_gs:.3f} s; fmpy {fm:.3f} s, libcosim {lc:.3f} s "
                    f"| {yes(max(ours, ours_gs) <= min(fm, lc))} |")
-    ratio = None
-    for line in kernel_rows:
-        if line.startswith("| numba (PlantIntegrator.advance) |"):
-            ratio = float(line.split("|")[3])
-    if ratio is not None:
+    ratios = {}
+    for line in kernel_rows:  # the FMU runs the kernel compiled ahead of time (numba where none is shipped)
+        for row in ("aot, Cython (PlantIntegrator.advance)", "numba (PlantIntegrator.advance)"):
+            if line.startswith(f"| {row} |"):
+                ratios[row] = float(line.split("|")[3])
+    if ratios:
+        row, ratio = next(iter(ratios.items()))
         out.append(f"| the plant's integration within {KERNEL_RATIO:g}x of the compiled implementation (C loop), "
-                   f"equal accuracy | {ratio:.2f}x | {yes(ratio <= KERNEL_RATIO)} |")
+                   f"equal accuracy ({row.split(' (')[0]}, the FMU's kernel) | {ratio:.2f}x | {yes(ratio <= KERNEL_RATIO)} |")
     growth = memory["rss_end"] - memory["rss_5min"]
     spread = memory["rss_max_after_5min"] - memory["rss_min_after_5min"]
     flat = spread <= 1 << 20
@@ -172,8 +174,9 @@ def _suite(args, build_dir: Path) -> list[str]:
     out += ["### 5. The plant's integration against compiled code", "",
             "`benchmarks/bench_plant_kernel.py`: the plant's integrator (adaptive Dormand-Prince 5(4) with located "
             "contact and stick events, rtol 1e-8, atol 1e-10, h_max 10 ms) on the scenario of table 1, 1000 "
-            "communication steps of 10 ms, as pure Python, as the numba-compiled kernel the FMU runs, and as a C "
-            "port of the same method (`benchmarks/plant_kernel.c`, gcc -O3), at equal accuracy.", ""]
+            "communication steps of 10 ms, as pure Python, compiled by numba (the in-process kernel), compiled ahead "
+            "of time by Cython (the kernel the plant FMU ships, `dmservo/kernel_aot.py`), and as a C port of the same "
+            "method (`benchmarks/plant_kernel.c`, gcc -O3), at equal accuracy.", ""]
     out += kernel + [""]
 
     print("5/5 targets", file=sys.stderr)
