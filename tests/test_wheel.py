@@ -14,6 +14,7 @@ import os
 import site
 import subprocess
 import sys
+import sysconfig
 import zipfile
 from pathlib import Path
 
@@ -37,7 +38,7 @@ def test_dmservo_build_works_from_the_wheel(tmp_path):
     with zipfile.ZipFile(wheel) as zf:
         names = set(zf.namelist())
     assert {"dmservo_fmu_common/native/fmi2_python.c", "dmservo_fmu_common/native/fmi2_loader.c",
-            "dmservo_ssp/sine_facac/SystemStructure.ssd"} <= names
+            "dmservo_ssp/sine_facac/SystemStructure.ssd", "dmservo_plant/kernel.pxd"} <= names
 
     venv = tmp_path / "venv"
     run([sys.executable, "-m", "venv", "--without-pip", str(venv)])
@@ -58,9 +59,15 @@ def test_dmservo_build_works_from_the_wheel(tmp_path):
     run([str(venv / "bin" / "dmservo"), "build", "--out-dir", str(work / "build")], cwd=work, env=env)
     fmus = sorted(p.name for p in (work / "build" / "fmus").glob("*.fmu"))
     assert fmus == ["AcacController.fmu", "DualMotorPlant.fmu", "ServoScenario.fmu"]
-    assert len(list((work / "build" / "ssp").glob("*.ssp"))) == 4
+    from dmservo_orchestrator.ssp_pack import ssp_sources
+    from dmservo_ssp import SOURCES
+
+    # every system of the catalogue (8 since the preloaded regime)
+    assert len(list((work / "build" / "ssp").glob("*.ssp"))) == len(list(ssp_sources(SOURCES)))
     # the build ran each FMU for its cross-check reference: the binaries compiled from the wheel work
     assert len(list((work / "build" / "cross-check").rglob("*_ref.csv"))) == 3
     with zipfile.ZipFile(work / "build" / "fmus" / "DualMotorPlant.fmu") as zf:
         record = zf.read("binaries/linux64/fmi2_python.txt").decode()
+        aot = [n for n in zf.namelist() if n.startswith("resources/dmservo_plant/_kernel_aot.")]
     assert f"executable={python}" in record  # the wheel's environment built it
+    assert aot == [f"resources/dmservo_plant/_kernel_aot{sysconfig.get_config_var('EXT_SUFFIX')}"]  # from kernel.pxd
