@@ -1,8 +1,8 @@
 """Compile the plant kernel ahead of time with Cython, for the plant FMU (``dmservo build``).
 
 Why: numba compiles ``kernel.py`` at its first call (seconds, inside the host's first
-``fmi2DoStep``; 19 s on a loaded machine with an empty cache) and every fresh process pays
-``import numba`` and its cache load (about 1 s). A tool that instantiates the plant must not wait
+``fmi2DoStep``: 8-19 s with an empty cache, ``docs/benchmarks.md``) and every fresh process pays
+``import numba`` and its cache load (0.6-1.6 s to the first step). A tool that instantiates the plant must not wait
 for a compiler (issue 13), so ``dmservo build`` compiles the kernel here, once, and ships the
 extension module in the FMU as ``resources/dmservo_plant/_kernel_aot<EXT_SUFFIX>``;
 ``dmservo_plant.kernel_loader`` loads it first and falls back to numba, then plain Python.
