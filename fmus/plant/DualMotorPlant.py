@@ -16,7 +16,7 @@ from pythonfmu.enums import Fmi2Status
 from dmservo_fmu_common.slave import FmuInputError, SpecSlave
 from dmservo_fmu_common.spec import Var, parameter, real
 from dmservo_plant.integrator import IntegrationError, PlantIntegrator
-from dmservo_plant.kernel_loader import slow_path_warning
+from dmservo_plant.kernel_loader import fallback_warning
 from dmservo_plant.model import (I1, I2, N_STATES, STATE_NAMES, TH1, TH2, THM, W1, W2, WM, PlantParameters,
                                  preloaded_state)
 
@@ -111,9 +111,9 @@ class DualMotorPlant(SpecSlave):
         self._me = False
         self._me_entry = [1.0] * self.N_EVENT_INDICATORS  # indicators where continuous time began
         self._me_switched: list[int] = []  # event functions switched in the current event
-        slow = slow_path_warning(type(self).__name__)
-        if slow:  # a host that would silently run 35 times slower must hear it (fmi2Warning)
-            self.log(slow, status=Fmi2Status.warning)
+        fallback = fallback_warning(type(self).__name__)
+        if fallback:  # a host that would silently wait for numba or run 35 times slower must hear it
+            self.log(fallback, status=Fmi2Status.warning)
 
     def _parameters(self) -> PlantParameters:
         return PlantParameters(**{name: getattr(self, name) for name in _PHYSICAL})
