@@ -75,34 +75,72 @@ def _setup_logging() -> None:
     logging.basicConfig(level=logging.WARNING, format="dmservo %(levelname)s: %(message)s")
 
 
+def _record_names(values: list[str] | None) -> list[str] | None:
+    """``--record A.x,B.y --record C.z`` -> ["A.x", "B.y", "C.z"]; None when not given."""
+    if not values:
+        return None
+    names = [n.strip() for v in values for n in v.split(",")]
+    if not all(names):
+        raise ValueError(f"--record {','.join(values)!r}: expected names separated by commas, e.g. plant.theta_m,controller.u")
+    return names
+
+
 def _cmd_simulate(args: argparse.Namespace, state: dict | None = None) -> int:
-    from dmservo_orchestrator.system import parameter_report, simulate
+    from dmservo_orchestrator.observers import ProgressBar
+    from dmservo_orchestrator.system import parameter_report, simulate, simulate_fmu
 
     _setup_logging()
-    ssp = Path(args.ssp)
+    source = Path(args.ssp)
+    is_fmu = source.name.lower().endswith(".fmu")
     if args.output_file is not None and not args.output_file.strip():
         raise ValueError(f"--output-file {args.output_file!r}: expected a file name (leave it out for the default)")
-    output = Path(args.output_file) if args.output_file is not None else Path("results") / f"{ssp.stem}.csv"
-    result = simulate(
-        ssp,
-        start_time=args.start_time,
-        stop_time=args.stop_time,
-        step_size=args.step_size,
-        algorithm=args.algorithm,
-        parameters=args.param or [],
-        output_interval=args.output_interval,
-        output_file=output,
-        keep_in_memory=False,
-        observers=[_StopWhenTerminated(state)] if state is not None else (),
-    )
+    if args.input_file is not None and not is_fmu:
+        raise ValueError(f"--input-file: only for a single FMU (an .fmu), not for the system {source}")
+    if args.plot_output is not None and not args.plot:
+        args.plot = True
+    output = Path(args.output_file) if args.output_file is not None else Path("results") / f"{source.stem}.csv"
+    if args.plot_output is not None:
+        from .plot import FORMATS
+
+        if Path(args.plot_output).suffix.lower().lstrip(".") not in FORMATS:
+            raise ValueError(f"--plot-output {args.plot_output}: expected a file name ending in "
+                             f"{', '.join('.' + f for f in FORMATS)}")
+    observers = [_StopWhenTerminated(state)] if state is not None else []
+    if not args.quiet:
+        observers.append(ProgressBar(sys.stderr))
+    common = dict(start_time=args.start_time, stop_time=args.stop_time, step_size=args.step_size,
+                  parameters=args.param or [], output_interval=args.output_interval, output_file=output,
+                  keep_in_memory=False, observers=observers, record=_record_names(args.record))
+    if is_fmu:
+        if args.algorithm != "gauss-seidel":
+            raise ValueError("--algorithm: a single FMU has no coupling to choose")
+        result = simulate_fmu(source, input_file=args.input_file, **common)
+    else:
+        result = simulate(source, algorithm=args.algorithm, **common)
     if args.verbose:
         for line in parameter_report(result.parameters):
             print(f"  {line}")
     g = result.grid
-    print(
-        f"{output}: {result.rows} rows x {len(result.columns) + 1} columns, t = {g.time(0)!r}..{g.stop_time!r} s, "
-        f"step {g.step_ns / 1e9!r} s, {result.algorithm} ({', '.join(result.order)}), {result.wall_time:.2f} s"
-    )
+    if not args.quiet:
+        print(f"{output}: {result.rows} rows x {len(result.columns) + 1} columns, t = {g.time(0)!r}..{g.stop_time!r} s, "
+              f"step {g.step_ns / 1e9!r} s, {result.algorithm} ({', '.join(result.order)}), {result.wall_time:.2f} s")
+    if args.plot:
+        from .plot import plot_result
+
+        units = {c.name: c.unit for c in result.columns if c.unit}
+        written = plot_result(output, output=args.plot_output, units=units)
+        if written is not None and not args.quiet:
+            print(f"{written}: figure")
+    return 0
+
+
+def _cmd_plot(args: argparse.Namespace) -> int:
+    from .plot import plot_result
+
+    signals = [n.strip() for s in args.signals for n in s.split(",") if n.strip()]
+    written = plot_result(args.result, signals, output=args.output, units_from=args.ssp or args.fmu)
+    if written is not None:
+        print(f"{written}: figure")
     return 0
 
 
@@ -161,25 +199,48 @@ def make_parser() -> argparse.ArgumentParser:
     )
     p.set_defaults(func=_cmd_build)
 
-    p = sub.add_parser("simulate", help="run an SSP system (.ssp, folder or .ssd) with the project's master")
-    p.add_argument("ssp", metavar="SSP", help="the system: an .ssp archive, its unpacked folder or a SystemStructure.ssd")
-    p.add_argument("--start-time", type=float, metavar="T0", help="start time in s (default: the SSD's DefaultExperiment, else 0)")
-    p.add_argument("--stop-time", type=float, metavar="T", help="stop time in s (default: the SSD's DefaultExperiment)")
+    p = sub.add_parser("simulate", help="run an SSP system (.ssp, folder or .ssd), or one FMU, with the project's master")
+    p.add_argument("ssp", metavar="SSP_OR_FMU",
+                   help="the system: an .ssp archive, its unpacked folder or a SystemStructure.ssd; or an .fmu alone")
+    p.add_argument("--start-time", type=float, metavar="T0", help="start time in s (default: the DefaultExperiment, else 0)")
+    p.add_argument("--stop-time", type=float, metavar="T", help="stop time in s (default: the DefaultExperiment)")
     p.add_argument("--step-size", type=float, metavar="H",
-                   help="base communication step in s (default: the SSD's osp:FixedStepAlgorithm baseStepSize)")
+                   help="base communication step in s (default: the SSD's osp:FixedStepAlgorithm baseStepSize; "
+                        "an FMU's DefaultExperiment stepSize)")
     p.add_argument("--algorithm", choices=("gauss-seidel", "jacobi"), default="gauss-seidel",
                    help="coupling: gauss-seidel (default; dependency order, no extra loop delay) or jacobi "
                         "(as fmpy's SSP runner and libcosim)")
     p.add_argument("--param", action="append", metavar="C.V=X",
                    help="set variable V of component C to X before initialization; beats the SSP's parameter set; "
-                        "repeatable")
+                        "repeatable.  For an FMU: V=X (a parameter, or an input held at X)")
+    p.add_argument("--input-file", metavar="IN.csv",
+                   help="an FMU's inputs over time: time first, then inputs by name (as the cross-check's _in.csv); "
+                        "interpolated as fmpy's simulate_fmu does")
+    p.add_argument("--record", action="append", metavar="C.V,...",
+                   help="record only these outputs (comma-separated, repeatable; default every output connector; "
+                        "an FMU's by variable name)")
     p.add_argument("--output-interval", type=float, metavar="DT",
                    help="record every DT s (a whole multiple of the step size; default: every step)")
-    p.add_argument("--output-file", metavar="FILE.csv",
-                   help="result file, time first, columns component.variable (default: results/<SSP name>.csv); "
+    p.add_argument("--output-file", metavar="FILE",
+                   help="result file, time first, columns component.variable (default: results/<name>.csv); "
+                        "Parquet if it ends in .parquet or .pq (with units and the run's settings); "
                         "written only if the run succeeds")
+    p.add_argument("--plot", action="store_true",
+                   help="plot theta_ref, theta_m, e, u after the run (on the screen, else to the result's name .png)")
+    p.add_argument("--plot-output", metavar="FIG.png", help="write the plot there (.png, .svg, .pdf); implies --plot")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress bar and no summary line")
     p.add_argument("-v", "--verbose", action="store_true", help="also list the parameter values set and their origin")
     p.set_defaults(func=_cmd_simulate)
+
+    p = sub.add_parser("plot", help="plot signals of a result file (CSV or Parquet) against time")
+    p.add_argument("result", metavar="RESULT", help="a result of dmservo simulate: .csv, .parquet or .pq")
+    p.add_argument("signals", nargs="*", metavar="C.V",
+                   help="columns to plot, one axis each (default: theta_ref, theta_m, e, u, those present)")
+    p.add_argument("--output", metavar="FIG.png",
+                   help="write the figure there (.png, .svg, .pdf); default the screen, or RESULT.png without a display")
+    p.add_argument("--ssp", metavar="SSP", help="take the units of a CSV's columns from this system (a Parquet has its own)")
+    p.add_argument("--fmu", metavar="FMU", help="take the units of a CSV's columns from this FMU (a single-FMU run)")
+    p.set_defaults(func=_cmd_plot)
 
     p = sub.add_parser("validate", help="check an FMU or an SSP; prints every problem, exits with their count")
     p.add_argument("path", metavar="PATH", help="an .fmu, an .ssp, an unpacked SSP folder or a SystemStructure.ssd")

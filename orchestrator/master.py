@@ -44,6 +44,22 @@ class SimulationResult:
     parameters: dict = field(default_factory=dict)
     timing: "RunTiming | None" = None
 
+    def to_pandas(self):
+        """The rows as a pandas DataFrame: ``time`` then ``component.variable`` columns, with the
+        values of :attr:`data` (no copy of meaning: the same float64 bits); ``df.attrs["units"]``
+        maps each column to its unit.  Needs pandas (``pip install pandas``) and the rows kept in
+        memory (the default ``keep_in_memory=True``)."""
+        if self.data is None:
+            raise ValueError("this result has no rows in memory (run with keep_in_memory=True), "
+                             "or read its output file with pandas.read_csv / pandas.read_parquet")
+        try:
+            import pandas as pd
+        except ImportError as exc:
+            raise ImportError("SimulationResult.to_pandas needs pandas: pip install pandas") from exc
+        df = pd.DataFrame({name: self.data[name] for name in self.data.dtype.names}, copy=True)
+        df.attrs["units"] = {"time": "s", **{c.name: c.unit for c in self.columns if c.unit}}
+        return df
+
 
 @dataclass
 class RunTiming:
@@ -103,6 +119,8 @@ class Master:
     output_interval : s, a whole multiple of the step size (default: every step).  The final
         time is always recorded.
     record : ``"component.variable"`` names to record; default every output of every component.
+    column_names : the recorded columns' names, one per ``record`` entry (default: those names;
+        a single FMU run names them by variable alone).
     parameters : ``{component: {variable: value}}`` set before initialization.
     observers : extra :class:`Observer` objects; ``keep_in_memory`` adds an :class:`ArrayRecorder`.
     timing : also time every doStep, set and get call of the steps (``result.timing.calls``); the
@@ -126,6 +144,7 @@ class Master:
         observers: Sequence[Observer] = (),
         keep_in_memory: bool = True,
         timing: bool = False,
+        column_names: Sequence[str] | None = None,
     ) -> None:
         self.grid = TimeGrid.from_seconds(start_time, stop_time, step_size)
         if algorithm not in (GAUSS_SEIDEL, JACOBI):
@@ -157,6 +176,9 @@ class Master:
         self.record = list(record) if record is not None else [
             f"{c.name}.{v.name}" for c in self.components for v in c.variables.values() if v.causality == "output"
         ]
+        if column_names is not None and len(column_names) != len(self.record):
+            raise ValueError(f"column_names: {len(column_names)} names for {len(self.record)} recorded variables")
+        self.column_names = list(column_names) if column_names is not None else None
         self.parameters = self._checked_parameters(parameters or {})
         self.observers = list(observers)
         self.timing = bool(timing)
@@ -229,7 +251,8 @@ class Master:
             i = index[comp]
             recorded.append((i, out_pos(i, var)))
             v = self.components[i].variables[var]
-            columns.append(Column(name, v.type, v.unit))
+            columns.append(Column(name if self.column_names is None else self.column_names[len(columns)],
+                                  v.type, v.unit))
         slots = []
         for i, c in enumerate(self.components):
             slot = Slot(c.name, c, self.decimation[c.name], [n for n, _, _ in ins[i]], outs[i],

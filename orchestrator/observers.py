@@ -14,11 +14,18 @@ an output interval allocates nothing per step.
 from __future__ import annotations
 
 import csv
+import io
+import json
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Protocol, Sequence
 
 import numpy as np
+
+try:
+    import orjson
+except ImportError:  # formatted through repr instead (the same text, about 10x slower)
+    orjson = None
 
 from .components import Value
 from .fileio import AtomicOutput
@@ -82,41 +89,333 @@ class ArrayRecorder:
         return self._array[: self._n] if self._array is not None else np.zeros(0)
 
 
+#: rows per block of the file writers: 4096 x 23 float64 are 750 kB, formatted in one call
+BLOCK_ROWS = 4096
+
+# orjson formats a float64 array as the shortest round-trip decimal, the digits Python's repr
+# gives, about 10x faster than repr (which csv.writer calls per value: about 1 s of 2.8 s for
+# the 60 s sine_facac at 1 ms).  It differs from repr in the notation of small numbers only:
+# 1e-05 <= |x| < 1e-04 fixed ("0.00001234", repr "1.234e-05") and a one-digit negative exponent
+# unpadded ("1e-7", repr "1e-07").  _repr_notation rewrites just those, found with bytes.find
+# (a regular expression over the whole text cost more than the formatting), so the file is byte
+# for byte what csv.writer wrote (tests/test_result_files.py checks it over the whole exponent
+# range).  NaN and infinities, which orjson writes as null, send their block through repr.
+_DIGITS = frozenset(b"0123456789")
+_ENDS = frozenset(b",\r")
+
+
+def _repr_notation(text: bytes) -> bytes:
+    """orjson's text of CSV rows with its small numbers in repr's notation (see above)."""
+    parts, pos, n = [], 0, len(text)
+    i = text.find(b"e-")
+    while i >= 0:  # "1e-7," -> "1e-07,"
+        if i + 3 < n and text[i + 3] in _ENDS or i + 3 == n:
+            parts += (text[pos:i + 2], b"0")
+            pos = i + 2
+        i = text.find(b"e-", i + 3)
+    if parts:
+        text = b"".join(parts) + text[pos:]
+        parts, pos, n = [], 0, len(text)
+    i = text.find(b"0.0000")
+    while i >= 0:  # ",0.00001234," -> ",1.234e-05,"  (a number's start: not after a digit or ".")
+        if i == 0 or text[i - 1] not in _DIGITS and text[i - 1] != 46:
+            j = i + 6
+            while j < n and text[j] in _DIGITS:
+                j += 1
+            digits = text[i + 6:j]
+            parts += (text[pos:i], digits[:1], b"." if len(digits) > 1 else b"", digits[1:], b"e-05")
+            pos = j
+            i = text.find(b"0.0000", j)
+        else:
+            i = text.find(b"0.0000", i + 6)
+    if parts:
+        text = b"".join(parts) + text[pos:]
+    return text
+
+
+def _orjson_rows(block: np.ndarray) -> bytes:
+    text = orjson.dumps(np.ascontiguousarray(block, dtype=np.float64), option=orjson.OPT_SERIALIZE_NUMPY)
+    return text[2:-2].replace(b"],[", b"\r\n") + b"\r\n"
+
+
+def _repr_rows(block: np.ndarray) -> bytes:
+    # repr of the nested list, in C: "[[a, b], [c, d]]" (no float's repr holds ", " or "]")
+    text = repr(block.tolist())[2:-2].replace("], [", "\r\n").replace(", ", ",")
+    return text.encode("ascii") + b"\r\n"
+
+
+#: |x| in [1e-9, 1e-4) is where orjson's notation differs from repr's; rows with a value in this
+#: wider band go through repr when they are few (exact either way: a superset costs only time)
+_ODD_LOW, _ODD_HIGH = 1e-10, 2e-4
+
+
+def format_csv_rows(block: np.ndarray) -> bytes:
+    """The rows of a 2-D float64 array as CSV lines, exactly as ``csv.writer`` writes them
+    (``repr`` of each value, ``,`` between, ``\\r\\n`` after each row)."""
+    if len(block) == 0:
+        return b""
+    if orjson is None or not np.isfinite(block).all():
+        return _repr_rows(block)
+    magnitude = np.abs(block)
+    odd = np.flatnonzero(((magnitude >= _ODD_LOW) & (magnitude < _ODD_HIGH)).any(axis=1))
+    if len(odd) == 0:
+        return _orjson_rows(block)
+    if len(odd) * 8 > len(block):  # many: one pass over the text rewrites the notation
+        return _repr_notation(_orjson_rows(block)[:-2]) + b"\r\n"
+    # few (the usual case: a signal crossing zero): those rows through repr, the runs between
+    # through orjson; cheaper than scanning the whole text for them
+    parts, start = [], 0
+    for i in odd.tolist():
+        if i > start:
+            parts.append(_orjson_rows(block[start:i]))
+        parts.append(_repr_rows(block[i:i + 1]))
+        start = i + 1
+    if start < len(block):
+        parts.append(_orjson_rows(block[start:]))
+    return b"".join(parts)
+
+
+class _Blocks:
+    """Rows gathered into two flat lists (times; every row's values one after the other: an
+    ``extend`` per row, no object made, where writing them into a numpy row cost 2 us) and handed
+    to ``flush_to`` as an array of at most ``rows`` rows: the file writers format and write whole
+    blocks, never a row at a time, in bounded memory.  :meth:`add` is the writers' ``record``."""
+
+    def __init__(self, columns: Sequence[Column], flush_to, rows: int = BLOCK_ROWS) -> None:
+        self.dtype = result_dtype(columns)
+        self.width = len(columns)
+        self.floats = all(self.dtype[i] == np.float64 for i in range(len(self.dtype)))
+        self.flush_to = flush_to
+        self.rows = rows
+        self.count = 0  # rows handed over so far
+        self.times: list[float] = []
+        self.values: list = []
+
+    def add(self, time: float, values: Sequence[Value]) -> None:
+        times = self.times
+        times.append(time)
+        self.values.extend(values)
+        if len(times) == self.rows:
+            self.flush()
+
+    def flush(self) -> None:
+        """Hand over the rows so far: (structured array, its 2-D float64 view or None)."""
+        n = len(self.times)
+        if not n:
+            return
+        if len(self.values) != n * self.width:
+            raise ValueError(f"rows of {len(self.values) / n:g} values on average, expected {self.width}")
+        if self.floats:
+            floats = np.empty((n, self.width + 1), dtype=np.float64)
+            floats[:, 0] = self.times
+            floats[:, 1:] = np.array(self.values, dtype=np.float64).reshape(n, self.width)
+            array = floats.view(self.dtype).reshape(n)
+        else:
+            floats, w, v = None, self.width, self.values
+            array = np.array([(t, *v[i * w:(i + 1) * w]) for i, t in enumerate(self.times)], dtype=self.dtype)
+        self.times, self.values = [], []
+        self.count += n
+        self.flush_to(array, floats)
+
+
 class CsvWriter:
-    """Streams rows to ``path`` (time first, header ``time,component.variable,...``), atomically.
+    """Writes rows to ``path`` (time first, header ``time,component.variable,...``), atomically.
 
     The destination is checked when the writer is made, before the run (:class:`AtomicOutput`:
-    an empty name, a folder, a socket are refused; a device or FIFO is written through)."""
+    an empty name, a folder, a socket are refused; a device or FIFO is written through).  Rows
+    are formatted a block at a time (:func:`format_csv_rows`); the text is what ``csv.writer``
+    writes (Booleans as 0/1, Strings quoted when needed)."""
 
     def __init__(self, path: Path | str) -> None:
         self._out = AtomicOutput(path)
         self.path = self._out.path
         self._file = None
-        self._writer = None
-        self.rows = 0
+        self._blocks: _Blocks | None = None
+        self._rows = 0
 
     def start(self, columns: Sequence[Column], n_rows: int) -> None:
-        self._file = self._out.open("w", newline="", encoding="utf-8", buffering=1 << 16)
-        self._writer = csv.writer(self._file)
-        self._writer.writerow(["time"] + [c.name for c in columns])
-        self._bool_positions = [i for i, c in enumerate(columns) if c.type == "Boolean"]
-        self.rows = 0
+        self._file = self._out.open("wb", buffering=1 << 20)
+        header = io.StringIO(newline="")
+        csv.writer(header).writerow(["time"] + [c.name for c in columns])
+        self._file.write(header.getvalue().encode("utf-8"))
+        self._blocks = _Blocks(columns, self._write_block)
+        self.record = self._blocks.add  # the master calls it for every row: no method in between
 
-    def record(self, time: float, values: Sequence[Value]) -> None:
-        if self._bool_positions:
-            values = list(values)
-            for i in self._bool_positions:
-                values[i] = int(values[i])
-        self._writer.writerow((time, *values))
-        self.rows += 1
+    def _write_block(self, block: np.ndarray, floats: np.ndarray | None) -> None:
+        if floats is not None:
+            self._file.write(format_csv_rows(floats))
+            return
+        # Integer, Boolean or String columns: csv.writer row by row (Booleans as 0/1)
+        text = io.StringIO(newline="")
+        writer = csv.writer(text)
+        bools = [i for i, name in enumerate(block.dtype.names) if block.dtype[name] == np.bool_]
+        for row in block.tolist():
+            if bools:
+                row = list(row)
+                for i in bools:
+                    row[i] = int(row[i])
+            writer.writerow(row)
+        self._file.write(text.getvalue().encode("utf-8"))
+
+    def record(self, time: float, values: Sequence[Value]) -> None:  # replaced by start()
+        raise RuntimeError(f"{type(self).__name__}: record() before start()")
+
+    @property
+    def rows(self) -> int:
+        """Rows recorded so far."""
+        b = self._blocks
+        return self._rows if b is None else b.count + len(b.times)
 
     def finish(self, ok: bool) -> None:
         if self._file is None:
             return
         try:
+            if ok:
+                self._blocks.flush()
             self._file.close()
             if ok:
                 self._out.commit()
         finally:
             self._out.discard()
             self._file = None
+            self._rows = self.rows
+            self._blocks = None
+            self.__dict__.pop("record", None)
+
+
+_ARROW_TYPES = {"Real": "float64", "Integer": "int32", "Enumeration": "int32", "Boolean": "bool_",
+                "String": "string"}
+
+
+class ParquetWriter:
+    """Writes rows to ``path`` as a Parquet file (same columns as the CSV: ``time`` first, then
+    ``component.variable``), atomically like :class:`CsvWriter`.
+
+    Each column's field carries its unit (field metadata ``unit``); the file's schema metadata
+    holds ``dmservo`` (JSON): :attr:`metadata` as set before the run (the SSP digest, the
+    parameters applied, the algorithm, the step; see ``system.simulate``) and ``units``
+    (``{column: unit}``).  One row group per :data:`PARQUET_ROWS` rows."""
+
+    def __init__(self, path: Path | str, metadata: dict | None = None) -> None:
+        import pyarrow  # noqa: F401 - a missing pyarrow is reported before the run, not after it
+
+        self._out = AtomicOutput(path)
+        self.path = self._out.path
+        self.metadata = dict(metadata or {})
+        self._file = None
+        self._writer = None
+        self._blocks: _Blocks | None = None
+        self._rows = 0
+
+    def start(self, columns: Sequence[Column], n_rows: int) -> None:
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+
+        fields = [pa.field("time", pa.float64(), nullable=False, metadata={"unit": "s"})]
+        for c in columns:
+            fields.append(pa.field(c.name, getattr(pa, _ARROW_TYPES.get(c.type, "string"))(), nullable=False,
+                                   metadata={"unit": c.unit} if c.unit else None))
+        meta = dict(self.metadata)
+        meta["units"] = {"time": "s", **{c.name: c.unit for c in columns if c.unit}}
+        self._schema = pa.schema(fields, metadata={"dmservo": json.dumps(meta, sort_keys=True)})
+        self._file = self._out.open("wb")
+        self._writer = pq.ParquetWriter(self._file, self._schema)
+        self._blocks = _Blocks(columns, self._write_block, rows=PARQUET_ROWS)
+        self.record = self._blocks.add  # the master calls it for every row: no method in between
+
+    def _write_block(self, block: np.ndarray, floats: np.ndarray | None) -> None:
+        import pyarrow as pa
+
+        arrays = [pa.array(block[name], type=field.type) for name, field in zip(block.dtype.names, self._schema)]
+        self._writer.write_table(pa.Table.from_arrays(arrays, schema=self._schema))
+
+    def record(self, time: float, values: Sequence[Value]) -> None:  # replaced by start()
+        raise RuntimeError(f"{type(self).__name__}: record() before start()")
+
+    @property
+    def rows(self) -> int:
+        """Rows recorded so far."""
+        b = self._blocks
+        return self._rows if b is None else b.count + len(b.times)
+
+    def finish(self, ok: bool) -> None:
+        if self._file is None:
+            return
+        try:
+            if ok:
+                self._blocks.flush()
+            writer, self._writer = self._writer, None
+            if writer is not None:
+                writer.close()
+            self._file.close()
+            if ok:
+                self._out.commit()
+        finally:
+            self._out.discard()
+            self._file = None
+            self._rows = self.rows
+            self._blocks = None
+            self.__dict__.pop("record", None)
+
+
+#: rows per Parquet row group (and per block gathered for it)
+PARQUET_ROWS = 1 << 16
+#: file name endings written as Parquet; anything else is CSV
+PARQUET_SUFFIXES = (".parquet", ".pq")
+
+
+def result_writer(path: Path | str) -> CsvWriter | ParquetWriter:
+    """The writer for ``path``: Parquet for ``.parquet``/``.pq``, else CSV."""
+    if str(path).lower().endswith(PARQUET_SUFFIXES):
+        return ParquetWriter(path)
+    return CsvWriter(path)
+
+
+class ProgressBar:
+    """A tqdm progress bar on ``stream`` (default stderr): simulated time against its total, and
+    the rate in simulated s per wall s.  Shown only when ``stream`` is a terminal, and only once the
+    run has taken ``delay`` s (a short run prints nothing); ``tqdm`` is imported only then.
+
+    The bar is updated about 500 times a run, not every row: a row costs one counter decrement."""
+
+    def __init__(self, stream=None, delay: float = 2.0, updates: int = 500) -> None:
+        import sys
+
+        self.stream = stream if stream is not None else sys.stderr
+        self.delay = delay
+        self.updates = updates
+        self.bar = None
+        self._enabled = False
+
+    def start(self, columns: Sequence[Column], n_rows: int) -> None:
+        isatty = getattr(self.stream, "isatty", None)
+        self._enabled = bool(isatty and isatty()) and n_rows > 1
+        self._rows_left = n_rows
+        self._t0 = None
+        self._every = max(1, (n_rows - 1) // self.updates)
+        self._count = 0
+
+    def record(self, time: float, values: Sequence[Value]) -> None:
+        if not self._enabled:
+            return
+        if self._t0 is None:
+            self._t0, self._last = time, time
+            return
+        if self.bar is None:  # the second row gives the interval, hence the total simulated time
+            from tqdm import tqdm
+
+            total = (time - self._t0) * (self._rows_left - 1)
+            self.bar = tqdm(total=round(total, 9), unit="s", unit_scale=False, file=self.stream, delay=self.delay,
+                            dynamic_ncols=True, leave=False, desc="simulated",
+                            bar_format="{desc} {n:.3f}/{total:.3f} s |{bar}| {rate_fmt} {elapsed}<{remaining}")
+        self._count += 1
+        if self._count >= self._every:
+            self._count = 0
+            self.bar.update(time - self._last)
+            self._last = time
+
+    def finish(self, ok: bool) -> None:
+        if self.bar is not None:
+            self.bar.close()
+            self.bar = None
+        self._enabled = False

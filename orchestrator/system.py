@@ -19,7 +19,7 @@ from .checks import check_system, load_model_infos
 from .components import FmuComponent, ModelInfo, Value, model_description_bytes, read_model_info
 from .errors import Problem, SystemStructureError, errors_of
 from .master import Master, SimulationResult
-from .observers import CsvWriter, Observer
+from .observers import Observer, ParquetWriter, result_writer
 from .parameters import ResolvedValue, resolve_parameters
 from .structure import SystemStructure, read_system_structure
 
@@ -107,10 +107,12 @@ def simulate(
     Times in s.  ``parameters``: ``"C.V=X"`` strings or ``{"C.V": value}``; they beat the SSP's
     parameter bindings, which beat the FMUs' start values.  ``record``: ``"C.V"`` names, by
     default every output connector of the SSD.  ``decimation`` beats the components'
-    ``osp:StepSizeHint``.  The CSV at ``output_file`` appears only if the run succeeds.
+    ``osp:StepSizeHint``.  The result file at ``output_file`` (CSV; Parquet for a name ending
+    in ``.parquet`` or ``.pq``, with the run's settings in its metadata) appears only if the run
+    succeeds.
     ``timing``: also time each component's FMI calls of the steps (``result.timing.calls``).
     """
-    csv_writer = CsvWriter(output_file) if output_file is not None else None  # the destination, checked first
+    writer = result_writer(output_file) if output_file is not None else None  # the destination, checked first
     with open_system(path) as system:
         structure = system.structure
         resolved, found = resolve_parameters(structure, system.infos, parameters)
@@ -132,8 +134,10 @@ def simulate(
             record = [f"{c.name}.{k.name}" for c in structure.components for k in c.connectors.values() if k.kind == "output"]
         components = [FmuComponent(c.name, system.fmu_paths[c.name], system.infos[c.name]) for c in structure.components]
         all_observers = list(observers)
-        if csv_writer is not None:
-            all_observers.append(csv_writer)
+        if writer is not None:
+            all_observers.append(writer)
+            if isinstance(writer, ParquetWriter):
+                writer.metadata.update(run_metadata(path, algorithm, start, stop, step, output_interval, resolved))
         master = Master(
             components, links, start_time=start, stop_time=stop, step_size=step, algorithm=algorithm, order=order,
             decimation=factors, output_interval=output_interval, record=record,
@@ -143,6 +147,32 @@ def simulate(
         result = master.run()
         result.parameters = resolved
         return result
+
+
+def file_digest(path: Path | str) -> str:
+    """SHA-256 (hex) of the file at ``path``; of its ``SystemStructure.ssd`` for an unpacked SSP folder."""
+    import hashlib
+
+    path = Path(path)
+    if path.is_dir():
+        path = path / "SystemStructure.ssd"
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def run_metadata(path: Path | str, algorithm: str, start: float, stop: float, step: float,
+                 output_interval: float | None, resolved: Mapping[str, Mapping[str, ResolvedValue]]) -> dict:
+    """What a Parquet result records of its run: the source and its digest, the settings and
+    every parameter value set, with its origin (``{"C.V": {"value": X, "origin": "..."}}``)."""
+    return {
+        "source": str(path), "source_sha256": file_digest(path), "algorithm": algorithm,
+        "start_time": start, "stop_time": stop, "step_size": step, "output_interval": output_interval,
+        "parameters": {f"{c}.{v}": {"value": r.value, "origin": r.origin} for c, vals in resolved.items()
+                       for v, r in vals.items()},
+    }
 
 
 def parameter_report(resolved: Mapping[str, Mapping[str, ResolvedValue]]) -> list[str]:
@@ -192,3 +222,95 @@ def fmu_problems(path: Path | str) -> list[Problem]:
 def path_problems(path: Path | str) -> list[Problem]:
     """Every problem of an FMU (``.fmu``) or an SSP (``.ssp``, folder, ``.ssd``)."""
     return fmu_problems(path) if str(path).lower().endswith(".fmu") else system_problems(path)
+
+
+def simulate_fmu(
+    path: Path | str,
+    *,
+    start_time: float | None = None,
+    stop_time: float | None = None,
+    step_size: float | None = None,
+    parameters: Iterable[str] | Mapping[str, Value] = (),
+    input_file: Path | str | None = None,
+    output_interval: float | None = None,
+    output_file: Path | str | None = None,
+    keep_in_memory: bool = True,
+    observers: Sequence[Observer] = (),
+    record: Sequence[str] | None = None,
+) -> SimulationResult:
+    """Run one co-simulation FMU on its own, as fmpy's ``simulate_fmu`` does (times in s).
+
+    ``parameters``: ``"V=X"`` strings or ``{"V": value}`` by the FMU's variable names: parameters,
+    and inputs held constant.  ``input_file``: a CSV table (time, then FMU inputs by name) whose
+    values the inputs take at each communication point (:mod:`~dmservo_orchestrator.inputs`);
+    it beats a constant given for the same input.  Start, stop and step default to the FMU's
+    ``DefaultExperiment``.  Columns are the bare variable names (``time``, ``theta_m``, ...), as in
+    fmpy's results and the FMI cross-check's ``_ref.csv``; ``record`` names them the same way,
+    default every output."""
+    from fmpy import read_model_description
+
+    from .archive import check_archive
+    from .inputs import SignalSource, read_signals
+
+    writer = result_writer(output_file) if output_file is not None else None  # the destination, checked first
+    path = Path(path)
+    problems = fmu_problems(path)
+    if errors_of(problems):
+        raise SystemStructureError(str(path), problems)
+    check_archive(path)
+    info = read_model_info(path)
+    exp = read_model_description(str(path), validate=False).defaultExperiment
+    exp_start = float(exp.startTime) if exp is not None and exp.startTime is not None else None
+    exp_stop = float(exp.stopTime) if exp is not None and exp.stopTime is not None else None
+    exp_step = float(exp.stepSize) if exp is not None and exp.stepSize is not None else None
+    start = start_time if start_time is not None else (exp_start if exp_start is not None else 0.0)
+    stop = stop_time if stop_time is not None else exp_stop
+    step = step_size if step_size is not None else exp_step
+    if stop is None:
+        raise ValueError(f"{path.name} has no DefaultExperiment stopTime: give a stop time")
+    if step is None:
+        raise ValueError(f"{path.name} has no DefaultExperiment stepSize: give a step size")
+
+    values: dict[str, Value] = {}
+    items = parameters.items() if isinstance(parameters, Mapping) else (_split_assignment(p) for p in parameters)
+    for name, value in items:
+        values[name] = value
+    inputs = {n: v for n, v in info.variables.items() if v.causality == "input"}
+    model = info.model_identifier
+    components, links = [FmuComponent(model, path, info)], []
+    if input_file is not None:
+        times, signals = read_signals(input_file, inputs)
+        source = SignalSource("input", times, signals, inputs)
+        components.insert(0, source)
+        links = [Link("input", n, model, n) for n in signals]
+        for n in signals:
+            values.pop(n, None)
+    if record is None:
+        record = [n for n, v in info.variables.items() if v.causality == "output"]
+    unknown = [n for n in record if n not in info.variables]
+    if unknown:
+        raise ValueError(f"cannot record {', '.join(map(repr, unknown))}: {path.name} has no such variable")
+    all_observers = list(observers)
+    if writer is not None:
+        all_observers.append(writer)
+    master = Master(
+        components, links, start_time=start, stop_time=stop, step_size=step, output_interval=output_interval,
+        record=[f"{model}.{n}" for n in record], parameters={model: values} if values else None,
+        observers=all_observers, keep_in_memory=keep_in_memory, column_names=list(record),
+    )
+    if isinstance(writer, ParquetWriter):
+        writer.metadata.update({
+            "source": str(path), "source_sha256": file_digest(path), "algorithm": master.algorithm,
+            "start_time": start, "stop_time": stop, "step_size": step, "output_interval": output_interval,
+            "parameters": {n: {"value": v, "origin": "command line"} for n, v in master.parameters.get(model, {}).items()},
+            "input_file": None if input_file is None else str(input_file)})
+    result = master.run()
+    result.parameters = {model: {n: ResolvedValue(v, "command line") for n, v in master.parameters.get(model, {}).items()}}
+    return result
+
+
+def _split_assignment(text: str) -> tuple[str, str]:
+    name, eq, value = str(text).partition("=")
+    if not eq or not name.strip():
+        raise ValueError(f"parameter {text!r}: expected VARIABLE=VALUE")
+    return name.strip(), value.strip()
