@@ -69,8 +69,8 @@ def read_signals(path: Path | str, inputs: Mapping[str, VariableInfo]) -> tuple[
     times = table[:, 0]
     back = np.flatnonzero(np.diff(times) < 0)
     if len(back):
-        raise ValueError(f"input file {path}:{back[0] + 3}: time {times[back[0] + 1]!r} is before the row above "
-                         f"({times[back[0]]!r}): times must not decrease")
+        raise ValueError(f"input file {path}:{back[0] + 3}: time {float(times[back[0] + 1])!r} is before the row above "
+                         f"({float(times[back[0]])!r}): times must not decrease")
     return times, {name: table[:, i + 1] for i, name in enumerate(header[1:])}
 
 
