@@ -319,13 +319,26 @@ class ParquetWriter:
         meta["units"] = {"time": "s", **{c.name: c.unit for c in columns if c.unit}}
         self._schema = pa.schema(fields, metadata={"dmservo": json.dumps(meta, sort_keys=True)})
         self._file = self._out.open("wb")
-        self._writer = pq.ParquetWriter(self._file, self._schema)
-        self._blocks = _Blocks(columns, self._write_block, rows=PARQUET_ROWS)
+        # no dictionary encoding: simulated signals hardly repeat, and trying it cost 5x the write
+        self._writer = pq.ParquetWriter(self._file, self._schema, use_dictionary=False)
+        # gathered in small blocks as for the CSV (a row group's worth of live Python floats at
+        # once cost twice the time), written a row group at a time
+        self._pending: list[np.ndarray] = []
+        self._blocks = _Blocks(columns, self._gather)
         self.record = self._blocks.add  # the master calls it for every row: no method in between
 
-    def _write_block(self, block: np.ndarray, floats: np.ndarray | None) -> None:
+    def _gather(self, block: np.ndarray, floats: np.ndarray | None) -> None:
+        self._pending.append(block)
+        if sum(len(b) for b in self._pending) >= PARQUET_ROWS:
+            self._write_pending()
+
+    def _write_pending(self) -> None:
         import pyarrow as pa
 
+        if not self._pending:
+            return
+        block = np.concatenate(self._pending) if len(self._pending) > 1 else self._pending[0]
+        self._pending = []
         arrays = [pa.array(block[name], type=field.type) for name, field in zip(block.dtype.names, self._schema)]
         self._writer.write_table(pa.Table.from_arrays(arrays, schema=self._schema))
 
@@ -344,6 +357,7 @@ class ParquetWriter:
         try:
             if ok:
                 self._blocks.flush()
+                self._write_pending()
             writer, self._writer = self._writer, None
             if writer is not None:
                 writer.close()

@@ -1,0 +1,259 @@
+"""``dmservo simulate`` as a user runs it (issue 14): whole processes from the shell, side by side.
+
+The 60 s ``sine_facac`` at the SSP's 1 ms base step (60 000 steps), every output recorded; each
+candidate is one fresh process (interpreter start, imports, unpacking, instantiation, the run,
+the result, exit), timed from the outside, candidate after candidate, ``--repeats`` rounds after
+one warm-up round; medians.  CPU is the children's user + system time.
+
+* ``dmservo simulate SSP --stop-time 60 --output-file run.csv -q`` (the default Gauss-Seidel) and
+  ``--algorithm jacobi`` (the coupling of the other two): every output to CSV;
+* libcosim (libcosimpy, ``numWorkerThreads="0"``, 1 ms) on the same SSP, its time-series observer
+  on the same 21 outputs, kept in memory (no file: an advantage to it);
+* fmpy's ``simulate_ssp`` (1 ms, the SSD's parameter set), its result in memory (the same);
+* start-up: ``python -c pass``, ``python -c "import numba"``, ``dmservo simulate`` of one step
+  (everything but the steps and the rows), also with ``DMSERVO_NO_NUMBA=1`` (the plant's kernel
+  as Python: what start costs without numba; only the one-step run, since the kernel as Python
+  is about 30x slower a step).
+
+Then, in this process, the write share: the time spent inside the result writer (its ``start``,
+every ``record``, ``finish``: gathering, formatting, writing, the atomic rename) as a share of the
+whole ``simulate()`` call, CSV and Parquet, every step recorded; medians of ``--repeats``.
+
+Run:  python benchmarks/bench_simulate.py [--repeats 5] [--build-dir DIR] [--write]
+(``--write`` puts the tables into docs/benchmarks.md between its ``bench_simulate.py`` markers;
+``python benchmarks/run.py`` runs the same as its part 7.)
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import resource
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))
+from benchlib import REPO, build, load_average, machine  # noqa: E402
+
+SYSTEM = "sine_facac"
+STOP = 60.0
+STEP = 0.001
+#: the targets of issue 14
+REAL_TIME_FACTOR = 60.0
+OVER_LIBCOSIM = 2.0
+OVER_FMPY = 4.0
+WRITE_SHARE = 0.20
+DOC = REPO / "docs" / "benchmarks.md"
+IMPORT_NUMBA = "python -c 'import numba'"
+BEGIN, END = "<!-- bench_simulate.py begin -->", "<!-- bench_simulate.py end -->"
+
+
+def child(kind: str, ssp: str) -> None:
+    """The body of the libcosim and fmpy processes (``--child KIND SSP``)."""
+    import bench_system
+
+    bench_system.STOP = STOP
+    if kind == "libcosim":
+        from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
+
+        log_output_level(CosimLogLevel.ERROR)
+        names = bench_system.output_names(Path(ssp))
+        run = bench_system.run_libcosim(Path(ssp), STEP, names)
+    else:
+        run = bench_system.run_fmpy(Path(ssp), STEP, bench_system.ssd_parameter_set(Path(ssp)))
+    if len(run.time) < int(STOP / STEP):
+        raise SystemExit(f"{kind}: {len(run.time)} rows, expected {int(STOP / STEP)}")
+
+
+def timed_process(cmd: list[str], env: dict | None = None) -> tuple[float, float]:
+    """(wall s, CPU s) of one process."""
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    t0 = time.perf_counter()
+    r = subprocess.run(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    wall = time.perf_counter() - t0
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    if r.returncode != 0:
+        raise RuntimeError(f"{' '.join(cmd)} failed ({r.returncode}): {r.stderr.strip()[-2000:]}")
+    return wall, (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+
+
+def processes(build_dir: Path, tmp: Path) -> dict[str, tuple[list[str], dict | None]]:
+    import bench_system
+
+    ssp = build_dir / "ssp" / f"{SYSTEM}.ssp"
+    copy = bench_system.osp_copy(ssp, tmp / "libcosim.ssp", base_step=STEP)
+    py, me = sys.executable, str(Path(__file__).resolve())
+    dm = [py, "-m", "dmservo.cli", "simulate", str(ssp), "-q"]
+    no_numba = dict(os.environ, DMSERVO_NO_NUMBA="1")
+    return {
+        "dmservo simulate, Gauss-Seidel, CSV": (dm + ["--stop-time", repr(STOP), "--output-file", str(tmp / "gs.csv")], None),
+        "dmservo simulate --algorithm jacobi, CSV": (dm + ["--stop-time", repr(STOP), "--algorithm", "jacobi",
+                                                           "--output-file", str(tmp / "jac.csv")], None),
+        "libcosim (numWorkerThreads=0), in memory": ([py, me, "--child", "libcosim", str(copy)], None),
+        "fmpy simulate_ssp, in memory": ([py, me, "--child", "fmpy", str(ssp)], None),
+        "python -c pass": ([py, "-c", "pass"], None),
+        IMPORT_NUMBA: ([py, "-c", "import numba"], None),
+        "dmservo simulate, one step": (dm + ["--stop-time", repr(STEP), "--output-file", str(tmp / "one.csv")], None),
+        "dmservo simulate, one step, DMSERVO_NO_NUMBA=1": (dm + ["--stop-time", repr(STEP), "--output-file",
+                                                                 str(tmp / "one_nn.csv")], no_numba),
+    }
+
+
+class TimedWriter:
+    """Wraps a result writer; ``seconds`` is the time spent inside it."""
+
+    def __init__(self, writer) -> None:
+        self.writer, self.seconds = writer, 0.0
+
+    def start(self, columns, n_rows) -> None:
+        t = time.perf_counter()
+        self.writer.start(columns, n_rows)
+        self._record = self.writer.record
+        self.seconds += time.perf_counter() - t
+
+    def record(self, time_, values) -> None:
+        t = time.perf_counter()
+        self._record(time_, values)
+        self.seconds += time.perf_counter() - t
+
+    def finish(self, ok) -> None:
+        t = time.perf_counter()
+        self.writer.finish(ok)
+        self.seconds += time.perf_counter() - t
+
+
+def clock_cost(n: int = 200_000) -> float:
+    """The cost of the two clock reads and the call TimedWriter adds to every row, in s."""
+    noop = TimedWriter.__new__(TimedWriter)
+    noop.seconds, noop._record = 0.0, lambda t, v: None
+    t0 = time.perf_counter()
+    for _ in range(n):
+        noop.record(0.0, ())
+    return (time.perf_counter() - t0) / n
+
+
+def write_share(build_dir: Path, tmp: Path, repeats: int) -> dict[str, list[tuple[float, float]]]:
+    """{format: [(writer s, whole call s)]}, interleaved."""
+    from dmservo_orchestrator import simulate
+    from dmservo_orchestrator.observers import CsvWriter, ParquetWriter
+
+    ssp = build_dir / "ssp" / f"{SYSTEM}.ssp"
+    simulate(ssp, stop_time=1.0, keep_in_memory=False)  # warm-up
+    out = {"CSV": [], "Parquet": []}
+    per_row = clock_cost()
+    rows = int(round(STOP / STEP)) + 1
+    for _ in range(repeats):
+        for fmt, cls, name in (("CSV", CsvWriter, "share.csv"), ("Parquet", ParquetWriter, "share.parquet")):
+            w = TimedWriter(cls(tmp / name))
+            t0 = time.perf_counter()
+            simulate(ssp, stop_time=STOP, keep_in_memory=False, observers=[w])
+            whole = time.perf_counter() - t0
+            # take out what the wrapper itself costs per row (measured above)
+            spent = max(w.seconds - rows * per_row, 0.0)
+            out[fmt].append((spent, whole - rows * per_row))
+    return out
+
+
+def measure(build_dir: Path, repeats: int) -> dict:
+    with tempfile.TemporaryDirectory(prefix="dmservo_bench_simulate_") as tmp:
+        tmp = Path(tmp)
+        cands = processes(build_dir, tmp)
+        samples = {name: [] for name in cands}
+        for name, (cmd, env) in cands.items():  # warm-up: caches, page cache
+            timed_process(cmd, env)
+        for _ in range(repeats):
+            for name, (cmd, env) in cands.items():
+                samples[name].append(timed_process(cmd, env))
+        shares = write_share(build_dir, tmp, repeats)
+    return {"processes": samples, "shares": shares}
+
+
+def med(values) -> float:
+    return statistics.median(values)
+
+
+def tables(m: dict, repeats: int) -> list[str]:
+    p = m["processes"]
+    wall = {k: med(w for w, _ in v) for k, v in p.items()}
+    cpu = {k: med(c for _, c in v) for k, v in p.items()}
+    ours, jac = wall["dmservo simulate, Gauss-Seidel, CSV"], wall["dmservo simulate --algorithm jacobi, CSV"]
+    lc, fm = wall["libcosim (numWorkerThreads=0), in memory"], wall["fmpy simulate_ssp, in memory"]
+    out = [f"{STOP:g} s of `{SYSTEM}` at {STEP * 1e3:g} ms, every output recorded, each a fresh process timed "
+           f"from the shell; medians of {repeats} interleaved rounds after a warm-up round.", "",
+           "| process | wall s | CPU s | x real time |", "|---|---|---|---|"]
+    for k in p:
+        rt = f"{STOP / wall[k]:.0f}" if "one step" not in k and "python -c" not in k else ""
+        out.append(f"| {k} | {wall[k]:.3f} | {cpu[k]:.3f} | {rt} |")
+    out += ["", f"Where the result writer's time goes, in-process (`simulate()`, {STOP:g} s, every step recorded; "
+            "the writer's `start`, `record` of each row and `finish`: gathering, formatting, writing, renaming; "
+            f"the wrapper's own clock reads taken out; medians of {repeats}):", "",
+            "| format | writer s | whole call s | write share |", "|---|---|---|---|"]
+    share = {}
+    for fmt, runs in m["shares"].items():
+        s, w = med(a for a, _ in runs), med(b for _, b in runs)
+        share[fmt] = med(a / b for a, b in runs)
+        out.append(f"| {fmt} | {s:.3f} | {w:.3f} | {share[fmt]:.1%} |")
+    start = wall["dmservo simulate, one step"]
+    out += ["", "| target (issue 14) | measured | verdict |", "|---|---|---|",
+            f"| {STOP:g} s `{SYSTEM}`, 1 ms, all outputs to CSV, process start included, >= {REAL_TIME_FACTOR:g}x "
+            f"real time | {ours:.3f} s, {STOP / ours:.0f}x | {verdict(STOP / ours >= REAL_TIME_FACTOR)} |",
+            f"| >= {OVER_LIBCOSIM:g}x faster than libcosim (numWorkerThreads=0), same SSP, 1 ms | Gauss-Seidel "
+            f"{lc / ours:.2f}x, Jacobi {lc / jac:.2f}x ({lc:.3f} s / {ours:.3f} s, {jac:.3f} s) "
+            f"| {verdict(lc / ours >= OVER_LIBCOSIM)} |",
+            f"| >= {OVER_FMPY:g}x faster than fmpy's simulate_ssp, same SSP, 1 ms | Gauss-Seidel {fm / ours:.2f}x, "
+            f"Jacobi {fm / jac:.2f}x ({fm:.3f} s) | {verdict(fm / ours >= OVER_FMPY)} |",
+            f"| writing results <= {WRITE_SHARE:.0%} of a run with every step recorded | CSV {share['CSV']:.1%}, "
+            f"Parquet {share['Parquet']:.1%} | {verdict(share['CSV'] <= WRITE_SHARE)} |",
+            f"| (start) a one-step `dmservo simulate` process, against `python -c pass` and `import numba` "
+            f"| {start:.3f} s; python {wall['python -c pass']:.3f} s, import numba "
+            f"{wall[IMPORT_NUMBA]:.3f} s, one step without numba "
+            f"{wall['dmservo simulate, one step, DMSERVO_NO_NUMBA=1']:.3f} s | |"]
+    return out
+
+
+def verdict(ok: bool) -> str:
+    return "**met**" if ok else "**not met**"
+
+
+def write(lines: list[str], doc: Path = DOC) -> None:
+    from dmservo_orchestrator.fileio import write_atomic
+
+    text = doc.read_text(encoding="utf-8")
+    block = "\n".join([BEGIN, ""] + lines + ["", END])
+    if BEGIN in text and END in text:
+        head, rest = text.split(BEGIN, 1)
+        text = head + block + rest.split(END, 1)[1]
+    else:
+        text = text.rstrip("\n") + "\n\n## `dmservo simulate` from the shell (issue 14)\n\n" + block + "\n"
+    write_atomic(doc, text)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--build-dir", type=Path, help="built FMUs and SSPs (default: build into a temporary folder)")
+    ap.add_argument("--write", action="store_true", help=f"write the tables into {DOC.relative_to(REPO)}")
+    ap.add_argument("--child", nargs=2, metavar=("KIND", "SSP"), help=argparse.SUPPRESS)
+    args = ap.parse_args()
+    if args.child:
+        child(*args.child)
+        return
+    with tempfile.TemporaryDirectory(prefix="dmservo_bench_build_") as tmp:
+        build_dir = args.build_dir or build(Path(tmp))
+        head = [f"Machine: {machine()}; load average {load_average()} at the start.  ",
+                f"Date: {time.strftime('%Y-%m-%d %H:%M')}; command: `python benchmarks/bench_simulate.py"
+                f"{' --repeats %d' % args.repeats if args.repeats != 5 else ''}`.", ""]
+        m = measure(build_dir, args.repeats)
+    lines = head + tables(m, args.repeats) + ["", f"Load average at the end: {load_average()}."]
+    print("\n".join(lines))
+    if args.write:
+        write(lines)
+        print(f"written into {DOC}", file=sys.stderr)
+
+
+if __name__ == "__main__":
+    main()
