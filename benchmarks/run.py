@@ -13,7 +13,10 @@ rest of that file is left as it is).
 4. memory of a one-hour run with an output interval (``bench_memory.py``, a fresh process);
 5. the plant's integration against a compiled implementation of the same method
    (``bench_plant_kernel.py``);
-6. the targets of issue 8, each with its measured number.
+6. the targets of issue 8, each with its measured number;
+7. ``dmservo simulate`` as whole processes from the shell (the 60 s ``sine_facac``) against
+   libcosim and fmpy's ``simulate_ssp`` processes, start-up, and the share of a run spent writing
+   results: the targets of issue 14 (``bench_simulate.py``).
 
 The FMUs and SSPs are built from the current sources into a temporary folder first (``--build-dir``
 reuses a build).  Every time is a median of ``--repeats`` runs (at least 5 unless ``--quick``);
@@ -36,6 +39,7 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 import bench_plant_kernel  # noqa: E402
 import bench_plant_step  # noqa: E402
+import bench_simulate  # noqa: E402
 import bench_system  # noqa: E402
 from benchlib import REPO, build, load_average, machine  # noqa: E402
 
@@ -179,6 +183,11 @@ def _suite(args, build_dir: Path) -> list[str]:
     print("5/5 targets", file=sys.stderr)
     out += ["### 6. The targets of issue 8", ""]
     out += targets(system, memory, kernel) + [""]
+
+    print("7 dmservo simulate processes ...", file=sys.stderr)
+    out += ["### 7. `dmservo simulate` from the shell: the targets of issue 14", "",
+            "`benchmarks/bench_simulate.py`:", ""]
+    out += bench_simulate.tables(bench_simulate.measure(build_dir, repeats), repeats) + [""]
     out.append(f"The suite took {time.perf_counter() - t0:.0f} s.")
     out += ["", END]
     load1 = load_average()

@@ -105,6 +105,9 @@ def _cmd_simulate(args: argparse.Namespace, state: dict | None = None) -> int:
         if Path(args.plot_output).suffix.lower().lstrip(".") not in FORMATS:
             raise ValueError(f"--plot-output {args.plot_output}: expected a file name ending in "
                              f"{', '.join('.' + f for f in FORMATS)}")
+    if args.plot and output.exists() and not output.is_file():
+        # the plot reads the result back: a device or FIFO would give nothing, or block
+        raise ValueError(f"--plot: the result {output} is not a regular file, so it cannot be read back to plot")
     observers = [_StopWhenTerminated(state)] if state is not None else []
     if not args.quiet:
         observers.append(ProgressBar(sys.stderr))

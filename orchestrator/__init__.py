@@ -9,9 +9,10 @@ module              role
 ``parameters``      parameter precedence, in one place: command line > SSP > start value
 ``components``      the Component protocol and its fmpy FMU2Slave adapter
 ``algorithms``      integer time grid, dependency order, Jacobi and Gauss-Seidel, decimation
-``observers``       recording: CSV (atomic) and numpy structured array
+``observers``       recording: CSV and Parquet (atomic), numpy structured array, progress bar
+``inputs``          input tables for a single FMU run
 ``master``          the run: initialization, stepping, the one error boundary
-``system``          an SSP end to end (``simulate``), problems for ``validate``
+``system``          an SSP end to end (``simulate``), one FMU (``simulate_fmu``), problems for ``validate``
 ``ssp_pack``        packing the project's SSP sources with the built FMUs
 ==================  =====================================================================
 
@@ -21,12 +22,12 @@ from .algorithms import GAUSS_SEIDEL, JACOBI, Link, TimeGrid, dependency_order
 from .components import Component, FmuComponent, ModelInfo, VariableInfo, read_model_info
 from .errors import ArchiveError, FmiCallError, Problem, SimulationError, SystemStructureError
 from .master import Master, SimulationResult
-from .observers import ArrayRecorder, Column, CsvWriter, Observer
-from .system import open_system, simulate, system_problems
+from .observers import ArrayRecorder, Column, CsvWriter, Observer, ParquetWriter, ProgressBar, result_writer
+from .system import open_system, simulate, simulate_fmu, system_problems
 
 __all__ = [
     "GAUSS_SEIDEL", "JACOBI", "Link", "TimeGrid", "dependency_order", "Component", "FmuComponent", "ModelInfo",
     "VariableInfo", "read_model_info", "ArchiveError", "FmiCallError", "Problem", "SimulationError",
     "SystemStructureError", "Master", "SimulationResult", "ArrayRecorder", "Column", "CsvWriter", "Observer",
-    "open_system", "simulate", "system_problems",
+    "ParquetWriter", "ProgressBar", "result_writer", "open_system", "simulate", "simulate_fmu", "system_problems",
 ]

@@ -1,11 +1,12 @@
-"""Observers: what a run records, and where (CSV file, numpy structured array, your own).
+"""Observers: what a run records, and where (CSV or Parquet file, numpy structured array, a
+progress bar, your own).
 
 Rows are stamped with the time their values belong to: the row at ``t`` holds every recorded
 output as read after the step that ended at ``t`` (the first row: after initialization).
 Columns are ``component.variable``, time first.
 
-:class:`CsvWriter` streams rows to a temporary file next to the destination and renames it into
-place only when the run succeeded (:class:`~dmservo_orchestrator.fileio.AtomicOutput`: atomic on
+:class:`CsvWriter` and :class:`ParquetWriter` write rows, a block at a time, to a temporary file
+next to the destination and rename it into place only when the run succeeded (:class:`~dmservo_orchestrator.fileio.AtomicOutput`: atomic on
 one file system, new files with the umask, devices written through, never replaced): a failed
 run leaves the previous file, if any, untouched and no half-written one.
 :class:`ArrayRecorder` preallocates the whole structured array at the start, so a long run with
