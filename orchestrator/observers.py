@@ -17,6 +17,7 @@ from __future__ import annotations
 import csv
 import io
 import json
+import struct
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Protocol, Sequence
@@ -177,46 +178,52 @@ def format_csv_rows(block: np.ndarray) -> bytes:
 
 
 class _Blocks:
-    """Rows gathered into two flat lists (times; every row's values one after the other: an
-    ``extend`` per row, no object made, where writing them into a numpy row cost 2 us) and handed
-    to ``flush_to`` as an array of at most ``rows`` rows: the file writers format and write whole
-    blocks, never a row at a time, in bounded memory.  :meth:`add` is the writers' ``record``."""
+    """Rows gathered into a preallocated block and handed to ``flush_to`` whenever it is full, and
+    at the end: the file writers format and write whole blocks, never a row at a time, and nothing
+    is allocated per row, so memory stays flat however long the run (tests/test_master_fmus.py).
+    When every column is a Real, a row is one ``struct.pack_into`` of its doubles into a bytearray
+    that a 2-D float64 array views (about 0.5 us; numpy's row assignment from a list cost 2 us).
+    :meth:`add` is the writers' ``record``.  The arrays handed over are views of the block: a
+    writer that keeps them must copy."""
 
     def __init__(self, columns: Sequence[Column], flush_to, rows: int = BLOCK_ROWS) -> None:
         self.dtype = result_dtype(columns)
-        self.width = len(columns)
         self.floats = all(self.dtype[i] == np.float64 for i in range(len(self.dtype)))
         self.flush_to = flush_to
         self.rows = rows
         self.count = 0  # rows handed over so far
-        self.times: list[float] = []
-        self.values: list = []
+        self.n = 0  # rows in the block
+        width = len(self.dtype)
+        if self.floats:
+            self._row = struct.Struct(f"={width}d")
+            self._buffer = bytearray(self._row.size * rows)
+            self._view = np.frombuffer(self._buffer, dtype=np.float64).reshape(rows, width)
+            self.array = self._view.view(self.dtype).reshape(rows)
+            self.add = self._add_floats
+        else:
+            self._view = None
+            self.array = np.zeros(rows, dtype=self.dtype)
+
+    def _add_floats(self, time: float, values: Sequence[Value]) -> None:
+        self._row.pack_into(self._buffer, self.n * self._row.size, time, *values)
+        self.n += 1
+        if self.n == self.rows:
+            self.flush()
 
     def add(self, time: float, values: Sequence[Value]) -> None:
-        times = self.times
-        times.append(time)
-        self.values.extend(values)
-        if len(times) == self.rows:
+        self.array[self.n] = (time, *values)
+        self.n += 1
+        if self.n == self.rows:
             self.flush()
 
     def flush(self) -> None:
         """Hand over the rows so far: (structured array, its 2-D float64 view or None)."""
-        n = len(self.times)
+        n = self.n
         if not n:
             return
-        if len(self.values) != n * self.width:
-            raise ValueError(f"rows of {len(self.values) / n:g} values on average, expected {self.width}")
-        if self.floats:
-            floats = np.empty((n, self.width + 1), dtype=np.float64)
-            floats[:, 0] = self.times
-            floats[:, 1:] = np.array(self.values, dtype=np.float64).reshape(n, self.width)
-            array = floats.view(self.dtype).reshape(n)
-        else:
-            floats, w, v = None, self.width, self.values
-            array = np.array([(t, *v[i * w:(i + 1) * w]) for i, t in enumerate(self.times)], dtype=self.dtype)
-        self.times, self.values = [], []
+        self.n = 0
         self.count += n
-        self.flush_to(array, floats)
+        self.flush_to(self.array[:n], None if self._view is None else self._view[:n])
 
 
 class CsvWriter:
@@ -265,7 +272,7 @@ class CsvWriter:
     def rows(self) -> int:
         """Rows recorded so far."""
         b = self._blocks
-        return self._rows if b is None else b.count + len(b.times)
+        return self._rows if b is None else b.count + b.n
 
     def finish(self, ok: bool) -> None:
         if self._file is None:
@@ -329,7 +336,7 @@ class ParquetWriter:
         self.record = self._blocks.add  # the master calls it for every row: no method in between
 
     def _gather(self, block: np.ndarray, floats: np.ndarray | None) -> None:
-        self._pending.append(block)
+        self._pending.append(block.copy())  # the block's buffer is refilled next
         if sum(len(b) for b in self._pending) >= PARQUET_ROWS:
             self._write_pending()
 
@@ -338,7 +345,7 @@ class ParquetWriter:
 
         if not self._pending:
             return
-        block = np.concatenate(self._pending) if len(self._pending) > 1 else self._pending[0]
+        block = np.concatenate(self._pending)
         self._pending = []
         arrays = [pa.array(block[name], type=field.type) for name, field in zip(block.dtype.names, self._schema)]
         self._writer.write_table(pa.Table.from_arrays(arrays, schema=self._schema))
@@ -350,7 +357,7 @@ class ParquetWriter:
     def rows(self) -> int:
         """Rows recorded so far."""
         b = self._blocks
-        return self._rows if b is None else b.count + len(b.times)
+        return self._rows if b is None else b.count + b.n
 
     def finish(self, ok: bool) -> None:
         if self._file is None:
