@@ -246,7 +246,9 @@ def main() -> None:
         build_dir = args.build_dir or build(Path(tmp))
         head = [f"Machine: {machine()}; load average {load_average()} at the start.  ",
                 f"Date: {time.strftime('%Y-%m-%d %H:%M')}; command: `python benchmarks/bench_simulate.py"
-                f"{' --repeats %d' % args.repeats if args.repeats != 5 else ''}`.", ""]
+                f"{' --repeats %d' % args.repeats if args.repeats != 5 else ''}"
+                f"{' --build-dir ' + str(args.build_dir) if args.build_dir else ''}` (FMUs built from the same "
+                "sources).", ""]
         m = measure(build_dir, args.repeats)
     lines = head + tables(m, args.repeats) + ["", f"Load average at the end: {load_average()}."]
     print("\n".join(lines))
