@@ -126,6 +126,27 @@ class TimedWriter:
         self.seconds += time.perf_counter() - t
 
 
+class RowByRowCsvWriter:
+    """The CSV writer before issue 14, for comparison: ``csv.writer``, one ``writerow`` a row
+    (``repr`` of every float; the same bytes as today's ``CsvWriter``), streamed to ``path``."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+
+    def start(self, columns, n_rows) -> None:
+        import csv
+
+        self._file = open(self.path, "w", newline="", encoding="utf-8", buffering=1 << 16)
+        self._writer = csv.writer(self._file)
+        self._writer.writerow(["time"] + [c.name for c in columns])
+
+    def record(self, time_, values) -> None:
+        self._writer.writerow((time_, *values))
+
+    def finish(self, ok) -> None:
+        self._file.close()
+
+
 def clock_cost(n: int = 200_000) -> float:
     """The cost of the two clock reads and the call TimedWriter adds to every row, in s."""
     noop = TimedWriter.__new__(TimedWriter)
@@ -143,11 +164,12 @@ def write_share(build_dir: Path, tmp: Path, repeats: int) -> dict[str, list[tupl
 
     ssp = build_dir / "ssp" / f"{SYSTEM}.ssp"
     simulate(ssp, stop_time=1.0, keep_in_memory=False)  # warm-up
-    out = {"CSV": [], "Parquet": []}
+    out = {"CSV": [], "Parquet": [], "CSV row by row (csv.writer, before issue 14)": []}
     per_row = clock_cost()
     rows = int(round(STOP / STEP)) + 1
     for _ in range(repeats):
-        for fmt, cls, name in (("CSV", CsvWriter, "share.csv"), ("Parquet", ParquetWriter, "share.parquet")):
+        for fmt, cls, name in (("CSV", CsvWriter, "share.csv"), ("Parquet", ParquetWriter, "share.parquet"),
+                               ("CSV row by row (csv.writer, before issue 14)", RowByRowCsvWriter, "old.csv")):
             w = TimedWriter(cls(tmp / name))
             t0 = time.perf_counter()
             simulate(ssp, stop_time=STOP, keep_in_memory=False, observers=[w])
@@ -155,6 +177,8 @@ def write_share(build_dir: Path, tmp: Path, repeats: int) -> dict[str, list[tupl
             # take out what the wrapper itself costs per row (measured above)
             spent = max(w.seconds - rows * per_row, 0.0)
             out[fmt].append((spent, whole - rows * per_row))
+        if (tmp / "old.csv").read_bytes() != (tmp / "share.csv").read_bytes():
+            raise RuntimeError("the CSV differs from csv.writer's")
     return out
 
 
@@ -207,7 +231,8 @@ def tables(m: dict, repeats: int) -> list[str]:
             f"| >= {OVER_FMPY:g}x faster than fmpy's simulate_ssp, same SSP, 1 ms | Gauss-Seidel {fm / ours:.2f}x, "
             f"Jacobi {fm / jac:.2f}x ({fm:.3f} s) | {verdict(fm / ours >= OVER_FMPY)} |",
             f"| writing results <= {WRITE_SHARE:.0%} of a run with every step recorded | CSV {share['CSV']:.1%}, "
-            f"Parquet {share['Parquet']:.1%} | {verdict(share['CSV'] <= WRITE_SHARE)} |",
+            f"Parquet {share['Parquet']:.1%} (row by row through csv.writer, as before: "
+            f"{share['CSV row by row (csv.writer, before issue 14)']:.1%}) | {verdict(share['CSV'] <= WRITE_SHARE)} |",
             f"| (start) a one-step `dmservo simulate` process, against `python -c pass` and `import numba` "
             f"| {start:.3f} s; python {wall['python -c pass']:.3f} s, import numba "
             f"{wall[IMPORT_NUMBA]:.3f} s, one step without numba "
