@@ -157,3 +157,11 @@ def test_a_bad_input_file_is_one_error_naming_file_and_line(tmp_path):
         f.write_text(text)
         with pytest.raises(ValueError, match=fragment):
             read_signals(f, inputs)
+
+
+def test_without_orjson_the_csv_text_is_the_same(monkeypatch):
+    from dmservo_orchestrator import observers
+
+    a = random_block(np.random.default_rng(5), 500, wide=False)
+    monkeypatch.setattr(observers, "orjson", None)
+    assert format_csv_rows(a) == csv_writer_text(a)
