@@ -17,6 +17,7 @@ from __future__ import annotations
 import csv
 import io
 import json
+import os
 import struct
 from dataclasses import dataclass
 from pathlib import Path
@@ -427,8 +428,12 @@ class ProgressBar:
             from tqdm import tqdm
 
             total = (time - self._t0) * (self._rows_left - 1)
+            try:  # a terminal that reports no size (a bare pty): tqdm would hide the bar (0 rows)
+                columns, lines = os.get_terminal_size(self.stream.fileno())
+            except (AttributeError, OSError, ValueError, io.UnsupportedOperation):
+                columns, lines = 0, 0
             self.bar = tqdm(total=round(total, 9), unit="s", unit_scale=False, file=self.stream, delay=self.delay,
-                            dynamic_ncols=True, leave=False, desc="simulated",
+                            ncols=columns or 80, nrows=lines or 24, leave=False, desc="simulated",
                             bar_format="{desc} {n:.3f}/{total:.3f} s |{bar}| {rate_fmt} {elapsed}<{remaining}")
         self._count += 1
         if self._count >= self._every:

@@ -165,3 +165,29 @@ def test_without_orjson_the_csv_text_is_the_same(monkeypatch):
     a = random_block(np.random.default_rng(5), 500, wide=False)
     monkeypatch.setattr(observers, "orjson", None)
     assert format_csv_rows(a) == csv_writer_text(a)
+
+
+def test_the_progress_bar_shows_on_a_terminal_that_reports_no_size():
+    # a fresh pty has 0 rows and 0 columns (as under `script`, in CI): tqdm hid its bar there
+    import os
+    import pty
+
+    master_fd, slave_fd = pty.openpty()
+    try:
+        with open(slave_fd, "w", closefd=False) as terminal:
+            run([ProgressBar(terminal, delay=0.0)], stop=2.0)
+            terminal.flush()
+        os.set_blocking(master_fd, False)
+        out = b""
+        while True:
+            try:
+                chunk = os.read(master_fd, 65536)
+            except (BlockingIOError, OSError):
+                break
+            if not chunk:
+                break
+            out += chunk
+    finally:
+        os.close(slave_fd)
+        os.close(master_fd)
+    assert b"simulated" in out and b"2.000 s" in out, out[-300:]
