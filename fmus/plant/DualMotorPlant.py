@@ -222,16 +222,20 @@ class DualMotorPlant(SpecSlave):
         function asks the host for another call.  Returns fmi2EventInfo's fields
         (newDiscreteStatesNeeded, terminateSimulation, nominalsOfContinuousStatesChanged,
         valuesOfContinuousStatesChanged, nextEventTimeDefined, nextEventTime)."""
+        # valuesOfContinuousStatesChanged is always true after an event: a mode switch, and an
+        # input jump that made the host enter event mode, make the right-hand side discontinuous,
+        # and importers restart a multistep solver's history only on this flag (fmusim's CVODE
+        # loop does; without it CVODE failed on the plant, "root found at and very near t").
+        # The state values are unchanged or changed by the switch; the host re-reads them either way.
         integ = self._integrator
         crossed = self._me_crossed(integ.event_indicators())
         if not crossed:
-            return False, False, False, False, False, 0.0
-        x_before = integ.x
+            return False, False, False, True, False, 0.0
         integ.switch(crossed[0])
         self._me_switched.append(crossed[0])
         self._publish()
         more = bool(self._me_crossed(integ.event_indicators()))
-        return more, False, False, integ.x != x_before, False, 0.0
+        return more, False, False, True, False, 0.0
 
     def me_enter_continuous_time_mode(self) -> None:
         self._me_entry = self._integrator.event_indicators()
