@@ -227,13 +227,9 @@ class _Blocks:
         self.flush_to(self.array[:n], None if self._view is None else self._view[:n])
 
 
-class CsvWriter:
-    """Writes rows to ``path`` (time first, header ``time,component.variable,...``), atomically.
-
-    The destination is checked when the writer is made, before the run (:class:`AtomicOutput`:
-    an empty name, a folder, a socket are refused; a device or FIFO is written through).  Rows
-    are formatted a block at a time (:func:`format_csv_rows`); the text is what ``csv.writer``
-    writes (Booleans as 0/1, Strings quoted when needed)."""
+class _BlockFileWriter:
+    """What the CSV and Parquet writers share: the atomic destination (checked when the writer is
+    made), rows gathered a block at a time by :class:`_Blocks`, and the row count."""
 
     def __init__(self, path: Path | str) -> None:
         self._out = AtomicOutput(path)
@@ -241,6 +237,24 @@ class CsvWriter:
         self._file = None
         self._blocks: _Blocks | None = None
         self._rows = 0
+
+    def record(self, time: float, values: Sequence[Value]) -> None:  # replaced by start()
+        raise RuntimeError(f"{type(self).__name__}: record() before start()")
+
+    @property
+    def rows(self) -> int:
+        """Rows recorded so far."""
+        b = self._blocks
+        return self._rows if b is None else b.count + b.n
+
+
+class CsvWriter(_BlockFileWriter):
+    """Writes rows to ``path`` (time first, header ``time,component.variable,...``), atomically.
+
+    The destination is checked when the writer is made, before the run (:class:`AtomicOutput`:
+    an empty name, a folder, a socket are refused; a device or FIFO is written through).  Rows
+    are formatted a block at a time (:func:`format_csv_rows`); the text is what ``csv.writer``
+    writes (Booleans as 0/1, Strings quoted when needed)."""
 
     def start(self, columns: Sequence[Column], n_rows: int) -> None:
         self._file = self._out.open("wb", buffering=1 << 20)
@@ -266,15 +280,6 @@ class CsvWriter:
             writer.writerow(row)
         self._file.write(text.getvalue().encode("utf-8"))
 
-    def record(self, time: float, values: Sequence[Value]) -> None:  # replaced by start()
-        raise RuntimeError(f"{type(self).__name__}: record() before start()")
-
-    @property
-    def rows(self) -> int:
-        """Rows recorded so far."""
-        b = self._blocks
-        return self._rows if b is None else b.count + b.n
-
     def finish(self, ok: bool) -> None:
         if self._file is None:
             return
@@ -296,7 +301,7 @@ _ARROW_TYPES = {"Real": "float64", "Integer": "int32", "Enumeration": "int32", "
                 "String": "string"}
 
 
-class ParquetWriter:
+class ParquetWriter(_BlockFileWriter):
     """Writes rows to ``path`` as a Parquet file (same columns as the CSV: ``time`` first, then
     ``component.variable``), atomically like :class:`CsvWriter`.
 
@@ -308,13 +313,9 @@ class ParquetWriter:
     def __init__(self, path: Path | str, metadata: dict | None = None) -> None:
         import pyarrow  # noqa: F401 - a missing pyarrow is reported before the run, not after it
 
-        self._out = AtomicOutput(path)
-        self.path = self._out.path
+        super().__init__(path)
         self.metadata = dict(metadata or {})
-        self._file = None
         self._writer = None
-        self._blocks: _Blocks | None = None
-        self._rows = 0
 
     def start(self, columns: Sequence[Column], n_rows: int) -> None:
         import pyarrow as pa
@@ -350,15 +351,6 @@ class ParquetWriter:
         self._pending = []
         arrays = [pa.array(block[name], type=field.type) for name, field in zip(block.dtype.names, self._schema)]
         self._writer.write_table(pa.Table.from_arrays(arrays, schema=self._schema))
-
-    def record(self, time: float, values: Sequence[Value]) -> None:  # replaced by start()
-        raise RuntimeError(f"{type(self).__name__}: record() before start()")
-
-    @property
-    def rows(self) -> int:
-        """Rows recorded so far."""
-        b = self._blocks
-        return self._rows if b is None else b.count + b.n
 
     def finish(self, ok: bool) -> None:
         if self._file is None:
