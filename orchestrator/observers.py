@@ -247,6 +247,26 @@ class _BlockFileWriter:
         b = self._blocks
         return self._rows if b is None else b.count + b.n
 
+    def _end(self, ok: bool) -> None:
+        """What a format does after the last block and before its file is closed."""
+
+    def finish(self, ok: bool) -> None:
+        if self._file is None:
+            return
+        try:
+            if ok:
+                self._blocks.flush()
+            self._end(ok)
+            self._file.close()
+            if ok:
+                self._out.commit()
+        finally:
+            self._out.discard()
+            self._file = None
+            self._rows = self.rows
+            self._blocks = None
+            self.__dict__.pop("record", None)
+
 
 class CsvWriter(_BlockFileWriter):
     """Writes rows to ``path`` (time first, header ``time,component.variable,...``), atomically.
@@ -280,21 +300,6 @@ class CsvWriter(_BlockFileWriter):
             writer.writerow(row)
         self._file.write(text.getvalue().encode("utf-8"))
 
-    def finish(self, ok: bool) -> None:
-        if self._file is None:
-            return
-        try:
-            if ok:
-                self._blocks.flush()
-            self._file.close()
-            if ok:
-                self._out.commit()
-        finally:
-            self._out.discard()
-            self._file = None
-            self._rows = self.rows
-            self._blocks = None
-            self.__dict__.pop("record", None)
 
 
 _ARROW_TYPES = {"Real": "float64", "Integer": "int32", "Enumeration": "int32", "Boolean": "bool_",
@@ -352,25 +357,12 @@ class ParquetWriter(_BlockFileWriter):
         arrays = [pa.array(block[name], type=field.type) for name, field in zip(block.dtype.names, self._schema)]
         self._writer.write_table(pa.Table.from_arrays(arrays, schema=self._schema))
 
-    def finish(self, ok: bool) -> None:
-        if self._file is None:
-            return
-        try:
-            if ok:
-                self._blocks.flush()
-                self._write_pending()
-            writer, self._writer = self._writer, None
-            if writer is not None:
-                writer.close()
-            self._file.close()
-            if ok:
-                self._out.commit()
-        finally:
-            self._out.discard()
-            self._file = None
-            self._rows = self.rows
-            self._blocks = None
-            self.__dict__.pop("record", None)
+    def _end(self, ok: bool) -> None:
+        if ok:
+            self._write_pending()
+        writer, self._writer = self._writer, None
+        if writer is not None:
+            writer.close()
 
 
 #: rows per Parquet row group (and per block gathered for it)
