@@ -1,15 +1,16 @@
-"""Writes the SystemStructure.ssd of the paper's systems (section 4) from one description.
+"""Renders the SystemStructure.ssd of each system of the catalogue (``ssp/catalogue.py``).
 
-The four scenarios (step/sine x ACAC/FACAC), each in the default regime of Assumption 1 and in
-the preloaded regime (``*_preloaded``, the plant parameter set ``PRELOADED``).  The SSDs differ only in the scenario's and the controller's parameters; writing them from
-one table keeps their connectors and connections identical.  The .ssd files are committed
-(they are the SSP sources ``dmservo build`` packs); ``tests/test_ssp.py`` fails when they differ
-from what this script writes.  Run ``python ssp/generate.py`` after editing it.
+The systems are defined once, in the catalogue; this module only writes them as SSP.  Each
+component's connectors are the inputs and outputs of its FMU's own variable table (the
+``VARIABLES`` the FMU class registers, with their types and units), so an SSD cannot disagree
+with the FMU it names.  The .ssd files are committed (they are the SSP sources ``dmservo build``
+packs); ``tests/test_ssp.py`` fails when they differ from what this module writes.  Run
+``python ssp/generate.py`` after editing the catalogue or an FMU's interface.
 
 Conventions (see ``ssp/README.md``): SSP 1.0 with the prefixes ssd:, ssc:, ssv:, osp: (libcosim
 matches them literally), typed connectors with units, one inline parameter binding per component
 whose ParameterSet name is the system's name (Ecos applies one named set), a DefaultExperiment
-0..10 s, and the base step both as ``osp:FixedStepAlgorithm baseStepSize`` (libcosim needs it)
+0..stop time, and the base step both as ``osp:FixedStepAlgorithm baseStepSize`` (libcosim needs it)
 and as the step the project's master uses, and OMSimulator's own annotation on the System
 (``oms:FixedStepMaster stepSize``), which it requires to import an SSP at all.
 """
@@ -19,6 +20,8 @@ import sys
 from pathlib import Path
 
 from lxml import etree
+
+from dmservo_ssp.catalogue import CONNECTIONS, MODELS, SYSTEMS, System
 
 HERE = Path(__file__).resolve().parent
 SSD = "http://ssp-standard.org/SSP1/SystemStructureDescription"
@@ -30,50 +33,25 @@ OSP = "http://opensimulationplatform.com/SSP/OSPAnnotations"
 OMS = "https://raw.githubusercontent.com/OpenModelica/OMSimulator/master/schema/oms.xsd"
 NSMAP = {"ssd": SSD, "ssc": SSC, "ssv": SSV, "osp": OSP}
 
-STOP_TIME = 10.0
-#: controller sample period (s) and the base communication step: Ts/10.  A Jacobi master (fmpy's
-#: runner, libcosim, Ecos) then adds 1 ms of loop delay instead of a whole sample (FINDINGS.md).
-TS = 0.01
-BASE_STEP = TS / 10
 
-# (connector, kind, type, unit); unit None: the FMU variable's unit applies
-SCENARIO = [("theta_ref", "output", "Real", "rad"), ("T_d", "output", "Real", "N.m")]
-CONTROLLER = [("theta_ref", "input", "Real", "rad"), ("theta_m", "input", "Real", "rad"),
-              ("u", "output", "Real", "V"), ("e", "output", "Real", "rad")] + [
-    (n, "output", "Real", None) for n in ("f1_hat", "f2_hat", "g0_hat", "g1_hat", "u_gs", "u_i", "u_f")]
-PLANT = [("u", "input", "Real", "V"), ("T_d", "input", "Real", "N.m")] + [
-    (n, "output", "Real", u) for n, u in (
-        ("theta_m", "rad"), ("omega_m", "rad/s"), ("theta_1", "rad"), ("theta_2", "rad"), ("omega_1", "rad/s"),
-        ("omega_2", "rad/s"), ("i_1", "A"), ("i_2", "A"), ("tau_1", "N.m"), ("tau_2", "N.m"))]
-CONNECTIONS = [("scenario", "theta_ref", "controller", "theta_ref"), ("plant", "theta_m", "controller", "theta_m"),
-               ("controller", "u", "plant", "u"), ("scenario", "T_d", "plant", "T_d")]
-
-STEP = {"reference": ("Integer", 0), "step_amplitude": ("Real", 1.0), "step_time": ("Real", 0.0),
-        "disturbance": ("Real", 5.0), "disturbance_time": ("Real", 5.0)}
-SINE = {"reference": ("Integer", 1), "sine_1_amplitude": ("Real", 1.0), "sine_1_omega": ("Real", 6.283185307179586),
-        "sine_2_amplitude": ("Real", 1.0), "sine_2_omega": ("Real", 1.5707963267948966),
-        "disturbance": ("Real", 8.0), "disturbance_time": ("Real", 5.0)}
-
-#: name -> (description, scenario parameters, FACAC?, plant regime); the plant regime names a
-#: parameter set of ``dmservo_plant.model.REGIMES`` ("alternating" = the plant's defaults)
-SYSTEMS = {
-    "step_acac": ("Unit step with a 5 N.m load disturbance at 5 s, ACAC (paper Fig. 4)", STEP, False, "alternating"),
-    "step_facac": ("Unit step with a 5 N.m load disturbance at 5 s, FACAC (paper Fig. 4)", STEP, True, "alternating"),
-    "sine_acac": ("Tracking sin(2 pi t) + sin(0.5 pi t), 8 N.m disturbance at 5 s, ACAC (paper Figs. 5, 6)", SINE, False,
-                  "alternating"),
-    "sine_facac": ("Tracking sin(2 pi t) + sin(0.5 pi t), 8 N.m disturbance at 5 s, FACAC (paper Figs. 7, 8)", SINE, True,
-                   "alternating"),
-}
-for _name, (_desc, _scen, _ff, _) in list(SYSTEMS.items()):
-    SYSTEMS[f"{_name}_preloaded"] = (_desc + "; preloaded regime (w = 50 N.m per motor, gears never open)",
-                                     _scen, _ff, "preloaded")
+#: the import package of each element's FMU (its class module is named after the model identifier)
+_PACKAGES = {"scenario": "dmservo_scenario", "controller": "dmservo_controller", "plant": "dmservo_plant"}
 
 
-def plant_parameters(regime: str) -> dict:
-    """The plant's ParameterSet entries of a regime (empty for the defaults)."""
-    from dmservo_plant.model import REGIMES
+def fmu_variables(element: str):
+    """The variable table (``VARIABLES``, a tuple of ``dmservo_fmu_common.spec.Var``) of the FMU of
+    ``element``: the one the FMU class registers and writes to its modelDescription."""
+    import importlib
 
-    return {k: ("Real", float(v)) for k, v in REGIMES[regime].items()}
+    model = MODELS[element]
+    return getattr(importlib.import_module(f"{_PACKAGES[element]}.{model}"), model).VARIABLES
+
+
+def fmu_connectors(element: str) -> list[tuple[str, str, str, str | None]]:
+    """(connector, kind, type, unit) of the inputs and outputs of an element's FMU, in the order of
+    its variable table; unit None for Integer and Boolean (SSP units are for Reals)."""
+    return [(v.name, v.causality, v.type, v.unit if v.type == "Real" else None)
+            for v in fmu_variables(element) if v.causality in ("input", "output")]
 
 
 def _e(parent, ns, tag, **attrib):
@@ -83,7 +61,18 @@ def _e(parent, ns, tag, **attrib):
 def _literal(type_: str, value) -> str:
     if type_ == "Boolean":
         return "true" if value else "false"
-    return repr(value) if type_ == "Real" else str(value)
+    return repr(float(value)) if type_ == "Real" else str(int(value))
+
+
+def _typed(element: str, values) -> dict[str, tuple[str, object]]:
+    """The catalogue's values of ``element`` with their FMI types from the FMU's variable table;
+    a name the FMU does not have as a parameter is an error naming it."""
+    types = {v.name: v.type for v in fmu_variables(element) if v.causality == "parameter"}
+    unknown = sorted(set(values) - set(types))
+    if unknown:
+        raise ValueError(f"{element} ({MODELS[element]}): {', '.join(unknown)} not among its parameters "
+                         f"({', '.join(types)})")
+    return {name: (types[name], value) for name, value in values.items()}
 
 
 def _component(elements, name, model, connectors, parameters, set_name):
@@ -103,38 +92,46 @@ def _component(elements, name, model, connectors, parameters, set_name):
             _e(_e(params, SSV, "Parameter", name=pname), SSV, type_, value=_literal(type_, value))
 
 
-def _oms_annotation(system) -> None:
+def _oms_annotation(system, base_step: float) -> None:
     """OMSimulator's annotation, the last child of the System (the SSD schema's order), in the form
     OMSimulator writes it; the other masters ignore an annotation type they do not know."""
     annotation = _e(_e(system, SSD, "Annotations"), SSC, "Annotation", type="org.openmodelica")
     oms = etree.SubElement(annotation, f"{{{OMS}}}Annotations", nsmap={"oms": OMS})
     _e(_e(oms, OMS, "SimulationInformation"), OMS, "FixedStepMaster", description="oms-ma",
-       stepSize=f"{BASE_STEP:f}", relativeTolerance=f"{1e-4:f}")
+       stepSize=f"{base_step:f}", relativeTolerance=f"{1e-4:f}")
 
 
-def system_ssd(name: str) -> bytes:
+def system_ssd(name: str | System) -> bytes:
+    """The SystemStructure.ssd of a catalogue system (by name or the entry itself)."""
     from dmservo_fmu_common.units import UNITS
 
-    description, scenario, feedforward, regime = SYSTEMS[name]
-    root = etree.Element(f"{{{SSD}}}SystemStructureDescription", nsmap=NSMAP, version="1.0", name=name,
+    s = SYSTEMS[name] if isinstance(name, str) else name
+    if s.parameters["controller"].get("Ts", s.Ts) != s.Ts:
+        raise ValueError(f"system {s.name!r}: controller.Ts = {s.parameters['controller']['Ts']!r} "
+                         f"differs from the system's Ts = {s.Ts!r}")
+    root = etree.Element(f"{{{SSD}}}SystemStructureDescription", nsmap=NSMAP, version="1.0", name=s.name,
                          generationTool="dmservo ssp/generate.py")
-    system = _e(root, SSD, "System", name=name, description=description)
+    system = _e(root, SSD, "System", name=s.name, description=s.description)
     elements = _e(system, SSD, "Elements")
-    _component(elements, "scenario", "ServoScenario", SCENARIO, scenario, name)
-    _component(elements, "controller", "AcacController", CONTROLLER,
-               {"Ts": ("Real", TS), "feedforward": ("Boolean", feedforward)}, name)
-    _component(elements, "plant", "DualMotorPlant", PLANT, plant_parameters(regime), name)
+    connectors = {element: fmu_connectors(element) for element in MODELS}
+    for element, model in MODELS.items():
+        _component(elements, element, model, connectors[element], _typed(element, s.parameters[element]), s.name)
+    kinds = {(e, c[0]): c[1] for e, cs in connectors.items() for c in cs}
     connections = _e(system, SSD, "Connections")
     for se, sc, ee, ec in CONNECTIONS:
+        if kinds.get((se, sc)) != "output" or kinds.get((ee, ec)) != "input":
+            raise ValueError(f"connection {se}.{sc} -> {ee}.{ec}: expected an output of {MODELS[se]} "
+                             f"to an input of {MODELS[ee]}")
         _e(connections, SSD, "Connection", startElement=se, startConnector=sc, endElement=ee, endConnector=ec)
-    _oms_annotation(system)
+    _oms_annotation(system, s.base_step)
     units = _e(root, SSD, "Units")
-    used = sorted({u for group in (SCENARIO, CONTROLLER, PLANT) for *_, u in group if u is not None})
+    used = sorted({u for group in connectors.values() for *_, u in group if u is not None})
     for unit in used:
         _e(_e(units, SSC, "Unit", name=unit), SSC, "BaseUnit", **UNITS[unit])
-    experiment = _e(root, SSD, "DefaultExperiment", startTime="0.0", stopTime=repr(STOP_TIME))
+    experiment = _e(root, SSD, "DefaultExperiment", startTime="0.0", stopTime=repr(float(s.stop_time)))
     annotation = _e(_e(experiment, SSD, "Annotations"), SSC, "Annotation", type="com.opensimulationplatform")
-    _e(_e(annotation, OSP, "Algorithm"), OSP, "FixedStepAlgorithm", baseStepSize=repr(BASE_STEP), numWorkerThreads="0")
+    _e(_e(annotation, OSP, "Algorithm"), OSP, "FixedStepAlgorithm", baseStepSize=repr(float(s.base_step)),
+       numWorkerThreads="0")
     return etree.tostring(root, pretty_print=True, xml_declaration=True, encoding="UTF-8")
 
 

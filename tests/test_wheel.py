@@ -59,7 +59,7 @@ def test_dmservo_build_works_from_the_wheel(tmp_path):
     run([str(venv / "bin" / "dmservo"), "build", "--out-dir", str(work / "build")], cwd=work, env=env)
     fmus = sorted(p.name for p in (work / "build" / "fmus").glob("*.fmu"))
     assert fmus == ["AcacController.fmu", "DualMotorPlant.fmu", "ServoScenario.fmu"]
-    from dmservo_ssp.generate import SYSTEMS  # every system the generator knows is built
+    from dmservo_ssp.catalogue import SYSTEMS  # every system of the catalogue is built
 
     assert sorted(p.stem for p in (work / "build" / "ssp").glob("*.ssp")) == sorted(SYSTEMS)
     # the build ran each FMU for its cross-check reference: the binaries compiled from the wheel work
