@@ -218,7 +218,7 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="3 repeats, a 10-minute memory run, no numba start-up times")
     ap.add_argument("--build-dir", type=Path, help="use these built FMUs and SSPs (default: build into a temporary folder)")
     ap.add_argument("--libcosim-thread-pool", action="store_true",
-                    help="also run libcosim with its default thread pool (slow: FINDINGS.md measured about 20x)")
+                    help="also run libcosim with its default thread pool (slow: about 20x, docs/other-tools.md)")
     args = ap.parse_args()
     if args.quick and args.repeats == 5:
         args.repeats = 3

@@ -21,7 +21,7 @@ at the same time, but importers that interpolate at a time they add up in floats
 wrongly: fmuCheck (``fmi2_update_input_interpolation``: the first row whose time is >= its
 accumulated t, interpolated with the row before) takes the value *before* the jump whenever its t
 falls one rounding below t_k, which happened at 16 of the plant's 200 steps, 0.94 rad off the
-reference (FINDINGS.md; OMSimulator and PyFMI did the same). With one row per step any
+reference (``docs/other-tools.md``; OMSimulator and PyFMI did the same). With one row per step any
 interpolating importer that steps at ``StepSize`` gets each value to within a rounding, and
 fmusim and fmpy, at exact grid times, get it exactly. An importer stepping finer than
 ``StepSize`` would ramp the plant's command between rows: ``_ref.opt``'s ``StepSize`` is the

@@ -10,7 +10,7 @@ here keep the former recipe, which a user may still have in a script, so that it
 * ``PYTHONHOME=<sys.base_prefix>`` and ``PYTHONPATH`` with this environment's site-packages,
   which an embedded interpreter reads as python does.
 
-The ecospy wheel ships ``ecos`` and ``proxyfmu`` without their execute bit (FINDINGS.md), so they
+The ecospy wheel ships ``ecos`` and ``proxyfmu`` without their execute bit (docs/other-tools.md), so they
 are copied into a folder of the test and made executable there.
 
 ecos writes its CSV with ``std::to_string(double)``, that is ``printf("%f")``: six decimals. For

@@ -79,8 +79,7 @@ OMS = "https://raw.githubusercontent.com/OpenModelica/OMSimulator/master/schema/
 
 @pytest.mark.parametrize("name", SYSTEMS)
 def test_the_system_carries_omsimulators_annotation_with_the_base_step(name):
-    # OMSimulator refuses an SSP whose System lacks this annotation (FINDINGS.md, "Other FMI
-    # importers"); its step must be the base step the other masters read from the osp: annotation.
+    # OMSimulator refuses an SSP whose System lacks this annotation (docs/other-tools.md); its step must be the base step the other masters read from the osp: annotation.
     root = etree.parse(str(SSP_SOURCES / name / "SystemStructure.ssd")).getroot()
     ns = {"ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
           "ssc": "http://ssp-standard.org/SSP1/SystemStructureCommon", "oms": OMS}
