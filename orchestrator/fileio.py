@@ -3,13 +3,16 @@
 Every file the project writes for a user (the master's CSV, the packed SSPs, the built FMUs, the
 paper's report) goes through :class:`AtomicOutput`: the bytes go to a temporary file beside the
 destination, renamed into place only when the writer commits, so a reader (or a failed run)
-never sees half a file and a failed run leaves the previous file untouched.
+never sees half a file and a failed run leaves the previous file untouched.  The temporary file
+and the rename are ``dmservo_fmu_common.atomic``'s (shared with the files written inside the
+FMUs); what this module adds are the checks a user's destination needs.
 
 Decisions (issue 11, item 6):
 
 * **New files get the umask**: the temporary file is created with mode 0666 and the kernel
-  applies the umask (and a folder's default ACL), as ``open()`` would; ``mkstemp``'s 0600 and a
-  fixed 0644 afterwards ignored both.  A file that is **replaced** keeps its permission bits.
+  applies the umask (and a folder's default ACL), as ``open()`` would (``dmservo_fmu_common.
+  atomic.new_partial``); ``mkstemp``'s 0600 and a fixed 0644 afterwards ignored both.  A file
+  that is **replaced** keeps its permission bits.
 * **A symbolic link is followed**: its target is replaced, the link stays.
 * **Character devices and FIFOs** (``/dev/null``, ``/dev/stdout``, a named pipe) are **written
   through, never replaced**: the rows are collected in a temporary file in the temporary
@@ -21,13 +24,15 @@ Decisions (issue 11, item 6):
 """
 from __future__ import annotations
 
+import contextlib
 import os
-import secrets
 import shutil
 import stat
 import tempfile
 from pathlib import Path
-from typing import IO
+from typing import IO, Iterator
+
+from dmservo_fmu_common.atomic import new_partial, put_in_place
 
 _KINDS = {stat.S_IFDIR: "folder", stat.S_IFSOCK: "socket", stat.S_IFBLK: "block device"}
 
@@ -75,16 +80,7 @@ class AtomicOutput:
             fd, name = tempfile.mkstemp(prefix="dmservo_", suffix=".partial")
             self._partial = Path(name)
         else:
-            self.target.parent.mkdir(parents=True, exist_ok=True)
-            flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_NOFOLLOW", 0)
-            while True:
-                name = self.target.parent / f".{self.target.name}.{secrets.token_hex(4)}.partial"
-                try:
-                    fd = os.open(name, flags, 0o666)  # the kernel applies the umask
-                    break
-                except FileExistsError:
-                    continue
-            self._partial = name
+            fd, self._partial = new_partial(self.target)
         try:
             return os.fdopen(fd, mode, **kwargs)
         except BaseException:
@@ -109,9 +105,7 @@ class AtomicOutput:
                         shutil.copyfileobj(src, out, 1 << 20)
                 partial.unlink()
             else:
-                if self.mode is not None:
-                    os.chmod(partial, self.mode)
-                os.replace(partial, self.target)
+                put_in_place(partial, self.target, mode=self.mode)
             self._partial = None
         finally:
             self.discard()
@@ -124,15 +118,23 @@ class AtomicOutput:
             self._partial = None
 
 
-def write_atomic(path: Path | str, data: bytes | str, what: str = "output file") -> Path:
-    """Write ``data`` to ``path`` through :class:`AtomicOutput`: the previous file, or none, until
-    the new one is complete; never a partial one, also when interrupted."""
+@contextlib.contextmanager
+def atomic_output(path: Path | str, what: str = "output file", mode: str = "wb", **kwargs) -> Iterator[IO]:
+    """``with atomic_output(path) as f:`` write ``f`` (:meth:`AtomicOutput.open` with ``mode``
+    and ``kwargs``); committed when the block ends normally, discarded when it raises."""
     out = AtomicOutput(path, what)
     try:
-        with out.open("wb") as f:
-            f.write(data.encode() if isinstance(data, str) else data)
+        with out.open(mode, **kwargs) as f:
+            yield f
         out.commit()
     except BaseException:
         out.discard()
         raise
+
+
+def write_atomic(path: Path | str, data: bytes | str, what: str = "output file") -> Path:
+    """Write ``data`` to ``path`` through :class:`AtomicOutput`: the previous file, or none, until
+    the new one is complete; never a partial one, also when interrupted."""
+    with atomic_output(path, what) as f:
+        f.write(data.encode() if isinstance(data, str) else data)
     return Path(path)

@@ -220,6 +220,34 @@ def test_a_new_file_gets_the_umask_and_a_replaced_one_keeps_its_mode(tmp_path, u
     assert sorted(p.name for p in tmp_path.rglob("*")) == ["new.csv", "run.csv", "sub"]
 
 
+def test_the_shared_primitive_replaces_whole_or_not_at_all(tmp_path):
+    """dmservo_fmu_common.atomic, under AtomicOutput and the files written inside the FMUs: the
+    old file until the block ends, then the new one with the mode asked for; after a failure the
+    old file and nothing beside it, also when a program (a compiler) wrote the temporary file."""
+    from dmservo_fmu_common.atomic import replace_bytes, replacing
+
+    target = tmp_path / "lib" / "k.so"
+    replace_bytes(target, b"one", mode=0o755)
+    assert target.read_bytes() == b"one" and stat.S_IMODE(target.stat().st_mode) == 0o755
+    with replacing(target, fsync=True) as partial:
+        assert partial.parent == target.parent and partial.name.startswith(".k.so.")
+        assert partial.name.endswith(".partial") and partial.read_bytes() == b""
+        partial.unlink()  # as a linker does: the file at the name is another one
+        partial.write_bytes(b"two")
+        assert target.read_bytes() == b"one"
+    assert target.read_bytes() == b"two"
+    with pytest.raises(RuntimeError, match="the compiler failed"):
+        with replacing(target) as partial:
+            partial.write_bytes(b"half")
+            raise RuntimeError("the compiler failed")
+    assert target.read_bytes() == b"two" and [p.name for p in target.parent.iterdir()] == ["k.so"]
+    link = tmp_path / "planted"
+    link.symlink_to(target)
+    assert AtomicOutput(link).target == target  # AtomicOutput resolves links; the primitive does not
+    replace_bytes(link, b"link replaced")
+    assert not link.is_symlink() and target.read_bytes() == b"two"
+
+
 def test_a_character_device_is_written_through_not_replaced(tmp_path):
     # checked first: a regression must fail here, not replace the system's /dev/null (as root)
     assert AtomicOutput("/dev/null").through

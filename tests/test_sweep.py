@@ -300,7 +300,7 @@ def test_resume_after_interruptions(reference, build_dir, tmp_path):
     meta = json.loads(pq.read_schema(ref_file).metadata[b"dmservo.sweep"])
     (parts / "meta.json").write_text(json.dumps(meta))
     pq.write_table(ref.slice(0, 3).replace_schema_metadata(None), parts / "part-000001.parquet")
-    (parts / ".part-000002.parquet.123.tmp").write_bytes(b"half a file")  # a write cut short
+    (parts / ".part-000002.parquet.0123abcd.partial").write_bytes(b"half a file")  # a write cut short
     outcome = run_study(build_spec(**STUDY), out, workers=2, build_dir=build_dir, progress=False, log=lambda m: None)
     assert (outcome.skipped, outcome.ran) == (3, 5)
     assert _same(_rows(outcome.table), _rows(ref)) and not parts.exists()
@@ -564,6 +564,33 @@ def test_a_corrupt_part_is_set_aside_and_its_runs_redone(tmp_path, caplog):
     assert again.consolidate(["s"]).column("sample_id").to_pylist() == [0, 1, 2, 3]
 
 
+def test_a_part_cut_short_is_removed_and_a_failed_write_leaves_no_part(tmp_path, monkeypatch):
+    out = tmp_path / "x.parquet"
+    store = _store(out)
+    store.start()
+    store.append(_rows_of([0]))
+    cut_short = store.parts / ".part-000002.parquet.0123abcd.partial"  # its writer was killed
+    cut_short.write_bytes(b"PAR1 half a file")
+    again = _store(out)
+    again.check()
+    again.start()
+    assert sorted(p.name for p in again.parts.iterdir()) == ["meta.json", "part-000001.parquet"]
+
+    def disk_full(table, where, **kwargs):
+        Path(where).write_bytes(b"PAR1 half")
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(pq, "write_table", disk_full)
+    with pytest.raises(OSError, match="No space left on device"):
+        again.append(_rows_of([1]))
+    monkeypatch.undo()
+    assert sorted(p.name for p in again.parts.iterdir()) == ["meta.json", "part-000001.parquet"]
+    assert again.done() == {("s", 0)}
+    again.append(_rows_of([1]))
+    assert again.consolidate(["s"]).column("sample_id").to_pylist() == [0, 1]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["x.parquet"]
+
+
 def test_a_corrupt_meta_json_is_named(tmp_path):
     from dmservo.sweep import StudyMismatchError
 
@@ -652,8 +679,9 @@ def test_an_interrupt_in_a_worker_is_not_stored_as_a_failed_run(build_dir, tmp_p
     from dask.distributed import Client, LocalCluster
 
     import dmservo.sweep as sweep
+    from dmservo.sweep import worker
 
-    real = sweep.run_sample
+    real = worker.run_sample
 
     def interrupted_at_2(task):
         if task["sample_id"] == 2:
@@ -664,9 +692,9 @@ def test_an_interrupt_in_a_worker_is_not_stored_as_a_failed_run(build_dir, tmp_p
     out = tmp_path / "i.parquet"
     with LocalCluster(n_workers=1, threads_per_worker=1, processes=False, dashboard_address=":0") as cluster, \
             Client(cluster, set_as_default=False) as client:
-        monkeypatch.setattr(sweep, "run_sample", interrupted_at_2)
+        monkeypatch.setattr(worker, "run_sample", interrupted_at_2)  # what run_task calls
         first = sweep.run_study(spec, out, client=client, build_dir=build_dir, progress=False, log=lambda m: None)
-        monkeypatch.setattr(sweep, "run_sample", real)
+        monkeypatch.setattr(worker, "run_sample", real)
         rows = first.table.to_pylist()
         assert first.interrupted and 2 not in [r["sample_id"] for r in rows]
         assert all(r["status"] == "ok" for r in rows)
@@ -677,11 +705,12 @@ def test_an_interrupt_in_a_worker_is_not_stored_as_a_failed_run(build_dir, tmp_p
 
 def test_run_sample_lets_an_interrupt_through(monkeypatch):
     import dmservo.sweep as sweep
+    from dmservo.sweep import worker
 
     def interrupted(digest):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(sweep, "system_folder", interrupted)
+    monkeypatch.setattr(worker, "system_folder", interrupted)  # what run_sample calls
     with pytest.raises(KeyboardInterrupt):
         sweep.run_sample(_task("sine_acac", "0" * 64))
     assert sweep.run_task(_task("sine_acac", "0" * 64))["status"] == sweep.INTERRUPTED
@@ -692,8 +721,9 @@ def test_a_cluster_without_workers_is_an_error_not_a_hang(build_dir, tmp_path, m
     from dask.distributed import Client, LocalCluster
 
     import dmservo.sweep as sweep
+    from dmservo.sweep import execution
 
-    monkeypatch.setattr(sweep, "WAIT_FOR_WORKERS_S", 0.5)
+    monkeypatch.setattr(execution, "WAIT_FOR_WORKERS_S", 0.5)  # what check_workers reads
     with LocalCluster(n_workers=0, processes=True, dashboard_address=":0") as cluster, \
             Client(cluster, set_as_default=False) as client:
         with pytest.raises(RuntimeError, match=r"the Dask cluster has no worker \(waited 0.5 s\); start workers"):

@@ -1,0 +1,330 @@
+"""Running a study on Dask: the client and its cluster, the check that every worker can run the
+tasks, submitting the runs a window at a time and storing each batch of results
+(:func:`run_study`)."""
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import os
+import sys
+import time
+import uuid
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable
+
+from ..fileio import jsonable, write_atomic
+from ..study_spec import Design, StudySpec, StudySpecError, identity_json, workers_problem
+from .report import format_summary, plot_study, study_title, summarize
+from .store import FORMAT, ResultStore, flat_row, table_schema
+from .systems import FAILED, INTERRUPTED, OK, metric_names, preflight, resolve_systems, scenario_kinds
+from .worker import ShipSsps, clean_leftovers, run_task
+
+LOG = logging.getLogger(__name__)
+
+@dataclass
+class StudyOutcome:
+    """What :func:`run_study` did; ``table`` is the whole output table (pyarrow.Table)."""
+
+    table: Any
+    output_file: Path
+    ran: int
+    skipped: int
+    wall_time: float
+    workers: int
+    summary: dict
+    plot_file: Path | None = None
+    summary_file: Path | None = None
+    interrupted: bool = False
+
+
+def default_workers() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # pragma: no cover - not Linux
+        return os.cpu_count() or 1
+
+
+#: how long a study waits for a cluster with no worker to get one, s
+WAIT_FOR_WORKERS_S = 60.0
+#: how long the connection to ``--scheduler`` may take, s
+CONNECT_TIMEOUT_S = 20.0
+
+
+def scheduler_problem(address: str) -> str | None:
+    """Why ``address`` cannot be a Dask scheduler's address (found at once, without connecting:
+    no port, an unknown host), or None."""
+    from distributed.comm import resolve_address
+
+    try:
+        resolve_address(address)
+    except ValueError as exc:
+        return f"not a scheduler address ({exc}); expected e.g. tcp://host:8786"
+    except OSError as exc:  # socket.gaierror: the host is unknown
+        return f"cannot resolve its host ({exc.strerror or exc}); expected e.g. tcp://host:8786"
+    return None
+
+
+def start_client(workers: int | None = None, scheduler: str | None = None):
+    """(client, cluster): a client of the cluster at ``scheduler``, else of a new LocalCluster
+    with ``workers`` worker processes of one thread each (cluster None when not ours).  The client
+    is not made the process's default, so that a caller's own client stays the default."""
+    from dask.distributed import Client, LocalCluster
+
+    if scheduler:
+        why = scheduler_problem(scheduler)
+        if why:
+            raise RuntimeError(f"--scheduler {scheduler}: {why}")
+        try:
+            return Client(scheduler, timeout=f"{CONNECT_TIMEOUT_S:g}s", set_as_default=False), None
+        except Exception as exc:  # noqa: BLE001 - OSError, TimeoutError and distributed's own kinds
+            raise RuntimeError(f"--scheduler {scheduler}: cannot connect within {CONNECT_TIMEOUT_S:g} s: "
+                               f"{type(exc).__name__}: {exc}") from None
+    why = workers_problem(workers) if workers is not None else None
+    if why:
+        raise ValueError(f"--workers {workers!r}: {why}")
+    n = workers or default_workers()
+    # The worker processes are started with SIGINT ignored (they inherit it): a Ctrl-C at the
+    # terminal reaches the whole process group, and the interrupt is the client's to handle (it
+    # stores what is done and closes the cluster); workers killed by it would only print
+    # tracebacks and could be restarted mid-shutdown.
+    import signal
+    import threading
+
+    main = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
+    try:
+        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0",
+                               silence_logs=logging.ERROR)
+    finally:
+        if main:
+            signal.signal(signal.SIGINT, previous)
+    return Client(cluster, set_as_default=False), cluster
+
+
+def check_workers(client, where: str) -> int:
+    """The number of worker threads, once there is at least one (waits up to
+    :data:`WAIT_FOR_WORKERS_S`), each with this dmservo importable.  RuntimeError saying what is
+    missing otherwise: without it a study would wait for ever or fail in every task."""
+    import importlib.metadata
+    import importlib.util
+
+    if not client.nthreads():
+        try:
+            client.wait_for_workers(1, timeout=WAIT_FOR_WORKERS_S)
+        except Exception:  # noqa: BLE001 - TimeoutError (distributed's or asyncio's)
+            raise RuntimeError(f"the Dask cluster{where} has no worker (waited {WAIT_FOR_WORKERS_S:g} s); start "
+                               "workers for it (dask worker ADDRESS) or use local ones (--workers N)") from None
+    # the probes are importlib's own functions, so that they unpickle on a worker without dmservo
+    found = client.run(importlib.util.find_spec, "dmservo", on_error="return")
+    missing = sorted(w for w, spec in found.items() if spec is None or isinstance(spec, BaseException))
+    other = []
+    try:
+        mine = importlib.metadata.version("dmservo")
+    except importlib.metadata.PackageNotFoundError:  # run from a checkout: no version to compare
+        mine = None
+    if mine is not None and len(missing) < len(found):
+        versions = client.run(importlib.metadata.version, "dmservo", workers=[w for w in found if w not in missing],
+                              on_error="return")
+        other = sorted(f"{w} ({v})" for w, v in versions.items() if not isinstance(v, BaseException) and v != mine)
+    if missing or other:
+        raise RuntimeError("dmservo must be installed on every Dask worker, in the same version as here"
+                           + (f" ({mine})" if mine else "") + ": " + "; ".join(
+                               ([f"not installed on {', '.join(missing)}"] if missing else [])
+                               + ([f"another version on {', '.join(other)}"] if other else [])))
+    return sum(client.nthreads().values())
+
+
+def run_study(spec: StudySpec, output_file: Path | str, *, workers: int | None = None, scheduler: str | None = None,
+              client=None, build_dir: Path | str = "build", progress: bool = True, plot_file: Path | str | None = None,
+              plot: bool = True, log: Callable[[str], None] = print,
+              on_batch: Callable[[int], None] | None = None) -> StudyOutcome:
+    """Run (or resume) the study; write the table, the summary JSON and the plot; return the outcome.
+
+    ``client``: an existing ``dask.distributed.Client`` (else one is started: ``scheduler``'s
+    cluster or a LocalCluster of ``workers`` processes, closed afterwards).  ``plot_file``
+    defaults to the output file with ``.png``; the summary goes to ``<stem>.summary.json``.
+    ``on_batch(n_written)`` is called after each batch is stored (tests use it).
+    """
+    t_start = time.perf_counter()
+    output_file = Path(output_file)
+    # what the options say is checked before anything is built, opened or started
+    if client is None and not scheduler and workers is not None and workers_problem(workers):
+        raise StudySpecError([f"--workers {workers!r}: {workers_problem(workers)}"])
+    if client is None and scheduler and scheduler_problem(scheduler):
+        raise StudySpecError([f"--scheduler {scheduler}: {scheduler_problem(scheduler)}"])
+    systems = resolve_systems(spec.systems, build_dir)
+    scenarios = preflight(spec, systems)
+    table_rows = Design(spec)
+    by_system = {s.name: metric_names(scenario_kinds(spec, scenarios[s.name])) for s in systems}
+    metrics: list[str] = []
+    for names in by_system.values():
+        metrics += [m for m in names if m not in metrics]
+    schema = table_schema(spec, metrics)
+    meta = {"format": FORMAT, "identity": spec.identity(), "samples": spec.samples,
+            "ssp_sha256": {s.name: s.digest for s in systems}, "columns": schema.names}
+    meta["fingerprint"] = hashlib.sha256(identity_json({k: meta[k] for k in ("identity", "ssp_sha256", "columns")})
+                                         .encode()).hexdigest()
+    store = ResultStore(output_file, schema, meta)
+    store.lock()
+    try:
+        store.check()
+        done = store.done()
+        names = {s.name for s in systems}
+        skipped = sum(1 for name, i in done if name in names and 0 <= i < spec.n_ids)
+        n_todo = spec.n_ids * len(systems) - skipped
+        # generated as the runs are submitted: a large study is never listed whole
+        todo = ((s, i) for i in range(spec.n_ids) for s in systems if (s.name, i) not in done)
+        log(f"study: {len(systems)} system{'s' if len(systems) != 1 else ''} ({', '.join(s.name for s in systems)}) x "
+            f"{spec.n_ids} sample ids = {spec.n_ids * len(systems)} runs, seed {spec.seed}"
+            + (f"; {skipped} already in {output_file}, {n_todo} to run" if skipped else ""))
+        store.start()
+        ran, interrupted, n_workers = 0, False, 0
+        if n_todo:
+            own_client = client is None
+            cluster = None
+            if own_client:
+                if scheduler and workers:
+                    log(f"--workers {workers} is ignored with --scheduler: the cluster has its own workers")
+                client, cluster = start_client(workers, scheduler)
+            plugin_name = f"dmservo-sweep-{uuid.uuid4().hex[:12]}"
+            futures: dict = {}
+            try:
+                where = f" at {scheduler}" if scheduler else ""
+                n_threads = check_workers(client, where)
+                client.register_plugin(ShipSsps({s.digest: s.data for s in systems}), name=plugin_name)
+                n_workers = len(client.nthreads())
+                log(f"running on {n_workers} Dask worker{'s' if n_workers != 1 else ''}"
+                    + (where or " (local processes)"))
+                settings = {"stop_time": spec.stop_time, "step_size": spec.step_size, "algorithm": spec.algorithm,
+                            "divergence_bound": float(spec.divergence_bound)}
+                tasks = ({"system": system.name, "digest": system.digest, "sample_id": i, "parameters": table_rows[i],
+                          **settings} for system, i in todo)
+                ran, interrupted = _execute(client, tasks, n_todo, table_rows, store, progress, on_batch, futures,
+                                            window=max(MIN_IN_FLIGHT, IN_FLIGHT_PER_THREAD * n_threads))
+            finally:
+                if futures:  # left over after an interruption: one message for all
+                    try:
+                        client.cancel(list(futures))
+                    except Exception:  # noqa: BLE001 - best effort: the cluster may be gone
+                        pass
+                futures.clear()
+                try:
+                    client.unregister_worker_plugin(plugin_name)
+                except Exception:  # noqa: BLE001 - best effort: the cluster may be gone
+                    pass
+                if own_client:
+                    client.close()
+                    if cluster is not None:
+                        cluster.close()
+                        # our workers are gone: whatever a killed one left on this machine goes too
+                        try:
+                            clean_leftovers()
+                        except OSError as exc:
+                            LOG.warning("cannot clean the sweep workers' scratch folders: %s", exc)
+        table = store.consolidate([s.name for s in systems])
+    finally:
+        store.unlock()
+    wall = time.perf_counter() - t_start
+    summary = summarize(table, by_system)
+    summary.update({"runs_this_time": ran, "skipped": skipped, "wall_time_s": wall, "workers": n_workers,
+                    "spec": spec.identity(), "samples": spec.samples, "output_file": str(output_file)})
+    summary_file = output_file.with_name(output_file.stem + ".summary.json")
+    write_atomic(summary_file, json.dumps(jsonable(summary), indent=1) + "\n", "summary file")
+    plot_path = None
+    if plot and table.num_rows:
+        # plot_study returns None when no metric has a finite value in an ok run: nothing drawn
+        plot_path = plot_study(table, [s.name for s in systems], Path(plot_file) if plot_file
+                               else output_file.with_suffix(".png"), title=study_title(spec))
+    log(format_summary(summary))
+    if plot and table.num_rows and plot_path is None:
+        log("no plot: no run is ok with a finite metric")
+    log(f"table: {output_file} ({table.num_rows} rows); summary: {summary_file}"
+        + (f"; plot: {plot_path}" if plot_path else ""))
+    if interrupted:
+        log(f"interrupted: {table.num_rows} of {spec.n_ids * len(systems)} runs stored; rerun the same command to resume")
+    return StudyOutcome(table, output_file, ran, skipped, wall, n_workers, summary, plot_path, summary_file, interrupted)
+
+
+#: runs submitted ahead of the results, per worker thread (and at least MIN_IN_FLIGHT): enough to
+#: keep every worker busy, while a study of a million runs is not handed to Dask at once
+IN_FLIGHT_PER_THREAD = 4
+MIN_IN_FLIGHT = 32
+
+
+def _execute(client, tasks, n_todo, table_rows, store, progress, on_batch, futures, window) -> tuple[int, bool]:
+    """Submit ``tasks`` (at most ``window`` in flight), store each batch of results as it comes.
+    Returns (runs stored, interrupted)."""
+    import itertools
+
+    from dask.distributed import as_completed
+
+    def submit(k: int) -> list:
+        new = []
+        for task in itertools.islice(tasks, k):
+            key = (task["system"], task["sample_id"])
+            fut = client.submit(run_task, task, pure=False,
+                                key=f"dmservo-sample-{key[0]}-{key[1]}-{uuid.uuid4().hex[:8]}")
+            futures[fut] = key
+            new.append(fut)
+        return new
+
+    bar = _progress_bar(n_todo, progress)
+    written: set[tuple[str, int]] = set()
+    bad = 0
+    interrupted = False
+    try:
+        pending = as_completed(submit(window), loop=client.loop)
+        # Results are fetched per batch with one gather (as_completed(with_results=True) fetches
+        # each future on its own; it was seen to hang with many quick tasks under heavy load).
+        for batch in pending.batches():
+            finished = [f for f in batch if f.status == "finished"]
+            results = dict(zip(finished, client.gather(finished))) if finished else {}
+            rows = []
+            for fut in batch:
+                key = futures.pop(fut, None)
+                if key is None or key in written:
+                    continue  # counted once, whatever Dask does
+                if fut in results:
+                    result = results[fut]
+                else:  # the task itself failed: the worker died 3 times running it (KilledWorker), ...
+                    exc = fut.exception()
+                    if not isinstance(exc, Exception):  # KeyboardInterrupt, SystemExit: no result
+                        result = {"status": INTERRUPTED}
+                    else:
+                        result = {"system": key[0], "sample_id": key[1], "status": FAILED,
+                                  "reason": f"{type(exc).__name__}: {exc}"}
+                if result["status"] == INTERRUPTED:
+                    interrupted = True  # not stored: resuming runs it again
+                    continue
+                written.add(key)
+                bad += result["status"] != OK
+                rows.append(flat_row(result, table_rows[key[1]]))
+            store.append(rows)
+            if bar is not None:
+                bar.update(len(rows))
+                bar.set_postfix_str(f"not ok {bad}", refresh=False)
+            if on_batch is not None:
+                on_batch(len(written))
+            if interrupted:
+                break
+            for fut in submit(len(batch)):
+                pending.add(fut)
+    except KeyboardInterrupt:
+        return len(written), True
+    finally:
+        if bar is not None:
+            bar.close()
+    return len(written), interrupted
+
+
+def _progress_bar(total: int, enabled: bool):
+    if not enabled:
+        return None
+    try:
+        from tqdm import tqdm
+    except ImportError:  # pragma: no cover - tqdm is a dependency; without it no bar
+        return None
+    return tqdm(total=total, unit="run", desc="sweep", file=sys.stderr, dynamic_ncols=True)
+
