@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import statistics
 import subprocess
 import sys
@@ -42,6 +41,8 @@ import bench_plant_step  # noqa: E402
 import bench_simulate  # noqa: E402
 import bench_system  # noqa: E402
 from benchlib import REPO, build, load_average, machine  # noqa: E402
+
+from dmservo_orchestrator.fileio import write_atomic  # noqa: E402
 
 DOC = REPO / "docs" / "benchmarks.md"
 BEGIN, END = "<!-- run.py begin -->", "<!-- run.py end -->"
@@ -206,9 +207,7 @@ def write(lines: list[str], doc: Path = DOC) -> None:
         text = head + block + tail
     else:
         text = text.rstrip("\n") + "\n\n## Measured\n\n" + block + "\n"
-    tmp = doc.with_suffix(".md.partial")
-    tmp.write_text(text, encoding="utf-8")
-    os.replace(tmp, doc)
+    write_atomic(doc, text.encode("utf-8"), "benchmark record")
 
 
 def main() -> None:

@@ -49,7 +49,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 import shutil
 import subprocess
 import sys
@@ -59,6 +58,8 @@ from pathlib import Path
 
 import dmservo_plant
 from dmservo_fmu_common import cachedir
+
+from dmservo_fmu_common.atomic import replace_bytes
 
 from .fileio import write_atomic
 
@@ -155,13 +156,7 @@ def _compile(target: Path, source: bytes, pxd: bytes, backend: str, gcc: str, in
         data = (work / so).read_bytes()
         record = {"sha256": hashlib.sha256(data).hexdigest(), "source_sha256": source_digest(source),
                   "backend": backend, "python": sys.version, "ext_suffix": ext_suffix()}
-        partial = target.with_name(f".{target.name}.{os.getpid()}.partial")
-        try:
-            partial.write_bytes(data)
-            os.chmod(partial, 0o755)
-            os.replace(partial, target)
-        finally:
-            partial.unlink(missing_ok=True)
+        replace_bytes(target, data, mode=0o755)
         write_atomic(target.with_name(target.name + ".json"), json.dumps(record, indent=1))
     finally:
         shutil.rmtree(work, ignore_errors=True)

@@ -36,6 +36,8 @@ import sysconfig
 import tempfile
 from pathlib import Path
 
+from dmservo_fmu_common.atomic import replacing
+
 from .fileio import write_atomic
 
 import dmservo_fmu_common
@@ -173,28 +175,26 @@ def _compile(source: Path, out: Path, what: str, includes: list[Path], flags: tu
         return out
 
     out_dir.mkdir(parents=True, exist_ok=True)
-    fd, partial = tempfile.mkstemp(prefix=f".{out.stem}.", suffix=".so.partial", dir=out_dir)
-    os.close(fd)
     gen_dir = Path(tempfile.mkdtemp(prefix=f".{out.stem}.gen.", dir=out_dir)) if generated else None
-    for name, text in (generated or {}).items():
-        (gen_dir / name).write_text(text)
-    gen_inc = ["-I", str(gen_dir)] if gen_dir else []
-    cmd = [gcc, *flags, *gen_inc, *(a for i in includes for a in ("-I", str(i))), str(source), "-o", partial, *libs]
     try:
-        try:
-            proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
-        except (OSError, subprocess.TimeoutExpired) as exc:
-            raise RuntimeError(f"could not run gcc to compile {source}: {exc}") from exc
-        if proc.returncode != 0:
-            raise RuntimeError(
-                f"gcc failed to compile {what} {source} (exit code {proc.returncode}; "
-                f"include folders: {', '.join(map(str, includes))}).\n"
-                f"command: {' '.join(cmd)}\n{proc.stderr.strip()}"
-            )
-        os.chmod(partial, 0o755)
-        os.replace(partial, out)
+        for name, text in (generated or {}).items():
+            (gen_dir / name).write_text(text)
+        gen_inc = ["-I", str(gen_dir)] if gen_dir else []
+        # gcc writes the temporary file; it becomes ``out`` only when gcc succeeded
+        with replacing(out, mode=0o755) as partial:
+            cmd = [gcc, *flags, *gen_inc, *(a for i in includes for a in ("-I", str(i))), str(source),
+                   "-o", str(partial), *libs]
+            try:
+                proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+            except (OSError, subprocess.TimeoutExpired) as exc:
+                raise RuntimeError(f"could not run gcc to compile {source}: {exc}") from exc
+            if proc.returncode != 0:
+                raise RuntimeError(
+                    f"gcc failed to compile {what} {source} (exit code {proc.returncode}; "
+                    f"include folders: {', '.join(map(str, includes))}).\n"
+                    f"command: {' '.join(cmd)}\n{proc.stderr.strip()}"
+                )
     finally:
-        Path(partial).unlink(missing_ok=True)
         if gen_dir is not None:
             shutil.rmtree(gen_dir, ignore_errors=True)
 

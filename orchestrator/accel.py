@@ -31,6 +31,7 @@ import tempfile
 from pathlib import Path
 
 from dmservo_fmu_common import cachedir
+from dmservo_fmu_common.atomic import replace_bytes, replacing
 
 LOG = logging.getLogger("dmservo_orchestrator")
 SOURCE = Path(__file__).with_name("fmicall.c")
@@ -58,20 +59,16 @@ def _digest(path: Path) -> str:
 
 
 def _compile(target: Path, cc: list[str], include: str) -> None:
-    """Compile into ``target`` and record its SHA-256 in ``target.sha256``, each renamed into place."""
-    tmp = target.with_name(f".{target.name}.{os.getpid()}.tmp")
-    side = _sidecar(target)
-    side_tmp = side.with_name(f".{side.name}.{os.getpid()}.tmp")
-    try:
-        r = subprocess.run([*cc, *FLAGS, f"-I{include}", str(SOURCE), "-o", str(tmp)], capture_output=True, text=True)
+    """Compile into ``target`` and record its SHA-256 in ``target.sha256``, each renamed into place
+    (the library first: until its record follows, :func:`_verified` refuses it, and it is
+    compiled again rather than loaded)."""
+    with replacing(target) as partial:  # the compiler writes the temporary file
+        r = subprocess.run([*cc, *FLAGS, f"-I{include}", str(SOURCE), "-o", str(partial)], capture_output=True,
+                           text=True)
         if r.returncode != 0:
             raise OSError(f"{' '.join(cc)} failed on {SOURCE.name}: {r.stderr.strip()[-2000:]}")
-        side_tmp.write_text(_digest(tmp) + "\n")
-        os.replace(tmp, target)
-        os.replace(side_tmp, side)
-    finally:
-        tmp.unlink(missing_ok=True)
-        side_tmp.unlink(missing_ok=True)
+        digest = _digest(partial)
+    replace_bytes(_sidecar(target), (digest + "\n").encode())
 
 
 def _sidecar(target: Path) -> Path:

@@ -52,6 +52,7 @@ from pathlib import Path
 
 import numpy as np
 from dmservo_fmu_common import cachedir
+from dmservo_fmu_common.atomic import replacing
 
 SOURCE = Path(__file__).with_name("kernel.py")
 #: the ahead-of-time kernel's import name in this package (dmservo/kernel_aot.py builds it)
@@ -136,10 +137,9 @@ def stable_copy(source: bytes) -> Path | None:
         if target.is_file() and not target.is_symlink() and target.read_bytes() == source:
             return target
         # another process may write the same copy at the same time: write, then rename
-        tmp = folder / f".{name}.{os.getpid()}.tmp"
-        tmp.write_bytes(source)
-        os.utime(tmp, (_FIXED_MTIME, _FIXED_MTIME))
-        os.replace(tmp, target)
+        with replacing(target) as partial:
+            partial.write_bytes(source)
+            os.utime(partial, (_FIXED_MTIME, _FIXED_MTIME))
         return target
     except OSError as exc:
         LOG.warning("cannot write the plant kernel's copy into %s (%s): compiled in place, without a lasting "
