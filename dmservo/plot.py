@@ -67,7 +67,7 @@ def read_result(path: Path | str) -> tuple[dict[str, np.ndarray], dict[str, str]
 def units_of_system(path: Path | str) -> dict[str, str]:
     """{``component.variable``: unit} of every connector of an SSP (units of the SSD's connectors,
     else of the FMU variables), or of every variable of an FMU (by bare name)."""
-    from dmservo_orchestrator.components import read_model_info
+    from dmservo_orchestrator.modeldescription import read_model_info
 
     path = Path(path)
     if path.name.lower().endswith(".fmu"):

@@ -1,25 +1,29 @@
 """dmservo_orchestrator: a fixed-step SSP co-simulation master on fmpy, split by role.
 
-==================  =====================================================================
-module              role
-==================  =====================================================================
-``structure``       read SystemStructure.ssd / .ssv (SSP 1.0, XSD-checked), all problems
-``checks``          the structure against the FMUs: names, causality, types, units
-``archive``         safe extraction of .ssp and .fmu archives, temporary folders
-``parameters``      parameter precedence, in one place: command line > SSP > start value
-``components``      the Component protocol and its fmpy FMU2Slave adapter
-``algorithms``      integer time grid, dependency order, Jacobi and Gauss-Seidel, decimation
-``observers``       recording: CSV and Parquet (atomic), numpy structured array, progress bar
-``inputs``          input tables for a single FMU run
-``master``          the run: initialization, stepping, the one error boundary
-``system``          an SSP end to end (``simulate``), one FMU (``simulate_fmu``), problems for ``validate``
-``ssp_pack``        packing the project's SSP sources with the built FMUs
-==================  =====================================================================
+====================  =====================================================================
+module                role
+====================  =====================================================================
+``structure``         read SystemStructure.ssd / .ssv (SSP 1.0, XSD-checked), all problems
+``checks``            the structure against the FMUs: names, causality, types, units
+``archive``           safe extraction of .ssp and .fmu archives, temporary folders
+``parameters``        parameter precedence, in one place: command line > SSP > start value
+``modeldescription``  what is read of an FMU's modelDescription.xml: variables, units
+``components``        the Component protocol (what the master needs of a component)
+``fmu``               the FMU adapter: the binary, values, steps; the one check of FMI statuses
+``algorithms``        integer time grid, dependency order, Jacobi and Gauss-Seidel, decimation
+``observers``         recording: CSV and Parquet (atomic), numpy structured array, progress bar
+``inputs``            input tables for a single FMU run
+``master``            the run: initialization, stepping, the one error boundary
+``system``            an SSP end to end (``simulate``), one FMU (``simulate_fmu``), problems for ``validate``
+``ssp_pack``          packing the project's SSP sources with the built FMUs
+====================  =====================================================================
 
 See README.md in this folder for the semantics and the error messages.
 """
 from .algorithms import GAUSS_SEIDEL, JACOBI, Link, TimeGrid, dependency_order
-from .components import Component, FmuComponent, ModelInfo, VariableInfo, read_model_info
+from .components import Component
+from .fmu import FmuComponent
+from .modeldescription import ModelInfo, VariableInfo, read_model_info
 from .errors import ArchiveError, FmiCallError, Problem, SimulationError, SystemStructureError
 from .master import Master, SimulationResult
 from .observers import ArrayRecorder, Column, CsvWriter, Observer, ParquetWriter, ProgressBar, result_writer

@@ -11,7 +11,7 @@ from __future__ import annotations
 from pathlib import Path, PurePosixPath
 
 from .archive import check_archive
-from .components import ModelInfo, VariableInfo, read_model_info
+from .modeldescription import ModelInfo, VariableInfo, read_model_info
 from .errors import Problem, error, warning
 from .structure import ComponentSpec, ConnectionSpec, SystemStructure
 

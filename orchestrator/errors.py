@@ -4,7 +4,8 @@
   :class:`Problem` found, so that one run shows them all.
 * :class:`ArchiveError` (a ``ValueError``): an archive entry that may not be extracted.
 * :class:`FmiCallError` (a ``RuntimeError``): a component's FMI call returned a status worse than
-  Warning; raised by the component adapters (and fakes), which know no simulation time.
+  Warning (:data:`WORST_SUCCESS`), or the call could not be made; raised by the component
+  adapters (and fakes), which know no simulation time.
 * :class:`SimulationError` (a ``RuntimeError``): the run stopped; built by the master's one error
   boundary from an :class:`FmiCallError`, naming component, time, call, status and the FMU's
   last log message.
@@ -16,6 +17,10 @@ from dataclasses import dataclass
 #: FMI 2.0 status codes (fmi2Status) and their names
 STATUS_NAMES = ("OK", "Warning", "Discard", "Error", "Fatal", "Pending")
 OK, WARNING, DISCARD, ERROR, FATAL, PENDING = range(6)
+#: the worst status with which an FMI call has done its work (FMI 2.0: Warning is a success with
+#: a message); a call returning more is a failure, an :class:`FmiCallError`.  The adapter of
+#: ``fmu.py`` holds the only comparisons with it (its status boundary), the C helper gets it from there.
+WORST_SUCCESS = WARNING
 
 
 def status_name(status: int) -> str:

@@ -5,13 +5,15 @@
  * object of type Call is one function pointer of an FMU's binary, bound to one instance and,
  * for the value accessors, to fixed value-reference and value arrays:
  *
- *     Call(DO_STEP, fn, instance, None, release_gil, on_error)(t, h)      -> None
- *     Call(GET_REAL, fn, instance, vrs, release_gil, on_error)()           -> [float, ...]
- *     Call(SET_REAL, fn, instance, vrs, release_gil, on_error)(values)     -> None
+ *     Call(DO_STEP, fn, instance, None, release_gil, worst_success, on_error)(t, h)   -> None
+ *     Call(GET_REAL, fn, instance, vrs, release_gil, worst_success, on_error)()        -> [float, ...]
+ *     Call(SET_REAL, fn, instance, vrs, release_gil, worst_success, on_error)(values)  -> None
  *
- * fn and instance are addresses (ints); vrs a sequence of value references. A status worse
- * than fmi2Warning calls on_error(status), which raises (its exception is passed on); a value
- * that is not a number calls on_error(4) (fmi2Fatal), as the ctypes path reports it. With
+ * fn and instance are addresses (ints); vrs a sequence of value references. A status above
+ * worst_success calls on_error(status), which raises (its exception is passed on); values that
+ * cannot be passed (not a sequence of numbers of the right length) call on_error(None): the
+ * function was not called. Both the threshold and what a failure becomes are the adapter's
+ * (fmu.py, its status boundary), so that this file holds no FMI status of its own. With
  * release_gil the call runs with the GIL released (an FMU that does not host Python).
  * Every call is a vectorcall: no argument tuple, no ctypes conversion, no Python frame.
  *
@@ -25,8 +27,6 @@
 #include <string.h>
 
 enum { DO_STEP = 0, GET_REAL = 1, SET_REAL = 2 };
-#define FMI2_WARNING 1
-#define FMI2_FATAL 4
 
 typedef int (*DoStepFn)(void *, double, double, int);
 typedef int (*ValuesFn)(void *, const unsigned int *, size_t, double *);
@@ -34,7 +34,7 @@ typedef int (*ValuesFn)(void *, const unsigned int *, size_t, double *);
 typedef struct {
     PyObject_HEAD
     vectorcallfunc vectorcall;
-    int kind, release_gil;
+    int kind, release_gil, worst_success;
     void *fn, *instance;
     unsigned int *vr;
     double *buf;
@@ -42,14 +42,19 @@ typedef struct {
     PyObject *on_error;
 } Call;
 
-static PyObject *fail(Call *self, int status) { /* on_error(status) raises; never returns a value */
-    PyObject *r = PyObject_CallFunction(self->on_error, "i", status);
+static PyObject *report(Call *self, PyObject *status) { /* on_error(status) raises; never returns a value */
+    PyObject *r = status ? PyObject_CallOneArg(self->on_error, status) : NULL;
+    Py_XDECREF(status);
     if (r) { /* on_error returned instead of raising: that is a bug of the caller */
         Py_DECREF(r);
-        PyErr_Format(PyExc_RuntimeError, "FMI call failed with status %d", status);
+        PyErr_SetString(PyExc_RuntimeError, "on_error returned instead of raising");
     }
     return NULL;
 }
+
+static PyObject *fail(Call *self, int status) { return report(self, PyLong_FromLong(status)); }
+
+static PyObject *refuse(Call *self) { return report(self, Py_NewRef(Py_None)); }
 
 static int call_do_step(Call *self, double t, double h) {
     int status;
@@ -95,13 +100,13 @@ static PyObject *Call_vectorcall(PyObject *callable, PyObject *const *args, size
         h = PyFloat_AsDouble(args[1]);
         if (h == -1.0 && PyErr_Occurred()) return NULL;
         status = call_do_step(self, t, h);
-        if (status > FMI2_WARNING) return fail(self, status);
+        if (status > self->worst_success) return fail(self, status);
         Py_RETURN_NONE;
     }
     case GET_REAL: {
         PyObject *list;
         status = call_values(self);
-        if (status > FMI2_WARNING) return fail(self, status);
+        if (status > self->worst_success) return fail(self, status);
         if (!(list = PyList_New(self->n))) return NULL;
         for (i = 0; i < self->n; i++) {
             PyObject *f = PyFloat_FromDouble(self->buf[i]);
@@ -117,24 +122,24 @@ static PyObject *Call_vectorcall(PyObject *callable, PyObject *const *args, size
         PyObject *seq = PySequence_Fast(args[0], "the values must be a sequence");
         if (!seq) {
             PyErr_Clear();
-            return fail(self, FMI2_FATAL);
+            return refuse(self);
         }
         if (PySequence_Fast_GET_SIZE(seq) != self->n) {
             Py_DECREF(seq);
-            return fail(self, FMI2_FATAL);
+            return refuse(self);
         }
         for (i = 0; i < self->n; i++) {
             double v = PyFloat_AsDouble(PySequence_Fast_GET_ITEM(seq, i));
             if (v == -1.0 && PyErr_Occurred()) {
                 PyErr_Clear();
                 Py_DECREF(seq);
-                return fail(self, FMI2_FATAL);
+                return refuse(self);
             }
             self->buf[i] = v;
         }
         Py_DECREF(seq);
         status = call_values(self);
-        if (status > FMI2_WARNING) return fail(self, status);
+        if (status > self->worst_success) return fail(self, status);
         Py_RETURN_NONE;
     }
     }
@@ -148,7 +153,7 @@ static void Call_dealloc(Call *self) {
 }
 
 static PyObject *Call_new(PyTypeObject *type, PyObject *args, PyObject *kwargs) {
-    int kind, release_gil;
+    int kind, release_gil, worst_success;
     PyObject *fn, *instance, *vrs, *on_error;
     Call *self;
     Py_ssize_t i;
@@ -156,7 +161,8 @@ static PyObject *Call_new(PyTypeObject *type, PyObject *args, PyObject *kwargs) 
         PyErr_SetString(PyExc_TypeError, "Call takes no keyword arguments");
         return NULL;
     }
-    if (!PyArg_ParseTuple(args, "iOOOpO:Call", &kind, &fn, &instance, &vrs, &release_gil, &on_error)) return NULL;
+    if (!PyArg_ParseTuple(args, "iOOOpiO:Call", &kind, &fn, &instance, &vrs, &release_gil, &worst_success, &on_error))
+        return NULL;
     if (kind < DO_STEP || kind > SET_REAL) {
         PyErr_Format(PyExc_ValueError, "kind = %d: expected DO_STEP, GET_REAL or SET_REAL", kind);
         return NULL;
@@ -169,6 +175,7 @@ static PyObject *Call_new(PyTypeObject *type, PyObject *args, PyObject *kwargs) 
     self->vectorcall = Call_vectorcall;
     self->kind = kind;
     self->release_gil = release_gil;
+    self->worst_success = worst_success;
     self->fn = PyLong_AsVoidPtr(fn);
     self->instance = PyLong_AsVoidPtr(instance);
     self->on_error = Py_NewRef(on_error);

@@ -21,7 +21,7 @@ from typing import Callable, Mapping, Sequence
 
 import numpy as np
 
-from .components import Value, VariableInfo
+from .modeldescription import Value, VariableInfo
 
 #: rows closer than this to ``t`` count as at ``t`` (the grid's own resolution)
 TIME_TOLERANCE = 1e-9

@@ -30,7 +30,7 @@ try:
 except ImportError:  # formatted through repr instead (the same text, about 10x slower)
     orjson = None
 
-from .components import Value
+from .modeldescription import Value
 from .fileio import AtomicOutput
 
 _NUMPY_TYPES = {"Real": np.float64, "Integer": np.int32, "Enumeration": np.int32, "Boolean": np.bool_,

@@ -16,7 +16,7 @@ import math
 from dataclasses import dataclass
 from typing import Iterable, Mapping
 
-from .components import ModelInfo, Value, VariableInfo, integer_range_problem
+from .modeldescription import ModelInfo, Value, VariableInfo, integer_range_problem
 from .errors import Problem, error, warning
 from .structure import SystemStructure, parse_literal
 

@@ -16,7 +16,8 @@ from typing import Iterable, Iterator, Mapping, Sequence
 from .algorithms import GAUSS_SEIDEL, Link, to_ns, whole_multiple
 from .archive import unpacked_ssp
 from .checks import check_system, load_model_infos
-from .components import FmuComponent, ModelInfo, Value, model_description_bytes, read_model_info
+from .fmu import FmuComponent
+from .modeldescription import ModelInfo, Value, model_description_bytes, read_model_info
 from .errors import Problem, SystemStructureError, errors_of
 from .master import Master, SimulationResult
 from .observers import Observer, ParquetWriter, result_writer

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from typing import Callable
 
-from dmservo_orchestrator.components import VariableInfo
+from dmservo_orchestrator.modeldescription import VariableInfo
 from dmservo_orchestrator.errors import FmiCallError
 
 

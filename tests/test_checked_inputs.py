@@ -24,7 +24,7 @@ from dmservo_orchestrator.fileio import AtomicOutput, write_atomic
 from dmservo_orchestrator.observers import CsvWriter
 from dmservo_orchestrator.structure import read_system_structure
 from dmservo_orchestrator.system import fmu_problems
-from dmservo_orchestrator.components import FMI2_INTEGER_MAX, FMI2_INTEGER_MIN, VariableInfo
+from dmservo_orchestrator.modeldescription import FMI2_INTEGER_MAX, FMI2_INTEGER_MIN, VariableInfo
 from dmservo_orchestrator.parameters import convert
 from fakes import Fake
 

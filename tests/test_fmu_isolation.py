@@ -282,7 +282,7 @@ def test_a_ctrl_c_in_fmu_code_is_the_hosts_keyboard_interrupt(probe_fmu, opened)
 
 
 def test_a_ctrl_c_in_fmu_code_stops_a_loop_of_runs_and_frees_the_fmus(probe_fmu):
-    from dmservo_orchestrator.components import FmuComponent
+    from dmservo_orchestrator.fmu import FmuComponent
     from dmservo_orchestrator.errors import SimulationError
     from dmservo_orchestrator.master import Master
 
@@ -353,7 +353,7 @@ def test_a_modified_plant_gives_its_own_answer_in_any_order(systems):
 
 
 def test_a_modified_plant_and_the_original_side_by_side(systems):
-    from dmservo_orchestrator.components import FmuComponent
+    from dmservo_orchestrator.fmu import FmuComponent
 
     plants = [FmuComponent("plant_a", systems["plant"]), FmuComponent("plant_b", systems["scaled_plant"])]
     try:

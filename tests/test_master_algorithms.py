@@ -10,7 +10,7 @@ import pytest
 from dmservo_orchestrator import GAUSS_SEIDEL, JACOBI, Link, Master, SimulationError, TimeGrid, dependency_order
 from dmservo_orchestrator.errors import DISCARD, ERROR
 from dmservo_orchestrator.parameters import resolve_parameters
-from dmservo_orchestrator.components import ModelInfo, VariableInfo
+from dmservo_orchestrator.modeldescription import ModelInfo, VariableInfo
 from fakes import Fake, clock, gain, sampler
 
 H = 0.1

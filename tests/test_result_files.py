@@ -11,7 +11,7 @@ import math
 import numpy as np
 import pytest
 
-from dmservo_orchestrator.components import VariableInfo
+from dmservo_orchestrator.modeldescription import VariableInfo
 from dmservo_orchestrator.inputs import SignalSource, read_signals
 from dmservo_orchestrator.master import Master
 from dmservo_orchestrator.observers import (

@@ -767,11 +767,11 @@ def test_a_worker_without_dmservo_is_named(build_dir, tmp_path):
 @pytest.mark.integration
 def test_integers_beyond_32_bits_are_refused_before_running(build_dir, tmp_path):
     """The sweep checks its values with the orchestrator's parameter resolution (``convert``)."""
-    from dmservo_orchestrator import components
+    from dmservo_orchestrator import modeldescription
 
     from dmservo.sweep import run_study
 
-    if not hasattr(components, "integer_range_problem"):
+    if not hasattr(modeldescription, "integer_range_problem"):
         pytest.skip("needs the orchestrator's fmi2Integer range check (issue 11 item 3, in parameters.convert)")
     for how, value in ((dict(grid=["scenario.reference=4294967296"]), 4294967296),
                        (dict(samples=2, vary=["scenario.reference=choice:0,-2147483649"]), -2147483649)):

@@ -1,0 +1,393 @@
+"""The FMU adapter: :class:`FmuComponent`, the :class:`~dmservo_orchestrator.components.Component`
+of one FMI 2.0 co-simulation FMU instance.
+
+It extracts the FMU (safely) into a temporary folder of its own, loads its binary with ctypes as
+fmpy's ``FMU2Slave`` does (fmpy provides the FMI types and the logger proxy; the variables come
+from :mod:`~dmservo_orchestrator.modeldescription`), and calls it: instantiate, set and get
+values, do_step, terminate, free.  It raises :class:`~dmservo_orchestrator.errors.FmiCallError`
+for a status worse than Warning; the master turns that into a
+:class:`~dmservo_orchestrator.errors.SimulationError` with the time.
+
+Reading and writing values goes through pre-built accessors (:meth:`FmuComponent.getter`,
+:meth:`FmuComponent.setter`) because they run every step.  The calls of the steps
+(``fmi2DoStep``, ``fmi2GetReal``, ``fmi2SetReal``) go through the C helper of
+:mod:`~dmservo_orchestrator.accel` (one ``Call`` object per function, instance and value
+references: no ctypes, no Python frame); without it, and for Integer, Boolean and String
+values, through ctypes prototypes of the adapter's own with ready-made arguments and the status
+checked inline (fmpy's checked wrapper and ctypes' typed-pointer conversion cost more than the
+call itself: ``docs/benchmarks.md``).  For an FMU that hosts Python (a pythonfmu-style FMU: it
+ships ``resources/slavemodule.txt``) these calls keep the GIL, which the FMU takes at once
+anyway; other FMUs are called with the GIL released, as fmpy does.
+
+The status boundary.  Every status the FMU's functions return is judged in this module, by one
+rule (:data:`~dmservo_orchestrator.errors.WORST_SUCCESS`: OK and Warning are success), and every
+failure is raised by :meth:`FmuComponent._failed` as an ``FmiCallError``, which also keeps the
+worst status (FMI 2.0 forbids fmi2Terminate after Error and fmi2FreeInstance after Fatal).  The
+calls of the steps compare inline (``status > WORST_SUCCESS``: a checking function would add a
+Python frame, about as costly as the call); the C helper is given the same threshold and
+reports through :meth:`FmuComponent._raiser`; every other call goes through
+:meth:`FmuComponent._check`.
+"""
+from __future__ import annotations
+
+import collections
+import ctypes
+import itertools
+import logging
+import os
+import shutil
+import tempfile
+import weakref
+from pathlib import Path
+from typing import Callable, Sequence
+
+from . import accel
+from .archive import safe_extract
+from .errors import ERROR, FATAL, WARNING, WORST_SUCCESS, FmiCallError
+from .modeldescription import ModelInfo, Value, integer_range_problem, read_model_info
+
+LOG = logging.getLogger("dmservo_orchestrator.fmu")
+
+
+# fmpy's logger proxy (it formats the printf-style messages) keeps ONE Python logger for the whole
+# process: the last one registered.  So there is one logger, and each instance's
+# componentEnvironment is a key that routes its messages back to its adapter.
+_INSTANCES: "weakref.WeakValueDictionary[int, FmuComponent]" = weakref.WeakValueDictionary()
+_KEYS = itertools.count(1)
+_DISPATCH = None
+
+
+def _dispatch(env, instance_name, status, category, message) -> None:
+    comp = _INSTANCES.get(env or 0)
+    if comp is not None:
+        comp._on_log(env, instance_name, status, category, message)
+    elif status >= WARNING:  # a logged status, not a returned one
+        LOG.warning("%s [%s]: %s", (instance_name or b"?").decode("utf-8", "replace"), status,
+                    (message or b"").decode("utf-8", "replace"))
+
+
+def _logger():
+    global _DISPATCH
+    if _DISPATCH is None:
+        from fmpy.fmi2 import fmi2CallbackLoggerTYPE
+
+        _DISPATCH = fmi2CallbackLoggerTYPE(_dispatch)
+    return _DISPATCH
+
+
+# The hot-path calls.  fmi2DoStep is typed (ctypes converts the two floats); the value accessors
+# are untyped and get ready-made ctypes objects (instance pointer, arrays, size), which ctypes
+# passes without any conversion: cheaper than checking typed pointer arguments on every call.
+_SIG_DO_STEP = (ctypes.c_int, ctypes.c_void_p, ctypes.c_double, ctypes.c_double, ctypes.c_int)
+_SIG_VALUES = (ctypes.c_int,)
+_FMI2_TRUE = ctypes.c_int(1)  # noSetFMUStatePriorToCurrentPoint
+
+
+class FmuComponent:
+    """A :class:`~dmservo_orchestrator.components.Component` for an FMI 2.0 co-simulation FMU: one instance of the FMU at ``fmu_path``.
+
+    The FMU is extracted (safely) into a temporary folder of its own, removed by :meth:`free`; its
+    binary is loaded and called through ctypes, the calls of the steps through the C helper of
+    :mod:`~dmservo_orchestrator.accel` when it is available (see the module doc).
+    Logging is switched on so that the FMU's error messages reach :meth:`last_log_message`
+    (pythonfmu sends them only then); messages at Warning and above also go to the Python
+    logger ``dmservo_orchestrator.fmu``.
+    """
+
+    def __init__(self, name: str, fmu_path: Path | str, info: ModelInfo | None = None, log_size: int = 20):
+        self.name = name
+        self.fmu_path = Path(fmu_path)
+        self.info = info if info is not None else read_model_info(self.fmu_path)
+        self.variables = self.info.variables
+        self._log = collections.deque(maxlen=log_size)
+        self._dll = None
+        self._unzipdir: Path | None = None
+        self._instantiated = False
+        self._worst_status = 0
+        self._terminated = False
+        self._key = next(_KEYS)
+        _INSTANCES[self._key] = self
+
+    # -- logging ---------------------------------------------------------------------------------
+    def _on_log(self, env, instance_name, status, category, message) -> None:
+        text = message.decode("utf-8", "replace") if message else ""
+        self._log.append((status, text))
+        # Warnings go to the Python log; Discard and worse end up in the SimulationError anyway.
+        LOG.log(logging.WARNING if status == WARNING else logging.INFO if status > WARNING else logging.DEBUG,
+                "%s [%s]: %s", self.name, status, text)
+
+    def last_log_message(self) -> str | None:
+        """The last message at the worst status logged; a Python traceback is reduced to its last
+        line (``ExceptionType: message``) when no plainer message of that status was logged."""
+        if not self._log:
+            return None
+        worst = max(status for status, _ in self._log)
+        texts = [text for status, text in self._log if status == worst]
+        for text in reversed(texts):
+            if not text.lstrip().startswith("Traceback"):
+                return text
+        lines = [line for line in texts[-1].strip().splitlines() if line.strip()]
+        return lines[-1] if lines else texts[-1]
+
+    def log_messages(self) -> list[tuple[int, str]]:
+        """The last messages, as (status, text), oldest first."""
+        return list(self._log)
+
+    # -- the status boundary (see the module doc) -----------------------------------------------
+    def _failed(self, function: str, status: int) -> FmiCallError:
+        """The FmiCallError of ``function`` having returned ``status`` (worse than WORST_SUCCESS)."""
+        self._worst_status = max(self._worst_status, status)
+        return FmiCallError(function, status)
+
+    def _not_passed(self, function: str) -> FmiCallError:
+        """Values that cannot be passed to ``function`` (no numbers, or too few or many): reported
+        as Fatal, the status fmpy's conversion gave them, by both paths."""
+        return self._failed(function, FATAL)
+
+    def _check(self, function: str, status: int) -> None:
+        """The status of a call outside the steps."""
+        if status > WORST_SUCCESS:
+            raise self._failed(function, status)
+
+    def _raiser(self, function: str) -> Callable[[int | None], None]:
+        """What the C helper calls on a failed call (a status, or None for values it could not
+        pass): raises the FmiCallError.  A weak reference: the helper's objects do not take part
+        in garbage collection, so they must not close a cycle back to this component."""
+        me = weakref.ref(self)
+
+        def fail(status: int | None) -> None:
+            raise me()._failed(function, status) if status is not None else me()._not_passed(function)
+        return fail
+
+    # -- the binary ------------------------------------------------------------------------------
+    def _address(self, function: str) -> int:
+        try:
+            return ctypes.cast(getattr(self._dll, function), ctypes.c_void_p).value
+        except AttributeError:
+            raise FmiCallError("loading the binary", FATAL,
+                               f"the shared library of {self.info.model_identifier} has no function {function}") from None
+
+    def _helper_call(self, kind: str, function: str, vrs) -> Callable | None:
+        """A ``_fmicall.Call`` of ``function`` (see accel.py), or None without the helper."""
+        helper = accel.load()
+        if helper is None:
+            return None
+        return helper.Call(getattr(helper, kind), self._address(function), self._c, vrs, not self._hosts_python,
+                           WORST_SUCCESS, self._raiser(function))
+
+    def _bind(self, function: str, signature: tuple) -> Callable:
+        """The FMU's ``function`` as a ctypes prototype of ``signature`` (restype first; see the
+        module doc); FmiCallError if the library lacks it."""
+        address = self._address(function)
+        prototype = ctypes.PYFUNCTYPE if self._hosts_python else ctypes.CFUNCTYPE
+        f = prototype(*signature)(address)
+        if len(signature) == 1:
+            f.argtypes = None  # untyped: the caller passes ctypes objects only
+        return f
+
+    def _load_binary(self) -> None:
+        """Load ``binaries/<platform>/<modelIdentifier><ext>`` as fmpy's FMU2Slave does (from its
+        own folder, where some libraries find their dependencies), without FMU2Slave's
+        introspection of every FMI function on each instance (about 1.5 ms)."""
+        import fmpy
+
+        path = self._unzipdir / "binaries" / fmpy.platform / (self.info.model_identifier + fmpy.sharedLibraryExtension)
+        if not path.is_file():
+            raise FmiCallError("loading the binary", FATAL, f"Cannot find shared library {path}.")
+        cwd = os.getcwd()
+        os.chdir(path.parent)
+        try:
+            self._dll = ctypes.CDLL(str(path))
+        except OSError as exc:
+            raise FmiCallError("loading the binary", FATAL, f"Failed to load shared library {path}. {exc}") from None
+        finally:
+            os.chdir(cwd)
+        self._hosts_python = (self._unzipdir / "resources" / "slavemodule.txt").is_file()
+
+    def _unload_binary(self) -> None:
+        import fmpy
+
+        fmpy.freeLibrary(self._dll._handle)  # as fmpy's freeInstance does
+
+    # -- life cycle --------------------------------------------------------------------------------
+    def instantiate(self, start_time: float, stop_time: float | None) -> None:
+        from fmpy.fmi2 import (
+            fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE, fmi2CallbackFunctions, fmi2CoSimulation,
+        )
+        from fmpy.fmi1 import calloc, free
+
+        self._unzipdir = Path(tempfile.mkdtemp(prefix=f"dmservo_fmu_{self.name}_"))
+        safe_extract(self.fmu_path, self._unzipdir)
+        self._load_binary()
+        c_int, c_void_p, c_double, c_char_p = ctypes.c_int, ctypes.c_void_p, ctypes.c_double, ctypes.c_char_p
+        fmi2_instantiate = self._bind("fmi2Instantiate", (c_void_p, c_char_p, c_int, c_char_p, c_char_p,
+                                                          ctypes.POINTER(fmi2CallbackFunctions), c_int, c_int))
+        self._free_instance = self._bind("fmi2FreeInstance", (None, c_void_p))
+        setup = self._bind("fmi2SetupExperiment", (c_int, c_void_p, c_int, c_double, c_double, c_int, c_double))
+        self._mode_calls = {name: self._bind(name, (c_int, c_void_p)) for name in (
+            "fmi2EnterInitializationMode", "fmi2ExitInitializationMode", "fmi2Terminate")}
+        self._do_step = self._bind("fmi2DoStep", _SIG_DO_STEP)
+        callbacks = fmi2CallbackFunctions()
+        callbacks.logger = _logger()
+        callbacks.componentEnvironment = self._key
+        callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+        callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+        try:
+            from fmpy.logging import addLoggerProxy  # formats the printf-style varargs for us
+
+            addLoggerProxy(ctypes.byref(callbacks))
+        except Exception:  # noqa: BLE001 - without the proxy messages are unformatted, not lost
+            pass
+        self._callbacks = callbacks  # keep the ctypes callbacks alive as long as the instance
+        resources = Path(self._unzipdir, "resources").as_uri()  # as fmpy passes it
+        self._c = fmi2_instantiate(self.name.encode("utf-8"), fmi2CoSimulation, self.info.guid.encode("utf-8"),
+                                   resources.encode("utf-8"), ctypes.byref(callbacks), 0, 1)
+        if not self._c:
+            raise FmiCallError("fmi2Instantiate", FATAL, "Failed to instantiate model")
+        self._instantiated = True
+        self._cp = ctypes.c_void_p(self._c)  # ready-made arguments: ctypes passes them as they are
+        fast = self._helper_call("DO_STEP", "fmi2DoStep", None)
+        if fast is not None:  # the master looks up do_step once: it finds the helper, not the method
+            self.do_step = fast
+        self._check("fmi2SetupExperiment", setup(self._cp, 0, 0.0, float(start_time), int(stop_time is not None),
+                                                 0.0 if stop_time is None else float(stop_time)))
+
+    def enter_initialization_mode(self) -> None:
+        self._check("fmi2EnterInitializationMode", self._mode_calls["fmi2EnterInitializationMode"](self._cp))
+
+    def exit_initialization_mode(self) -> None:
+        self._check("fmi2ExitInitializationMode", self._mode_calls["fmi2ExitInitializationMode"](self._cp))
+
+    def do_step(self, t: float, h: float) -> None:
+        status = self._do_step(self._cp, t, h, _FMI2_TRUE)
+        if status > WORST_SUCCESS:
+            raise self._failed("fmi2DoStep", status)
+
+    def terminate(self) -> None:
+        if not self._instantiated or self._terminated or self._worst_status >= ERROR:
+            return  # FMI 2.0: after Error or Fatal, fmi2Terminate is not allowed
+        self._terminated = True
+        self._check("fmi2Terminate", self._mode_calls["fmi2Terminate"](self._cp))
+
+    def free(self) -> None:
+        try:
+            if self._instantiated and self._worst_status < FATAL:
+                self._instantiated = False
+                self._free_instance(self._cp)
+                self._unload_binary()
+        finally:
+            self._instantiated = False
+            self.__dict__.pop("do_step", None)
+            if self._unzipdir is not None:
+                shutil.rmtree(self._unzipdir, ignore_errors=True)
+                self._unzipdir = None
+
+    # -- values -----------------------------------------------------------------------------------
+    def _string_function(self, name: str) -> Callable:
+        return self._bind(name, (ctypes.c_int, ctypes.c_void_p, ctypes.POINTER(ctypes.c_uint), ctypes.c_size_t,
+                                 ctypes.POINTER(ctypes.c_char_p)))
+
+    def _groups(self, names: Sequence[str]):
+        groups: dict[str, list[tuple[int, int]]] = {}
+        for i, n in enumerate(names):
+            try:
+                v = self.variables[n]
+            except KeyError:
+                raise ValueError(f"component {self.name!r} has no variable {n!r}") from None
+            t = "Integer" if v.type == "Enumeration" else v.type
+            groups.setdefault(t, []).append((i, v.value_reference))
+        return groups
+
+    def getter(self, names: Sequence[str]) -> Callable[[], list[Value]]:
+        from fmpy.fmi2 import fmi2Boolean, fmi2Integer, fmi2Real, fmi2ValueReference
+
+        c, n = self._c, len(names)
+        plans = []
+        for t, items in self._groups(names).items():
+            idx = [i for i, _ in items]
+            vrs = (fmi2ValueReference * len(items))(*[vr for _, vr in items])
+            if t == "String":
+                plans.append((t, idx, vrs, None, self._string_function("fmi2GetString"), None))
+                continue
+            buf = ({"Real": fmi2Real, "Integer": fmi2Integer, "Boolean": fmi2Boolean}[t] * len(items))()
+            plans.append((t, idx, vrs, buf, self._bind(f"fmi2Get{t}", _SIG_VALUES),
+                          (ctypes.c_void_p(c), vrs, ctypes.c_size_t(len(items)), buf)))
+
+        if len(plans) == 1 and plans[0][0] == "Real":  # the hot path: all Reals
+            _, _, vrs, buf, get_real, (cp, _, size, _) = plans[0]
+            fast = self._helper_call("GET_REAL", "fmi2GetReal", list(vrs))
+            if fast is not None:
+                return fast
+
+            def get_reals() -> list[Value]:
+                status = get_real(cp, vrs, size, buf)
+                if status > WORST_SUCCESS:
+                    raise self._failed("fmi2GetReal", status)
+                return buf[:]
+            return get_reals
+
+        def get() -> list[Value]:
+            out: list[Value] = [None] * n  # type: ignore[list-item]
+            for t, idx, vrs, buf, function, addresses in plans:
+                if t == "String":
+                    buf = (ctypes.c_char_p * len(vrs))()
+                    self._check("fmi2GetString", function(self._cp, vrs, len(vrs), buf))
+                    values = [v.decode("utf-8") if isinstance(v, bytes) else v for v in buf]
+                else:
+                    self._check(f"fmi2Get{t}", function(*addresses))
+                    values = [bool(v) for v in buf] if t == "Boolean" else buf[:]
+                for i, v in zip(idx, values):
+                    out[i] = v
+            return out
+        return get
+
+    def setter(self, names: Sequence[str]) -> Callable[[Sequence[Value]], None]:
+        from fmpy.fmi2 import fmi2Boolean, fmi2Integer, fmi2Real, fmi2ValueReference
+
+        c = self._c
+        plans = []
+        for t, items in self._groups(names).items():
+            idx = [i for i, _ in items]
+            vrs = (fmi2ValueReference * len(items))(*[vr for _, vr in items])
+            ctype = {"Real": fmi2Real, "Integer": fmi2Integer, "Boolean": fmi2Boolean}.get(t)
+            if ctype is None:
+                plans.append((t, idx, vrs, None, self._string_function("fmi2SetString"), None))
+                continue
+            buf = (ctype * len(items))()
+            plans.append((t, idx, vrs, buf, self._bind(f"fmi2Set{t}", _SIG_VALUES),
+                          (ctypes.c_void_p(c), vrs, ctypes.c_size_t(len(items)), buf)))
+
+        if len(plans) == 1 and plans[0][0] == "Real":  # the hot path: all Reals
+            _, _, vrs, buf, set_real, (cp, _, size, _) = plans[0]
+            fast = self._helper_call("SET_REAL", "fmi2SetReal", list(vrs))
+            if fast is not None:
+                return fast
+
+            def set_reals(values: Sequence[Value]) -> None:
+                try:
+                    buf[:] = values  # the FMU copies the values during the call: one buffer will do
+                except Exception:  # noqa: BLE001 - a value that is no number, or a wrong count
+                    raise self._not_passed("fmi2SetReal") from None
+                status = set_real(cp, vrs, size, buf)
+                if status > WORST_SUCCESS:
+                    raise self._failed("fmi2SetReal", status)
+            return set_reals
+
+        def set_(values: Sequence[Value]) -> None:
+            for t, idx, vrs, buf, function, addresses in plans:
+                if t == "String":
+                    strings = (ctypes.c_char_p * len(vrs))(*[str(values[i]).encode("utf-8") for i in idx])
+                    self._check("fmi2SetString", function(self._cp, vrs, len(vrs), strings))
+                    continue
+                chunk = [values[i] for i in idx]
+                if t == "Integer":  # ctypes would wrap an int beyond 32 bits silently
+                    for i, v in zip(idx, chunk):
+                        why = isinstance(v, int) and integer_range_problem(v)
+                        if why:
+                            raise FmiCallError("fmi2SetInteger", ERROR, f"{names[i]}: {why}")  # not called
+                try:
+                    buf[:] = chunk
+                except Exception:  # noqa: BLE001 - as for Reals
+                    raise self._not_passed(f"fmi2Set{t}") from None
+                self._check(f"fmi2Set{t}", function(*addresses))
+        return set_

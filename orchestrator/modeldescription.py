@@ -1,0 +1,173 @@
+"""What the master reads of an FMU's ``modelDescription.xml``: its variables and units.
+
+:func:`read_model_info` gives a :class:`ModelInfo` (model identifier, GUID, whether the FMU can
+get and set its state, the unit definitions) with one :class:`VariableInfo` per scalar variable:
+name, value reference, type, causality, variability, start, unit, initial and bounds, in the
+FMI 2.0 standard's words.  The description is read with a bound
+(:func:`model_description_bytes`) before fmpy's parser sees it, and parsed once per content.
+The checks (``checks.py``), the parameter resolution (``parameters.py``), the recorders and the
+FMU adapter (``fmu.py``) all work on these records; nothing here loads a binary.
+"""
+from __future__ import annotations
+
+import collections
+import hashlib
+import io
+import zipfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Mapping
+
+from .archive import read_bounded, read_member
+from .errors import ArchiveError
+
+#: a value of an FMI 2.0 scalar variable as Python holds it (Real, Integer/Enumeration, Boolean, String)
+Value = float | int | bool | str
+
+
+@dataclass(frozen=True)
+class VariableInfo:
+    """One scalar variable as the master sees it (FMI 2.0 terms)."""
+
+    name: str
+    value_reference: int
+    type: str  # Real, Integer, Boolean, String, Enumeration
+    causality: str
+    variability: str
+    start: Value | None = None
+    unit: str | None = None
+    initial: str | None = None
+    min: float | int | None = None  # the modelDescription's bounds (inclusive, FMI 2.0), None when absent
+    max: float | int | None = None
+
+
+#: the range of fmi2Integer (a C int, 32 bits on every FMI 2.0 platform): ctypes wraps a larger
+#: Python int modulo 2**32 without a word, so every value is checked before it is set
+FMI2_INTEGER_MIN, FMI2_INTEGER_MAX = -(2 ** 31), 2 ** 31 - 1
+
+
+def integer_range_problem(value: int) -> str | None:
+    """Why the Python int ``value`` cannot be an fmi2Integer, or None."""
+    if not FMI2_INTEGER_MIN <= value <= FMI2_INTEGER_MAX:
+        return (f"{value} is outside the range of fmi2Integer (32 bits: "
+                f"{FMI2_INTEGER_MIN}..{FMI2_INTEGER_MAX})")
+    return None
+
+
+@dataclass(frozen=True)
+class ModelInfo:
+    """What the checks need of an FMU: its identity, variables and unit definitions."""
+
+    model_identifier: str
+    guid: str
+    variables: Mapping[str, VariableInfo]
+    units: Mapping[str, dict[str, float]]
+    can_get_set_state: bool = False
+
+
+def _convert_start(type_: str, start) -> Value | None:
+    if start is None:
+        return None
+    try:
+        if type_ == "Real":
+            return float(start)
+        if type_ in ("Integer", "Enumeration"):
+            return int(start)
+        if type_ == "Boolean":
+            return start in (True, "true", "1", 1)
+    except (TypeError, ValueError):
+        return None
+    return str(start)
+
+
+def _bound(type_: str, *texts) -> float | int | None:
+    """The first of ``texts`` (the variable's min/max, then its declared type's) as a number."""
+    for text in texts:
+        if text is None:
+            continue
+        try:
+            return float(text) if type_ == "Real" else int(text)
+        except (TypeError, ValueError):
+            return None  # fmpy's validation reports a malformed bound
+    return None
+
+
+#: parsed model descriptions by the SHA-256 of modelDescription.xml (a run reads each FMU's
+#: description again from a fresh extraction of the SSP; parsing it is the costly part)
+_INFOS: "collections.OrderedDict[bytes, ModelInfo]" = collections.OrderedDict()
+_INFOS_KEPT = 64
+
+
+def model_description_bytes(fmu_path: Path | str) -> bytes:
+    """The modelDescription.xml of an FMU (archive or extracted folder), read with a bound
+    (:data:`~dmservo_orchestrator.archive.MAX_XML_BYTES`); ArchiveError (a ValueError) if the
+    archive is unusable, the file missing or too large."""
+    fmu_path = Path(fmu_path)
+    if fmu_path.is_dir():
+        md = fmu_path / "modelDescription.xml"
+        if not md.is_file():
+            raise ArchiveError(f"{fmu_path}: has no modelDescription.xml")
+        return read_bounded(md, f"{fmu_path.name}: modelDescription.xml")
+    return read_member(fmu_path, "modelDescription.xml")
+
+
+def _copy(info: ModelInfo) -> ModelInfo:
+    return ModelInfo(info.model_identifier, info.guid, dict(info.variables),
+                     {k: dict(v) for k, v in info.units.items()}, info.can_get_set_state)
+
+
+def read_model_info(fmu_path: Path | str) -> ModelInfo:
+    """The model description of an FMU (file or extracted folder); raises ValueError if unusable.
+
+    A description read before (the same bytes) is not parsed again.  Only the bounded bytes of
+    :func:`model_description_bytes` reach fmpy's parser (wrapped in a one-entry zip in memory:
+    fmpy takes a file object as an FMU), never the FMU itself, which fmpy would read unbounded."""
+    raw = model_description_bytes(fmu_path)
+    key = hashlib.sha256(raw).digest()
+    if key in _INFOS:
+        _INFOS.move_to_end(key)
+        return _copy(_INFOS[key])
+    info = _parse_model_info(Path(fmu_path).name, raw)
+    _INFOS[key] = _copy(info)
+    while len(_INFOS) > _INFOS_KEPT:
+        _INFOS.popitem(last=False)
+    return info
+
+
+def _parse_model_info(name: str, raw: bytes) -> ModelInfo:
+    from fmpy import read_model_description
+
+    buffer = io.BytesIO()
+    with zipfile.ZipFile(buffer, "w", zipfile.ZIP_STORED) as zf:
+        zf.writestr("modelDescription.xml", raw)
+    buffer.seek(0)
+    fmu_path = Path(name)  # for the messages below
+    try:
+        md = read_model_description(buffer, validate=False)
+    except Exception as exc:  # fmpy raises bare Exceptions for unreadable descriptions
+        raise ValueError(f"cannot read the modelDescription of {Path(fmu_path).name}: {exc}") from None
+    if md.fmiVersion != "2.0":
+        raise ValueError(f"{Path(fmu_path).name} is FMI {md.fmiVersion}; only FMI 2.0 is supported")
+    if md.coSimulation is None:
+        raise ValueError(f"{Path(fmu_path).name} does not support co-simulation")
+    variables = {}
+    for v in md.modelVariables:
+        declared = v.declaredType
+        bounds = ((None, None) if v.type not in ("Real", "Integer", "Enumeration") else
+                  (_bound(v.type, v.min, getattr(declared, "min", None)),
+                   _bound(v.type, v.max, getattr(declared, "max", None))))
+        variables[v.name] = VariableInfo(
+            v.name, int(v.valueReference), v.type, v.causality or "local", v.variability or "continuous",
+            _convert_start(v.type, v.start), v.unit or (declared.unit if declared is not None else None), v.initial,
+            *bounds)
+    units = {}
+    for u in md.unitDefinitions:
+        b = u.baseUnit
+        units[u.name] = {} if b is None else {
+            k: float(getattr(b, k)) for k in ("kg", "m", "s", "A", "K", "mol", "cd", "rad", "factor", "offset")
+            if getattr(b, k, None) not in (None, 0, 0.0) or k in ("factor",)
+        }
+    return ModelInfo(md.coSimulation.modelIdentifier, md.guid, variables, units,
+                     bool(md.coSimulation.canGetAndSetFMUstate))
+
+
