@@ -1,0 +1,181 @@
+"""The FMU adapter's status boundary (orchestrator/fmu.py), without an FMU.
+
+Every FMI function the adapter calls is replaced by a ctypes callback that returns a status the
+test chooses, so that each call is seen returning each fmi2Status, through both paths of the steps'
+calls (the C helper of accel.py and the ctypes prototypes) and with the GIL held or released.
+The rule is FMI 2.0's: OK and Warning are success, anything worse raises one FmiCallError naming
+the function and the status; after Error fmi2Terminate is not called, after Fatal
+fmi2FreeInstance is not either.
+"""
+from __future__ import annotations
+
+import ctypes
+import zipfile
+from ctypes import POINTER, c_char_p, c_double, c_int, c_size_t, c_uint, c_void_p
+
+import pytest
+
+from dmservo_orchestrator import accel
+from dmservo_orchestrator.errors import ERROR, FATAL, OK, PENDING, WARNING, WORST_SUCCESS, FmiCallError
+from dmservo_orchestrator.fmu import FmuComponent
+from dmservo_orchestrator.modeldescription import ModelInfo, VariableInfo
+
+INSTANCE = 0x5EED  # what the fake fmi2Instantiate returns; only passed back, never dereferenced
+_VALUES = {"Real": (c_double, 1.5), "Integer": (c_int, 7), "Boolean": (c_int, 1), "String": (c_char_p, "on")}
+
+
+class FakeBinary:
+    """The FMI 2.0 functions the adapter binds, as ctypes callbacks: ``status[name]`` is what
+    ``name`` returns (OK by default); ``called`` lists the calls; ``values`` holds the variables
+    by value reference."""
+
+    def __init__(self):
+        self.status: dict[str, int] = {}
+        self.called: list[str] = []
+        self.values = {0: 0.0, 1: 0, 2: 0, 3: b""}
+        self._keep = []
+
+        def fn(name, restype, *argtypes, body=None):
+            def call(*args):
+                self.called.append(name)
+                if body is not None:
+                    body(*args)
+                return self.status.get(name, OK) if restype is c_int else None
+            cb = ctypes.CFUNCTYPE(restype, *argtypes)(call)
+            self._keep.append(cb)
+            setattr(self, name, cb)
+
+        def instantiate(*args):
+            self.called.append("fmi2Instantiate")
+            return INSTANCE
+        cb = ctypes.CFUNCTYPE(c_void_p, c_char_p, c_int, c_char_p, c_char_p, c_void_p, c_int, c_int)(instantiate)
+        self._keep.append(cb)
+        self.fmi2Instantiate = cb
+        fn("fmi2FreeInstance", None, c_void_p)
+        fn("fmi2SetupExperiment", c_int, c_void_p, c_int, c_double, c_double, c_int, c_double)
+        for name in ("fmi2EnterInitializationMode", "fmi2ExitInitializationMode", "fmi2Terminate"):
+            fn(name, c_int, c_void_p)
+        fn("fmi2DoStep", c_int, c_void_p, c_double, c_double, c_int)
+        for t, (ctype, _) in _VALUES.items():
+            def get(c, vrs, n, out, ctype=ctype):
+                for i in range(n):
+                    out[i] = self.values[vrs[i]]
+
+            def set_(c, vrs, n, values):
+                for i in range(n):
+                    self.values[vrs[i]] = values[i]
+            fn(f"fmi2Get{t}", c_int, c_void_p, POINTER(c_uint), c_size_t, POINTER(ctype), body=get)
+            fn(f"fmi2Set{t}", c_int, c_void_p, POINTER(c_uint), c_size_t, POINTER(ctype), body=set_)
+
+
+def _on_fake(monkeypatch, tmp_path, binary: FakeBinary, hosts_python: bool, variables) -> FmuComponent:
+    """An FmuComponent whose binary is ``binary`` (its archive holds only a description)."""
+    def load(self):
+        self._dll, self._hosts_python = binary, hosts_python
+    monkeypatch.setattr(FmuComponent, "_load_binary", load)
+    monkeypatch.setattr(FmuComponent, "_unload_binary", lambda self: binary.called.append("unload"))
+    fmu = tmp_path / "Fake.fmu"
+    with zipfile.ZipFile(fmu, "w") as zf:
+        zf.writestr("modelDescription.xml", "<fmiModelDescription/>")
+    return FmuComponent("fake", fmu, ModelInfo("Fake", "{fake}", variables, {}))
+
+
+@pytest.fixture(params=[(True, False), (True, True), (False, False), (False, True)],
+                ids=["helper-gil-released", "helper-gil-held", "ctypes-gil-released", "ctypes-gil-held"])
+def component(request, monkeypatch, tmp_path):
+    """(FmuComponent on a FakeBinary, the FakeBinary): instantiated, in initialization mode."""
+    helper, hosts_python = request.param
+    if helper:
+        if accel.load() is None:
+            pytest.skip("the C helper cannot be built here")
+    else:
+        monkeypatch.setattr(accel, "_loaded", [None])
+    binary = FakeBinary()
+    variables = {f"v{t}": VariableInfo(f"v{t}", vr, t, "parameter", "tunable") for vr, t in enumerate(_VALUES)}
+    c = _on_fake(monkeypatch, tmp_path, binary, hosts_python, variables)
+    c.instantiate(0.0, 1.0)
+    yield c, binary
+    c.free()
+
+
+def _calls(c: FmuComponent):
+    """(FMI function, a call of the adapter that makes it) for every function the adapter checks."""
+    calls = [("fmi2EnterInitializationMode", c.enter_initialization_mode),
+             ("fmi2ExitInitializationMode", c.exit_initialization_mode),
+             ("fmi2DoStep", lambda: c.do_step(0.0, 0.1))]
+    for t, (_, value) in _VALUES.items():
+        get, set_ = c.getter([f"v{t}"]), c.setter([f"v{t}"])
+        calls += [(f"fmi2Set{t}", lambda set_=set_, value=value: set_([value])), (f"fmi2Get{t}", get)]
+    return calls
+
+
+def test_the_threshold_is_fmi_2s():
+    assert (WORST_SUCCESS, WARNING, ERROR, FATAL) == (1, 1, 3, 4)
+
+
+@pytest.mark.parametrize("status", range(OK, PENDING + 1))
+def test_every_call_raises_exactly_for_a_status_worse_than_warning(component, status):
+    c, binary = component
+    for function, call in _calls(c):
+        binary.status = {function: status}
+        if status > WARNING:
+            with pytest.raises(FmiCallError) as info:
+                call()
+            assert (info.value.function, info.value.status) == (function, status), function
+        else:
+            call()
+        assert binary.called[-1] == function
+    binary.status = {"fmi2Terminate": status}
+    if status >= ERROR:
+        c.terminate()  # FMI 2.0: not after Error or Fatal
+        assert "fmi2Terminate" not in binary.called
+    elif status > WARNING:
+        with pytest.raises(FmiCallError) as info:
+            c.terminate()
+        assert (info.value.function, info.value.status) == ("fmi2Terminate", status)
+    else:
+        c.terminate()
+        assert binary.called[-1] == "fmi2Terminate"
+    c.free()
+    assert ("fmi2FreeInstance" in binary.called) == (status < FATAL)
+    assert ("unload" in binary.called) == (status < FATAL)
+
+
+def test_values_pass_both_ways(component):
+    c, binary = component
+    for t, (_, value) in _VALUES.items():
+        c.setter([f"v{t}"])([value])
+        got = c.getter([f"v{t}"])()
+        assert got == [True if t == "Boolean" else value], t
+
+
+def test_setup_experiment_is_checked(monkeypatch, tmp_path):
+    binary = FakeBinary()
+    binary.status["fmi2SetupExperiment"] = ERROR
+    c = _on_fake(monkeypatch, tmp_path, binary, False, {})
+    with pytest.raises(FmiCallError) as info:
+        c.instantiate(0.0, None)
+    assert (info.value.function, info.value.status) == ("fmi2SetupExperiment", ERROR)
+    c.terminate()  # after Error: not called
+    c.free()
+    assert "fmi2Terminate" not in binary.called and "fmi2FreeInstance" in binary.called
+
+
+@pytest.mark.parametrize("bad", [["x"], [], [1.0, 2.0]], ids=["not-a-number", "too-few", "too-many"])
+def test_values_that_cannot_be_passed_are_fatal_and_not_passed(component, bad):
+    c, binary = component
+    set_real = c.setter(["vReal"])
+    before = len(binary.called)
+    with pytest.raises(FmiCallError) as info:
+        set_real(bad)
+    assert (info.value.function, info.value.status) == ("fmi2SetReal", FATAL)
+    assert binary.called[before:] == []
+
+
+def test_an_integer_beyond_32_bits_is_refused_without_a_call(component):
+    c, binary = component
+    before = len(binary.called)
+    with pytest.raises(FmiCallError) as info:
+        c.setter(["vInteger"])([2 ** 31])
+    assert (info.value.function, info.value.status) == ("fmi2SetInteger", ERROR)
+    assert "outside the range of fmi2Integer" in str(info.value) and binary.called[before:] == []
