@@ -1,11 +1,30 @@
-"""Shared fixtures: the project's FMUs built once per test session into a temporary folder."""
+"""Shared fixtures (the project's FMUs built once per test session into a temporary folder) and
+the test tiers.
+
+Tiers: a test that builds FMUs, itself or through any fixture (however indirectly), is marked
+``integration`` here automatically, so that ``python -m pytest -m "not integration"`` is the fast
+tier: pure models, the master on in-process fakes, file formats.  What builds is recognised by
+name (:data:`BUILDERS`, the functions that make an FMU) in the code of the test and of every
+fixture it uses; and so that nothing slips through, the same functions, and ``dmservo build``
+started as a process, fail any test that is not marked ``integration`` (:func:`_guard`).
+"""
 from __future__ import annotations
 
+import subprocess
+import sys
+import types
 from pathlib import Path
 
 import pytest
 
 from fmu_harness import HAVE_NATIVE_WRAPPER
+
+#: (module, attribute path) of every function that makes an FMU or a binary shipped in one: the
+#: project's build, one FMU of it, the plant's kernel compiled ahead of time (Cython and gcc, as
+#: dmservo build does), pythonfmu's builder (the tests' probe FMUs) and the C test FMUs (tests/c_fmus.py)
+BUILDERS = (("dmservo.build", "build_all"), ("dmservo.fmubuild", "build_fmu"), ("dmservo.kernel_aot", "compile_kernel"),
+            ("pythonfmu.builder", "FmuBuilder.build_FMU"), ("c_fmus", "build_c_fmu"))
+_BUILDER_NAMES = frozenset(path.rsplit(".", 1)[-1] for _, path in BUILDERS)
 
 
 @pytest.fixture(scope="session")
@@ -16,3 +35,91 @@ def built_fmus(tmp_path_factory) -> dict[str, Path]:
     out = tmp_path_factory.mktemp("build")
     paths = build_all(out, stock_binary=not HAVE_NATIVE_WRAPPER)
     return {p.stem: p for p in paths if p.suffix == ".fmu"}
+
+
+# -- the tiers ---------------------------------------------------------------------------------------
+def _names(code: types.CodeType) -> set[str]:
+    """Every global, attribute and imported name ``code`` and the functions defined in it use."""
+    names = set(code.co_names)
+    for const in code.co_consts:
+        if isinstance(const, types.CodeType):
+            names |= _names(const)
+    return names
+
+
+def _builds(function) -> bool:
+    code = getattr(getattr(function, "__wrapped__", function), "__code__", None)
+    return code is not None and not _BUILDER_NAMES.isdisjoint(_names(code))
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        if item.get_closest_marker("integration") is not None:
+            continue
+        info = getattr(item, "_fixtureinfo", None)
+        fixtures = [d.func for defs in (info.name2fixturedefs.values() if info else ()) for d in defs]
+        if any(_builds(f) for f in [getattr(item, "function", None), *fixtures] if f is not None):
+            item.add_marker(pytest.mark.integration)
+
+
+class BuildOutsideIntegrationTier(AssertionError):
+    """A test not marked ``integration`` built an FMU."""
+
+
+_current: list = [None]  # the item being set up, run or torn down
+
+
+def _refuse(what: str) -> None:
+    item = _current[0]
+    if item is not None and item.get_closest_marker("integration") is None:
+        raise BuildOutsideIntegrationTier(
+            f"{item.nodeid} builds FMUs ({what}) but is not marked integration: mark it "
+            "@pytest.mark.integration, or have it use a fixture that builds (e.g. built_fmus)")
+
+
+def _guarded(what: str, function):
+    def guarded(*args, **kwargs):
+        _refuse(what)
+        return function(*args, **kwargs)
+    guarded.__wrapped__ = function
+    return guarded
+
+
+class _GuardedPopen(subprocess.Popen):
+    """``dmservo build`` (``dmservo.cli build``, ``python -m dmservo build``) as a process."""
+
+    def __init__(self, args, *rest, **kwargs):
+        words = [str(a) for a in args] if isinstance(args, (list, tuple)) else str(args).split()
+        if "build" in words and any(w.endswith(("dmservo", "dmservo.cli")) for w in words[:words.index("build")]):
+            _refuse("dmservo build, as a process")
+        super().__init__(args, *rest, **kwargs)
+
+
+def _guard() -> None:
+    import importlib
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent))  # c_fmus, as the test modules import it
+    for module_name, path in BUILDERS:
+        owner = importlib.import_module(module_name)
+        *outer, name = path.split(".")
+        for part in outer:
+            owner = getattr(owner, part)
+        function = getattr(owner, name)
+        if isinstance(owner, type):  # a static method: keep it one
+            setattr(owner, name, staticmethod(_guarded(f"{module_name}.{path}", function)))
+        else:
+            setattr(owner, name, _guarded(f"{module_name}.{path}", function))
+    subprocess.Popen = _GuardedPopen
+
+
+def pytest_configure(config):
+    _guard()
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_protocol(item, nextitem):
+    _current[0] = item
+    try:
+        yield
+    finally:
+        _current[0] = None

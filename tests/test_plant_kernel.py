@@ -120,10 +120,12 @@ def test_a_bad_kernel_choice_is_one_clear_error(monkeypatch):
         kernel_loader.forced_kind()
 
 
-@pytest.mark.parametrize("backend_kind", ["aot", "numba"])
-def test_compiled_and_python_elements_agree_on_random_states(aot, backend_kind):
+# the AOT kernel is compiled as dmservo build compiles it: that case is in the integration tier
+@pytest.mark.parametrize("backend_kind", [pytest.param("aot", marks=pytest.mark.integration), "numba"])
+def test_compiled_and_python_elements_agree_on_random_states(request, backend_kind):
     if backend_kind == "numba" and not COMPILED.compiled:
         pytest.skip("numba is not installed (or DMSERVO_NO_NUMBA is set)")
+    aot = request.getfixturevalue("aot") if backend_kind == "aot" else None
     rng = np.random.default_rng(2)
     cases = [(float(rng.uniform(0, 10)), rng.normal(size=8) * [1, 5, 1, 5, 1, 5, 20, 20],
               rng.integers(-1, 2, size=4), float(rng.normal() * 100)) for _ in range(50)]

@@ -166,6 +166,7 @@ def test_the_closed_loops_that_chattered_complete_and_agree_with_the_reference(b
 
 
 @pytest.mark.slow
+@pytest.mark.integration  # no FMU, but 61 closed-loop runs (about 12 s): the slow tier, not the fast one
 def test_sine_facac_runs_through_a_range_of_bias_torques():
     """w from 3 to 6 N.m in steps of 0.05 (before the fix w = 4.5 stopped at 7.71 s): each run
     of the in-process closed loop (the FMUs' kernel, without FMI) reaches 10 s."""
