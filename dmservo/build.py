@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Callable
 
 from .fmubuild import NativeBinaries, build_fmu
 from .targets import TARGETS
@@ -40,3 +41,18 @@ def build_all(out_dir: Path, stock_binary: bool = False, only: list[str] | None 
 
         write_all(fmus, out_dir / "cross-check")
     return fmus + ssps
+
+
+def ensure_built(build_dir: Path, progress: Callable[[str], None]) -> dict[str, Path]:
+    """The packed SSP of every system of the catalogue (``ssp/catalogue.py``), by name, in
+    ``build_dir/ssp``; builds the FMUs and SSPs first if any is missing (``progress`` says so)."""
+    from dmservo_ssp.catalogue import SYSTEMS
+
+    ssps = {name: Path(build_dir) / "ssp" / f"{name}.ssp" for name in SYSTEMS}
+    if not all(p.exists() for p in ssps.values()):
+        progress(f"building the FMUs and SSPs into {build_dir} ...")
+        build_all(Path(build_dir))
+    missing = [str(p) for p in ssps.values() if not p.exists()]
+    if missing:
+        raise RuntimeError(f"the build did not produce {', '.join(missing)}")
+    return ssps

@@ -172,3 +172,60 @@ def contact_metrics(t, tau_1, tau_2, omega_1, omega_2) -> dict[str, float]:
         "stick_share_1": float(np.mean(stuck1)),
         "stick_share_2": float(np.mean(stuck2)),
     }
+
+
+# ----------------------------------------------------------------------------------------------
+# The metrics of a run of one of the project's systems, chosen by what its scenario is
+# (``dmservo paper`` and ``dmservo sweep`` both measure their runs with these)
+# ----------------------------------------------------------------------------------------------
+#: the plant outputs that ``contact_metrics`` reads: gear contact torques (N.m), motor speeds (rad/s)
+GEAR_SIGNALS = ("tau_1", "tau_2", "omega_1", "omega_2")
+
+
+def scenario_metrics(scenario, run) -> dict[str, float]:
+    """The paper's metrics of ``run`` for what its scenario is, not what its system is called:
+    ``scenario`` holds the scenario component's parameter values (ServoScenario's names; at least
+    ``reference``, the others default to ServoScenario's).  A step reference (0) gets the step
+    metrics of the step from ``theta_0`` to ``theta_0 + step_amplitude`` at ``step_time``, a sum of
+    sines (1) the tracking metrics; both measure the disturbance from ``disturbance_time``.
+    ``run`` holds arrays ``time`` (s), ``theta_m``, ``e`` (rad) and ``u`` (V)."""
+    from dmservo_scenario.signals import SINES, STEP, ScenarioParameters
+
+    d = ScenarioParameters()
+    kind = scenario.get("reference")
+    t_d = float(scenario.get("disturbance_time", d.disturbance_time))
+    # a Boolean is no reference kind, although True == 1
+    if kind == STEP and not isinstance(kind, bool):
+        level = float(scenario.get("theta_0", d.theta_0)) + float(scenario.get("step_amplitude", d.step_amplitude))
+        return step_metrics(run["time"], run["theta_m"], run["u"], reference=level,
+                            t_step=float(scenario.get("step_time", d.step_time)), t_disturbance=t_d)
+    if kind == SINES and not isinstance(kind, bool):
+        return tracking_metrics(run["time"], run["e"], t_disturbance=t_d, u=run["u"])
+    raise ValueError(f"scenario.reference = {kind!r}: expected {STEP} (step) or {SINES} (sum of sines)")
+
+
+def scenario_metric_names(reference: int) -> list[str]:
+    """The keys :func:`scenario_metrics` returns for the reference kind ``reference``."""
+    # the names only: any run the metrics accept will do
+    t = np.linspace(0.0, 10.0, 1001)
+    y = 1.0 - np.exp(-5.0 * t)
+    run = {"time": t, "theta_ref": np.ones_like(t), "theta_m": y, "u": np.zeros_like(t), "e": y - 1.0}
+    return list(scenario_metrics({"reference": reference}, run))
+
+
+def system_metrics(run, scenario=None) -> dict[str, float]:
+    """The metrics of one run of a system, chosen by its scenario's values (ServoScenario's
+    defaults, under the parameters ``run`` recorded (``run["parameters"]["scenario"]``, as
+    ``dmservo paper`` keeps them), under ``scenario``), and how the backlash and friction acted
+    when ``run`` holds the plant's :data:`GEAR_SIGNALS`."""
+    from dmservo_scenario.signals import ScenarioParameters
+
+    d = ScenarioParameters()
+    values = {"reference": d.reference, "theta_0": d.theta_0, "step_amplitude": d.step_amplitude,
+              "step_time": d.step_time, "disturbance_time": d.disturbance_time}
+    values.update(run.get("parameters", {}).get("scenario", {}))
+    values.update(scenario or {})
+    out = scenario_metrics(values, run)
+    if all(g in run for g in GEAR_SIGNALS):
+        out.update(contact_metrics(run["time"], *(run[g] for g in GEAR_SIGNALS)))
+    return out

@@ -15,51 +15,34 @@ import json
 import math
 import time
 from pathlib import Path
-from typing import Any, Callable, Mapping
+from typing import Callable
 
 import numpy as np
 
-from . import closed_loop
-from .fileio import jsonable, write_atomic
-from .metrics import contact_metrics, step_metrics, tracking_metrics
+from dmservo_ssp import catalogue
+from dmservo_ssp.catalogue import REGIME_LABELS, REGIMES, SYSTEMS
 
-#: the plant regimes shown, default first (dmservo_plant.model.REGIMES)
-REGIMES = ("alternating", "preloaded")
-REGIME_LABELS = {"alternating": "Assumption 1 (default)", "preloaded": "preloaded"}
-BASE_SYSTEMS = ("step_acac", "step_facac", "sine_acac", "sine_facac")
+from . import closed_loop
+from .build import ensure_built
+from .fileio import jsonable, write_atomic
+from .metrics import GEAR_SIGNALS, system_metrics
+# moved: re-exported for dmservo.sweep until it imports metrics/build
+from .metrics import scenario_metric_names, scenario_metrics  # noqa: F401
 
 
 def system_name(base: str, regime: str) -> str:
-    """The system of ``base`` (one of BASE_SYSTEMS) in ``regime``."""
-    return base if regime == "alternating" else f"{base}_{regime}"
+    """The catalogue's system ``base`` (e.g. ``sine_facac``) in ``regime``."""
+    return catalogue.variant(base, regime).name
 
-
-SYSTEMS = tuple(system_name(b, r) for r in REGIMES for b in BASE_SYSTEMS)
-T_DISTURBANCE = 5.0  # s, both scenarios of section 4
 #: in-process versus co-simulation, rad: the same code on the same grid, so only rounding differs
 FMU_LAYER_TOLERANCE = 1e-9
 #: significant digits of the report; results equal to this many digits are a tie
 DIGITS = 4
-_GEARS = ("tau_1", "tau_2", "omega_1", "omega_2")
 
 
 # ----------------------------------------------------------------------------------------------
 # Running
 # ----------------------------------------------------------------------------------------------
-def ensure_built(build_dir: Path, progress: Callable[[str], None]) -> dict[str, Path]:
-    """The packed SSPs of the four systems, building FMUs and SSPs if any is missing."""
-    ssps = {name: build_dir / "ssp" / f"{name}.ssp" for name in SYSTEMS}
-    if not all(p.exists() for p in ssps.values()):
-        from .build import build_all
-
-        progress(f"building the FMUs and SSPs into {build_dir} ...")
-        build_all(build_dir)
-    missing = [str(p) for p in ssps.values() if not p.exists()]
-    if missing:
-        raise RuntimeError(f"the build did not produce {', '.join(missing)}")
-    return ssps
-
-
 def _column(data: np.ndarray, name: str) -> np.ndarray:
     if name not in data.dtype.names:
         raise RuntimeError(f"the co-simulation result has no column {name!r}")
@@ -80,58 +63,13 @@ def run_systems(ssps: dict[str, Path], out_dir: Path, progress) -> dict[str, dic
             "theta_m": _column(d, "plant.theta_m"),
             "u": _column(d, "controller.u"),
             "T_d": _column(d, "scenario.T_d"),
-            **{g: _column(d, f"plant.{g}") for g in _GEARS},
+            **{g: _column(d, f"plant.{g}") for g in GEAR_SIGNALS},
         }
         runs[name]["e"] = runs[name]["theta_m"] - runs[name]["theta_ref"]
         runs[name]["parameters"] = {c: {v: r.value for v, r in vals.items()} for c, vals in result.parameters.items()}
         progress(f"[{i}/{len(SYSTEMS)}] {name}: {result.rows} rows in {time.perf_counter() - t0:.2f} s "
                  f"-> {out_dir / (name + '.csv')}")
     return runs
-
-
-def scenario_metrics(scenario: Mapping[str, Any], run: dict[str, np.ndarray]) -> dict[str, float]:
-    """The paper's metrics of ``run`` for what its scenario is, not what its system is called:
-    ``scenario`` holds the scenario component's parameter values (ServoScenario's names; at least
-    ``reference``).  A step reference (0) gets the step metrics of the step from ``theta_0`` to
-    ``theta_0 + step_amplitude`` at ``step_time``, a sum of sines (1) the tracking metrics; both
-    measure the disturbance from ``disturbance_time``."""
-    from dmservo_scenario.signals import SINES, STEP
-
-    kind = scenario.get("reference")
-    t_d = float(scenario.get("disturbance_time", T_DISTURBANCE))
-    if kind == STEP and not isinstance(kind, bool):
-        level = float(scenario.get("theta_0", 0.0)) + float(scenario.get("step_amplitude", 1.0))
-        return step_metrics(run["time"], run["theta_m"], run["u"], reference=level,
-                            t_step=float(scenario.get("step_time", 0.0)), t_disturbance=t_d)
-    if kind == SINES and not isinstance(kind, bool):
-        return tracking_metrics(run["time"], run["e"], t_disturbance=t_d, u=run["u"])
-    raise ValueError(f"scenario.reference = {kind!r}: expected {STEP} (step) or {SINES} (sum of sines)")
-
-
-def scenario_metric_names(reference: int) -> list[str]:
-    """The keys :func:`scenario_metrics` returns for the reference kind ``reference``."""
-    t = np.linspace(0.0, 10.0, 1001)
-    y = 1.0 - np.exp(-5.0 * t)
-    run = {"time": t, "theta_ref": np.ones_like(t), "theta_m": y, "u": np.zeros_like(t), "e": y - 1.0}
-    return list(scenario_metrics({"reference": reference}, run))
-
-
-def system_metrics(run: dict[str, np.ndarray], scenario: Mapping[str, Any] | None = None) -> dict[str, float]:
-    """The metrics of one of the paper's runs, chosen by its scenario's values (ServoScenario's
-    defaults, under the parameters ``run`` recorded (``run_systems``), under ``scenario``), and how
-    the backlash and friction acted when ``run`` holds the plant's gear signals (tau_1, tau_2,
-    omega_1, omega_2)."""
-    from dmservo_scenario.signals import ScenarioParameters
-
-    d = ScenarioParameters()
-    values = {"reference": d.reference, "theta_0": d.theta_0, "step_amplitude": d.step_amplitude,
-              "step_time": d.step_time, "disturbance_time": d.disturbance_time}
-    values.update(run.get("parameters", {}).get("scenario", {}))
-    values.update(scenario or {})
-    out = scenario_metrics(values, run)
-    if all(g in run for g in _GEARS):
-        out.update(contact_metrics(run["time"], *(run[g] for g in _GEARS)))
-    return out
 
 
 def in_process_check(runs) -> dict[str, float]:
@@ -193,7 +131,7 @@ def _run(base: str, regime: str, plant=None, controller=None, scenario=None, bas
     """One in-process run of a paper system; returns its metrics (system_metrics)."""
     name = system_name(base, regime)
     r = closed_loop.run(name, plant=plant, controller=controller, scenario=scenario, base_step=base_step)
-    return system_metrics(r, {**closed_loop.SYSTEMS[name]["scenario"], **(scenario or {})})
+    return system_metrics(r, {**catalogue.system(name).parameters["scenario"], **(scenario or {})})
 
 
 def _sine_rms_1_10(m: dict) -> float:
@@ -374,35 +312,38 @@ def figures(runs, out_dir: Path) -> list[str]:
         plt.close(fig)
         written.append(stem)
 
-    def mark(ax):
-        ax.axvline(T_DISTURBANCE, color="0.4", ls=":", lw=1)
+    def mark(ax, name):
+        t_d = catalogue.system(name).parameters["scenario"]["disturbance_time"]
+        ax.axvline(t_d, color="0.4", ls=":", lw=1)
         ymin, ymax = ax.get_ylim()
-        ax.text(T_DISTURBANCE, ymax, " disturbance", va="top", ha="left", fontsize=8, color="0.3")
+        ax.text(t_d, ymax, " disturbance", va="top", ha="left", fontsize=8, color="0.3")
 
     for regime in REGIMES:
         sfx = "" if regime == "alternating" else f"_{regime}"
         tag = f" — {REGIME_LABELS[regime]} regime"
         fig, ax = plt.subplots(figsize=(7, 3.6))
-        sa, sf = runs[system_name("step_acac", regime)], runs[system_name("step_facac", regime)]
+        step_acac = system_name("step_acac", regime)
+        sa, sf = runs[step_acac], runs[system_name("step_facac", regime)]
         ax.plot(sa["time"], sa["theta_ref"], "k--", lw=1, label="reference θr")
         ax.plot(sa["time"], sa["theta_m"], label="ACAC")
         ax.plot(sf["time"], sf["theta_m"], label="FACAC", ls="-.")
         ax.set(xlabel="time t (s)", ylabel="load angle θm (rad)",
                title=f"Fig. 4: unit-step response, 5 N·m load disturbance at 5 s{tag}")
-        mark(ax)
+        mark(ax, step_acac)
         ax.legend(loc="lower right")
         ax.grid(alpha=0.3)
         save(fig, f"fig4{sfx}")
 
         for variant, (f_resp, f_err) in (("acac", ("fig5", "fig6")), ("facac", ("fig7", "fig8"))):
-            run = runs[system_name(f"sine_{variant}", regime)]
+            sine = system_name(f"sine_{variant}", regime)
+            run = runs[sine]
             label = variant.upper()
             fig, ax = plt.subplots(figsize=(7, 3.6))
             ax.plot(run["time"], run["theta_ref"], "k--", lw=1, label="reference θr = sin 2πt + sin 0.5πt")
             ax.plot(run["time"], run["theta_m"], label=f"θm ({label})")
             ax.set(xlabel="time t (s)", ylabel="angle (rad)",
                    title=f"{'Fig. 5' if variant == 'acac' else 'Fig. 7'}: tracking ({label}), 8 N·m at 5 s{tag}")
-            mark(ax)
+            mark(ax, sine)
             ax.legend(loc="lower left", fontsize=8)
             ax.grid(alpha=0.3)
             save(fig, f"{f_resp}{sfx}")
@@ -410,7 +351,7 @@ def figures(runs, out_dir: Path) -> list[str]:
             ax.plot(run["time"], run["e"], color="C3", lw=1)
             ax.set(xlabel="time t (s)", ylabel="tracking error e = θm − θr (rad)",
                    title=f"{'Fig. 6' if variant == 'acac' else 'Fig. 8'}: tracking error ({label}){tag}")
-            mark(ax)
+            mark(ax, sine)
             ax.grid(alpha=0.3)
             save(fig, f"{f_err}{sfx}")
 

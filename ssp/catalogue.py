@@ -59,6 +59,8 @@ CONTROLLERS = ("acac", "facac")
 #: Plant regimes, default first; each names a parameter set of ``dmservo_plant.model.REGIMES``
 REGIMES = ("alternating", "preloaded")
 REGIME_TEXT = {"alternating": "", "preloaded": "; preloaded regime (w = 50 N.m per motor, gears never open)"}
+#: the regimes' short names in reports and figures (``dmservo paper``)
+REGIME_LABELS = {"alternating": "Assumption 1 (default)", "preloaded": "preloaded"}
 
 
 @dataclass(frozen=True)
