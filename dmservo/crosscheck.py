@@ -77,35 +77,59 @@ def _sampled(case: CrossCheckCase, signals: dict[str, Callable[[float], float]])
 
 
 def _plant_inputs(case: CrossCheckCase) -> np.ndarray:
-    # A sampled command as a controller sends it (held over 10 ms), large enough that the load
-    # torque (mostly b_m*omega_m at up to 95 rad/s) exceeds the 2 x 50 N.m bias: each gear leaves its
-    # flank, crosses the backlash and re-engages, twice a second; and a 5 N.m load step at 1 s.
+    # A sampled command as a controller sends it (held over 10 ms), large enough that the torque
+    # through the gears (mostly b_m*omega_m, about 100 N.m at the peak load speed of the default
+    # plant) exceeds the two motors' bias many times over: each gear leaves its flank, crosses the
+    # backlash and re-engages the other flank (tests/test_crosscheck_cases.py); and a 5 N.m load
+    # step at 1 s.
     return _sampled(case, {"u": lambda t: 300.0 * math.sin(2.0 * math.pi * t),
                         "T_d": lambda t: 5.0 if t >= 1.0 - 1e-12 else 0.0})
 
 
-def _reference(t: float) -> float:
-    return math.sin(2.0 * math.pi * t) + math.sin(0.5 * math.pi * t)
+def _sine_scenario():
+    """The paper's tracking scenario (Figs. 5-8) as the systems set it (``ssp/catalogue.py``)."""
+    from dmservo_scenario.signals import from_variables
+    from dmservo_ssp.catalogue import SCENARIOS
+
+    return from_variables(SCENARIOS["sine"])
 
 
 def _controller_inputs(case: CrossCheckCase) -> np.ndarray:
     # The paper's reference and a load angle that follows it 30 ms late with 5 % less amplitude:
     # open loop, so that the RLS estimator, the golden-section and the integral parts all move.
-    return _sampled(case, {"theta_ref": _reference, "theta_m": lambda t: 0.95 * _reference(t - 0.03)})
+    from dmservo_scenario.signals import reference
+
+    sine = _sine_scenario()
+    return _sampled(case, {"theta_ref": lambda t: reference(t, sine),
+                           "theta_m": lambda t: 0.95 * reference(t - 0.03, sine)})
+
+
+def _bias() -> float:
+    from dmservo_plant.model import PlantParameters
+
+    return PlantParameters().w
+
+
+def _controller_defaults() -> str:
+    from dmservo_controller.law import AcacParameters
+
+    c = AcacParameters()
+    return f"{'FACAC' if c.feedforward else 'ACAC'}, Ts = {1e3 * c.Ts:g} ms, u_max = {c.u_max:g} V"
 
 
 CASES: dict[str, CrossCheckCase] = {c.model: c for c in (
     CrossCheckCase(
         "DualMotorPlant", stop_time=2.0, step_size=0.01, inputs=_plant_inputs,
         outputs=("theta_m", "omega_m", "theta_1", "theta_2", "omega_1", "omega_2", "i_1", "i_2", "tau_1", "tau_2"),
-        description="Default parameters (Table 1, bias w = 50 N.m per motor). u = 300 sin(2 pi t) V sampled "
-                    "and held every 10 ms (the load torque exceeds the bias: each gear leaves its flank, "
-                    "crosses the backlash and re-engages, twice a second), T_d = 5 N.m from 1 s.",
+        description=f"Default parameters (the regime of Assumption 1: bias w = {_bias():g} N.m per motor). "
+                    "u = 300 sin(2 pi t) V sampled and held every 10 ms (the torque through the gears exceeds "
+                    "the bias many times over: each gear leaves its flank, crosses the backlash and re-engages "
+                    "the other flank, several times), T_d = 5 N.m from 1 s.",
     ),
     CrossCheckCase(
         "AcacController", stop_time=2.0, step_size=0.01, inputs=_controller_inputs,
         outputs=("u", "e", "f1_hat", "f2_hat", "g0_hat", "g1_hat", "u_gs", "u_i", "u_f", "n_samples"),
-        description="Default parameters (ACAC, Ts = 10 ms, u_max = 50 V), open loop: theta_ref = sin(2 pi t) "
+        description=f"Default parameters ({_controller_defaults()}), open loop: theta_ref = sin(2 pi t) "
                     "+ sin(0.5 pi t), theta_m = 0.95 theta_ref(t - 0.03).",
     ),
     CrossCheckCase(

@@ -90,15 +90,12 @@ def in_process_check(runs) -> dict[str, float]:
 
 def _scenario_values(values: dict) -> dict:
     """FMU parameter names of ServoScenario -> ScenarioParameters fields."""
-    from dmservo_scenario.signals import ScenarioParameters, Sine
+    import dataclasses
 
-    base = ScenarioParameters()
-    plain = {k: v for k, v in values.items() if not k.startswith("sine_")}
-    sines = []
-    for j, s in enumerate(base.sines, 1):
-        sines.append(Sine(values.get(f"sine_{j}_amplitude", s.amplitude), values.get(f"sine_{j}_omega", s.omega),
-                          values.get(f"sine_{j}_phase", s.phase)))
-    return {**plain, "sines": tuple(sines)}
+    from dmservo_scenario.signals import from_variables
+
+    sp = from_variables(values)
+    return {f.name: getattr(sp, f.name) for f in dataclasses.fields(sp)}
 
 
 # ----------------------------------------------------------------------------------------------

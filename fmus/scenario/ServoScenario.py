@@ -13,9 +13,7 @@ require("ServoScenario", "pythonfmu")
 
 from dmservo_fmu_common.slave import FmuInputError, SpecSlave
 from dmservo_fmu_common.spec import Var, parameter, real
-from dmservo_scenario.signals import (
-    REFERENCE_KINDS, ScenarioParameters, Sine, disturbance, reference,
-)
+from dmservo_scenario.signals import REFERENCE_KINDS, ScenarioParameters, disturbance, from_variables, reference
 
 _D = ScenarioParameters()
 _ANGLE = dict(min=-1e6, max=1e6)
@@ -43,6 +41,8 @@ SCENARIO_VARIABLES: tuple[Var, ...] = (
     parameter("disturbance_time", _D.disturbance_time, "s", "Time of the disturbance step (paper: 5 s)", tunable=True, **_TIME),
 )
 
+_PARAMETERS = tuple(v.name for v in SCENARIO_VARIABLES if v.causality == "parameter")
+
 
 class ServoScenario(SpecSlave):
     """Reference angle and load disturbance of the paper's scenarios."""
@@ -57,19 +57,7 @@ class ServoScenario(SpecSlave):
         self._p = _D
 
     def _parameters(self) -> ScenarioParameters:
-        return ScenarioParameters(
-            reference=self.reference,
-            theta_0=self.theta_0,
-            step_amplitude=self.step_amplitude,
-            step_time=self.step_time,
-            step_rate=self.step_rate,
-            sines=(
-                Sine(self.sine_1_amplitude, self.sine_1_omega, self.sine_1_phase),
-                Sine(self.sine_2_amplitude, self.sine_2_omega, self.sine_2_phase),
-            ),
-            disturbance=self.disturbance,
-            disturbance_time=self.disturbance_time,
-        )
+        return from_variables({name: getattr(self, name) for name in _PARAMETERS})
 
     def check_parameters(self) -> list[str]:
         return self._parameters().problems()

@@ -86,3 +86,20 @@ def reference(t: float, p: ScenarioParameters) -> float:
 def disturbance(t: float, p: ScenarioParameters) -> float:
     """Load disturbance torque T_d(t) in N.m (positive opposes positive motion)."""
     return p.disturbance if reached(t, p.disturbance_time) else 0.0
+
+
+def from_variables(values) -> ScenarioParameters:
+    """The scenario set by ServoScenario's FMU variable names (``reference``, ``theta_0``,
+    ``step_amplitude``, ``step_time``, ``step_rate``, ``sine_<j>_amplitude``, ``sine_<j>_omega``,
+    ``sine_<j>_phase`` for each of the default sines, ``disturbance``, ``disturbance_time``), as a
+    system sets them (``ssp/catalogue.py``); a name not given keeps its default, an unknown one is
+    an error naming it."""
+    d = ScenarioParameters()
+    plain = ("reference", "theta_0", "step_amplitude", "step_time", "step_rate", "disturbance", "disturbance_time")
+    terms = ("amplitude", "omega", "phase")
+    known = set(plain) | {f"sine_{j}_{k}" for j in range(1, len(d.sines) + 1) for k in terms}
+    unknown = sorted(set(values) - known)
+    if unknown:
+        raise ValueError(f"unknown scenario variable(s) {', '.join(unknown)}; expected some of {', '.join(sorted(known))}")
+    sines = tuple(Sine(*(values.get(f"sine_{j}_{k}", getattr(s, k)) for k in terms)) for j, s in enumerate(d.sines, 1))
+    return ScenarioParameters(**{k: values.get(k, getattr(d, k)) for k in plain}, sines=sines)
