@@ -1,7 +1,7 @@
 """Per claim of the paper, the share of sampled plants on which it holds, from a sweep table.
 
-A ``dmservo sweep`` study that runs an ACAC system and its FACAC twin (``step_acac`` and
-``step_facac``, ``sine_acac`` and ``sine_facac``, or their ``*_preloaded`` variants) on the same
+A ``dmservo sweep`` study that runs an ACAC system of the catalogue and its FACAC twin (the
+system of the same scenario and plant regime: ``step_acac`` and ``step_facac``, ...; ``ssp/catalogue.py``) on the same
 draws gives, per sample id, one plant seen by both laws.  For each claim that has a per-run
 metric (the same metrics as the claims table of ``dmservo paper``, smaller is better) this
 counts the plants where FACAC's number is smaller (the claim holds), equal to the printed
@@ -18,6 +18,8 @@ from __future__ import annotations
 import argparse
 import math
 from pathlib import Path
+
+from dmservo_ssp.catalogue import SYSTEMS
 
 from .paper import DIGITS, _sine_rms_1_10, _verdict
 
@@ -42,14 +44,22 @@ def _rows(path: Path) -> list[dict]:
     return pq.read_table(path).to_pylist()
 
 
+def twins() -> dict[str, str]:
+    """{ACAC system: its FACAC twin} of the catalogue: the same scenario in the same plant regime."""
+    facac = {(s.scenario, s.regime): s.name for s in SYSTEMS.values() if s.controller == "facac"}
+    return {s.name: facac[s.scenario, s.regime] for s in SYSTEMS.values()
+            if s.controller == "acac" and (s.scenario, s.regime) in facac}
+
+
 def _pairs(rows: list[dict]) -> dict[str, dict[int, tuple[dict, dict]]]:
     """{ACAC system: {sample_id: (ACAC row, FACAC row)}} for the samples both ran ok."""
     by = {(r["system"], r["sample_id"]): r for r in rows}
+    pairs = twins()
     out: dict[str, dict[int, tuple[dict, dict]]] = {}
     for (system, sid), row in by.items():
-        if "_acac" not in system:
+        if system not in pairs:
             continue
-        twin = by.get((system.replace("_acac", "_facac", 1), sid))
+        twin = by.get((pairs[system], sid))
         if twin is not None and row["status"] == "ok" and twin["status"] == "ok":
             out.setdefault(system, {})[sid] = (row, twin)
     return out
@@ -68,8 +78,9 @@ def _value(row: dict, column: str) -> float:
 def claim_shares(path: Path | str) -> list[dict]:
     """One row per (ACAC system, claim): plants, and how many times the claim holds / ties / fails."""
     out = []
+    pairs = twins()
     for system, samples in sorted(_pairs(_rows(Path(path))).items()):
-        scenario = "step" if system.startswith("step") else "sine"
+        scenario = SYSTEMS[system].scenario
         for claim, scen, column, what in CLAIMS:
             if scen != scenario:
                 continue
@@ -77,14 +88,14 @@ def claim_shares(path: Path | str) -> list[dict]:
             for a, f in samples.values():
                 counts[_verdict(_value(f, column), _value(a, column))] += 1
             n = len(samples)
-            out.append({"systems": f"{system} / {system.replace('_acac', '_facac', 1)}", "claim": claim,
+            out.append({"systems": f"{system} / {pairs[system]}", "claim": claim,
                         "metric": what, "plants": n, **counts, "share_holds": counts["holds"] / n if n else math.nan})
         for scen, column, what in ROBUSTNESS:
             if scen != scenario:
                 continue
             worst_a = max((_value(a, column) for a, _ in samples.values()), default=math.nan)
             worst_f = max((_value(f, column) for _, f in samples.values()), default=math.nan)
-            out.append({"systems": f"{system} / {system.replace('_acac', '_facac', 1)}", "claim": "better robustness",
+            out.append({"systems": f"{system} / {pairs[system]}", "claim": "better robustness",
                         "metric": what, "plants": len(samples), "acac": worst_a, "facac": worst_f,
                         "verdict": _verdict(worst_f, worst_a)})
     return out

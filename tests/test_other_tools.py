@@ -35,6 +35,7 @@ import numpy as np
 import pytest
 
 import ecos_host
+from dmservo_ssp.catalogue import names
 from fmu_harness import HAVE_NATIVE_WRAPPER
 
 pytestmark = [
@@ -48,12 +49,12 @@ ATOL = 1e-9
 RTOL = 1e-9
 #: ecos' own CSV (printf "%f": six decimals) is compared at its printing precision
 PRINT_ATOL = 5.000001e-7
-SYSTEMS = ("step_acac", "step_facac", "sine_acac", "sine_facac")
 #: Ecos adds its time up in floats (fmpy too): in the default regime the contact events amplify
 #: its 1e-10 s offsets to about 5e-9 V in u at 10-20 of 10000 samples, so it is compared to 1e-9
 #: on the preloaded systems (the gears never open); libcosim counts integer time and is compared
 #: on the default ones
-FLOAT_TIME_SYSTEMS = tuple(f"{s}_preloaded" for s in SYSTEMS)
+SYSTEMS = names("alternating")
+FLOAT_TIME_SYSTEMS = names("preloaded")
 N_STEPS = 10_000  # 10 s at the SSPs' 1 ms base step
 README = Path(__file__).resolve().parent.parent / "README.md"
 README_SECTION = "## Using the FMUs in another tool"

@@ -11,14 +11,15 @@ import pytest
 from dmservo import closed_loop
 from dmservo.metrics import contact_metrics
 from dmservo_plant.model import PRELOADED, PlantParameters
+from dmservo_ssp.catalogue import SCENARIOS, system
 
 SHORT = 4.0  # s: the sine scenario before its disturbance, long enough for two separations per gear
 H = 0.001  # s, the SSPs' communication step
 SHARE_TOL = 0.003  # absolute, on the shares of samples (measured values below)
 
 
-def _contact(system, **kw):
-    r = closed_loop.run(system, stop_time=SHORT, base_step=H, **kw)
+def _contact(name, **kw):
+    r = closed_loop.run(name, stop_time=SHORT, base_step=H, **kw)
     return contact_metrics(r["time"], r["tau_1"], r["tau_2"], r["omega_1"], r["omega_2"])
 
 
@@ -47,9 +48,9 @@ def test_friction_holds_the_motors_at_rest_in_the_step_scenario():
 
 
 def test_alpha_changes_the_sine_result_in_the_default_regime_only():
-    def rms(system, alpha_factor):  # the whole run: a gear first crosses the narrower gap after 5 s
-        base = PlantParameters(**closed_loop.SYSTEMS[system].get("plant", {}))
-        r = closed_loop.run(system, plant={"alpha": base.alpha * alpha_factor}, base_step=H)
+    def rms(name, alpha_factor):  # the whole run: a gear first crosses the narrower gap after 5 s
+        base = PlantParameters(**system(name).parameters["plant"])
+        r = closed_loop.run(name, plant={"alpha": base.alpha * alpha_factor}, base_step=H)
         e = r["e"][r["time"] >= 1.0]
         return float(np.sqrt(np.mean(e * e)))
 
@@ -57,13 +58,15 @@ def test_alpha_changes_the_sine_result_in_the_default_regime_only():
     assert rms("sine_facac_preloaded", 0.5) == pytest.approx(rms("sine_facac_preloaded", 1.0), abs=1e-10)
 
 
-def sine_load_torque_peaks(p: PlantParameters, T_d: float = 8.0):
-    """Largest torque the load side needs through the gears in the paper's sine scenario,
-    J_m*theta_r'' + b_m*theta_r' (N.m), before and after the disturbance T_d (positive: forward)."""
-    t = np.linspace(0.0, 4.0, 400001)  # one period of sin(0.5 pi t)
-    w1, w2 = 2.0 * math.pi, 0.5 * math.pi
-    vel = w1 * np.cos(w1 * t) + w2 * np.cos(w2 * t)
-    acc = -w1 ** 2 * np.sin(w1 * t) - w2 ** 2 * np.sin(w2 * t)
+def sine_load_torque_peaks(p: PlantParameters):
+    """Largest torque the load side needs through the gears in the systems' sine scenario,
+    J_m*theta_r'' + b_m*theta_r' (N.m), before and after its disturbance T_d (positive: forward)."""
+    s = SCENARIOS["sine"]
+    (a1, w1), (a2, w2) = ((s[f"sine_{j}_amplitude"], s[f"sine_{j}_omega"]) for j in (1, 2))
+    T_d = s["disturbance"]
+    t = np.linspace(0.0, 2.0 * math.pi / min(w1, w2), 400001)  # one period of the slower sine
+    vel = a1 * w1 * np.cos(w1 * t) + a2 * w2 * np.cos(w2 * t)
+    acc = -a1 * w1 ** 2 * np.sin(w1 * t) - a2 * w2 ** 2 * np.sin(w2 * t)
     T = p.J_m * acc + p.b_m * vel
     return float(T.max()), float(-T.min()), float(T.max() + T_d), float(-(T.min() + T_d))
 

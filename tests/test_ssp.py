@@ -18,11 +18,11 @@ from dmservo_orchestrator import ArchiveError, SystemStructureError, simulate, s
 from dmservo_orchestrator.archive import safe_extract
 from dmservo_orchestrator.errors import errors_of
 from dmservo_orchestrator.structure import read_system_structure, schema_problems
+from dmservo_ssp.catalogue import SYSTEMS, system
 from fmu_harness import HAVE_NATIVE_WRAPPER
 
 REPO = Path(__file__).resolve().parent.parent
 SSP_SOURCES = REPO / "ssp"
-SYSTEMS = ("step_acac", "step_facac", "sine_acac", "sine_facac")
 # pythonfmu's stock binary aborts a process that loaded two of its FMUs, at exit (measured)
 runs_fmus = pytest.mark.skipif(not HAVE_NATIVE_WRAPPER, reason="runs FMUs: needs the project's native FMI wrapper")
 
@@ -66,12 +66,15 @@ def test_shipped_ssd_validates_against_the_ssp_1_0_schema(name):
     assert [c.source for c in structure.components] == [
         "resources/ServoScenario.fmu", "resources/AcacController.fmu", "resources/DualMotorPlant.fmu"]
     exp = structure.experiment
-    assert (exp.start_time, exp.stop_time, exp.step_size) == (0.0, 10.0, 0.001)
+    entry = system(name)
+    assert (exp.start_time, exp.stop_time, exp.step_size) == (0.0, entry.stop_time, entry.base_step)
     # one ParameterSet name everywhere (Ecos), the controller's sample period 10 base steps
     names = {s.name for c in structure.components for s in c.parameter_sets}
     assert names == {name}
-    ts = {p.name: p.value for s in structure.component("controller").parameter_sets for p in s.values}["Ts"]
-    assert ts == pytest.approx(10 * exp.step_size)
+    values = {c.name: {p.name: p.value for s in c.parameter_sets for p in s.values} for c in structure.components}
+    assert values["controller"]["Ts"] == entry.Ts == pytest.approx(10 * exp.step_size)
+    # the SSD carries every value the catalogue sets, read back through the project's SSD reader
+    assert values == {element: dict(v) for element, v in entry.parameters.items()}
 
 
 OMS = "https://raw.githubusercontent.com/OpenModelica/OMSimulator/master/schema/oms.xsd"
