@@ -1,20 +1,39 @@
-"""`dmservo paper` end to end: it writes every artefact, with the numbers from its runs."""
+"""`dmservo paper` end to end: it writes every artefact, with the numbers from its runs.
+
+The checks are against numbers the test finds itself: metrics recomputed from the CSVs the job
+wrote, verdicts checked by a rule of their own, the report's tables read back and compared with
+``metrics.json``.
+"""
 from __future__ import annotations
 
+import csv
 import json
 import math
+import re
+import struct
 import subprocess
 import sys
 
+import numpy as np
 import pytest
+from lxml import etree
+
+from dmservo_ssp.catalogue import REGIME_LABELS, REGIMES, SYSTEMS, variant
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
-SYSTEMS = [f"{b}{r}" for r in ("", "_preloaded") for b in ("step_acac", "step_facac", "sine_acac", "sine_facac")]
 FIGURES = [f"fig{n}{r}" for r in ("", "_preloaded") for n in range(4, 9)] + ["fig_contact", "fig_fmu_vs_inprocess"]
-ARTEFACTS = [f"{s}.csv" for s in SYSTEMS] + ["metrics.json", "report.md"] + [
-    f"{stem}.{ext}" for stem in FIGURES for ext in ("png", "svg")
-]
+#: the metric of each claim on each figure (smaller is better): (scenario, metric, taken as |x|)
+CLAIM_METRICS = {
+    ("quicker response", "step"): ("rise_time", False),
+    ("quicker response", "sine"): ("max_error_first_second", False),
+    ("higher steady accuracy", "step"): ("steady_state_error", True),
+    ("higher steady accuracy", "sine"): ("rms_error_before", False),
+    ("stronger anti-interference", "step"): ("disturbance_deviation", False),
+    ("stronger anti-interference", "sine"): ("max_error_disturbance_second", False),
+}
+#: better robustness: the worst over the plant variants of the robustness table's column
+ROBUSTNESS_COLUMNS = {"step": "step_deviation", "sine": "sine_rms"}
 
 
 @pytest.fixture(scope="module")
@@ -24,55 +43,187 @@ def paper_dir(built_fmus, tmp_path_factory):
     r = subprocess.run([sys.executable, "-m", "dmservo.cli", "paper", "--out-dir", str(out),
                         "--build-dir", str(build_dir)], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
-    assert "[4/8] sine_facac" in r.stdout and "[8/8] sine_facac_preloaded" in r.stdout  # progress per system
+    for i, name in enumerate(SYSTEMS, 1):  # progress per system, in the catalogue's order
+        assert f"[{i}/{len(SYSTEMS)}] {name}: " in r.stdout, r.stdout
     return out
 
 
-def test_paper_writes_every_artefact(paper_dir):
-    for name in ARTEFACTS:
-        assert (paper_dir / name).stat().st_size > 0, name
+@pytest.fixture(scope="module")
+def summary(paper_dir):
+    return json.loads((paper_dir / "metrics.json").read_text())
 
 
-def test_metrics_and_claims_come_from_the_runs(paper_dir):
-    summary = json.loads((paper_dir / "metrics.json").read_text())
-    assert set(summary["metrics"]) == set(SYSTEMS)
-    claims = summary["claims"]
-    assert {c["claim"] for c in claims} == {
-        "quicker response", "higher steady accuracy", "stronger anti-interference", "better robustness"}
-    # every claim on both figures and in both regimes
-    assert {(c["claim"], c["figure"], c["regime"]) for c in claims} == {
-        (c, f, r) for c in {x["claim"] for x in claims} for f in ("step (Fig. 4)", "sine (Figs. 5-8)")
-        for r in ("alternating", "preloaded")}
-    for c in claims:
-        a, f = (math.inf if v is None else v for v in (c["acac"], c["facac"]))
-        expected = "tie" if f"{a:.4g}" == f"{f:.4g}" else ("holds" if f < a else "does not hold")
-        assert c["verdict"] == expected, c
+@pytest.fixture(scope="module")
+def report(paper_dir):
+    return (paper_dir / "report.md").read_text()
+
+
+def read_csv(path) -> dict[str, np.ndarray]:
+    with open(path, newline="") as f:
+        rows = list(csv.reader(f))
+    values = np.array(rows[1:], dtype=float)
+    return {name: values[:, i] for i, name in enumerate(rows[0])}
+
+
+def _number(v) -> float:
+    return math.inf if v is None or (isinstance(v, float) and math.isnan(v)) else float(v)
+
+
+# -- the artefacts ---------------------------------------------------------------------------------
+def test_each_csv_is_the_whole_run_of_its_system(paper_dir, ssp_outputs):
+    for name, s in SYSTEMS.items():
+        d = read_csv(paper_dir / f"{name}.csv")
+        assert list(d) == ["time", *ssp_outputs[name]], name  # every output connector, in the SSD's order
+        n = round(s.stop_time / s.base_step)
+        np.testing.assert_allclose(d["time"], np.arange(n + 1) * s.base_step, rtol=0, atol=1e-12)
+
+
+@pytest.fixture(scope="module")
+def ssp_outputs(built_fmus) -> dict[str, list[str]]:
+    from dmservo_orchestrator.archive import unpacked_ssp
+    from dmservo_orchestrator.structure import read_system_structure
+
+    ssp_dir = next(iter(built_fmus.values())).parent.parent / "ssp"
+    out = {}
+    for name in SYSTEMS:
+        with unpacked_ssp(ssp_dir / f"{name}.ssp") as ssd:
+            structure, _ = read_system_structure(ssd)
+        out[name] = [f"{c.name}.{k.name}" for c in structure.components for k in c.connectors.values()
+                     if k.kind == "output"]
+    return out
+
+
+def test_every_figure_is_an_image(paper_dir, summary):
+    assert sorted(summary["figures"]) == sorted(FIGURES)
+    for stem in FIGURES:
+        png = (paper_dir / f"{stem}.png").read_bytes()
+        assert png[:8] == b"\x89PNG\r\n\x1a\n" and png[12:16] == b"IHDR", stem
+        width, height = struct.unpack(">II", png[16:24])
+        assert width > 400 and height > 200, (stem, width, height)  # a figure, not an empty canvas
+        svg = etree.parse(str(paper_dir / f"{stem}.svg")).getroot()
+        assert etree.QName(svg).localname == "svg"
+        assert len(svg.findall(".//{http://www.w3.org/2000/svg}path")) > 10, stem  # it has drawn lines
+
+
+# -- the numbers -----------------------------------------------------------------------------------
+def test_the_metrics_are_those_of_the_written_runs(paper_dir, summary):
+    """A few metrics of every system recomputed here from its CSV (the CSV holds the shortest
+    round-trip repr of each number, so the values are the run's, bit for bit)."""
+    for name, s in SYSTEMS.items():
+        m = summary["metrics"][name]
+        d = read_csv(paper_dir / f"{name}.csv")
+        t, theta_m, u = d["time"], d["plant.theta_m"], d["controller.u"]
+        sc = s.parameters["scenario"]
+        t_d = sc["disturbance_time"]
+        assert m["u_max_abs"] == np.abs(u).max(), name
+        if s.scenario == "step":
+            level = sc.get("theta_0", 0.0) + sc["step_amplitude"]
+            assert m["disturbance_deviation"] == np.abs(theta_m[t >= t_d] - level).max(), name
+            tail = (t >= t_d - 0.5) & (t < t_d)
+            assert m["steady_state_error"] == pytest.approx(math.fsum(level - theta_m[tail]) / tail.sum(), rel=1e-12)
+        else:
+            e = theta_m - d["scenario.theta_ref"]
+            before = (t >= 1.0) & (t < t_d)
+            assert m["rms_error_before"] == pytest.approx(math.sqrt(math.fsum(e[before] ** 2) / before.sum()),
+                                                          rel=1e-12), name
+            assert m["max_error_first_second"] == np.abs(e[t < t[0] + 1.0]).max(), name
+        for gear in (1, 2):
+            out = d[f"plant.tau_{gear}"] == 0.0
+            assert m[f"gear_{gear}_out_share"] == out.mean(), name
+            assert m[f"contact_changes_{gear}"] == np.count_nonzero(out[1:] != out[:-1]), name
     assert max(summary["fmu_vs_in_process"].values()) <= summary["fmu_layer_tolerance"]
-    report = (paper_dir / "report.md").read_text()
-    rms = summary["metrics"]["sine_facac"]["rms_error_before"]
-    assert f"{rms:.4g}" in report
+
+
+def _allowed_verdicts(acac, facac) -> set[str]:
+    """Smaller is better.  The report calls a tie what agrees to 4 significant digits: two numbers
+    that print alike differ by less than 1e-3 of the larger; beyond that only the sign counts."""
+    a, f = _number(acac), _number(facac)
+    if a == f:
+        return {"tie"}
+    better = "holds" if f < a else "does not hold"
+    if math.isinf(a) or math.isinf(f) or abs(a - f) >= 1e-3 * max(abs(a), abs(f)):
+        return {better}
+    return {"tie", better}
+
+
+def test_each_claim_compares_the_right_numbers_and_its_verdict_follows_from_them(summary):
+    claims = summary["claims"]
+    seen = set()
+    for c in claims:
+        scenario = c["figure"].split()[0]
+        seen.add((c["claim"], scenario, c["regime"]))
+        if c["claim"] == "better robustness":
+            rows = summary["robustness"][c["regime"]].values()
+            col = ROBUSTNESS_COLUMNS[scenario]
+            expected = [max(r[f"{ctrl}_{col}"] for r in rows) for ctrl in ("acac", "facac")]
+        else:
+            key, absolute = CLAIM_METRICS[c["claim"], scenario]
+            expected = []
+            for ctrl in ("acac", "facac"):
+                v = summary["metrics"][variant(f"{scenario}_{ctrl}", c["regime"]).name][key]
+                expected.append(abs(v) if absolute else v)
+        assert [c["acac"], c["facac"]] == expected, c
+        assert c["verdict"] in _allowed_verdicts(c["acac"], c["facac"]), c
+    claim_names = {k[0] for k in CLAIM_METRICS} | {"better robustness"}
+    assert seen == {(k, s, r) for k in claim_names for s in ("step", "sine") for r in REGIMES}
+
+
+def _table_rows(report: str, header: str) -> list[list[str]]:
+    """The cells of the rows of the markdown table whose header line starts with ``header``."""
+    lines = report.splitlines()
+    start = next(i for i, line in enumerate(lines) if line.startswith(header))
+    rows = []
+    for line in lines[start + 2:]:
+        if not line.startswith("|"):
+            break
+        rows.append([cell.strip() for cell in line.strip().strip("|").split("|")])
+    return rows
+
+
+def _printed(cell: str, value) -> bool:
+    """The report's cell shows ``value`` to its 4 significant digits (— for a missing number)."""
+    if value is None or (isinstance(value, float) and math.isnan(value)):
+        return cell == "—"
+    return float(cell) == pytest.approx(value, rel=5e-4, abs=1e-300)
+
+
+def test_the_reports_tables_are_the_numbers_of_metrics_json(summary, report):
+    claims = _table_rows(report, "| claim | figure | metric | regime | ACAC | FACAC | verdict |")
+    assert len(claims) == len(summary["claims"])
+    for cells, c in zip(claims, summary["claims"]):
+        assert cells[:4] == [c["claim"], c["figure"], c["metric"], REGIME_LABELS[c["regime"]]]
+        assert _printed(cells[4], c["acac"]) and _printed(cells[5], c["facac"]), (cells, c)
+        assert cells[6] == f"**{c['verdict']}**"
+    for scenario in ("step", "sine"):
+        names = [n for n, s in SYSTEMS.items() if s.scenario == scenario]
+        rows = _table_rows(report, "| metric | " + " | ".join(names) + " |")
+        assert rows, scenario
+        for key, *cells in rows:
+            for name, cell in zip(names, cells, strict=True):
+                assert _printed(cell, summary["metrics"][name][key]), (name, key, cell)
+    fmu = _table_rows(report, "| system | max abs θm difference (rad) | within tolerance |")
+    assert [r[0] for r in fmu] == list(SYSTEMS)
+    for name, cell, ok in fmu:
+        assert float(cell) == pytest.approx(summary["fmu_vs_in_process"][name], rel=5e-3, abs=1e-300)
+        assert ok == "yes"
     for fig in ("fig4.png", "fig8.png", "fig_contact.png", "fig_fmu_vs_inprocess.png"):
         assert f"({fig})" in report
 
 
-def test_the_default_regime_opens_the_backlash_and_the_preloaded_does_not(paper_dir):
+# -- what the runs show ----------------------------------------------------------------------------
+def test_the_default_regime_opens_the_backlash_and_the_preloaded_does_not(summary, report):
     """Done-when of issue 16: in the default run each gear is out of contact for a visible share
     of the sine scenarios, the report says how much, and alpha changes the result."""
-    summary = json.loads((paper_dir / "metrics.json").read_text())
-    report = (paper_dir / "report.md").read_text()
-    for name in ("sine_acac", "sine_facac"):
+    contact = {r[0]: r[1:] for r in _table_rows(report, "| system | gear 1 out of contact (%) |")}
+    for controller in ("acac", "facac"):
+        name = variant(f"sine_{controller}", "alternating").name
         m = summary["metrics"][name]
         assert m["gear_1_out_share"] > 0.01 and m["gear_2_out_share"] > 0.01, (name, m)
-        assert f"| {name} | {100 * m['gear_1_out_share']:.1f} | {100 * m['gear_2_out_share']:.1f} |" in report
-        p = summary["metrics"][f"{name}_preloaded"]
+        assert [float(x) for x in contact[name][:2]] == pytest.approx(
+            [100 * m["gear_1_out_share"], 100 * m["gear_2_out_share"]], abs=0.05)
+        p = summary["metrics"][variant(f"sine_{controller}", "preloaded").name]
         assert p["gear_1_out_share"] == p["gear_2_out_share"] == 0.0 and p["contact_changes_1"] == 0
     rb = summary["robustness"]
     assert not rb["alternating"]["alpha x 0.5"]["equals_nominal"]
     assert rb["preloaded"]["alpha x 0.5"]["equals_nominal"]  # flagged, with its reason in the report
-    assert "the backlash never opens here" in report
-
-
-def test_a_csv_has_the_master_columns(paper_dir):
-    header = (paper_dir / "sine_facac.csv").read_text().splitlines()[0]
-    assert header.split(",")[0].strip('"') == "time"
-    assert "plant.theta_m" in header and "controller.u" in header
+    assert re.search(r"\| alpha x 0\.5 \|.*\| \*\*yes\*\*: the backlash never opens here", report)
