@@ -38,7 +38,8 @@ def test_dmservo_build_works_from_the_wheel(tmp_path):
     with zipfile.ZipFile(wheel) as zf:
         names = set(zf.namelist())
     assert {"dmservo_fmu_common/native/fmi2_python.c", "dmservo_fmu_common/native/fmi2_loader.c",
-            "dmservo_ssp/sine_facac/SystemStructure.ssd", "dmservo_plant/kernel.pxd"} <= names
+            "dmservo_ssp/sine_facac/SystemStructure.ssd", "dmservo_ssp/sine_facac/reference.csv",
+            "dmservo_plant/kernel.pxd"} <= names
 
     venv = tmp_path / "venv"
     run([sys.executable, "-m", "venv", "--without-pip", str(venv)])
