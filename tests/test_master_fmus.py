@@ -111,6 +111,17 @@ def cli_jacobi(ssp_dir, tmp_path_factory):
     return {n: values[:, i] for i, n in enumerate(names)}
 
 
+def ssd_outputs(ssp: Path, type_: str | None = None) -> list[str]:
+    """``component.connector`` of the SSD's output connectors (of FMI type ``type_`` if given)."""
+    from dmservo_orchestrator.archive import unpacked_ssp
+    from dmservo_orchestrator.structure import read_system_structure
+
+    with unpacked_ssp(ssp) as ssd:
+        structure, _ = read_system_structure(ssd)
+    return [f"{c.name}.{k.name}" for c in structure.components for k in c.connectors.values()
+            if k.kind == "output" and type_ in (None, k.type)]
+
+
 def assert_close(ours: np.ndarray, ref: np.ndarray, name: str) -> float:
     diff = np.abs(ours - ref)
     bad = diff > ATOL + RTOL * np.abs(ref)
@@ -145,7 +156,7 @@ def test_jacobi_equals_fmpy_simulate_ssp(ssp_dir, cli_jacobi):
     assert len(ref) >= n
     assert np.abs(ref["time"][:n] + 0.001 - cli_jacobi["time"][1:]).max() < 1e-9
     common = [c for c in cli_jacobi if c != "time" and c in ref.dtype.names]
-    assert len(common) == 21
+    assert common == ssd_outputs(ssp)  # every output, the Integer and Boolean ones too
     worst = max(assert_close(cli_jacobi[c][1:], ref[c][:n], c) for c in common)
     print(f"max |dmservo jacobi - fmpy simulate_ssp| = {worst:.3g}")  # measured 3.5e-10 (controller.u)
 
@@ -160,7 +171,8 @@ def test_jacobi_equals_libcosim(ssp_dir, cli_jacobi):
         pytest.skip(f"libcosimpy is not installed ({exc}); pip install libcosimpy")
     log_output_level(CosimLogLevel.ERROR)
     n = len(cli_jacobi["time"]) - 1
-    execution = CosimExecution.from_ssp_file(str(ssp_dir / "sine_facac_preloaded.ssp"))  # step from the OSP annotation
+    ssp = ssp_dir / "sine_facac_preloaded.ssp"
+    execution = CosimExecution.from_ssp_file(str(ssp))  # step from the OSP annotation
     observer = CosimObserver.create_time_series(buffer_size=n + 10)
     execution.add_observer(observer)
     columns = {}
@@ -170,7 +182,7 @@ def test_jacobi_equals_libcosim(ssp_dir, cli_jacobi):
             if name in cli_jacobi and v.type == CosimVariableType.REAL.value:
                 observer.start_time_series(info.index, v.reference, CosimVariableType.REAL)
                 columns[name] = (info.index, v.reference)
-    assert len(columns) == 21
+    assert sorted(columns) == sorted(ssd_outputs(ssp, "Real"))
     assert execution.simulate_until(10 * 10**9)
     worst = 0.0
     for name, (index, vr) in columns.items():

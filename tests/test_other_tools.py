@@ -1,7 +1,7 @@
 """Every SSP of ``dmservo build`` in other masters: libcosim, Ecos (ecospy and the ``ecos`` program).
 
 Reference: ``dmservo simulate SSP --algorithm jacobi`` (its CSV). The SSPs are run unchanged, with
-their 1 ms base step, from 0 to 10 s; every output connector of the SSD (21 columns) is compared
+their 1 ms base step, from 0 to 10 s; every output connector of the SSD is compared
 at every one of the 10 000 steps: |other - ours| <= ATOL + RTOL*|ours|.
 
 Why they can agree at all: libcosim's and Ecos' fixed-step algorithm is Jacobi, as is ours with
@@ -65,14 +65,16 @@ def ssp_dir(built_fmus) -> Path:
     return next(iter(built_fmus.values())).parent.parent / "ssp"
 
 
-def output_columns(ssp: Path) -> list[str]:
-    """``component.connector`` of every output connector of the SSD, in document order."""
+def output_columns(ssp: Path, type_: str | None = None) -> list[str]:
+    """``component.connector`` of every output connector of the SSD (of FMI type ``type_`` if
+    given), in document order."""
     from dmservo_orchestrator.archive import unpacked_ssp
     from dmservo_orchestrator.structure import read_system_structure
 
     with unpacked_ssp(ssp) as ssd:
         structure, _ = read_system_structure(ssd)
-    return [f"{c.name}.{k.name}" for c in structure.components for k in c.connectors.values() if k.kind == "output"]
+    return [f"{c.name}.{k.name}" for c in structure.components for k in c.connectors.values()
+            if k.kind == "output" and type_ in (None, k.type)]
 
 
 def read_cli_csv(path: Path) -> dict[str, np.ndarray]:
@@ -166,23 +168,32 @@ def test_libcosim_runs_the_ssp_as_dmservo_jacobi(system, ssp_dir, background):
     ssp = ssp_dir / f"{system}.ssp"
     columns = output_columns(ssp)
     execution = CosimExecution.from_ssp_file(str(ssp))  # step size from the SSD's OSP annotation
-    observer = CosimObserver.create_time_series(buffer_size=N_STEPS + 10)
-    execution.add_observer(observer)
+    # libcosim keeps time series of Reals and Integers only.  Its Booleans (the controller's
+    # saturated) would need a last-value observer, which reads every variable of every slave, also
+    # during initialization, where the plant refuses its derivatives (measured: "der(theta_1) is
+    # computed from the state, which exists after fmi2ExitInitializationMode"); they are left out
+    # here (the Reals they follow from are compared bit for bit) and compared in Ecos below.
+    series = CosimObserver.create_time_series(buffer_size=N_STEPS + 10)
+    execution.add_observer(series)
+    kinds = {CosimVariableType.REAL.value: series.time_series_real_samples,
+             CosimVariableType.INTEGER.value: series.time_series_integer_samples}
     refs = {}
     for info in execution.slave_infos():
         for v in execution.slave_variables(info.index):
             name = f"{info.name.decode()}.{v.name.decode()}"
-            if name in columns:
-                observer.start_time_series(info.index, v.reference, CosimVariableType.REAL)
-                refs[name] = (info.index, v.reference)
-    assert sorted(refs) == sorted(columns)
+            if name in columns and v.type in kinds:
+                series.start_time_series(info.index, v.reference, CosimVariableType(v.type))
+                refs[name] = (info.index, v.reference, kinds[v.type])
+    booleans = output_columns(ssp, "Boolean")
+    assert sorted(refs) == sorted(set(columns) - set(booleans))
+    columns = list(refs)
     assert execution.simulate_until(10 * 10**9)
     ours = background.cli[system].result()
     got = {}
-    for name, (index, vr) in refs.items():
-        times, _steps, values = observer.time_series_real_samples(index, vr, from_step=1, sample_count=N_STEPS)
+    for name, (index, vr, samples) in refs.items():
+        times, _steps, values = samples(index, vr, from_step=1, sample_count=N_STEPS)
         assert np.array_equal(np.array(times) / 1e9, ours["time"][1:])  # integer ns: exactly our grid
-        got[name] = np.array(values)
+        got[name] = np.array(values, dtype=float)
     compare("libcosim", system, ours, got, columns)  # measured 0 (bit-identical) for all four
 
 
@@ -194,16 +205,19 @@ def test_ecospy_runs_the_ssp_as_dmservo_jacobi(system, ssp_dir, background):
 
     ssp = ssp_dir / f"{system}.ssp"
     columns = output_columns(ssp)
+    types = {c: t for t in ("Real", "Integer", "Boolean") for c in output_columns(ssp, t)}
+    assert sorted(types) == sorted(columns)
     ids = [c.replace(".", "::") for c in columns]
     got = np.empty((N_STEPS, len(ids)))
     sim = EcosSimulation(ssp_path=str(ssp), step_size=0.001)
+    getters = [{"Real": sim.get_real, "Integer": sim.get_integer, "Boolean": sim.get_bool}[types[c]] for c in columns]
     try:
         # Ecos applies parameters only as a named set, grouped by name across components: the
         # SSPs name every set after the system
         assert sim.init(parameter_set=system)
         for n in range(N_STEPS):
             sim.step(1)
-            got[n] = [sim.get_real(i) for i in ids]
+            got[n] = [get(i) for get, i in zip(getters, ids)]
         assert abs(sim.get_time() - 10.0) < 1e-9  # ~1e-13 short: Ecos adds up its time
         sim.terminate()
     finally:
