@@ -21,6 +21,7 @@ from fmpy import read_model_description
 
 import ecos_host
 from dmservo_orchestrator import simulate
+from dmservo_ssp.catalogue import system
 from fmu_harness import HAVE_NATIVE_WRAPPER
 
 pytestmark = [
@@ -75,8 +76,8 @@ def test_the_container_is_one_valid_fmu_with_the_systems_outputs(container, ssp)
     assert md.coSimulation is not None
     assert sorted(v.name for v in md.modelVariables if v.causality == "output") == sorted(outputs_of(ssp))
     assert not [v for v in md.modelVariables if v.causality == "input"]  # closed loop: nothing to feed
-    e = md.defaultExperiment
-    assert (float(e.startTime), float(e.stopTime), float(e.stepSize)) == (0.0, 10.0, 0.001)
+    e, s = md.defaultExperiment, system(ssp.stem)
+    assert (float(e.startTime), float(e.stopTime), float(e.stepSize)) == (0.0, s.stop_time, s.base_step)
     with zipfile.ZipFile(container) as z:
         txt = z.read("resources/container.txt").decode()
     flags = txt.splitlines()[2]  # "<MT> <Profiling> <Sequential>"
@@ -88,8 +89,10 @@ def compare(result, jacobi, every: int, columns: list[str]) -> float:
     assert len(result) == len(ref) and np.abs(result["time"] - ref["time"]).max() < 1e-9
     worst = 0.0
     for name in columns:
-        diff = np.abs(result[name] - ref[name])
-        bad = diff > ATOL + RTOL * np.abs(ref[name])
+        # the Integer and Boolean outputs (controller.n_samples, saturated) compare as numbers too
+        got, want = np.asarray(result[name], dtype=float), np.asarray(ref[name], dtype=float)
+        diff = np.abs(got - want)
+        bad = diff > ATOL + RTOL * np.abs(want)
         assert not bad.any(), f"{name}: {bad.sum()} rows differ, max {diff.max():.3g}"
         worst = max(worst, float(diff.max()))
     return worst

@@ -45,7 +45,15 @@ def test_parquet_and_csv_of_the_same_run_hold_the_same_bits_and_parquet_the_run(
     assert list(from_csv.columns) == list(from_parquet.columns) and from_csv.columns[0] == "time"
     assert len(from_csv) == 501
     for c in from_csv.columns:
-        assert np.array_equal(from_csv[c].to_numpy().view(np.int64), from_parquet[c].to_numpy().view(np.int64)), c
+        a, b = from_csv[c].to_numpy(), from_parquet[c].to_numpy()
+        if b.dtype.kind == "f":
+            assert a.dtype.kind == "f" and np.array_equal(a.view(np.int64), b.view(np.int64)), c
+        else:  # the Integer and Boolean outputs (CSV: 0/1 for a Boolean): the same values
+            assert np.array_equal(a.astype(np.int64), b.astype(np.int64)), c
+    # Parquet keeps each output's FMI type
+    assert from_parquet["controller.saturated"].dtype == bool and from_parquet["controller.n_samples"].dtype.kind == "i"
+    # the row at t holds the outputs of the step that ended at t: the samples at 0, 10, ..., 490 ms
+    assert from_parquet["controller.n_samples"].iloc[-1] == 50
     schema = pq.read_schema(tmp_path / "r.parquet")
     meta = json.loads(schema.metadata[b"dmservo"])
     assert meta["algorithm"] == "gauss-seidel" and meta["step_size"] == 0.001 and meta["stop_time"] == 0.5
@@ -73,7 +81,10 @@ def test_no_progress_bar_off_a_terminal(build_dir, tmp_path):
     r = dmservo("simulate", str(build_dir / "ssp" / "sine_facac.ssp"), "--stop-time", "3",
                 "--output-file", str(tmp_path / "r.csv"))
     assert r.returncode == 0 and r.stderr == "", r.stderr
-    assert "rows x 22 columns" in r.stdout
+    with open(tmp_path / "r.csv") as f:
+        header, *rows = f.read().splitlines()
+    # the summary says what was written: 3 s at 1 ms, time and every output connector
+    assert len(rows) == 3001 and f"{len(rows)} rows x {len(header.split(','))} columns" in r.stdout, r.stdout
     r = dmservo("simulate", str(build_dir / "ssp" / "sine_facac.ssp"), "--stop-time", "0.1", "-q",
                 "--output-file", str(tmp_path / "r.csv"))
     assert r.returncode == 0 and r.stderr == "" and r.stdout == "", r.stdout + r.stderr

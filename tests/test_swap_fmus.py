@@ -7,8 +7,8 @@ side of ``fmus/INTERFACE.md`` and nothing more. The SSP is copied with one FMU s
 * plant: only the component's ``source`` changes (and the FMU file in ``resources/``), because
   the SSD declares exactly the interface's connectors for the plant and binds no parameter of it;
 * controller: the source changes and the SSD entries that belong to the ACAC FMU, not to the
-  interface, are dropped: its diagnostic output connectors (f1_hat ... u_f, unconnected) and its
-  ``feedforward`` parameter (``Ts`` stays: the PID has one).
+  interface, are dropped: its diagnostic output connectors (f1_hat ... u_f, saturated, n_samples,
+  unconnected) and its ``feedforward`` parameter (``Ts`` stays: the PID has one).
 
 The other FMUs (bytes) and the master are the same; the loop tracks the paper's reference
 sin(2 pi t) + sin(0.5 pi t) through the 8 N.m disturbance at 5 s.
@@ -144,18 +144,24 @@ def test_the_c_plant_system_runs_in_libcosim_as_in_the_master(plant_swapped):
     execution = CosimExecution.from_ssp_file(str(plant_swapped))
     observer = CosimObserver.create_time_series(buffer_size=len(ours) + 10)
     execution.add_observer(observer)
-    refs = {}
+    # libcosim keeps time series of Reals and Integers only (tests/test_other_tools.py): the
+    # controller's Boolean saturated is left out
+    kinds = {CosimVariableType.REAL.value: observer.time_series_real_samples,
+             CosimVariableType.INTEGER.value: observer.time_series_integer_samples}
+    refs, booleans = {}, []
     for info in execution.slave_infos():
         for v in execution.slave_variables(info.index):
             name = f"{info.name.decode()}.{v.name.decode()}"
-            if name in ours.dtype.names:
-                observer.start_time_series(info.index, v.reference, CosimVariableType.REAL)
-                refs[name] = (info.index, v.reference)
-    assert len(refs) == len(ours.dtype.names) - 1
+            if name in ours.dtype.names and v.type in kinds:
+                observer.start_time_series(info.index, v.reference, CosimVariableType(v.type))
+                refs[name] = (info.index, v.reference, kinds[v.type])
+            elif name in ours.dtype.names:
+                booleans.append(name)
+    assert booleans == ["controller.saturated"] and len(refs) == len(ours.dtype.names) - 2  # and time
     assert execution.simulate_until(10 * 10**9)
     worst = 0.0
-    for name, (index, vr) in refs.items():
-        _t, _s, values = observer.time_series_real_samples(index, vr, from_step=1, sample_count=len(ours) - 1)
+    for name, (index, vr, samples) in refs.items():
+        _t, _s, values = samples(index, vr, from_step=1, sample_count=len(ours) - 1)
         ref = ours[name][1:]
         diff = np.abs(np.array(values) - ref)
         assert (diff <= ATOL + RTOL * np.abs(ref)).all(), f"{name}: max |diff| {diff.max():.3g}"
@@ -167,7 +173,8 @@ def test_sine_facac_tracks_with_the_c_pid_controller(ssp_preloaded, c_fmus, tmp_
     ssp = ssp_preloaded
     out = tmp_path / "sine_facac_pid.ssp"
     dropped = swap(ssp, "controller", c_fmus["PidController"], out)
-    assert sorted(dropped) == sorted(["f1_hat", "f2_hat", "g0_hat", "g1_hat", "u_gs", "u_i", "u_f", "feedforward"])
+    assert sorted(dropped) == sorted(["f1_hat", "f2_hat", "g0_hat", "g1_hat", "u_gs", "u_i", "u_f", "saturated",
+                                      "n_samples", "feedforward"])
     assert entries(out)["resources/DualMotorPlant.fmu"] == entries(ssp)["resources/DualMotorPlant.fmu"]
     d = simulate(out).data
     rms, worst = tracking(d)
