@@ -124,7 +124,11 @@ def test_simulate_plot_output_writes_the_figure_after_the_run(build_dir, tmp_pat
     r = dmservo("simulate", str(build_dir / "ssp" / "step_acac.ssp"), "--stop-time", "0.2",
                 "--output-file", str(tmp_path / "r.csv"), "--plot-output", str(tmp_path / "r.png"))
     assert r.returncode == 0, r.stderr
-    assert (tmp_path / "r.png").read_bytes()[:4] == b"\x89PNG"
+    png = (tmp_path / "r.png").read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n" and png[12:16] == b"IHDR"
+    width, height = int.from_bytes(png[16:20], "big"), int.from_bytes(png[20:24], "big")
+    assert width > 400 and height > 300, (width, height)  # a figure of the default signals, not an empty canvas
+    assert (tmp_path / "r.csv").stat().st_mtime_ns <= (tmp_path / "r.png").stat().st_mtime_ns  # after the run
 
 
 @pytest.mark.parametrize("model", ["DualMotorPlant", "AcacController", "ServoScenario"])
