@@ -26,8 +26,6 @@ from . import closed_loop
 from .build import ensure_built
 from .fileio import jsonable, write_atomic
 from .metrics import GEAR_SIGNALS, system_metrics
-# moved: re-exported for dmservo.sweep until it imports metrics/build
-from .metrics import scenario_metric_names, scenario_metrics  # noqa: F401
 
 
 def system_name(base: str, regime: str) -> str:

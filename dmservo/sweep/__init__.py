@@ -35,7 +35,7 @@ The pieces, in the order a study meets them:
   message) or ``diverged`` (a recorded signal is not finite, or ``|theta_m - theta_ref|`` exceeds
   the study's ``divergence_bound``, 10 rad by default); its metrics are those of its scenario
   (the ``scenario`` component's ``reference``: step or sum of sines;
-  :func:`dmservo.paper.scenario_metrics`), never guessed from the SSP's file name;
+  :func:`dmservo.metrics.scenario_metrics`), never guessed from the SSP's file name;
 * the results (:class:`ResultStore`): each batch of finished runs is written at once as a part
   file (``<output>.parts/part-NNNNNN.parquet``, renamed into place whole), so an interrupted
   study loses at most the runs in flight.  At the end the parts are merged into the output file

@@ -2,9 +2,9 @@
 an SSP's bytes, every problem a study would meet found before anything runs (:func:`preflight`),
 the scenario values that choose a system's metrics, and a run's statuses and recorded signals.
 
-What the sweep takes from the paper's job (the names of the systems, how to build them, the
-metrics of each scenario) is imported here once; the other modules of the package import it from
-this one.
+What the sweep takes from the rest of the project (the systems of the catalogue, how to build
+them, the metrics of each scenario) is imported here once; the other modules of the package
+import it from this one.
 """
 from __future__ import annotations
 
@@ -15,8 +15,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Sequence
 
-# scenario_metrics is for worker.py: every import from the paper's job goes through this line
-from ..paper import SYSTEMS, ensure_built, scenario_metric_names, scenario_metrics  # noqa: F401
+from dmservo_ssp.catalogue import SYSTEMS
+
+from ..build import ensure_built
+from ..metrics import scenario_metric_names, scenario_metrics  # noqa: F401 - scenario_metrics is for worker.py
 from ..study_spec import StudySpec, StudySpecError
 
 OK, FAILED, DIVERGED = "ok", "failed", "diverged"
@@ -119,7 +121,7 @@ def preflight(spec: StudySpec, systems: Sequence[SystemFile]) -> dict[str, dict[
     unsettable parameters, values of the wrong type or range, a time grid that does not fit, a
     system whose scenario cannot be told.  Returns each system's scenario values (its
     ``scenario`` component's parameters: the SSP's parameter set, else the FMU's start values),
-    which choose its metrics (:func:`dmservo.paper.scenario_metrics`)."""
+    which choose its metrics (:func:`dmservo.metrics.scenario_metrics`)."""
     from dmservo_orchestrator.algorithms import TimeGrid
     from dmservo_orchestrator.errors import SystemStructureError, errors_of
     from dmservo_orchestrator.parameters import resolve_parameters
