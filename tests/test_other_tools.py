@@ -1,7 +1,7 @@
 """Every SSP of ``dmservo build`` in other masters: libcosim, Ecos (ecospy and the ``ecos`` program).
 
 Reference: ``dmservo simulate SSP --algorithm jacobi`` (its CSV). The SSPs are run unchanged, with
-their 1 ms base step, from 0 to 10 s; every output connector of the SSD (21 columns) is compared
+their 1 ms base step, from 0 to 10 s; every output connector of the SSD is compared
 at every one of the 10 000 steps: |other - ours| <= ATOL + RTOL*|ours|.
 
 Why they can agree at all: libcosim's and Ecos' fixed-step algorithm is Jacobi, as is ours with
@@ -35,6 +35,7 @@ import numpy as np
 import pytest
 
 import ecos_host
+from dmservo_ssp.catalogue import names
 from fmu_harness import HAVE_NATIVE_WRAPPER
 
 pytestmark = [
@@ -48,12 +49,12 @@ ATOL = 1e-9
 RTOL = 1e-9
 #: ecos' own CSV (printf "%f": six decimals) is compared at its printing precision
 PRINT_ATOL = 5.000001e-7
-SYSTEMS = ("step_acac", "step_facac", "sine_acac", "sine_facac")
 #: Ecos adds its time up in floats (fmpy too): in the default regime the contact events amplify
 #: its 1e-10 s offsets to about 5e-9 V in u at 10-20 of 10000 samples, so it is compared to 1e-9
 #: on the preloaded systems (the gears never open); libcosim counts integer time and is compared
 #: on the default ones
-FLOAT_TIME_SYSTEMS = tuple(f"{s}_preloaded" for s in SYSTEMS)
+SYSTEMS = names("alternating")
+FLOAT_TIME_SYSTEMS = names("preloaded")
 N_STEPS = 10_000  # 10 s at the SSPs' 1 ms base step
 README = Path(__file__).resolve().parent.parent / "README.md"
 README_SECTION = "## Using the FMUs in another tool"
@@ -64,14 +65,16 @@ def ssp_dir(built_fmus) -> Path:
     return next(iter(built_fmus.values())).parent.parent / "ssp"
 
 
-def output_columns(ssp: Path) -> list[str]:
-    """``component.connector`` of every output connector of the SSD, in document order."""
+def output_columns(ssp: Path, type_: str | None = None) -> list[str]:
+    """``component.connector`` of every output connector of the SSD (of FMI type ``type_`` if
+    given), in document order."""
     from dmservo_orchestrator.archive import unpacked_ssp
     from dmservo_orchestrator.structure import read_system_structure
 
     with unpacked_ssp(ssp) as ssd:
         structure, _ = read_system_structure(ssd)
-    return [f"{c.name}.{k.name}" for c in structure.components for k in c.connectors.values() if k.kind == "output"]
+    return [f"{c.name}.{k.name}" for c in structure.components for k in c.connectors.values()
+            if k.kind == "output" and type_ in (None, k.type)]
 
 
 def read_cli_csv(path: Path) -> dict[str, np.ndarray]:
@@ -165,23 +168,32 @@ def test_libcosim_runs_the_ssp_as_dmservo_jacobi(system, ssp_dir, background):
     ssp = ssp_dir / f"{system}.ssp"
     columns = output_columns(ssp)
     execution = CosimExecution.from_ssp_file(str(ssp))  # step size from the SSD's OSP annotation
-    observer = CosimObserver.create_time_series(buffer_size=N_STEPS + 10)
-    execution.add_observer(observer)
+    # libcosim keeps time series of Reals and Integers only.  Its Booleans (the controller's
+    # saturated) would need a last-value observer, which reads every variable of every slave, also
+    # during initialization, where the plant refuses its derivatives (measured: "der(theta_1) is
+    # computed from the state, which exists after fmi2ExitInitializationMode"); they are left out
+    # here (the Reals they follow from are compared bit for bit) and compared in Ecos below.
+    series = CosimObserver.create_time_series(buffer_size=N_STEPS + 10)
+    execution.add_observer(series)
+    kinds = {CosimVariableType.REAL.value: series.time_series_real_samples,
+             CosimVariableType.INTEGER.value: series.time_series_integer_samples}
     refs = {}
     for info in execution.slave_infos():
         for v in execution.slave_variables(info.index):
             name = f"{info.name.decode()}.{v.name.decode()}"
-            if name in columns:
-                observer.start_time_series(info.index, v.reference, CosimVariableType.REAL)
-                refs[name] = (info.index, v.reference)
-    assert sorted(refs) == sorted(columns)
+            if name in columns and v.type in kinds:
+                series.start_time_series(info.index, v.reference, CosimVariableType(v.type))
+                refs[name] = (info.index, v.reference, kinds[v.type])
+    booleans = output_columns(ssp, "Boolean")
+    assert sorted(refs) == sorted(set(columns) - set(booleans))
+    columns = list(refs)
     assert execution.simulate_until(10 * 10**9)
     ours = background.cli[system].result()
     got = {}
-    for name, (index, vr) in refs.items():
-        times, _steps, values = observer.time_series_real_samples(index, vr, from_step=1, sample_count=N_STEPS)
+    for name, (index, vr, samples) in refs.items():
+        times, _steps, values = samples(index, vr, from_step=1, sample_count=N_STEPS)
         assert np.array_equal(np.array(times) / 1e9, ours["time"][1:])  # integer ns: exactly our grid
-        got[name] = np.array(values)
+        got[name] = np.array(values, dtype=float)
     compare("libcosim", system, ours, got, columns)  # measured 0 (bit-identical) for all four
 
 
@@ -193,16 +205,19 @@ def test_ecospy_runs_the_ssp_as_dmservo_jacobi(system, ssp_dir, background):
 
     ssp = ssp_dir / f"{system}.ssp"
     columns = output_columns(ssp)
+    types = {c: t for t in ("Real", "Integer", "Boolean") for c in output_columns(ssp, t)}
+    assert sorted(types) == sorted(columns)
     ids = [c.replace(".", "::") for c in columns]
     got = np.empty((N_STEPS, len(ids)))
     sim = EcosSimulation(ssp_path=str(ssp), step_size=0.001)
+    getters = [{"Real": sim.get_real, "Integer": sim.get_integer, "Boolean": sim.get_bool}[types[c]] for c in columns]
     try:
         # Ecos applies parameters only as a named set, grouped by name across components: the
         # SSPs name every set after the system
         assert sim.init(parameter_set=system)
         for n in range(N_STEPS):
             sim.step(1)
-            got[n] = [sim.get_real(i) for i in ids]
+            got[n] = [get(i) for get, i in zip(getters, ids)]
         assert abs(sim.get_time() - 10.0) < 1e-9  # ~1e-13 short: Ecos adds up its time
         sim.terminate()
     finally:
