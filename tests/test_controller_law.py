@@ -9,7 +9,7 @@ from dataclasses import replace
 import pytest
 
 from dmservo_controller.law import (
-    G0, G1, L1, L2, AcacLaw, AcacParameters, Rls, parameters_from, project,
+    G0, G1, L1, L2, AcacLaw, AcacParameters, Rls, project,
 )
 from dmservo_controller.ts_study import closed_loop, sine_metrics, step_metrics
 
@@ -247,7 +247,10 @@ def test_parameter_problems_name_the_variables_and_values(change, names):
 
 def test_defaults_are_consistent():
     assert AcacParameters().problems() == []
-    assert parameters_from(AcacParameters().__dict__) == AcacParameters()
+    assert AcacParameters.from_variables(AcacParameters().__dict__) == AcacParameters()
+    assert AcacParameters.from_variables({"Ts": 0.02}) == replace(AcacParameters(), Ts=0.02)
+    with pytest.raises(ValueError, match="unknown AcacController parameter.*'T_s'"):
+        AcacParameters.from_variables({"T_s": 0.02})
 
 
 def _drive(law, k0, k1):

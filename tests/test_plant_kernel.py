@@ -201,7 +201,7 @@ def test_the_plant_runs_without_numba(how, tmp_path):
     r = _subprocess(_PLANT_RUN.format(prelude=prelude), env, tmp_path)
     assert r["backend"] == "python" and not r["numba_imported"]
     assert r["stderr"] == ""  # nothing scary: no warning, no traceback
-    X, _ = _run(PYTHON, PlantParameters(), T=1.0, rtol=1e-9, atol=1e-11)
+    X, _ = _run(PYTHON, PlantParameters(), T=1.0)  # the integrator's defaults, as the subprocess
     assert np.abs(np.array(r["x"]) - X[-1]).max() <= SAME_KERNEL * max(1.0, np.abs(X[-1]).max())
 
 
@@ -237,7 +237,7 @@ def test_a_copy_of_the_package_with_the_aot_module_beside_it_uses_it(aot, tmp_pa
     assert r["package"].startswith(str(where)) and r["backend"].startswith("aot (Cython")
     assert r["origin"] == str(where / "dmservo_plant" / aot.origin.name)
     assert not r["numba_imported"] and r["stderr"] == ""
-    X, _ = _run(PYTHON, PlantParameters(), T=1.0, rtol=1e-9, atol=1e-11)
+    X, _ = _run(PYTHON, PlantParameters(), T=1.0)  # the integrator's defaults, as the subprocess
     assert np.abs(np.array(r["x"]) - X[-1]).max() <= SAME_KERNEL * max(1.0, np.abs(X[-1]).max())
 
 

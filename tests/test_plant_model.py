@@ -38,7 +38,7 @@ def no_friction(**changes):
 def test_preloaded_state_is_an_equilibrium():
     p = PlantParameters()
     x0 = preloaded_state(0.3, p)
-    modes = initial_modes(0.0, x0, 0.0, 0.0, p)
+    modes = initial_modes(0.0, x0, p)
     assert modes == (1, -1, 0, 0)  # gear 1 on its forward flank, gear 2 backward, both stuck
     assert max(abs(v) for v in derivatives(0.0, x0, 0.0, 0.0, p, modes)) < 1e-9
     X, _ = run(p, x0, lambda t: 0.0, T=0.5)
@@ -158,7 +158,7 @@ def test_integrator_agrees_with_the_reference_simulator():
 def test_paper_smooth_variants_run_and_start_at_rest(backlash_model, friction_model):
     p = dataclasses.replace(PlantParameters(), backlash_model=backlash_model, friction_model=friction_model)
     x0 = preloaded_state(0.0, p)
-    modes = initial_modes(0.0, x0, 0.0, 0.0, p)
+    modes = initial_modes(0.0, x0, p)
     assert max(abs(v) for v in derivatives(0.0, x0, 0.0, 0.0, p, modes)[:6]) < 1e-6
     X, _ = run(p, x0, lambda t: 60.0 * math.sin(2 * math.pi * t), T=1.0)
     assert np.all(np.isfinite(X)) and np.abs(X[:, THM]).max() > 0.1

@@ -50,7 +50,7 @@ def test_a_sliding_motor_reaching_zero_speed_sticks_or_slides_in_the_direction_o
         net = sign * fraction * p.F_s
         x = motor_1_at_zero_speed(p, net)
         x[W1] = -s * 1e-15  # just past zero, as located
-        modes, x_new = switch_mode(0.0, x, 0.0, 0.0, p, (*GAP, s, 0), S1)
+        modes, x_new = switch_mode(0.0, x, p, (*GAP, s, 0), S1)
         assert x_new[W1] == 0.0
         want = 0 if expected == "stick" else (1 if net > 0 else -1)
         assert modes[S1] == want, (s, net)
@@ -62,8 +62,8 @@ def test_a_stuck_motor_breaks_away_in_the_direction_of_net(fraction):
     for sign in (1, -1):
         net = sign * fraction * p.F_s
         x = motor_1_at_zero_speed(p, net)
-        assert event_values(0.0, x, 0.0, 0.0, p, (*GAP, 0, 0))[S1] <= 0.0  # at or through F_s
-        modes, _ = switch_mode(0.0, x, 0.0, 0.0, p, (*GAP, 0, 0), S1)
+        assert event_values(0.0, x, p, (*GAP, 0, 0))[S1] <= 0.0  # at or through F_s
+        modes, _ = switch_mode(0.0, x, p, (*GAP, 0, 0), S1)
         assert modes[S1] == sign
 
 

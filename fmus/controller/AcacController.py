@@ -20,7 +20,7 @@ require("AcacController", "pythonfmu")
 import math
 from typing import Any
 
-from dmservo_controller.law import AcacLaw, AcacParameters, parameters_from
+from dmservo_controller.law import AcacLaw, AcacParameters
 from dmservo_fmu_common.slave import FmuInputError, SpecSlave
 from dmservo_fmu_common.spec import Var, parameter, real
 
@@ -114,7 +114,7 @@ class AcacController(SpecSlave):
 
     # -- parameters -------------------------------------------------------------------------------
     def _parameters(self) -> AcacParameters:
-        return parameters_from({name: getattr(self, name) for name in _PARAM_NAMES})
+        return AcacParameters.from_variables({name: getattr(self, name) for name in _PARAM_NAMES})
 
     def check_parameters(self) -> list[str]:
         return self._parameters().problems()

@@ -2,7 +2,8 @@
 
 Paper: characteristic model (13), recursive least squares with forgetting, golden-section
 control (15), logical integral (16), feedforward (17).  The FMU (``AcacController.py``), the
-Ts study (``ts_study.py``) and the tests call this module; ``README.md`` states the law, every
+in-process loop and the Ts study (``dmservo.closed_loop``, ``dmservo.ts_study``) and the tests
+call this module; ``README.md`` states the law, every
 parameter and the decisions with their evidence.
 
 Index convention (one, used everywhere in this package).  Sample ``k`` happens at
@@ -32,7 +33,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, fields
-from typing import Any
+from typing import Any, Mapping
 
 #: golden-section constants l1 = (3 - sqrt 5)/2 = 0.382, l2 = (sqrt 5 - 1)/2 = 0.618
 L1 = (3.0 - math.sqrt(5.0)) / 2.0
@@ -72,7 +73,7 @@ class AcacParameters:
     g1_min: float = 0.0  # rad/V
     g1_max: float = 1e-3  # rad/V
     # initial estimates (the plant's characteristic model at Ts = 10 ms) and covariance
-    f1_0: float = 1.86  # 1, identified 1.862 (ts_study --identify), rounded
+    f1_0: float = 1.86  # 1, identified 1.862 (dmservo.ts_study --identify), rounded
     f2_0: float = -0.86  # 1, identified -0.862, f1_0 + f2_0 = 1
     g0_0: float = 2.5e-4  # rad/V
     g1_0: float = 2e-4  # rad/V
@@ -87,7 +88,20 @@ class AcacParameters:
 
     @classmethod
     def names(cls) -> tuple[str, ...]:
+        """The fields, which are also AcacController's parameters by FMU variable name."""
         return tuple(f.name for f in fields(cls))
+
+    @classmethod
+    def from_variables(cls, values: Mapping[str, Any]) -> "AcacParameters":
+        """The parameters from values by AcacController's variable names (any subset: the others
+        keep the defaults).  The one reading of those names: the FMU and the in-process loop both
+        call it.  An unknown name is a ValueError naming it and the known ones."""
+        known = cls.names()
+        unknown = [name for name in values if name not in known]
+        if unknown:
+            raise ValueError(f"unknown AcacController parameter(s) {', '.join(map(repr, unknown))}; "
+                             f"expected some of {', '.join(known)}")
+        return cls(**values)
 
     def box(self) -> tuple[tuple[float, float], ...]:
         return ((self.f1_min, self.f1_max), (self.f2_min, self.f2_max),
@@ -346,8 +360,3 @@ class AcacLaw:
             self.rls.load(s["rls"])
         except (KeyError, TypeError) as exc:
             raise ValueError(f"not a state of AcacLaw: {exc!r}") from None
-
-
-def parameters_from(values: dict[str, Any]) -> AcacParameters:
-    """AcacParameters from a mapping holding (at least) every field name."""
-    return AcacParameters(**{name: values[name] for name in AcacParameters.names()})

@@ -15,12 +15,13 @@ from pythonfmu.enums import Fmi2Status
 
 from dmservo_fmu_common.slave import FmuInputError, SpecSlave
 from dmservo_fmu_common.spec import Var, parameter, real
-from dmservo_plant.integrator import IntegrationError, PlantIntegrator
+from dmservo_plant.integrator import DEFAULT_TOLERANCES, IntegrationError, PlantIntegrator, PlantSetup
 from dmservo_plant.kernel_loader import fallback_warning
-from dmservo_plant.model import (I1, I2, N_STATES, STATE_NAMES, TH1, TH2, THM, W1, W2, WM, PlantParameters,
-                                 preloaded_state)
+from dmservo_plant.model import I1, I2, N_STATES, STATE_NAMES, TH1, TH2, THM, W1, W2, WM, PlantParameters, StartState
 
 _D = PlantParameters()
+_START = StartState()
+_TOL = DEFAULT_TOLERANCES
 _POS = dict(min=0.0, min_open=True)
 _NONNEG = dict(min=0.0)
 
@@ -66,12 +67,12 @@ PLANT_VARIABLES: tuple[Var, ...] = (
         "0: exact dead zone (eq. 2) with contact-only, non-pulling damping; 1: the paper's smooth eq. (8)-(9)", min=0, max=1),
     Var("friction_model", "Integer", "parameter", "fixed", 0, None,
         "0: Stribeck eq. (3) with stick/slip (Karnopp); 1: the paper's smooth eq. (10)", min=0, max=1),
-    parameter("theta_m_0", 0.0, "rad", "Initial load angle", min=-1e6, max=1e6),
-    Var("preload_at_start", "Boolean", "parameter", "fixed", True, None,
+    parameter("theta_m_0", _START.theta_m_0, "rad", "Initial load angle", min=-1e6, max=1e6),
+    Var("preload_at_start", "Boolean", "parameter", "fixed", _START.preload_at_start, None,
         "Start in the biased equilibrium (gears pressed on opposite flanks); false: all states 0, gears centred in the gap"),
-    parameter("rtol", 1e-8, "1", "Relative tolerance of the internal integrator", min=1e-14, max=1e-2),
-    parameter("atol", 1e-10, "1", "Absolute tolerance of the internal integrator (rad, rad/s, A)", min=1e-16, max=1e-2),
-    parameter("h_max", 0.01, "s", "Largest internal integration step", max=1.0, **_POS),
+    parameter("rtol", _TOL.rtol, "1", "Relative tolerance of the internal integrator", min=1e-14, max=1e-2),
+    parameter("atol", _TOL.atol, "1", "Absolute tolerance of the internal integrator (rad, rad/s, A)", min=1e-16, max=1e-2),
+    parameter("h_max", _TOL.h_max, "s", "Largest internal integration step", max=1.0, **_POS),
 )
 
 #: Model Exchange: the continuous states are the outputs named STATE_NAMES (model.py's order) and
@@ -85,7 +86,12 @@ PLANT_VARIABLES += tuple(
 #: the event indicators of Model Exchange, kernel.event_values in this order
 EVENT_INDICATORS = ("contact of gear 1", "contact of gear 2", "stick/slip of motor 1", "stick/slip of motor 2")
 
-_PHYSICAL = PlantParameters.names()
+_SETUP = PlantSetup.variable_names()
+# the FMU's parameters are what PlantSetup.from_variables reads, and nothing else
+_FMU_PARAMETERS = {v.name for v in PLANT_VARIABLES if v.causality == "parameter"}
+if _FMU_PARAMETERS != set(_SETUP):
+    raise ImportError(f"DualMotorPlant's parameters differ from PlantSetup.variable_names(): "
+                      f"{sorted(_FMU_PARAMETERS ^ set(_SETUP))}")
 
 
 class DualMotorPlant(SpecSlave):
@@ -115,20 +121,17 @@ class DualMotorPlant(SpecSlave):
         if fallback:  # a host that would silently wait for numba or run 35 times slower must hear it
             self.log(fallback, status=Fmi2Status.warning)
 
+    def _setup(self) -> PlantSetup:
+        return PlantSetup.from_variables({name: getattr(self, name) for name in _SETUP})
+
     def _parameters(self) -> PlantParameters:
-        return PlantParameters(**{name: getattr(self, name) for name in _PHYSICAL})
+        return self._setup().parameters
 
     def check_parameters(self) -> list[str]:
         return self._parameters().problems()
 
     def initialize(self, start_time: float) -> None:
-        p = self._parameters()
-        if self.preload_at_start:
-            x0 = preloaded_state(self.theta_m_0, p, start_time)
-        else:
-            x0 = [self.theta_m_0, 0.0, self.theta_m_0, 0.0, self.theta_m_0, 0.0, 0.0, 0.0]
-        self._integrator = PlantIntegrator(p, x0, start_time, rtol=self.rtol, atol=self.atol,
-                                           h_max=self.h_max, u0=self.u, T_d0=self.T_d)
+        self._integrator = self._setup().integrator(start_time)
         self._publish()
 
     def parameters_changed(self) -> None:
@@ -256,9 +259,8 @@ class DualMotorPlant(SpecSlave):
         if "integrator" not in internal:
             self._integrator = None
             return
-        if self._integrator is None:
-            p = self._parameters()
-            self._integrator = PlantIntegrator(p, [0.0] * 8, 0.0, rtol=self.rtol, atol=self.atol, h_max=self.h_max)
+        if self._integrator is None:  # the state is loaded over the start state below
+            self._integrator = self._setup().integrator()
         me = internal.get("me", {"entry": [1.0] * self.N_EVENT_INDICATORS, "switched": []})
         entry, switched = me.get("entry"), me.get("switched")
         if (not isinstance(entry, list) or len(entry) != self.N_EVENT_INDICATORS

@@ -17,13 +17,34 @@ containers and turns its status codes into :class:`IntegrationError`.
 """
 from __future__ import annotations
 
+from dataclasses import dataclass, field, fields
+from typing import Any, Mapping
+
 from .kernel_loader import Backend, backend as _backend
-from .model import PlantParameters
+from .model import PlantParameters, StartState
 
 _K = _backend().kernel
 MAX_STEPS_PER_CALL = _K.MAX_STEPS_PER_CALL
 MAX_EVENTS_PER_CALL = _K.MAX_EVENTS_PER_CALL
 SAFETY, MIN_FACTOR, MAX_FACTOR = _K.SAFETY, _K.MIN_FACTOR, _K.MAX_FACTOR
+
+
+@dataclass(frozen=True)
+class Tolerances:
+    """The integrator's error control; the first three are the FMU's parameters of that name.
+
+    One set for every user (the FMU's start values, :class:`PlantIntegrator`'s defaults, the
+    in-process loop), so that a plant integrated in-process is the FMU's to the last bit."""
+
+    rtol: float = 1e-8  # 1, relative tolerance of the local error estimate
+    atol: float = 1e-10  # absolute tolerance, in the states' units (rad, rad/s, A)
+    h_max: float = 0.01  # s, largest step
+    event_tol: float = 1e-12  # s, width to which an event is located in time
+
+
+DEFAULT_TOLERANCES = Tolerances()
+#: the tolerances that are FMU parameters (``event_tol`` is not)
+TOLERANCE_VARIABLES = ("rtol", "atol", "h_max")
 
 
 class IntegrationError(RuntimeError):
@@ -59,13 +80,13 @@ class PlantIntegrator:
     Its state (``t``, ``x``, ``modes``, ``h`` and the counters) is saved and restored as plain
     floats and ints by :meth:`save`/:meth:`load` for the FMU state.  ``backend`` selects the
     kernel (default: compiled when numba is available, see :func:`kernel_loader.backend`).
-    ``u0`` and ``T_d0`` are accepted for symmetry with the FMU's start values: the initial mode
-    depends on the state only.
+    The tolerances default to :data:`DEFAULT_TOLERANCES`, the FMU's.  The initial mode depends
+    on the state only, not on the inputs.
     """
 
-    def __init__(self, p: PlantParameters, x0, t0: float, rtol: float = 1e-9, atol: float = 1e-11,
-                 h_max: float = 0.01, event_tol: float = 1e-12, u0: float = 0.0, T_d0: float = 0.0,
-                 backend: Backend | None = None):
+    def __init__(self, p: PlantParameters, x0, t0: float, rtol: float = DEFAULT_TOLERANCES.rtol,
+                 atol: float = DEFAULT_TOLERANCES.atol, h_max: float = DEFAULT_TOLERANCES.h_max,
+                 event_tol: float = DEFAULT_TOLERANCES.event_tol, backend: Backend | None = None):
         b = self.backend = backend or _backend()
         self._k = b.kernel
         self._advance = b.kernel.advance
@@ -199,3 +220,40 @@ class PlantIntegrator:
         if status == k.ERR_TOO_MANY_EVENTS:
             return IntegrationError(f"more than {MAX_EVENTS_PER_CALL} mode switches near t = {t_fail} (chattering)")
         return IntegrationError(f"the plant kernel returned the unknown status {status} at t = {t_fail}")
+
+
+@dataclass(frozen=True)
+class PlantSetup:
+    """Everything the plant FMU's parameters decide: the physics, the start state and the
+    tolerances.  :meth:`from_variables` is the one reading of the FMU's parameter values by
+    variable name, used by the FMU (``DualMotorPlant``) and by the in-process loop alike."""
+
+    parameters: PlantParameters = field(default_factory=PlantParameters)
+    start: StartState = StartState()
+    tolerances: Tolerances = DEFAULT_TOLERANCES
+
+    @staticmethod
+    def variable_names() -> tuple[str, ...]:
+        """The plant FMU's parameters, by variable name."""
+        return PlantParameters.names() + tuple(f.name for f in fields(StartState)) + TOLERANCE_VARIABLES
+
+    @classmethod
+    def from_variables(cls, values: Mapping[str, Any]) -> "PlantSetup":
+        """The setup from values by the plant FMU's variable names (any subset: the others keep
+        the defaults).  An unknown name is a ValueError naming it and the known ones."""
+        known = cls.variable_names()
+        unknown = [name for name in values if name not in known]
+        if unknown:
+            raise ValueError(f"unknown DualMotorPlant parameter(s) {', '.join(map(repr, unknown))}; "
+                             f"expected some of {', '.join(known)}")
+        physical = set(PlantParameters.names())
+        start = {f.name for f in fields(StartState)}
+        return cls(PlantParameters(**{k: v for k, v in values.items() if k in physical}),
+                   StartState(**{k: v for k, v in values.items() if k in start}),
+                   Tolerances(**{k: float(v) for k, v in values.items() if k in TOLERANCE_VARIABLES}))
+
+    def integrator(self, t0: float = 0.0, backend: Backend | None = None) -> PlantIntegrator:
+        """A :class:`PlantIntegrator` at the start state at time t0 (s)."""
+        tol = self.tolerances
+        return PlantIntegrator(self.parameters, self.start.state(self.parameters, t0), t0, rtol=tol.rtol,
+                               atol=tol.atol, h_max=tol.h_max, event_tol=tol.event_tol, backend=backend)

@@ -229,7 +229,7 @@ def contact_torques(t: float, x, p: PlantParameters, modes) -> tuple[float, floa
     return _K.contact_torques(float(t), _x(x), 0, p.packed(), _B.ivector(modes))
 
 
-def make_event_values(p: PlantParameters, modes, u: float, T_d: float):
+def make_event_values(p: PlantParameters, modes):
     """g(t, x) -> :func:`event_values` in mode ``modes``, with the parameters packed once."""
     P = p.packed()
     m = _B.ivector(modes)
@@ -243,8 +243,9 @@ def make_event_values(p: PlantParameters, modes, u: float, T_d: float):
     return g
 
 
-def event_values(t: float, x, u: float, T_d: float, p: PlantParameters, modes) -> list[float]:
+def event_values(t: float, x, p: PlantParameters, modes) -> list[float]:
     """Event functions of the current mode: a mode must switch when one of them becomes <= 0.
+    They depend on the state and k(t), c(t) only (the inputs act through the state).
 
     Four functions, all > 0 while the mode stays valid (and 1.0 where an element is smooth):
     [contact_1, contact_2, stick/slip_1, stick/slip_2] with, for gear i,
@@ -255,10 +256,10 @@ def event_values(t: float, x, u: float, T_d: float, p: PlantParameters, modes) -
     A slip mode entered at omega_i = 0 (breakaway, reversal) starts with its function at 0:
     it switches only when the speed comes back to 0 after leaving it (``kernel.locate``).
     """
-    return make_event_values(p, modes, u, T_d)(t, x)
+    return make_event_values(p, modes)(t, x)
 
 
-def switch_mode(t: float, x, u: float, T_d: float, p: PlantParameters, modes, which: int):
+def switch_mode(t: float, x, p: PlantParameters, modes, which: int):
     """New (modes, x) after event function ``which`` of :func:`event_values` reached zero.
 
     Contact: the gear enters the flank it reached or leaves contact.  Friction (Karnopp):
@@ -276,7 +277,7 @@ def switch_mode(t: float, x, u: float, T_d: float, p: PlantParameters, modes, wh
     return tuple(int(v) for v in m), [float(v) for v in xs]
 
 
-def initial_modes(t: float, x, u: float, T_d: float, p: PlantParameters):
+def initial_modes(t: float, x, p: PlantParameters):
     """The mode consistent with state x at time t (used at initialisation).
 
     A gear is in contact on the flank whose gap function (see :func:`event_values`) is
@@ -303,6 +304,24 @@ def preloaded_state(theta_m0: float, p: PlantParameters, t: float = 0.0) -> list
     else:
         z = _solve_smooth_deflection(p.w, k, p)
     return [theta_m0 + z, 0.0, theta_m0 - z, 0.0, theta_m0, 0.0, i_b, -i_b]
+
+
+@dataclass(frozen=True)
+class StartState:
+    """Where the plant starts: the FMU's parameters ``theta_m_0`` and ``preload_at_start``.
+
+    Preloaded (the default): :func:`preloaded_state` with the load at theta_m_0; otherwise all
+    wheels at theta_m_0 at rest without current, the gears centred in the gap."""
+
+    theta_m_0: float = 0.0  # rad, initial load angle
+    preload_at_start: bool = True
+
+    def state(self, p: PlantParameters, t0: float = 0.0) -> list[float]:
+        """The state x at the start time t0 (s), in the order of :data:`STATE_NAMES`."""
+        th = float(self.theta_m_0)
+        if self.preload_at_start:
+            return preloaded_state(th, p, t0)
+        return [th, 0.0, th, 0.0, th, 0.0, 0.0, 0.0]
 
 
 def _solve_smooth_deflection(torque: float, k: float, p: PlantParameters) -> float:

@@ -45,7 +45,7 @@ def simulate(
     if len(u_values) < len(times) - 1 or len(T_d_values) < len(times) - 1:
         raise ValueError("u_values and T_d_values need one value per interval of times")
     x = [float(v) for v in x0]
-    modes = initial_modes(times[0], x, u_values[0], T_d_values[0], p)
+    modes = initial_modes(times[0], x, p)
     out = np.empty((len(times), len(x)))
     out[0] = x
     events = []
@@ -68,7 +68,7 @@ def simulate(
         n_events = 0
         while t < t_end:
             fun = make_rhs(p, modes, u, T_d)
-            g = make_event_values(p, modes, u, T_d)
+            g = make_event_values(p, modes)
             g0 = g(t, x)
             # The same event semantics as the FMU's integrator (kernel.locate): a function
             # through its surface at the start (a contact switch moved the torque on a stuck
@@ -97,7 +97,7 @@ def simulate(
                 if sol.status != 1:
                     break
                 which = next(j for j, te in enumerate(sol.t_events) if len(te))
-            modes, x = switch_mode(t, x, u, T_d, p, modes, which)
+            modes, x = switch_mode(t, x, p, modes, which)
             entered = which
             events.append((t, which, modes))
             n_events += 1

@@ -13,9 +13,7 @@ require("ServoScenario", "pythonfmu")
 
 from dmservo_fmu_common.slave import FmuInputError, SpecSlave
 from dmservo_fmu_common.spec import Var, parameter, real
-from dmservo_scenario.signals import (
-    REFERENCE_KINDS, ScenarioParameters, Sine, disturbance, reference,
-)
+from dmservo_scenario.signals import REFERENCE_KINDS, ScenarioParameters, disturbance, reference
 
 _D = ScenarioParameters()
 _ANGLE = dict(min=-1e6, max=1e6)
@@ -43,6 +41,13 @@ SCENARIO_VARIABLES: tuple[Var, ...] = (
     parameter("disturbance_time", _D.disturbance_time, "s", "Time of the disturbance step (paper: 5 s)", tunable=True, **_TIME),
 )
 
+_PARAMETER_NAMES = ScenarioParameters.variable_names()
+# the FMU's parameters are what ScenarioParameters.from_variables reads, and nothing else
+_FMU_PARAMETERS = {v.name for v in SCENARIO_VARIABLES if v.causality == "parameter"}
+if _FMU_PARAMETERS != set(_PARAMETER_NAMES):
+    raise ImportError("ServoScenario's parameters differ from ScenarioParameters.variable_names(): "
+                      f"{sorted(_FMU_PARAMETERS ^ set(_PARAMETER_NAMES))}")
+
 
 class ServoScenario(SpecSlave):
     """Reference angle and load disturbance of the paper's scenarios."""
@@ -57,19 +62,7 @@ class ServoScenario(SpecSlave):
         self._p = _D
 
     def _parameters(self) -> ScenarioParameters:
-        return ScenarioParameters(
-            reference=self.reference,
-            theta_0=self.theta_0,
-            step_amplitude=self.step_amplitude,
-            step_time=self.step_time,
-            step_rate=self.step_rate,
-            sines=(
-                Sine(self.sine_1_amplitude, self.sine_1_omega, self.sine_1_phase),
-                Sine(self.sine_2_amplitude, self.sine_2_omega, self.sine_2_phase),
-            ),
-            disturbance=self.disturbance,
-            disturbance_time=self.disturbance_time,
-        )
+        return ScenarioParameters.from_variables({name: getattr(self, name) for name in _PARAMETER_NAMES})
 
     def check_parameters(self) -> list[str]:
         return self._parameters().problems()

@@ -19,7 +19,8 @@ same communication point as a master that counts steps in integers.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields, replace
+from typing import Any, Mapping
 
 #: reference kinds (the FMU's ``reference`` parameter)
 STEP = 0
@@ -33,6 +34,11 @@ TIME_TOL = 1e-9
 def reached(t: float, t_event: float) -> bool:
     """True when time ``t`` (s) is at or after ``t_event`` (s), within :data:`TIME_TOL`."""
     return t >= t_event - TIME_TOL * max(1.0, abs(t_event))
+
+
+#: the sum of sines has this many terms as FMU parameters (``sine_1_...``, ``sine_2_...``)
+N_SINES = 2
+_SINE_PARTS = ("amplitude", "omega", "phase")
 
 
 @dataclass(frozen=True)
@@ -58,6 +64,35 @@ class ScenarioParameters:
     )
     disturbance: float = 8.0  # N.m
     disturbance_time: float = 5.0  # s
+
+    @classmethod
+    def variable_names(cls) -> tuple[str, ...]:
+        """ServoScenario's parameters, by FMU variable name: the fields, with ``sines`` as the
+        variables ``sine_<j>_amplitude``, ``sine_<j>_omega``, ``sine_<j>_phase`` (j = 1, 2)."""
+        out: list[str] = []
+        for f in fields(cls):
+            if f.name == "sines":
+                out += [f"sine_{j}_{part}" for j in range(1, N_SINES + 1) for part in _SINE_PARTS]
+            else:
+                out.append(f.name)
+        return tuple(out)
+
+    @classmethod
+    def from_variables(cls, values: Mapping[str, Any]) -> "ScenarioParameters":
+        """The parameters from values by ServoScenario's variable names (any subset: the others
+        keep the defaults).  The one reading of those names: the FMU and the in-process loop
+        both call it.  An unknown name is a ValueError naming it and the known ones."""
+        known = cls.variable_names()
+        unknown = [name for name in values if name not in known]
+        if unknown:
+            raise ValueError(f"unknown ServoScenario parameter(s) {', '.join(map(repr, unknown))}; "
+                             f"expected some of {', '.join(known)}")
+        p = cls()
+        plain = {name: v for name, v in values.items() if not name.startswith("sine_")}
+        sines = tuple(
+            Sine(*(values.get(f"sine_{j}_{part}", getattr(s, part)) for part in _SINE_PARTS))
+            for j, s in enumerate(p.sines, 1))
+        return replace(p, **plain, sines=sines)
 
     def problems(self) -> list[str]:
         """Every inconsistency, as messages naming the parameter (empty when fine)."""
