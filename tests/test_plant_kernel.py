@@ -359,3 +359,53 @@ def test_a_forced_kernel_that_cannot_load_fails_instantiation_with_the_reason(bu
     assert not r["started"]  # no silent substitute for an explicit request
     text = "\n".join(m for _, _, m in r["messages"])
     assert "is for another Python than this cpython 3." in text, r["messages"]
+
+
+# ---------------------------------------------------------------------------------------------
+# kernel.rhs inlines the contact and friction elements for speed: it must stay equal to them
+# ---------------------------------------------------------------------------------------------
+def _rhs_from_elements(K, t, x, u, T_d, P, p, modes):
+    """dx/dt assembled from the kernel's element functions, the equations of model.make_rhs."""
+    k, c = K.stiffness(t, P), K.damping(t, P)
+    U = K.drive_voltages(u, P)
+    exact_friction = p.friction_model == 0
+    thm, wm = x[4], x[5]
+    out, taus = [0.0] * 8, []
+    J, b = (p.J_1, p.J_2), (p.b_1, p.b_2)
+    for j in range(2):
+        th, w, i = x[2 * j], x[2 * j + 1], x[6 + j]
+        tau = K.contact_torque(th - thm, w - wm, k, c, P, modes[j])
+        taus.append(tau)
+        if not (exact_friction and modes[2 + j] == 0):  # a stuck motor holds omega = 0
+            out[2 * j] = w
+            out[2 * j + 1] = (p.k_d * i - tau - K.friction_torque(w, P, modes[2 + j]) - b[j] * w) / J[j]
+        out[6 + j] = (U[j] - p.R * i - p.C_e * w) / p.L
+    out[4] = wm
+    out[5] = (taus[0] + taus[1] - p.b_m * wm - T_d) / p.J_m
+    return out
+
+
+@pytest.mark.parametrize("backend", ["compiled", "python"])
+@pytest.mark.parametrize("backlash_model, friction_model", [(0, 0), (1, 0), (0, 1), (1, 1)])
+@pytest.mark.parametrize("c_w", ["= k_w", "!= k_w"])  # rhs shares sin(k_w t) with c(t) only when they are equal
+def test_the_inlined_rhs_equals_the_element_functions(backend, backlash_model, friction_model, c_w):
+    be = COMPILED if backend == "compiled" else PYTHON
+    p = dataclasses.replace(PlantParameters(), backlash_model=backlash_model, friction_model=friction_model,
+                            c_w=PlantParameters().k_w if c_w == "= k_w" else 2.3)
+    K, P = be.kernel, p.packed(be)
+    rng = np.random.default_rng(12)
+    # deflections inside the gap and beyond each flank, relative speeds of both signs and exactly 0
+    states = [rng.normal(size=8) * [0.8, 3, 0.8, 3, 0.3, 3, 10, 10] for _ in range(6)]
+    states.append(np.array([0.7, 0.0, -0.7, 0.0, 0.0, 0.0, 2.5, -2.5]))
+    compared = 0
+    for t in (0.0, 0.37, 1.5, 4.2):  # k(t), c(t) at several phases
+        for x in states:
+            for u, T_d in ((0.0, 0.0), (37.0, 5.0), (-500.0, -8.0)):  # -500 V: beyond U_max
+                for modes in ((m1, m2, s1, s2) for m1 in (-1, 0, 1) for m2 in (-1, 0, 1)
+                              for s1 in (-1, 0, 1) for s2 in (-1, 0, 1)):
+                    xs, ms, d = be.vector(x), be.ivector(modes), be.zeros(8)
+                    K.rhs(t, xs, 0, d, 0, u, T_d, P, ms)
+                    expected = _rhs_from_elements(K, t, [float(v) for v in x], u, T_d, P, p, modes)
+                    assert np.allclose(list(d), expected, rtol=SAME_KERNEL, atol=SAME_KERNEL), (t, list(x), u, modes)
+                    compared += 1
+    assert compared == 4 * 7 * 3 * 81

@@ -199,3 +199,51 @@ def test_the_readme_documents_every_parameter_of_the_fmu():
     for var in PLANT_VARIABLES:
         if var.causality == "parameter":
             assert f"`{var.name}`" in table, var.name
+
+
+# -- the paper's smooth variants, eqs. (8)-(10), against their limits ---------------------------
+def test_the_smooth_spring_tends_to_its_sharp_limit_as_r_grows():
+    """Eq. (9) as written, k (z - 4 alpha tanh(r z/2)) + c z_dot (1 - 2 r alpha sech^2(r z/2)),
+    tends to k (z - 4 alpha sgn z) + c z_dot as r grows (for z != 0): the exact model's contact
+    torque on the flank sgn z, with the half backlash 4 alpha where the exact model has alpha (the
+    paper's device, see contact_torque).  The gap to that limit is the analytic one and vanishes
+    exponentially in r |z|."""
+    from dmservo_plant.model import contact_torque
+
+    k, c = 560.0, 0.15
+    for z, z_dot in ((1.5, 0.3), (2.5, -2.0), (-2.2, 0.7), (-3.0, -1.0), (0.1, 4.0)):
+        exact = dataclasses.replace(PlantParameters(), alpha=4 * PlantParameters().alpha)
+        limit = contact_torque(z, z_dot, k, c, exact, 1 if z > 0 else -1) if abs(z) > exact.alpha else None
+        gaps = []
+        for r in (5.0, 20.0, 100.0, 1000.0):
+            p = dataclasses.replace(PlantParameters(), backlash_model=1, r=r)
+            smooth = contact_torque(z, z_dot, k, c, p, 0)
+            sharp = k * (z - 4 * p.alpha * math.copysign(1.0, z)) + c * z_dot
+            th = math.tanh(r * z / 2)
+            bound = k * 4 * p.alpha * (1 - abs(th)) + abs(c * z_dot) * 2 * r * p.alpha * (1 - th * th)
+            assert abs(smooth - sharp) <= bound * (1 + 1e-9) + 1e-12, (z, r)
+            assert contact_torque(-z, -z_dot, k, c, p, 0) == pytest.approx(-smooth, rel=1e-12)  # odd
+            gaps.append(abs(smooth - sharp))
+        assert gaps[-1] < 1e-9 and all(b <= a for a, b in zip(gaps, gaps[1:])), (z, gaps)
+        if limit is not None:  # beyond 4 alpha the limit is the exact contact torque with 4 alpha
+            assert sharp == pytest.approx(limit, rel=1e-12)
+
+
+def test_the_smooth_friction_tends_to_the_exact_level_as_k_b_grows():
+    """Eq. (10), tau_f = stribeck_level(omega) (2/pi) arctan(k_b omega): far above omega_s the
+    level is F_c, and the smooth sign tends to sgn(omega) with the gap 2/(pi k_b |omega|) of the
+    arctangent: it shrinks tenfold per decade of k_b and meets the exact model's Coulomb level."""
+    from dmservo_plant.model import friction_torque
+
+    base = PlantParameters()
+    for omega in (20 * base.omega_s, -40 * base.omega_s, 5.0):
+        exact = friction_torque(omega, base, 1 if omega > 0 else -1)
+        assert exact == pytest.approx(math.copysign(base.F_c, omega), rel=1e-12)  # exp(-(20)^2) = 0
+        gaps = []
+        for k_b in (1e2, 1e3, 1e4, 1e5):
+            p = dataclasses.replace(base, friction_model=1, k_b=k_b)
+            gap = abs(friction_torque(omega, p, 0) - exact)
+            assert gap == pytest.approx(base.F_c * (1 - 2 / math.pi * math.atan(k_b * abs(omega))), rel=1e-6)
+            assert gap <= 2 * base.F_c / (math.pi * k_b * abs(omega))
+            gaps.append(gap)
+        assert all(b == pytest.approx(a / 10, rel=1e-2) for a, b in zip(gaps, gaps[1:])), (omega, gaps)
