@@ -1,108 +1,139 @@
-"""The paper's closed loops run in-process from the pure modules, without FMI.
+"""The catalogue's closed loops run in-process from the pure modules, without FMI: the one loop.
 
-The same sampled semantics as the co-simulation master's default algorithm (Gauss-Seidel,
-scenario, then controller, then plant, on an integer-counted grid of base step h): at each
-grid point t_n = n*h the scenario gives theta_ref(t_n) and T_d(t_n); at sample instants
-(n a multiple of Ts/h) the controller computes u(k) from theta_ref(t_n) and theta_m(t_n); the
-plant integrates [t_n, t_n + h] with the held u and T_d(t_n).  Used to show that the FMU
-layer adds nothing (``dmservo paper``) and for the studies that need many quick runs.
+The sampled semantics of the co-simulation master (scenario, then controller, then plant, on an
+integer-counted grid of base step h): at each grid point t_n = n*h the scenario gives
+theta_ref(t_n) and T_d(t_n); at sample instants (n a multiple of Ts/h) the controller computes
+u(k) from theta_ref(t_n) and theta_m(t_n) and holds it; the plant integrates [t_n, t_n + h] with
+T_d(t_n) and, by the coupling,
+
+* ``"gauss-seidel"`` (the master's default): the controller's output at t_n, so the loop has no
+  delay beyond the zero-order hold;
+* ``"jacobi"`` (fmpy's simulate_ssp, libcosim, Ecos): the controller's output at the previous
+  communication point t_(n-1) (0 at the start, the FMU's start value): one base step of delay.
+
+The components are set up from the catalogue system's parameter values and the overrides, all by
+FMU variable name, through the same functions the FMUs use (``ScenarioParameters.from_variables``,
+``AcacParameters.from_variables``, ``PlantSetup.from_variables``), so a value cannot be read here
+differently from the FMU.  Used to show that the FMU layer adds nothing (``dmservo paper``) and by
+the studies with many quick runs (``dmservo.ts_study``).
 """
 from __future__ import annotations
 
-import dataclasses
-from typing import Any, Mapping
+import math
+from typing import Any, Mapping, Union
 
 import numpy as np
 
 from dmservo_controller.law import AcacLaw, AcacParameters
-from dmservo_plant.integrator import PlantIntegrator
-from dmservo_plant.model import REGIMES, THM, W1, W2, PlantParameters, contact_torques, preloaded_state
-from dmservo_scenario.signals import SINES, STEP, ScenarioParameters, disturbance, reference
+from dmservo_plant.integrator import IntegrationError, PlantSetup
+from dmservo_plant.model import THM, W1, W2
+from dmservo_scenario.signals import ScenarioParameters, disturbance, reference
+from dmservo_ssp.catalogue import System, system as catalogue_system
 
-#: the paper's four systems (section 4): reference, disturbance and controller variant
-SYSTEMS: dict[str, dict[str, Any]] = {
-    "step_acac": {"scenario": {"reference": STEP, "disturbance": 5.0}, "controller": {"feedforward": False}},
-    "step_facac": {"scenario": {"reference": STEP, "disturbance": 5.0}, "controller": {"feedforward": True}},
-    "sine_acac": {"scenario": {"reference": SINES, "disturbance": 8.0}, "controller": {"feedforward": False}},
-    "sine_facac": {"scenario": {"reference": SINES, "disturbance": 8.0}, "controller": {"feedforward": True}},
-}
-# the same four in the preloaded regime (ssp/generate.py: the plant parameter set PRELOADED)
-SYSTEMS.update({f"{name}_preloaded": {**spec, "plant": dict(REGIMES["preloaded"])} for name, spec in list(SYSTEMS.items())})
+COUPLINGS = ("gauss-seidel", "jacobi")
 
-_PLANT_SETTINGS = ("rtol", "atol", "h_max", "theta_m_0", "preload_at_start")
-_PLANT_DEFAULT_SETTINGS = {"rtol": 1e-8, "atol": 1e-10, "h_max": 0.01, "theta_m_0": 0.0, "preload_at_start": True}
+Values = Mapping[str, Any]
 
 
-def _split(values: Mapping[str, Any], cls, extra=()) -> tuple[dict, dict]:
-    names = {f.name for f in dataclasses.fields(cls)}
-    known, rest = {}, {}
-    for k, v in values.items():
-        (known if k in names else rest)[k] = v
-    unknown = sorted(set(rest) - set(extra))
-    if unknown:
-        raise ValueError(f"unknown {cls.__name__} parameter(s) {unknown}")
-    return known, rest
+class Trajectories(dict):
+    """The signals of one run by name (1-d arrays on the grid t_n), with the run's ``system``
+    (:class:`System`), its component ``parameters`` (element -> values by FMU variable name:
+    the system's with the overrides) and ``diverged`` (the run was stopped, see :func:`run`)."""
+
+    def __init__(self, arrays, system: System, parameters: dict[str, dict[str, Any]], diverged: bool):
+        super().__init__(arrays)
+        self.system = system
+        self.parameters = parameters
+        self.diverged = diverged
 
 
-def run(system: str, *, plant: Mapping[str, Any] | None = None, controller: Mapping[str, Any] | None = None,
-        scenario: Mapping[str, Any] | None = None, stop_time: float = 10.0, base_step: float | None = None
-        ) -> dict[str, np.ndarray]:
-    """Run one of :data:`SYSTEMS` with parameter overrides per component; returns arrays
-    ``time`` (s), ``theta_ref``, ``theta_m``, ``e`` (rad), ``u`` (V), ``T_d`` (N.m), the gear
-    contact torques ``tau_1``, ``tau_2`` (N.m) and the motor speeds ``omega_1``, ``omega_2``
-    (rad/s) at the grid points t_n (u is the command held on [t_n, t_n + h))."""
-    if system not in SYSTEMS:
-        raise ValueError(f"unknown system {system!r}; expected one of {', '.join(SYSTEMS)}")
-    spec = SYSTEMS[system]
-    s_values = {**spec["scenario"], **(scenario or {})}
-    sp = ScenarioParameters(**s_values)
-    c_values, _ = _split({**spec["controller"], **(controller or {})}, AcacParameters)
-    cp = AcacParameters(**c_values)
-    cp.check()
-    p_values, settings = _split({**spec.get("plant", {}), **(plant or {})}, PlantParameters, _PLANT_SETTINGS)
-    pp = PlantParameters(**p_values)
-    problems = pp.problems()
-    if problems:
-        raise ValueError("; ".join(problems))
-    st = {**_PLANT_DEFAULT_SETTINGS, **settings}
-
-    h = cp.Ts / 10.0 if base_step is None else float(base_step)
-    ratio = cp.Ts / h
+def _grid(Ts: float, base_step: float, stop_time: float) -> tuple[int, int]:
+    """(base steps per sample, base steps in the run); a clear error where they are not whole."""
+    if not (base_step > 0.0 and math.isfinite(base_step)):
+        raise ValueError(f"base_step = {base_step!r} s: expected a finite step > 0")
+    ratio = Ts / base_step
     per_sample = int(round(ratio))
     if per_sample < 1 or abs(ratio - per_sample) > 1e-9 * ratio:
-        raise ValueError(f"base_step = {h!r} s must divide the sample period Ts = {cp.Ts!r} s")
-    n_steps = int(round(stop_time / h))
-    if n_steps < 1 or abs(n_steps * h - stop_time) > 1e-9 * max(1.0, stop_time):
-        raise ValueError(f"stop_time = {stop_time!r} s is not a whole number of base steps {h!r} s")
+        raise ValueError(f"base_step = {base_step!r} s must divide the sample period Ts = {Ts!r} s")
+    n_steps = int(round(stop_time / base_step))
+    if n_steps < 1 or abs(n_steps * base_step - stop_time) > 1e-9 * max(1.0, stop_time):
+        raise ValueError(f"stop_time = {stop_time!r} s is not a whole number of base steps {base_step!r} s")
+    return per_sample, n_steps
 
-    x0 = (preloaded_state(st["theta_m_0"], pp) if st["preload_at_start"]
-          else [st["theta_m_0"], 0.0, st["theta_m_0"], 0.0, st["theta_m_0"], 0.0, 0.0, 0.0])
-    plant_int = PlantIntegrator(pp, x0, 0.0, rtol=st["rtol"], atol=st["atol"], h_max=st["h_max"])
+
+def run(system: Union[str, System], *, scenario: Values | None = None, controller: Values | None = None,
+        plant: Values | None = None, stop_time: float | None = None, base_step: float | None = None,
+        coupling: str = "gauss-seidel", divergence: float | None = None) -> Trajectories:
+    """Run a catalogue system (its name or the :class:`System`) with overrides per component by
+    FMU variable name (``scenario={"disturbance": 3.0}``, ``controller={"u_max": 40.0}``,
+    ``plant={"w": 4.0, "rtol": 1e-10}``).
+
+    ``stop_time`` defaults to the system's (s); ``base_step`` to the system's number of base
+    steps per sample period (Ts/10), at the controller's Ts.  ``coupling``: see the module.
+    ``divergence`` (rad): when given, a run whose |theta_m| exceeds it, becomes non-finite or
+    cannot be integrated is stopped there and returned with ``diverged`` set and its signals up
+    to that point; without it an :class:`IntegrationError` propagates.
+
+    Returns :class:`Trajectories` with ``time`` (s), ``theta_ref``, ``theta_m``, ``e`` =
+    theta_m - theta_ref (rad), the controller's ``u`` (V), ``e_sampled`` (rad) and ``saturated``
+    as it holds them, ``T_d`` (N.m), the gear contact torques ``tau_1``, ``tau_2`` (N.m) and the
+    motor speeds ``omega_1``, ``omega_2`` (rad/s), at the grid points t_n (u is the command held
+    on [t_n, t_n + h)).
+    """
+    s = system if isinstance(system, System) else catalogue_system(system)
+    if coupling not in COUPLINGS:
+        raise ValueError(f"coupling = {coupling!r}: expected one of {', '.join(COUPLINGS)}")
+    values = {element: {**s.parameters.get(element, {}), **(over or {})}
+              for element, over in (("scenario", scenario), ("controller", controller), ("plant", plant))}
+    sp = ScenarioParameters.from_variables(values["scenario"])
+    cp = AcacParameters.from_variables(values["controller"])
+    setup = PlantSetup.from_variables(values["plant"])
+    problems = sp.problems() + cp.problems() + setup.parameters.problems()
+    if problems:
+        raise ValueError(f"{s.name}: " + "; ".join(problems))
+
+    stop = s.stop_time if stop_time is None else float(stop_time)
+    h = s.base_step * (cp.Ts / s.Ts) if base_step is None else float(base_step)
+    per_sample, n_steps = _grid(cp.Ts, h, stop)
+    jacobi = coupling == "jacobi"
+    limit = math.inf if divergence is None else float(divergence)
+
+    plant_int = setup.integrator(0.0)
     law = AcacLaw(cp)
-
-    time = np.arange(n_steps + 1) * h
-    theta_ref = np.empty(n_steps + 1)
-    theta_m = np.empty(n_steps + 1)
-    u_out = np.empty(n_steps + 1)
-    e_out = np.empty(n_steps + 1)
-    td_out = np.empty(n_steps + 1)
-    gears = np.empty((n_steps + 1, 4))  # tau_1, tau_2 (N.m), omega_1, omega_2 (rad/s)
-    u = 0.0
-    e = 0.0
-    for n in range(n_steps + 1):
+    n_points = n_steps + 1
+    time = np.arange(n_points) * h
+    out = np.empty((n_points, 10))  # theta_ref, theta_m, u, e_sampled, T_d, tau_1, tau_2, omega_1, omega_2, sat
+    u = e = 0.0
+    saturated = False
+    diverged = False
+    n = 0
+    for n in range(n_points):
         t = n * h
         r = reference(t, sp)
         td = disturbance(t, sp)
-        y = plant_int.x[THM]
+        x = plant_int.x
+        y = x[THM]
+        u_held = u  # the controller's output at the previous communication point
         if n % per_sample == 0:
             u = law.sample(r, y)
             e = y - r
-        theta_ref[n], theta_m[n], u_out[n], e_out[n], td_out[n] = r, y, u, e, td
-        x = plant_int.x
-        gears[n, :2] = contact_torques(t, x, pp, plant_int.modes)
-        gears[n, 2], gears[n, 3] = x[W1], x[W2]
+            saturated = law.saturated
+        tau_1, tau_2 = plant_int.contact_torques()
+        out[n] = (r, y, u, e, td, tau_1, tau_2, x[W1], x[W2], saturated)
+        if not abs(y) <= limit:  # also a non-finite y
+            diverged = True
+            break
         if n < n_steps:
-            plant_int.advance((n + 1) * h, u, td)
-    return {"time": time, "theta_ref": theta_ref, "theta_m": theta_m, "e": theta_m - theta_ref,
-            "e_sampled": e_out, "u": u_out, "T_d": td_out,
-            "tau_1": gears[:, 0], "tau_2": gears[:, 1], "omega_1": gears[:, 2], "omega_2": gears[:, 3]}
+            try:
+                plant_int.advance((n + 1) * h, u_held if jacobi else u, td)
+            except IntegrationError:
+                if divergence is None:
+                    raise
+                diverged = True
+                break
+    m = n + 1
+    cols = out[:m]
+    arrays = {"time": time[:m], "theta_ref": cols[:, 0], "theta_m": cols[:, 1], "e": cols[:, 1] - cols[:, 0],
+              "e_sampled": cols[:, 3], "u": cols[:, 2], "saturated": cols[:, 9] != 0.0, "T_d": cols[:, 4],
+              "tau_1": cols[:, 5], "tau_2": cols[:, 6], "omega_1": cols[:, 7], "omega_2": cols[:, 8]}
+    return Trajectories(arrays, s, values, diverged)

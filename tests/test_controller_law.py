@@ -1,4 +1,5 @@
-"""Unit tests of the pure ACAC/FACAC law (no FMI): RLS, projection, (15)-(17), closed loops."""
+"""Unit tests of the pure ACAC/FACAC law (no FMI): RLS, projection, (15)-(17), closed loops
+(the loops with the pure plant at other sample periods: test_ts_study.py)."""
 from __future__ import annotations
 
 import json
@@ -11,17 +12,12 @@ import pytest
 from dmservo_controller.law import (
     G0, G1, L1, L2, AcacLaw, AcacParameters, Rls, project,
 )
-from dmservo_controller.ts_study import closed_loop, sine_metrics, step_metrics
 
 # Tolerances and bars, named once
 RLS_RECOVERY = 1e-6  # the issue's bar for the recovered coefficients
 HAND_COMPUTATION_RTOL = 1e-12
 STEP_BAND = 0.02  # rad, 2 % of the unit step
 LINEAR_SINE_PEAK = 0.05  # rad, peak |e| after 1 s with the in-process linear plant
-PLANT_SINE_PEAK = 0.1  # rad, peak |e| after 1 s with the pure plant model (measured 0.015-0.02)
-PLANT_STEP_END = 0.05  # rad, |e(10 s)| with the pure plant model (measured 0.008)
-#: rad, peak |e| after 1 s in the default regime, where the gears open (measured 0.17-0.18 after 5 s)
-ALTERNATING_SINE_PEAK = 0.3
 
 WIDE_BOX = dict(f1_min=-10.0, f1_max=10.0, f2_min=-10.0, f2_max=10.0, g0_min=1e-9, g0_max=10.0,
                 g1_min=-10.0, g1_max=10.0)
@@ -318,21 +314,6 @@ def test_linear_plant_tracks_the_paper_sine_with_bounded_error(feedforward):
     ts, es = run_linear(p, lambda t: math.sin(2 * math.pi * t) + math.sin(0.5 * math.pi * t), T=10.0)
     late = [abs(e) for t, e in zip(ts, es) if t >= 1.0]
     assert max(late) < LINEAR_SINE_PEAK
-
-
-@pytest.mark.parametrize("regime, sine_peak", [("preloaded", PLANT_SINE_PEAK), ("alternating", ALTERNATING_SINE_PEAK)])
-@pytest.mark.parametrize("feedforward", [False, True])
-def test_pure_plant_loop_is_stable_at_the_default_Ts(feedforward, regime, sine_peak):
-    from dmservo_plant.model import REGIMES, PlantParameters
-
-    Ts = AcacParameters().Ts
-    plant = PlantParameters(**REGIMES[regime])
-    step = step_metrics(closed_loop(Ts, feedforward, "step", 10.0, plant=plant))
-    sine = sine_metrics(closed_loop(Ts, feedforward, "sine", 10.0, plant=plant))
-    print(f"feedforward={feedforward}: step {step}\n sine {sine}")
-    assert "diverged" not in step and "diverged" not in sine
-    assert step["settle_s"] < 1.0 and abs(step["e_end"]) < PLANT_STEP_END
-    assert sine["peak_1_5"] < sine_peak and sine["peak_5_10"] < sine_peak
 
 
 # ---------------------------------------------------------------------------------------------

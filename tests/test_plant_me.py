@@ -25,6 +25,7 @@ from dmservo_plant import reference
 from dmservo_plant.model import STATE_NAMES, PlantParameters, preloaded_state
 from dmservo_scenario.signals import ScenarioParameters, disturbance
 from dmservo_scenario.signals import reference as theta_reference
+from dmservo_ssp import catalogue
 from fmu_harness import HAVE_NATIVE_WRAPPER, LoggedModel, LoggedSlave, unpack
 from test_plant_model import accuracy_scenario
 
@@ -181,8 +182,9 @@ def test_closed_loop_sine_facac_with_the_me_plant_agrees_with_the_co_simulation_
     """The in-process loop of closed_loop.run (scenario, controller) around the ME plant under
     solve_ivp, against the same loop around the co-simulation FMU and closed_loop.run itself."""
     T = 10.0
-    spec = closed_loop.SYSTEMS["sine_facac"]
-    sp, cp = ScenarioParameters(**spec["scenario"]), AcacParameters(**spec["controller"])
+    spec = catalogue.system("sine_facac").parameters
+    sp = ScenarioParameters.from_variables(spec["scenario"])
+    cp = AcacParameters.from_variables(spec["controller"])
     Ts = cp.Ts
 
     def loop(plant):

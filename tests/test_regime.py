@@ -11,6 +11,7 @@ import pytest
 from dmservo import closed_loop
 from dmservo.metrics import contact_metrics
 from dmservo_plant.model import PRELOADED, PlantParameters
+from dmservo_ssp import catalogue
 
 SHORT = 4.0  # s: the sine scenario before its disturbance, long enough for two separations per gear
 H = 0.001  # s, the SSPs' communication step
@@ -48,7 +49,7 @@ def test_friction_holds_the_motors_at_rest_in_the_step_scenario():
 
 def test_alpha_changes_the_sine_result_in_the_default_regime_only():
     def rms(system, alpha_factor):  # the whole run: a gear first crosses the narrower gap after 5 s
-        base = PlantParameters(**closed_loop.SYSTEMS[system].get("plant", {}))
+        base = PlantParameters(**catalogue.system(system).parameters["plant"])
         r = closed_loop.run(system, plant={"alpha": base.alpha * alpha_factor}, base_step=H)
         e = r["e"][r["time"] >= 1.0]
         return float(np.sqrt(np.mean(e * e)))
