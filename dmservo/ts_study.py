@@ -64,12 +64,14 @@ def run_case(scenario: str, controller: str, law: AcacParameters, regime: str = 
 
     A step reference gets :func:`dmservo.metrics.step_metrics`, the sines
     :func:`dmservo.metrics.tracking_metrics`, both with the scenario's own times; besides them
-    ``e_end``, the error at the last sample (rad), and ``saturated_pct``, the share of samples from
+    ``e_end``, the error at the last sample (rad; the run ends at the last sample instant up to
+    ``stop_time``), and ``saturated_pct``, the share of samples from
     1 s on with the command at the saturation (%).  A run that diverged is ``{"diverged": 1.0}``.
     """
     if substeps < 1:
         raise ValueError(f"substeps = {substeps!r}: expected an integer >= 1")
     values = {k: v for k, v in dataclasses.asdict(law).items() if k != "feedforward"}
+    stop_time = round(stop_time / law.Ts) * law.Ts  # the last sample instant (9.999 s at Ts = 3 ms)
     r = closed_loop.run(variant(f"{scenario}_{controller}", regime), controller=values, stop_time=stop_time,
                         base_step=law.Ts / substeps, coupling=coupling, divergence=DIVERGED_RAD)
     if r.diverged:
