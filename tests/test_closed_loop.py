@@ -137,4 +137,6 @@ def test_the_loop_equals_the_co_simulation_of_the_built_ssp(built_fmus, coupling
     assert np.abs(d["time"] - r["time"]).max() < 1e-9
     err = np.abs(d["plant.theta_m"] - r["theta_m"]).max()
     print(f"{coupling}: max |theta_m(co-simulation) - theta_m(loop)| = {err:.1e} rad")
-    assert err < SAME_CODE and np.abs(d["controller.u"] - r["u"]).max() < 1e-6
+    # the master records an output after the step that ends at t_n: the command held on
+    # [t_(n-1), t_n); the loop records the command held on [t_n, t_(n+1))
+    assert err < SAME_CODE and np.abs(d["controller.u"][1:] - r["u"][:-1]).max() < 1e-6
