@@ -111,8 +111,8 @@ def run(system: Union[str, System], *, scenario: Values | None = None, controlle
         t = n * h
         r = reference(t, sp)
         td = disturbance(t, sp)
-        x = plant_int.x
-        y = x[THM]
+        x = plant_int.x_view
+        y = float(x[THM])
         u_held = u  # the controller's output at the previous communication point
         if n % per_sample == 0:
             u = law.sample(r, y)

@@ -144,6 +144,12 @@ class PlantIntegrator:
             self._x[i] = float(v)
 
     @property
+    def x_view(self):
+        """The state container itself, not a copy (for loops that read a few states per step):
+        read only; it changes with the next :meth:`advance`."""
+        return self._x
+
+    @property
     def modes(self) -> tuple[int, int, int, int]:
         return tuple(int(m) for m in self._modes)
 
