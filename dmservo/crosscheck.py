@@ -88,10 +88,10 @@ def _plant_inputs(case: CrossCheckCase) -> np.ndarray:
 
 def _sine_scenario():
     """The paper's tracking scenario (Figs. 5-8) as the systems set it (``ssp/catalogue.py``)."""
-    from dmservo_scenario.signals import from_variables
+    from dmservo_scenario.signals import ScenarioParameters
     from dmservo_ssp.catalogue import SCENARIOS
 
-    return from_variables(SCENARIOS["sine"])
+    return ScenarioParameters.from_variables(SCENARIOS["sine"])
 
 
 def _controller_inputs(case: CrossCheckCase) -> np.ndarray:

@@ -77,23 +77,13 @@ def in_process_check(runs) -> dict[str, float]:
         params = run["parameters"]
         h = float(np.median(np.diff(run["time"])))
         ref = closed_loop.run(name, plant=params.get("plant"), controller=params.get("controller"),
-                              scenario=_scenario_values(params.get("scenario", {})),
+                              scenario=params.get("scenario"),
                               stop_time=float(run["time"][-1]), base_step=h)
         if len(ref["time"]) != len(run["time"]) or np.abs(ref["time"] - run["time"]).max() > 1e-9:
             raise RuntimeError(f"{name}: the in-process grid does not match the co-simulation's")
         run["theta_m_in_process"] = ref["theta_m"]
         out[name] = float(np.abs(ref["theta_m"] - run["theta_m"]).max())
     return out
-
-
-def _scenario_values(values: dict) -> dict:
-    """FMU parameter names of ServoScenario -> ScenarioParameters fields."""
-    import dataclasses
-
-    from dmservo_scenario.signals import from_variables
-
-    sp = from_variables(values)
-    return {f.name: getattr(sp, f.name) for f in dataclasses.fields(sp)}
 
 
 # ----------------------------------------------------------------------------------------------
@@ -258,7 +248,7 @@ def quicker_response(base_step: float = 0.001) -> list[dict]:
 
 def open_choices(base_step: float = 0.01) -> dict[str, list[dict]]:
     """How the metrics move when one open choice moves (the others at their defaults, default regime)."""
-    from dmservo_controller.ts_study import parameters_for
+    from .ts_study import parameters_for
 
     def row(label, plant=None, controller=None):
         out = {"value": label}

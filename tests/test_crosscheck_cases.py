@@ -13,7 +13,9 @@ import pytest
 
 from dmservo.crosscheck import CASES
 from dmservo.metrics import contact_metrics
-from dmservo_scenario.signals import ScenarioParameters, from_variables, reference
+from dmservo_scenario.signals import ScenarioParameters, reference
+
+from_variables = ScenarioParameters.from_variables
 from dmservo_ssp.catalogue import SCENARIOS
 
 
