@@ -67,5 +67,5 @@ def test_the_scenario_fmus_defaults_are_the_sine_scenario_of_the_systems():
 
 
 def test_unknown_scenario_variables_are_named():
-    with pytest.raises(ValueError, match=r"unknown scenario variable\(s\) sine_3_omega, thet_0; expected some of"):
+    with pytest.raises(ValueError, match=r"unknown ServoScenario parameter\(s\) 'sine_3_omega', 'thet_0'; expected some of"):
         from_variables({"sine_3_omega": 1.0, "thet_0": 0.0, "theta_0": 0.1})
