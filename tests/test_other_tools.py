@@ -169,9 +169,7 @@ def test_libcosim_runs_the_ssp_as_dmservo_jacobi(system, ssp_dir, background):
     columns = output_columns(ssp)
     execution = CosimExecution.from_ssp_file(str(ssp))  # step size from the SSD's OSP annotation
     # libcosim keeps time series of Reals and Integers only.  Its Booleans (the controller's
-    # saturated) would need a last-value observer, which reads every variable of every slave, also
-    # during initialization, where the plant refuses its derivatives (measured: "der(theta_1) is
-    # computed from the state, which exists after fmi2ExitInitializationMode"); they are left out
+    # saturated) would need a last-value observer read after every single step; they are left out
     # here (the Reals they follow from are compared bit for bit) and compared in Ecos below.
     series = CosimObserver.create_time_series(buffer_size=N_STEPS + 10)
     execution.add_observer(series)

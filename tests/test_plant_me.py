@@ -357,3 +357,22 @@ def test_the_derivative_variables_are_the_derivatives(plant_dir):
     assert cs.get("der(theta_m)", "der(theta_2)") == cs.get("omega_m", "omega_2")
     cs.terminate()
     cs.freeInstance()
+
+
+def test_derivatives_are_readable_in_initialization_mode_as_those_of_the_start_state(plant_dir):
+    # FMI 2.0 lets a host read every Real in Initialization Mode; libcosim's last-value observer
+    # does, for all variables of every slave.  They are the derivatives of the start state the
+    # values set so far give, the ones fmi2ExitInitializationMode then takes.
+    der = [f"der({n})" for n in STATE_NAMES]
+    s = LoggedSlave(plant_dir, "der_init")
+    s.instantiate(callbacks=s._callbacks, loggingOn=True)
+    s.setupExperiment(startTime=0.25)
+    s.enterInitializationMode()
+    s.setReal([s.vr["u"], s.vr["T_d"], s.vr["theta_m_0"]], [40.0, 3.0, 0.1])
+    during = s.getReal([s.vr[n] for n in der])
+    s.exitInitializationMode()
+    after = s.getReal([s.vr[n] for n in der])
+    assert during == after
+    assert any(abs(v) > 1.0 for v in during)  # u = 40 V drives the currents: not a trivial zero
+    s.terminate()
+    s.freeInstance()

@@ -171,7 +171,13 @@ class DualMotorPlant(SpecSlave):
         if name.startswith("der(") and name in DERIVATIVE_NAMES:
             integ = self.__dict__.get("_integrator")
             if integ is None:
-                raise FmuInputError(f"{name} is computed from the state, which exists after fmi2ExitInitializationMode")
+                # FMI 2.0 lets a host read derivatives in Initialization Mode: they are those of the
+                # start state the values set so far give (the state fmi2ExitInitializationMode takes)
+                setup = self._setup()
+                problems = setup.parameters.problems()
+                if problems:
+                    raise FmuInputError(f"{name} in Initialization Mode: " + "; ".join(problems))
+                integ = setup.integrator(self.start_time)
             return integ.derivatives(self.u, self.T_d)[DERIVATIVE_NAMES.index(name)]
         raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
 
