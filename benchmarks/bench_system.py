@@ -120,20 +120,26 @@ def run_libcosim(ssp_copy: Path, step: float, names: list[str]) -> Run:
     execution = CosimExecution.from_ssp_file(str(ssp_copy))
     observer = CosimObserver.create_time_series(buffer_size=n + 10)
     execution.add_observer(observer)
-    refs = {}
+    # libcosim keeps time series of Reals and Integers, not of Booleans (the controller's
+    # `saturated`): it records every other output, one column fewer than the other masters
+    kinds = {CosimVariableType.REAL.value: observer.time_series_real_samples,
+             CosimVariableType.INTEGER.value: observer.time_series_integer_samples}
+    refs, booleans = {}, 0
     for info in execution.slave_infos():
         for v in execution.slave_variables(info.index):
             name = f"{info.name.decode()}.{v.name.decode()}"
-            if name in names and v.type == CosimVariableType.REAL.value:
-                observer.start_time_series(info.index, v.reference, CosimVariableType.REAL)
-                refs[name] = (info.index, v.reference)
-    if len(refs) != len(names):
-        raise RuntimeError(f"libcosim: found {len(refs)} of the {len(names)} outputs")
+            if name in names and v.type in kinds:
+                observer.start_time_series(info.index, v.reference, CosimVariableType(v.type))
+                refs[name] = (info.index, v.reference, kinds[v.type])
+            elif name in names and v.type == CosimVariableType.BOOLEAN.value:
+                booleans += 1
+    if len(refs) + booleans != len(names):
+        raise RuntimeError(f"libcosim: found {len(refs) + booleans} of the {len(names)} outputs")
     if not execution.simulate_until(int(round(STOP * 1e9))):
         raise RuntimeError("libcosim: simulate_until failed")
     series = {}
-    for name, (index, vr) in refs.items():
-        times, _, values = observer.time_series_real_samples(index, vr, from_step=1, sample_count=n)
+    for name, (index, vr, samples) in refs.items():
+        times, _, values = samples(index, vr, from_step=1, sample_count=n)
         series[name] = np.array(values)
     del execution, observer
     return Run(np.array(times) / 1e9, series["plant.theta_m"], series["scenario.theta_ref"])
