@@ -128,7 +128,8 @@ class TimedWriter:
 
 class RowByRowCsvWriter:
     """The CSV writer before issue 14, for comparison: ``csv.writer``, one ``writerow`` a row
-    (``repr`` of every float; the same bytes as today's ``CsvWriter``), streamed to ``path``."""
+    (``repr`` of every float, Booleans as 0/1; the same bytes as today's ``CsvWriter``), streamed to
+    ``path``."""
 
     def __init__(self, path: Path) -> None:
         self.path = path
@@ -141,7 +142,8 @@ class RowByRowCsvWriter:
         self._writer.writerow(["time"] + [c.name for c in columns])
 
     def record(self, time_, values) -> None:
-        self._writer.writerow((time_, *values))
+        # Booleans as 0/1, the CSV's convention (CsvWriter); a bool is an int, so int() is exact
+        self._writer.writerow((time_, *(int(v) if v is True or v is False else v for v in values)))
 
     def finish(self, ok) -> None:
         self._file.close()

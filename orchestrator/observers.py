@@ -55,6 +55,10 @@ class Observer(Protocol):
         """Called once at the end, also after a failure (``ok`` False)."""
 
 
+#: struct codes of the packed row of :class:`_Blocks`, by numpy type (the block's unaligned layout)
+_STRUCT_CODES = {np.dtype(np.float64): "d", np.dtype(np.int32): "i", np.dtype(np.bool_): "?"}
+
+
 def result_dtype(columns: Sequence[Column]) -> np.dtype:
     return np.dtype([("time", np.float64)] + [(c.name, _NUMPY_TYPES.get(c.type, object)) for c in columns])
 
@@ -178,6 +182,31 @@ def format_csv_rows(block: np.ndarray) -> bytes:
     return b"".join(parts)
 
 
+def format_mixed_rows(block: np.ndarray) -> bytes | None:
+    """The rows of a structured block of Real, Integer and Boolean columns as CSV lines, as
+    ``csv.writer`` writes them with Booleans as 0/1; None where this way does not apply (a String
+    column, a non-finite Real, no orjson): the caller then writes them through ``csv.writer``.
+    orjson formats the rows' Python floats as it formats a float64 array (the digits of repr, the
+    notation fixed by :func:`_repr_notation`) and the integers as ``str`` does."""
+    if orjson is None or len(block) == 0:
+        return None if orjson is None else b""
+    dtype = block.dtype
+    plain = []
+    for name in dtype.names:
+        t = dtype[name]
+        if t == np.float64:
+            if not np.isfinite(block[name]).all():
+                return None
+            plain.append((name, t))
+        elif t == np.int32 or t == np.bool_:
+            plain.append((name, np.int32))  # a Boolean as 0/1
+        else:
+            return None
+    rows = block.astype(np.dtype(plain)).tolist()
+    text = orjson.dumps(rows)[2:-2].replace(b"],[", b"\r\n")
+    return _repr_notation(text) + b"\r\n"
+
+
 class _Blocks:
     """Rows gathered into a preallocated block and handed to ``flush_to`` whenever it is full, and
     at the end: the file writers format and write whole blocks, never a row at a time, and nothing
@@ -195,17 +224,19 @@ class _Blocks:
         self.count = 0  # rows handed over so far
         self.n = 0  # rows in the block
         width = len(self.dtype)
-        if self.floats:
-            self._row = struct.Struct(f"={width}d")
+        codes = [_STRUCT_CODES.get(self.dtype[i]) for i in range(width)]
+        if None not in codes:  # Reals, Integers, Booleans: packed as numpy lays out the block
+            self._row = struct.Struct("=" + "".join(codes))
             self._buffer = bytearray(self._row.size * rows)
-            self._view = np.frombuffer(self._buffer, dtype=np.float64).reshape(rows, width)
-            self.array = self._view.view(self.dtype).reshape(rows)
-            self.add = self._add_floats
-        else:
+            self.array = np.frombuffer(self._buffer, dtype=self.dtype).reshape(rows)
+            self._view = (np.frombuffer(self._buffer, dtype=np.float64).reshape(rows, width)
+                          if self.floats else None)
+            self.add = self._add_packed
+        else:  # a String column
             self._view = None
             self.array = np.zeros(rows, dtype=self.dtype)
 
-    def _add_floats(self, time: float, values: Sequence[Value]) -> None:
+    def _add_packed(self, time: float, values: Sequence[Value]) -> None:
         self._row.pack_into(self._buffer, self.n * self._row.size, time, *values)
         self.n += 1
         if self.n == self.rows:
@@ -288,7 +319,11 @@ class CsvWriter(_BlockFileWriter):
         if floats is not None:
             self._file.write(format_csv_rows(floats))
             return
-        # Integer, Boolean or String columns: csv.writer row by row (Booleans as 0/1)
+        text = format_mixed_rows(block)
+        if text is not None:
+            self._file.write(text)
+            return
+        # String columns, or no orjson: csv.writer row by row (Booleans as 0/1)
         text = io.StringIO(newline="")
         writer = csv.writer(text)
         bools = [i for i, name in enumerate(block.dtype.names) if block.dtype[name] == np.bool_]

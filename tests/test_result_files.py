@@ -15,7 +15,7 @@ from dmservo_orchestrator.modeldescription import VariableInfo
 from dmservo_orchestrator.inputs import SignalSource, read_signals
 from dmservo_orchestrator.master import Master
 from dmservo_orchestrator.observers import (
-    BLOCK_ROWS, Column, CsvWriter, ParquetWriter, ProgressBar, format_csv_rows, result_writer,
+    BLOCK_ROWS, Column, CsvWriter, ParquetWriter, ProgressBar, format_csv_rows, format_mixed_rows, result_writer,
 )
 from fakes import clock, gain
 
@@ -56,6 +56,68 @@ def test_csv_rows_with_a_few_small_values_and_with_non_finite_ones_are_byte_iden
     assert format_csv_rows(a) == csv_writer_text(a)
     a[10, 1], a[11, 4], a[12, 0] = math.nan, math.inf, -math.inf  # orjson would write null
     assert format_csv_rows(a) == csv_writer_text(a)
+
+
+def mixed_block(rng, n: int) -> np.ndarray:
+    """Reals over the whole exponent range beside Integers (to the int32 limits) and Booleans,
+    as the controller's n_samples and saturated sit among the Reals of a result."""
+    reals = random_block(rng, n, wide=True)
+    dtype = [("time", np.float64), ("a", np.float64), ("n", np.int32), ("b", np.bool_), ("c", np.float64),
+             ("m", np.int32)]
+    block = np.zeros(n, dtype=dtype)
+    block["time"], block["a"], block["c"] = reals[:, 0], reals[:, 2], reals[:, 3]
+    block["n"] = rng.integers(-2 ** 31, 2 ** 31, n, dtype=np.int64).astype(np.int32)
+    block["n"][:2] = [-2 ** 31, 2 ** 31 - 1]
+    block["b"] = rng.integers(0, 2, n).astype(bool)
+    block["m"] = rng.integers(0, 10_000, n)
+    return block
+
+
+def csv_writer_text_01(block: np.ndarray) -> bytes:
+    """csv.writer's text with Booleans as 0/1 (the CSV's convention for them)."""
+    bools = [i for i, name in enumerate(block.dtype.names) if block.dtype[name] == np.bool_]
+    rows = []
+    for row in block.tolist():
+        row = list(row)
+        for i in bools:
+            row[i] = int(row[i])
+        rows.append(row)
+    f = io.StringIO(newline="")
+    csv.writer(f).writerows(rows)
+    return f.getvalue().encode()
+
+
+def test_rows_with_integer_and_boolean_columns_are_csv_writers_with_booleans_as_0_1():
+    rng = np.random.default_rng(12)
+    for _ in range(5):
+        block = mixed_block(rng, 2000)
+        assert format_mixed_rows(block) == csv_writer_text_01(block)
+    block["a"][3] = math.nan  # orjson would write null: the caller's csv.writer path takes it
+    assert format_mixed_rows(block) is None
+
+
+def test_a_run_with_integer_and_boolean_outputs_writes_the_csv_text_of_csv_writer(tmp_path):
+    from dmservo_orchestrator.observers import _Blocks
+
+    columns = [Column("x.a", "Real"), Column("x.n", "Integer"), Column("x.b", "Boolean")]
+    written = []
+    blocks = _Blocks(columns, lambda block, floats: written.append((block.copy(), floats)), rows=7)
+    for k in range(20):
+        blocks.add(k * 0.5, (k / 3.0, k - 10, k % 3 == 0))
+    blocks.flush()
+    got = np.concatenate([b for b, _ in written])
+    assert all(f is None for _, f in written)  # not all Reals: no float view
+    assert got["x.n"].tolist() == [k - 10 for k in range(20)]
+    assert got["x.b"].tolist() == [k % 3 == 0 for k in range(20)]
+    assert got["x.a"].tolist() == [k / 3.0 for k in range(20)]
+    out = tmp_path / "r.csv"
+    w = CsvWriter(out)
+    w.start(columns, 20)
+    for row in got.tolist():
+        w.record(row[0], row[1:])
+    w.finish(True)
+    header = b"time,x.a,x.n,x.b\r\n"
+    assert out.read_bytes() == header + csv_writer_text_01(got)
 
 
 def two_fakes():
