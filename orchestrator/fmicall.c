@@ -8,6 +8,8 @@
  *     Call(DO_STEP, fn, instance, None, release_gil, worst_success, on_error)(t, h)   -> None
  *     Call(GET_REAL, fn, instance, vrs, release_gil, worst_success, on_error)()        -> [float, ...]
  *     Call(SET_REAL, fn, instance, vrs, release_gil, worst_success, on_error)(values)  -> None
+ *     Call(GET_INTEGER, fn, instance, vrs, release_gil, worst_success, on_error)()     -> [int, ...]
+ *     Call(GET_BOOLEAN, fn, instance, vrs, release_gil, worst_success, on_error)()     -> [bool, ...]
  *
  * fn and instance are addresses (ints); vrs a sequence of value references. A status above
  * worst_success calls on_error(status), which raises (its exception is passed on); values that
@@ -26,10 +28,12 @@
 #include <stdlib.h>
 #include <string.h>
 
-enum { DO_STEP = 0, GET_REAL = 1, SET_REAL = 2 };
+enum { DO_STEP = 0, GET_REAL = 1, SET_REAL = 2, GET_INTEGER = 3, GET_BOOLEAN = 4 };
 
 typedef int (*DoStepFn)(void *, double, double, int);
 typedef int (*ValuesFn)(void *, const unsigned int *, size_t, double *);
+/* fmi2GetInteger and fmi2GetBoolean: fmi2Integer and fmi2Boolean are both int in FMI 2.0 */
+typedef int (*IntValuesFn)(void *, const unsigned int *, size_t, int *);
 
 typedef struct {
     PyObject_HEAD
@@ -80,10 +84,22 @@ static int call_values(Call *self) {
     return status;
 }
 
+static int call_int_values(Call *self) { /* into buf, read as n ints (an int is no larger than a double) */
+    int status;
+    if (self->release_gil) {
+        Py_BEGIN_ALLOW_THREADS
+        status = ((IntValuesFn)self->fn)(self->instance, self->vr, (size_t)self->n, (int *)self->buf);
+        Py_END_ALLOW_THREADS
+    } else {
+        status = ((IntValuesFn)self->fn)(self->instance, self->vr, (size_t)self->n, (int *)self->buf);
+    }
+    return status;
+}
+
 static PyObject *Call_vectorcall(PyObject *callable, PyObject *const *args, size_t nargsf, PyObject *kwnames) {
     Call *self = (Call *)callable;
     Py_ssize_t nargs = PyVectorcall_NARGS(nargsf), i;
-    static const Py_ssize_t NARGS[] = {2, 0, 1};
+    static const Py_ssize_t NARGS[] = {2, 0, 1, 0, 0};
     int status;
     if (kwnames && PyTuple_GET_SIZE(kwnames)) {
         PyErr_SetString(PyExc_TypeError, "Call takes no keyword arguments");
@@ -115,6 +131,23 @@ static PyObject *Call_vectorcall(PyObject *callable, PyObject *const *args, size
                 return NULL;
             }
             PyList_SET_ITEM(list, i, f);
+        }
+        return list;
+    }
+    case GET_INTEGER:
+    case GET_BOOLEAN: {
+        PyObject *list;
+        const int *values = (const int *)self->buf;
+        status = call_int_values(self);
+        if (status > self->worst_success) return fail(self, status);
+        if (!(list = PyList_New(self->n))) return NULL;
+        for (i = 0; i < self->n; i++) {
+            PyObject *v = self->kind == GET_BOOLEAN ? PyBool_FromLong(values[i]) : PyLong_FromLong(values[i]);
+            if (!v) {
+                Py_DECREF(list);
+                return NULL;
+            }
+            PyList_SET_ITEM(list, i, v);
         }
         return list;
     }
@@ -163,8 +196,8 @@ static PyObject *Call_new(PyTypeObject *type, PyObject *args, PyObject *kwargs) 
     }
     if (!PyArg_ParseTuple(args, "iOOOpiO:Call", &kind, &fn, &instance, &vrs, &release_gil, &worst_success, &on_error))
         return NULL;
-    if (kind < DO_STEP || kind > SET_REAL) {
-        PyErr_Format(PyExc_ValueError, "kind = %d: expected DO_STEP, GET_REAL or SET_REAL", kind);
+    if (kind < DO_STEP || kind > GET_BOOLEAN) {
+        PyErr_Format(PyExc_ValueError, "kind = %d: expected DO_STEP, GET_REAL, SET_REAL, GET_INTEGER or GET_BOOLEAN", kind);
         return NULL;
     }
     if (!PyCallable_Check(on_error)) {
@@ -237,7 +270,9 @@ PyMODINIT_FUNC PyInit__fmicall(void) {
     if (PyType_Ready(&CallType) < 0) return NULL;
     if (!(m = PyModule_Create(&module))) return NULL;
     if (PyModule_AddObjectRef(m, "Call", (PyObject *)&CallType) < 0 || PyModule_AddIntConstant(m, "DO_STEP", DO_STEP) < 0
-        || PyModule_AddIntConstant(m, "GET_REAL", GET_REAL) < 0 || PyModule_AddIntConstant(m, "SET_REAL", SET_REAL) < 0) {
+        || PyModule_AddIntConstant(m, "GET_REAL", GET_REAL) < 0 || PyModule_AddIntConstant(m, "SET_REAL", SET_REAL) < 0
+        || PyModule_AddIntConstant(m, "GET_INTEGER", GET_INTEGER) < 0
+        || PyModule_AddIntConstant(m, "GET_BOOLEAN", GET_BOOLEAN) < 0) {
         Py_DECREF(m);
         return NULL;
     }

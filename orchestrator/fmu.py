@@ -34,6 +34,7 @@ import collections
 import ctypes
 import itertools
 import logging
+import operator
 import os
 import shutil
 import tempfile
@@ -326,6 +327,9 @@ class FmuComponent:
                 return buf[:]
             return get_reals
 
+        if all(plan[0] != "String" for plan in plans):
+            return self._mixed_getter(plans, n)
+
         def get() -> list[Value]:
             out: list[Value] = [None] * n  # type: ignore[list-item]
             for t, idx, vrs, buf, function, addresses in plans:
@@ -340,6 +344,44 @@ class FmuComponent:
                     out[i] = v
             return out
         return get
+
+    def _mixed_getter(self, plans, n: int) -> Callable[[], list[Value]]:
+        """A getter of Reals beside a few Integers and Booleans (the controller's n_samples and
+        saturated): one call per type through the C helper where it is loaded (else its bound ctypes
+        call), merged into the outputs' order by one precomputed permutation."""
+        readers, order = [], []
+        for t, idx, vrs, buf, function, addresses in plans:
+            read = self._helper_call(f"GET_{t.upper()}", f"fmi2Get{t}", list(vrs))
+            if read is None:
+                read = self._typed_reader(f"fmi2Get{t}", function, addresses, buf, t == "Boolean")
+            readers.append(read)
+            order += idx
+        position = {out_index: k for k, out_index in enumerate(order)}
+        arrange = operator.itemgetter(*(position[i] for i in range(n)))
+        readers = tuple(readers)
+
+        if n == 1:
+            return lambda: [arrange(readers[0]())]
+
+        def get_mixed() -> list[Value]:
+            values: list[Value] = []
+            for read in readers:
+                values += read()
+            return list(arrange(values))
+        return get_mixed
+
+    def _typed_reader(self, name: str, function, addresses, buf, boolean: bool) -> Callable[[], list[Value]]:
+        """One bound fmi2Get<Type> call into ``buf``, its status checked, its values as a list."""
+        check = self._check
+        if boolean:
+            def read() -> list[Value]:
+                check(name, function(*addresses))
+                return [v != 0 for v in buf]
+        else:
+            def read() -> list[Value]:
+                check(name, function(*addresses))
+                return buf[:]
+        return read
 
     def setter(self, names: Sequence[str]) -> Callable[[Sequence[Value]], None]:
         from fmpy.fmi2 import fmi2Boolean, fmi2Integer, fmi2Real, fmi2ValueReference

@@ -179,3 +179,19 @@ def test_an_integer_beyond_32_bits_is_refused_without_a_call(component):
         c.setter(["vInteger"])([2 ** 31])
     assert (info.value.function, info.value.status) == ("fmi2SetInteger", ERROR)
     assert "outside the range of fmi2Integer" in str(info.value) and binary.called[before:] == []
+
+
+def test_a_getter_of_mixed_types_keeps_the_order_and_checks_each_call(component):
+    # the controller's outputs: Reals with an Integer and a Boolean among them (one call per type)
+    c, binary = component
+    binary.values.update({0: 2.5, 1: -3, 2: 0})
+    get = c.getter(["vBoolean", "vReal", "vInteger", "vReal"])
+    assert get() == [False, 2.5, -3, 2.5]
+    binary.values[2] = 1
+    assert get() == [True, 2.5, -3, 2.5]
+    for function in ("fmi2GetReal", "fmi2GetInteger", "fmi2GetBoolean"):
+        binary.status = {function: ERROR}
+        with pytest.raises(FmiCallError) as info:
+            get()
+        assert (info.value.function, info.value.status) == (function, ERROR)
+    binary.status = {}

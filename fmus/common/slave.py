@@ -56,6 +56,10 @@ class SpecSlave(Fmi2Slave):
         self._real_attr = {first + i: sys.intern(v.name) for i, v in enumerate(self.VARIABLES) if v.type == "Real"}
         self._real_inputs = {first + i: (sys.intern(v.name), *_open_range(v)) for i, v in enumerate(self.VARIABLES)
                              if v.type == "Real" and v.causality == "input"}
+        # and of get_integer/get_boolean: a master that records every output reads the
+        # controller's n_samples and saturated every step too
+        self._integer_attr = {first + i: sys.intern(v.name) for i, v in enumerate(self.VARIABLES) if v.type == "Integer"}
+        self._boolean_attr = {first + i: sys.intern(v.name) for i, v in enumerate(self.VARIABLES) if v.type == "Boolean"}
         # The same tables for the project's native FMI wrapper, which then reads and stores these
         # values without calling get_real/set_real (see FastInput in native/fmi2_python.c).
         size = first + len(self.VARIABLES)
@@ -113,6 +117,20 @@ class SpecSlave(Fmi2Slave):
             return [float(getattr(self, attr[vr])) for vr in vrs]
         except KeyError:  # not one of our Reals: pythonfmu's path raises its own error
             return super().get_real(vrs)
+
+    def get_integer(self, vrs):
+        attr = self._integer_attr
+        try:
+            return [int(getattr(self, attr[vr])) for vr in vrs]
+        except KeyError:
+            return super().get_integer(vrs)
+
+    def get_boolean(self, vrs):
+        attr = self._boolean_attr
+        try:
+            return [bool(getattr(self, attr[vr])) for vr in vrs]
+        except KeyError:
+            return super().get_boolean(vrs)
 
     def set_real(self, vrs, values):
         inputs = self._real_inputs
