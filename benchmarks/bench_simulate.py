@@ -8,7 +8,8 @@ one warm-up round; medians.  CPU is the children's user + system time.
 * ``dmservo simulate SSP --stop-time 60 --output-file run.csv -q`` (the default Gauss-Seidel) and
   ``--algorithm jacobi`` (the coupling of the other two): every output to CSV;
 * libcosim (libcosimpy, ``numWorkerThreads="0"``, 1 ms) on the same SSP, its time-series observer
-  on the same 21 outputs, kept in memory (no file: an advantage to it);
+  on the same outputs (all but the Booleans, which it keeps no time series of), kept in memory (no file:
+  an advantage to it);
 * fmpy's ``simulate_ssp`` (1 ms, the SSD's parameter set), its result in memory (the same);
 * start-up: ``python -c pass``, ``python -c "import numba"``, ``dmservo simulate`` of one step
   (everything but the steps and the rows), also with ``DMSERVO_NO_NUMBA=1`` (the plant's kernel

@@ -10,7 +10,7 @@ step, record every output connector at every step, free):
   the SSD's bindings) and the step;
 * libcosim (libcosimpy ``CosimExecution.from_ssp_file``, Jacobi) on a copy of the SSP whose
   ``osp:FixedStepAlgorithm`` has ``numWorkerThreads="0"`` (no thread pool) and the step as
-  ``baseStepSize``, with a time-series observer on the same 21 outputs;
+  ``baseStepSize``, with a time-series observer on the same outputs (all but the Booleans);
 * the same plant and controller code in-process, without FMI (``dmservo.closed_loop.run``, the
   Gauss-Seidel loop of the master's default): the FMI overhead.
 
@@ -225,7 +225,7 @@ def measure(build_dir: Path, repeats: int, thread_pool: bool = False, steps=(0.0
         for algorithm in ("gauss-seidel", "jacobi"):
             results = [run_master(ssp, algorithm, step, timing=True)[1] for _ in range(repeats)]
             breakdown[(algorithm, step)] = results
-    return {"rows": rows, "breakdown": breakdown, "ssp": ssp}
+    return {"rows": rows, "breakdown": breakdown, "ssp": ssp, "outputs": names}
 
 
 def untimed(rows: list[Row], algorithm: str, step: float) -> Row:

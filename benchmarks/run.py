@@ -157,7 +157,8 @@ def _suite(args, build_dir: Path) -> list[str]:
     out += ["### 2. The `sine_facac` system: this master, fmpy's runner and libcosim", "",
             "`benchmarks/bench_system.py`: the same SSP archive for all (libcosim gets a copy whose "
             "`osp:FixedStepAlgorithm` carries `numWorkerThreads=\"0\"` and the step as `baseStepSize`); every "
-            "run records all 21 output connectors at every step. The result columns check that the runs compute "
+            f"run records all {len(system['outputs'])} output connectors at every step (libcosim, which keeps no "
+            "time series of Booleans, all but the controller's `saturated`). The result columns check that the runs compute "
             "the same thing: Jacobi runs against this master's Jacobi run, the 10 ms Gauss-Seidel run against "
             "the 1 ms one (at the common instants), the in-process loop against the co-simulation.", ""]
     out += bench_system.tables(system, repeats) + [""]
