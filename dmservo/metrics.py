@@ -204,6 +204,21 @@ def scenario_metrics(scenario, run) -> dict[str, float]:
     raise ValueError(f"scenario.reference = {kind!r}: expected {STEP} (step) or {SINES} (sum of sines)")
 
 
+#: The unit of every metric this module computes (step, tracking and contact metrics), for the
+#: tables and plots that show them: "1" for a share of samples, "count" for a number of events
+UNITS: dict[str, str] = {
+    "rise_time": "s", "overshoot": "%", "settling_time": "s", "steady_state_error": "rad",
+    "disturbance_deviation": "rad", "recovery_time": "s",
+    "max_error_first_second": "rad", "rms_error_before": "rad", "max_error_before": "rad",
+    "rms_error_after": "rad", "max_error_after": "rad", "max_error_disturbance_second": "rad",
+    "u_max_abs": "V", "u_rms": "V",
+    "gear_1_out_share": "1", "gear_2_out_share": "1", "both_out_share": "1",
+    "contact_changes_1": "count", "contact_changes_2": "count", "flank_crossings_1": "count",
+    "flank_crossings_2": "count", "stick_events_1": "count", "stick_events_2": "count",
+    "stick_share_1": "1", "stick_share_2": "1",
+}
+
+
 def scenario_metric_names(reference: int) -> list[str]:
     """The keys :func:`scenario_metrics` returns for the reference kind ``reference``."""
     # the names only: any run the metrics accept will do

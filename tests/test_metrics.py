@@ -83,3 +83,12 @@ def test_contact_metrics_count_gaps_crossings_and_sticks():
     assert (m["flank_crossings_1"], m["flank_crossings_2"]) == (0, 1)
     assert (m["stick_events_1"], m["stick_events_2"]) == (2, 0)
     assert m["stick_share_1"] == pytest.approx(0.5) and m["stick_share_2"] == 0.0
+
+
+def test_every_metric_has_its_unit():
+    from dmservo.metrics import UNITS, contact_metrics, scenario_metric_names
+
+    t = np.linspace(0.0, 1.0, 101)
+    z = np.zeros_like(t)
+    names = set(scenario_metric_names(0)) | set(scenario_metric_names(1)) | set(contact_metrics(t, z, z, z, z))
+    assert names == set(UNITS)

@@ -9,6 +9,7 @@ from typing import Sequence
 import numpy as np
 
 from ..fileio import atomic_output
+from ..metrics import UNITS
 from ..study_spec import StudySpec
 from .systems import OK, STATUSES
 
@@ -91,14 +92,8 @@ def format_summary(summary: dict) -> str:
         for n in names:
             v = summary["systems"][n]["metrics"].get(m)
             cells.append(f"{'-':>20}{'-':>10}" if v is None else f"{_g(v['median']):>20}{_g(v['p95']):>10}")
-        lines.append(f"{m + ' (' + _UNITS.get(m, '') + ')':<36}" + "".join(cells))
+        lines.append(f"{m + ' (' + UNITS.get(m, '') + ')':<36}" + "".join(cells))
     return "\n".join(lines)
-
-
-_UNITS = {"rms_error_before": "rad", "rms_error_after": "rad", "max_error_disturbance_second": "rad",
-          "max_error_before": "rad", "max_error_after": "rad", "settling_time": "s", "rise_time": "s",
-          "recovery_time": "s", "overshoot": "%", "disturbance_deviation": "rad", "steady_state_error": "rad",
-          "u_max_abs": "V", "u_rms": "V"}
 
 
 def study_title(spec: StudySpec) -> str:
@@ -146,7 +141,7 @@ def plot_study(table, systems: Sequence[str], path: Path | str, metrics: Sequenc
         ax.set_xticks(range(1, len(names) + 1), [f"{k}\n(n = {len(data[k])})" for k in names], fontsize=8)
         for j, k in enumerate(names, 1):
             ax.plot(j + rng.uniform(-0.15, 0.15, len(data[k])), data[k], ".", ms=3, alpha=0.45, color=f"C{j - 1}")
-        ax.set_title(f"{m} ({_UNITS.get(m, '')})", fontsize=9)
+        ax.set_title(f"{m} ({UNITS.get(m, '')})", fontsize=9)
         ax.grid(alpha=0.3, axis="y")
     for ax in list(axes.flat)[n:]:
         ax.set_visible(False)
