@@ -2,6 +2,9 @@
 (safe to rerun: each file is replaced atomically)."""
 from __future__ import annotations
 
+import hashlib
+import importlib.util
+import sys
 from pathlib import Path
 from typing import Callable
 
@@ -9,8 +12,40 @@ from .fmubuild import NativeBinaries, build_fmu
 from .targets import TARGETS
 
 
+#: the packages whose files make the FMUs, the SSPs and the build: any change to one of their
+#: sources makes a build folder stale (conservative: a change anywhere in them rebuilds)
+SOURCE_PACKAGES = ("dmservo_fmu_common", "dmservo_plant", "dmservo_controller", "dmservo_scenario", "dmservo_ssp",
+                   "dmservo_orchestrator", "dmservo")
+_SOURCE_SUFFIXES = {".py", ".c", ".h", ".pxd", ".ssd", ".csv"}
+#: beside fmus/ and ssp/ in a build folder: the digest of the sources it was built from
+STAMP = "sources.sha256"
+
+
+def sources_digest() -> str:
+    """SHA-256 over the source files of :data:`SOURCE_PACKAGES` (paths and bytes) and this Python's
+    version (the wrapper and the plant's kernel are compiled for it)."""
+    h = hashlib.sha256(sys.version.encode())
+    for package in SOURCE_PACKAGES:
+        spec = importlib.util.find_spec(package)
+        if spec is None or not spec.submodule_search_locations:
+            raise RuntimeError(f"the package {package} is not installed (pip install -e .)")
+        root = Path(next(iter(spec.submodule_search_locations)))
+        for f in sorted(root.rglob("*")):
+            if f.suffix in _SOURCE_SUFFIXES and "__pycache__" not in f.parts and f.is_file():
+                h.update(f"{package}/{f.relative_to(root).as_posix()}\0".encode())
+                h.update(f.read_bytes())
+    return h.hexdigest()
+
+
 def build_all(out_dir: Path, stock_binary: bool = False, only: list[str] | None = None) -> list[Path]:
-    """Build the project's FMUs and return their paths."""
+    """Build the project's FMUs and return their paths.  A whole build records the digest of its
+    sources in ``out_dir/sources.sha256`` (what :func:`ensure_built` compares); a build of some
+    FMUs only removes it, since the folder then mixes builds."""
+    from .fileio import write_atomic
+
+    stamp = Path(out_dir) / STAMP
+    stamp.unlink(missing_ok=True)
+    digest = sources_digest()
     known = {t.model_identifier for t in TARGETS}
     if only:
         unknown = sorted(set(only) - known)
@@ -40,17 +75,29 @@ def build_all(out_dir: Path, stock_binary: bool = False, only: list[str] | None 
         from .crosscheck import write_all
 
         write_all(fmus, out_dir / "cross-check")
+    if not only:
+        write_atomic(stamp, digest + "\n", what="build record")
     return fmus + ssps
 
 
 def ensure_built(build_dir: Path, progress: Callable[[str], None]) -> dict[str, Path]:
     """The packed SSP of every system of the catalogue (``ssp/catalogue.py``), by name, in
-    ``build_dir/ssp``; builds the FMUs and SSPs first if any is missing (``progress`` says so)."""
+    ``build_dir/ssp``; builds the FMUs and SSPs first if any is missing or the folder was built
+    from other sources than the installed ones (``progress`` says so)."""
     from dmservo_ssp.catalogue import SYSTEMS
 
     ssps = {name: Path(build_dir) / "ssp" / f"{name}.ssp" for name in SYSTEMS}
+    stamp = Path(build_dir) / STAMP
+    recorded = stamp.read_text().strip() if stamp.is_file() else None
+    why = None
     if not all(p.exists() for p in ssps.values()):
-        progress(f"building the FMUs and SSPs into {build_dir} ...")
+        why = "building the FMUs and SSPs"
+    elif recorded is None:
+        why = f"no record of the sources {build_dir} was built from: rebuilding"
+    elif recorded != sources_digest():
+        why = f"the sources changed since {build_dir} was built: rebuilding"
+    if why:  # results from FMUs of other sources would be silently wrong
+        progress(f"{why} into {build_dir} ...")
         build_all(Path(build_dir))
     missing = [str(p) for p in ssps.values() if not p.exists()]
     if missing:
