@@ -13,6 +13,7 @@ import hashlib
 import io
 import os
 import shutil
+import signal
 import subprocess
 import sys
 import textwrap
@@ -264,7 +265,21 @@ def test_a_wrong_guid_is_refused(probe_fmu, opened):
     assert "is not the GUID of this FMU" in messages("zero_guid")[0]
 
 
-def test_a_ctrl_c_in_fmu_code_is_the_hosts_keyboard_interrupt(probe_fmu, opened):
+@pytest.fixture
+def sigint_handled():
+    """Python's own SIGINT handler for the test: a shell that starts the tests in the background
+    (or CI under nohup) hands them SIGINT ignored, and an ignored Ctrl-C interrupts nothing."""
+    before = signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield
+    signal.signal(signal.SIGINT, before)
+
+
+def _sigint_default() -> None:
+    """preexec_fn of a child that must see Ctrl-C (see sigint_handled)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
+def test_a_ctrl_c_in_fmu_code_is_the_hosts_keyboard_interrupt(probe_fmu, opened, sigint_handled):
     """Issue 11, item 8: the interrupt comes while the FMU's Python code runs; the wrapper returns
     fmi2Error and re-arms it, so that the host's next bytecode raises KeyboardInterrupt (before,
     the host saw only a failed call, which a loop that treats failures as data swallows)."""
@@ -281,7 +296,7 @@ def test_a_ctrl_c_in_fmu_code_is_the_hosts_keyboard_interrupt(probe_fmu, opened)
     assert messages("interrupted")[-1].startswith("KeyboardInterrupt")
 
 
-def test_a_ctrl_c_in_fmu_code_stops_a_loop_of_runs_and_frees_the_fmus(probe_fmu):
+def test_a_ctrl_c_in_fmu_code_stops_a_loop_of_runs_and_frees_the_fmus(probe_fmu, sigint_handled):
     from dmservo_orchestrator.fmu import FmuComponent
     from dmservo_orchestrator.errors import SimulationError
     from dmservo_orchestrator.master import Master
@@ -424,13 +439,12 @@ def test_sys_path_and_modules_after_50_runs(systems):
 
 def test_ctrl_c_during_dmservo_simulate_is_an_interrupt_not_an_fmu_failure(systems, tmp_path):
     """Before, Ctrl-C mostly came while FMU code ran and the CLI reported an FMU failure."""
-    import signal
     import time
 
     out = tmp_path / "long.csv"
     proc = subprocess.Popen([sys.executable, "-m", "dmservo.cli", "simulate", str(systems["original"]),
                              "--stop-time", "1000", "--output-file", str(out)],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=_sigint_default)
     try:
         while not list(tmp_path.glob(".long.csv.*.partial")):  # the run is under way
             assert proc.poll() is None, proc.communicate()
