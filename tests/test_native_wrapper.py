@@ -367,7 +367,7 @@ def test_compile_wrapper_is_cached_and_reports_errors(tmp_path):
 
 # -- the fast paths of fmi2GetReal / fmi2SetReal (tables offered by the slave) -----------------------
 FAST_PROBE = textwrap.dedent('''
-    from pythonfmu import Fmi2Causality, Fmi2Initial, Fmi2Slave, Fmi2Variability, Integer, Real
+    from pythonfmu import Boolean, Fmi2Causality, Fmi2Initial, Fmi2Slave, Fmi2Variability, Integer, Real
 
     class FastProbe(Fmi2Slave):
         def __init__(self, **kwargs):
@@ -381,8 +381,22 @@ FAST_PROBE = textwrap.dedent('''
             self.register_variable(Real("w", getter=lambda: self.w, **out))                  # 4: a str attribute
             self.register_variable(Integer("python_calls", getter=lambda: self.python_calls,
                                            variability=Fmi2Variability.discrete, **out))  # 5
-            self._fmi2_real_attributes = ("a", None, "y", None, "w", None)
-            self._fmi2_real_inputs = (("a", -1.0, 1.0), None, None, None, None, None)
+            self.n, self.flag, self.typed_calls = 4, True, 0.0
+            self.register_variable(Integer("n", variability=Fmi2Variability.discrete, **out))  # 6: fast Integer
+            self.register_variable(Boolean("flag", variability=Fmi2Variability.discrete, **out))  # 7: fast Boolean
+            self.register_variable(Real("typed_calls", **out))  # 8: get_integer/get_boolean calls, fast
+            self._fmi2_real_attributes = ("a", None, "y", None, "w", None, None, None, "typed_calls")
+            self._fmi2_real_inputs = (("a", -1.0, 1.0), None, None, None, None, None, None, None, None)
+            self._fmi2_integer_attributes = (None,) * 6 + ("n", None, None)
+            self._fmi2_boolean_attributes = (None,) * 7 + ("flag", None)
+
+        def get_integer(self, vrs):
+            self.typed_calls += 1
+            return super().get_integer(vrs)
+
+        def get_boolean(self, vrs):
+            self.typed_calls += 1
+            return super().get_boolean(vrs)
 
         def get_real(self, vrs):
             self.python_calls += 1
@@ -399,7 +413,7 @@ FAST_PROBE = textwrap.dedent('''
             self.y = self.a + self.b
             return True
 ''')
-A, B, FY, FZ, FW, CALLS = range(6)
+A, B, FY, FZ, FW, CALLS, FN, FFLAG, TYPED = range(9)
 
 
 @pytest.fixture(scope="module")
@@ -439,6 +453,15 @@ def test_fast_paths_read_and_store_the_attributes_without_python(fast_probe):
     fmu.doStep(0.0, 0.1)
     assert fmu.getReal([A, FY]) == [0.5, 0.5]
     assert fmu.getInteger([CALLS])[0] == calls  # neither set_real nor get_real was called
+
+
+def test_integers_and_booleans_in_the_tables_are_read_without_python(fast_probe):
+    fmu = fast_probe
+    typed = fmu.getReal([TYPED])[0]
+    assert fmu.getInteger([FN]) == [4] and fmu.getBoolean([FFLAG]) == [True]
+    assert fmu.getReal([TYPED])[0] == typed  # neither get_integer nor get_boolean was called
+    fmu.getInteger([CALLS])  # not in the table: get_integer
+    assert fmu.getReal([TYPED])[0] == typed + 1
 
 
 def test_fast_paths_leave_everything_else_to_the_slave(fast_probe):

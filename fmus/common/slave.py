@@ -64,6 +64,8 @@ class SpecSlave(Fmi2Slave):
         # values without calling get_real/set_real (see FastInput in native/fmi2_python.c).
         size = first + len(self.VARIABLES)
         self._fmi2_real_attributes = tuple(self._real_attr.get(vr) for vr in range(size))
+        self._fmi2_integer_attributes = tuple(self._integer_attr.get(vr) for vr in range(size))
+        self._fmi2_boolean_attributes = tuple(self._boolean_attr.get(vr) for vr in range(size))
         self._fmi2_real_inputs = tuple(self._real_inputs.get(vr) for vr in range(size))
         # The Real outputs, checked finite after every step (one attrgetter and one sum: a NaN or
         # an infinity anywhere makes the sum non-finite; only then each value is looked at).

@@ -65,6 +65,8 @@ static const char *const NAME[N_NAMES] = {"do_step", "log_queue", "set_real", "s
  * slave is called exactly as pythonfmu defines):
  *   _fmi2_real_attributes: a tuple indexed by value reference, the name of the attribute that
  *       holds that Real (get_real would return float(getattr(self, name))) or None;
+ *   _fmi2_integer_attributes, _fmi2_boolean_attributes: the same for Integers (int(...)) and
+ *       Booleans (bool(...));
  *   _fmi2_real_inputs: a tuple indexed by value reference, (name, lo, hi) for a Real input that
  *       set_real would store as is whenever lo < value < hi, or None.
  * fmi2GetReal then reads the attributes itself, and fmi2SetReal stores such values itself,
@@ -84,8 +86,8 @@ typedef struct {
     PyObject *cls, *obj;
     PyObject *strings; /* keeps the strings of the last fmi2GetString alive */
     PyObject *names[N_NAMES];
-    PyObject **real_attr; /* [n_real_attr], owned references or NULL */
-    Py_ssize_t n_real_attr;
+    PyObject **attr[3]; /* by VType (Real, Integer, Boolean): [n_attr[t]], owned references or NULL */
+    Py_ssize_t n_attr[3];
     FastInput *real_in; /* [n_real_in], name NULL where there is none */
     Py_ssize_t n_real_in;
 } Instance;
@@ -449,28 +451,37 @@ static int offers_model_exchange(Instance *c) {
 
 static void drop_fast_paths(Instance *c) { /* GIL held */
     Py_ssize_t i;
-    for (i = 0; i < c->n_real_attr; i++) Py_XDECREF(c->real_attr[i]);
+    int t;
+    for (t = 0; t < 3; t++) {
+        for (i = 0; i < c->n_attr[t]; i++) Py_XDECREF(c->attr[t][i]);
+        free(c->attr[t]);
+        c->attr[t] = NULL;
+        c->n_attr[t] = 0;
+    }
     for (i = 0; i < c->n_real_in; i++) Py_XDECREF(c->real_in[i].name);
-    free(c->real_attr);
     free(c->real_in);
-    c->real_attr = NULL;
     c->real_in = NULL;
-    c->n_real_attr = c->n_real_in = 0;
+    c->n_real_in = 0;
 }
 
 /* Reads the slave's optional fast-path tables (see FastInput); without them, or when they are
  * malformed, every call goes to the slave's methods. GIL held, never leaves an exception. */
 static void fetch_fast_paths(Instance *c) {
+    static const char *const TABLE[3] = {"_fmi2_real_attributes", "_fmi2_integer_attributes", "_fmi2_boolean_attributes"};
     PyObject *a, *e;
     Py_ssize_t i, n;
+    int t;
     drop_fast_paths(c);
-    a = PyObject_GetAttrString(c->obj, "_fmi2_real_attributes");
-    if (a && PyTuple_Check(a) && (n = PyTuple_GET_SIZE(a)) > 0 && (c->real_attr = calloc((size_t)n, sizeof(PyObject *)))) {
-        c->n_real_attr = n;
-        for (i = 0; i < n; i++)
-            if (PyUnicode_Check(e = PyTuple_GET_ITEM(a, i))) c->real_attr[i] = Py_NewRef(e);
+    for (t = 0; t < 3; t++) {
+        a = PyObject_GetAttrString(c->obj, TABLE[t]);
+        if (a && PyTuple_Check(a) && (n = PyTuple_GET_SIZE(a)) > 0 && (c->attr[t] = calloc((size_t)n, sizeof(PyObject *)))) {
+            c->n_attr[t] = n;
+            for (i = 0; i < n; i++)
+                if (PyUnicode_Check(e = PyTuple_GET_ITEM(a, i))) c->attr[t][i] = Py_NewRef(e);
+        }
+        Py_XDECREF(a);
+        PyErr_Clear();
     }
-    Py_XDECREF(a);
     a = PyObject_GetAttrString(c->obj, "_fmi2_real_inputs");
     if (a && PyTuple_Check(a) && (n = PyTuple_GET_SIZE(a)) > 0 && (c->real_in = calloc((size_t)n, sizeof(FastInput)))) {
         c->n_real_in = n;
@@ -820,15 +831,14 @@ static fmi2Status get_values(fmi2Component c_, VType t, const fmi2ValueReference
     if (nvr && !(not_null(c, GET_FN[t], vr, "vr") && not_null(c, GET_FN[t], value, "value"))) return fmi2Error;
     if ((nvr + 1) * SIZE[t] > sizeof small && !(tmp = malloc((nvr + 1) * SIZE[t]))) return fmi2Error;
     g = PyGILState_Ensure();
-    if (t == T_REAL && c->real_attr) { /* the attributes themselves, see FastInput */
+    if (t != T_STRING && c->attr[t]) { /* the attributes themselves, see FastInput */
         for (i = 0; i < nvr; i++) {
-            PyObject *name = (Py_ssize_t)vr[i] < c->n_real_attr ? c->real_attr[vr[i]] : NULL, *v;
-            double d;
+            PyObject *name = (Py_ssize_t)vr[i] < c->n_attr[t] ? c->attr[t][vr[i]] : NULL, *v;
+            int ok;
             if (!name || !(v = PyObject_GetAttr(c->obj, name))) break;
-            d = PyFloat_AsDouble(v);
+            ok = convert(t, v, tmp, i); /* a value it refuses goes to the slave's getter below */
             Py_DECREF(v);
-            if (d == -1.0 && PyErr_Occurred()) break;
-            ((fmi2Real *)tmp)[i] = d;
+            if (!ok) break;
         }
         if (i == nvr) {
             if (nvr) memcpy(value, tmp, nvr * SIZE[t]);
@@ -837,7 +847,7 @@ static fmi2Status get_values(fmi2Component c_, VType t, const fmi2ValueReference
             if (tmp != small) free(tmp);
             return fmi2OK;
         }
-        PyErr_Clear(); /* get_real decides: it returns the values or raises its own error */
+        PyErr_Clear(); /* the slave's getter decides: it returns the values or raises its own error */
     }
     if ((vrs = vr_list(vr, nvr))) {
         PyObject *args[2] = {c->obj, vrs};
