@@ -274,7 +274,9 @@ def _execute(client, tasks, n_todo, table_rows, store, progress, on_batch, futur
     written: set[tuple[str, int]] = set()
     bad = 0
     interrupted = False
+    ctrl_c = _CtrlC()
     try:
+        ctrl_c.arm()
         pending = as_completed(submit(window), loop=client.loop)
         # Results are fetched per batch with one gather (as_completed(with_results=True) fetches
         # each future on its own; it was seen to hang with many quick tasks under heavy load).
@@ -307,16 +309,51 @@ def _execute(client, tasks, n_todo, table_rows, store, progress, on_batch, futur
                 bar.set_postfix_str(f"not ok {bad}", refresh=False)
             if on_batch is not None:
                 on_batch(len(written))
-            if interrupted:
+            if interrupted or ctrl_c.pressed:
+                interrupted = True
                 break
             for fut in submit(len(batch)):
                 pending.add(fut)
     except KeyboardInterrupt:
         return len(written), True
     finally:
+        ctrl_c.disarm()
         if bar is not None:
             bar.close()
     return len(written), interrupted
+
+
+class _CtrlC:
+    """Ctrl-C during the study: raises KeyboardInterrupt at once, as Python's own handler does,
+    and remembers it.  Python drops an exception raised inside a finalizer (seen: a Dask
+    ``Future.__del__`` took the KeyboardInterrupt, printed "Exception ignored" and the study ran
+    to its end); the loop then stops at the next batch because :attr:`pressed` is set."""
+
+    def __init__(self) -> None:
+        self.pressed = False
+        self._previous = None
+
+    def _handler(self, signum, frame):
+        self.pressed = True
+        raise KeyboardInterrupt
+
+    def arm(self) -> None:
+        import signal
+        import threading
+
+        if threading.current_thread() is not threading.main_thread():
+            return
+        current = signal.getsignal(signal.SIGINT)
+        if current is signal.SIG_IGN:  # started with Ctrl-C ignored (nohup, a background job): keep it so
+            return
+        self._previous = signal.signal(signal.SIGINT, self._handler)
+
+    def disarm(self) -> None:
+        import signal
+
+        if self._previous is not None:
+            signal.signal(signal.SIGINT, self._previous)
+            self._previous = None
 
 
 def _progress_bar(total: int, enabled: bool):
