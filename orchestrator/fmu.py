@@ -299,34 +299,29 @@ class FmuComponent:
             groups.setdefault(t, []).append((i, v.value_reference))
         return groups
 
-    def getter(self, names: Sequence[str]) -> Callable[[], list[Value]]:
+    def _plans(self, names: Sequence[str], direction: str) -> list[tuple]:
+        """Per FMI type of ``names`` (``direction`` "Get" or "Set"): (type, positions in
+        ``names``, value references, buffer, bound function, its ready-made arguments); Strings
+        have no buffer nor arguments (their calls convert each time)."""
         from fmpy.fmi2 import fmi2Boolean, fmi2Integer, fmi2Real, fmi2ValueReference
 
-        c, n = self._c, len(names)
+        c = self._c
         plans = []
         for t, items in self._groups(names).items():
             idx = [i for i, _ in items]
             vrs = (fmi2ValueReference * len(items))(*[vr for _, vr in items])
-            if t == "String":
-                plans.append((t, idx, vrs, None, self._string_function("fmi2GetString"), None))
+            ctype = {"Real": fmi2Real, "Integer": fmi2Integer, "Boolean": fmi2Boolean}.get(t)
+            if ctype is None:
+                plans.append((t, idx, vrs, None, self._string_function(f"fmi2{direction}String"), None))
                 continue
-            buf = ({"Real": fmi2Real, "Integer": fmi2Integer, "Boolean": fmi2Boolean}[t] * len(items))()
-            plans.append((t, idx, vrs, buf, self._bind(f"fmi2Get{t}", _SIG_VALUES),
+            buf = (ctype * len(items))()
+            plans.append((t, idx, vrs, buf, self._bind(f"fmi2{direction}{t}", _SIG_VALUES),
                           (ctypes.c_void_p(c), vrs, ctypes.c_size_t(len(items)), buf)))
+        return plans
 
-        if len(plans) == 1 and plans[0][0] == "Real":  # the hot path: all Reals
-            _, _, vrs, buf, get_real, (cp, _, size, _) = plans[0]
-            fast = self._helper_call("GET_REAL", "fmi2GetReal", list(vrs))
-            if fast is not None:
-                return fast
-
-            def get_reals() -> list[Value]:
-                status = get_real(cp, vrs, size, buf)
-                if status > WORST_SUCCESS:
-                    raise self._failed("fmi2GetReal", status)
-                return buf[:]
-            return get_reals
-
+    def getter(self, names: Sequence[str]) -> Callable[[], list[Value]]:
+        n = len(names)
+        plans = self._plans(names, "Get")
         if all(plan[0] != "String" for plan in plans):
             return self._mixed_getter(plans, n)
 
@@ -346,9 +341,10 @@ class FmuComponent:
         return get
 
     def _mixed_getter(self, plans, n: int) -> Callable[[], list[Value]]:
-        """A getter of Reals beside a few Integers and Booleans (the controller's n_samples and
-        saturated): one call per type through the C helper where it is loaded (else its bound ctypes
-        call), merged into the outputs' order by one precomputed permutation."""
+        """A getter of Reals, Integers and Booleans (the controller's outputs hold n_samples and
+        saturated among its Reals): one call per type through the C helper where it is loaded
+        (else its bound ctypes call), merged into the outputs' order by one precomputed
+        permutation; a getter of one type in order is that call alone."""
         readers, order = [], []
         for t, idx, vrs, buf, function, addresses in plans:
             read = self._helper_call(f"GET_{t.upper()}", f"fmi2Get{t}", list(vrs))
@@ -356,6 +352,8 @@ class FmuComponent:
                 read = self._typed_reader(f"fmi2Get{t}", function, addresses, buf, t == "Boolean")
             readers.append(read)
             order += idx
+        if len(readers) == 1 and order == list(range(n)):  # one type in order: the hot path of all Reals
+            return readers[0]
         position = {out_index: k for k, out_index in enumerate(order)}
         arrange = operator.itemgetter(*(position[i] for i in range(n)))
         readers = tuple(readers)
@@ -371,33 +369,25 @@ class FmuComponent:
         return get_mixed
 
     def _typed_reader(self, name: str, function, addresses, buf, boolean: bool) -> Callable[[], list[Value]]:
-        """One bound fmi2Get<Type> call into ``buf``, its status checked, its values as a list."""
-        check = self._check
+        """One bound fmi2Get<Type> call into ``buf``, its status checked inline (a hot call), its
+        values as a list."""
+        failed = self._failed
         if boolean:
             def read() -> list[Value]:
-                check(name, function(*addresses))
+                status = function(*addresses)
+                if status > WORST_SUCCESS:
+                    raise failed(name, status)
                 return [v != 0 for v in buf]
         else:
             def read() -> list[Value]:
-                check(name, function(*addresses))
+                status = function(*addresses)
+                if status > WORST_SUCCESS:
+                    raise failed(name, status)
                 return buf[:]
         return read
 
     def setter(self, names: Sequence[str]) -> Callable[[Sequence[Value]], None]:
-        from fmpy.fmi2 import fmi2Boolean, fmi2Integer, fmi2Real, fmi2ValueReference
-
-        c = self._c
-        plans = []
-        for t, items in self._groups(names).items():
-            idx = [i for i, _ in items]
-            vrs = (fmi2ValueReference * len(items))(*[vr for _, vr in items])
-            ctype = {"Real": fmi2Real, "Integer": fmi2Integer, "Boolean": fmi2Boolean}.get(t)
-            if ctype is None:
-                plans.append((t, idx, vrs, None, self._string_function("fmi2SetString"), None))
-                continue
-            buf = (ctype * len(items))()
-            plans.append((t, idx, vrs, buf, self._bind(f"fmi2Set{t}", _SIG_VALUES),
-                          (ctypes.c_void_p(c), vrs, ctypes.c_size_t(len(items)), buf)))
+        plans = self._plans(names, "Set")
 
         if len(plans) == 1 and plans[0][0] == "Real":  # the hot path: all Reals
             _, _, vrs, buf, set_real, (cp, _, size, _) = plans[0]

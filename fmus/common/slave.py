@@ -113,26 +113,20 @@ class SpecSlave(Fmi2Slave):
             self.parameters_changed()
 
     # -- values: fast paths of pythonfmu's get_real/set_real -------------------------------------
-    def get_real(self, vrs):
-        attr = self._real_attr
+    def _from_table(self, table: dict, convert, vrs, general: str):
         try:
-            return [float(getattr(self, attr[vr])) for vr in vrs]
-        except KeyError:  # not one of our Reals: pythonfmu's path raises its own error
-            return super().get_real(vrs)
+            return [convert(getattr(self, table[vr])) for vr in vrs]
+        except KeyError:  # not one of our variables of that type: pythonfmu's path raises its own error
+            return getattr(super(), general)(vrs)
+
+    def get_real(self, vrs):
+        return self._from_table(self._real_attr, float, vrs, "get_real")
 
     def get_integer(self, vrs):
-        attr = self._integer_attr
-        try:
-            return [int(getattr(self, attr[vr])) for vr in vrs]
-        except KeyError:
-            return super().get_integer(vrs)
+        return self._from_table(self._integer_attr, int, vrs, "get_integer")
 
     def get_boolean(self, vrs):
-        attr = self._boolean_attr
-        try:
-            return [bool(getattr(self, attr[vr])) for vr in vrs]
-        except KeyError:
-            return super().get_boolean(vrs)
+        return self._from_table(self._boolean_attr, bool, vrs, "get_boolean")
 
     def set_real(self, vrs, values):
         inputs = self._real_inputs
