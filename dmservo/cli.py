@@ -113,7 +113,8 @@ def _cmd_simulate(args: argparse.Namespace, state: dict | None = None) -> int:
         observers.append(ProgressBar(sys.stderr))
     common = dict(start_time=args.start_time, stop_time=args.stop_time, step_size=args.step_size,
                   parameters=args.param or [], output_interval=args.output_interval, output_file=output,
-                  keep_in_memory=False, observers=observers, record=_record_names(args.record))
+                  keep_in_memory=False, observers=observers, record=_record_names(args.record),
+                  accept_flawed_fmu=args.accept_flawed_fmu)
     if is_fmu:
         if args.algorithm != "gauss-seidel":
             raise ValueError("--algorithm: a single FMU has no coupling to choose")
@@ -124,8 +125,11 @@ def _cmd_simulate(args: argparse.Namespace, state: dict | None = None) -> int:
         for line in parameter_report(result.parameters):
             print(f"  {line}")
     g = result.grid
+    if result.end is not None:  # a legal end before the stop time: every row up to it is written
+        print(f"dmservo simulate: {result.end}", file=sys.stderr)
     if not args.quiet:
-        print(f"{output}: {result.rows} rows x {len(result.columns) + 1} columns, t = {g.time(0)!r}..{g.stop_time!r} s, "
+        end = result.end.time if result.end is not None else g.stop_time
+        print(f"{output}: {result.rows} rows x {len(result.columns) + 1} columns, t = {g.time(0)!r}..{end!r} s, "
               f"step {g.step_ns / 1e9!r} s, {result.algorithm} ({', '.join(result.order)}), {result.wall_time:.2f} s")
     if args.plot:
         from .plot import plot_result
@@ -151,7 +155,7 @@ def _cmd_validate(args: argparse.Namespace) -> int:
     from dmservo_orchestrator.errors import errors_of
     from dmservo_orchestrator.system import path_problems
 
-    problems = path_problems(Path(args.path))
+    problems = path_problems(Path(args.path), args.param or [], args.algorithm)
     for p in problems:
         print(p)
     n = len(errors_of(problems))
@@ -233,6 +237,9 @@ def make_parser() -> argparse.ArgumentParser:
     p.add_argument("--plot-output", metavar="FIG.png", help="write the plot there (.png, .svg, .pdf); implies --plot")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar and no summary line")
     p.add_argument("-v", "--verbose", action="store_true", help="also list the parameter values set and their origin")
+    p.add_argument("--accept-flawed-fmu", action="store_true",
+                   help="run an FMU whose only errors are of checks that do not affect the run (dmservo validate marks "
+                        "them), printing them as warnings")
     p.set_defaults(func=_cmd_simulate)
 
     p = sub.add_parser("plot", help="plot signals of a result file (CSV or Parquet) against time")
@@ -247,6 +254,9 @@ def make_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("validate", help="check an FMU or an SSP; prints every problem, exits with their count")
     p.add_argument("path", metavar="PATH", help="an .fmu, an .ssp, an unpacked SSP folder or a SystemStructure.ssd")
+    p.add_argument("--param", action="append", metavar="C.V=X", help="also check these values, as simulate takes them")
+    p.add_argument("--algorithm", choices=("gauss-seidel", "jacobi"), default="gauss-seidel",
+                   help="check the system for this coupling, as simulate runs it (default gauss-seidel)")
     p.set_defaults(func=_cmd_validate)
 
     p = sub.add_parser("paper", help="reproduce the paper's Figures 4-8, measure, and check its claims")

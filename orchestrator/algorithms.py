@@ -33,7 +33,9 @@ import functools
 import math
 import time
 from dataclasses import dataclass
-from typing import Callable, Sequence
+from typing import Callable, Mapping, Sequence
+
+from .errors import SimulationEnded
 
 NS_PER_S = 1_000_000_000
 JACOBI = "jacobi"
@@ -73,16 +75,31 @@ def whole_multiple(value_ns: int, base_ns: int, what: str, base_what: str) -> in
     return value_ns // base_ns
 
 
+def nearest_stop_times(start_ns: int, stop_ns: int, step_ns: int) -> tuple[float, float]:
+    """The whole numbers of steps from ``start_ns`` just before and after ``stop_ns`` (s)."""
+    below = start_ns + (stop_ns - start_ns) // step_ns * step_ns
+    return below / NS_PER_S, (below + step_ns) / NS_PER_S
+
+
 @dataclass(frozen=True)
 class TimeGrid:
-    """``n_steps`` base steps of ``step_ns`` from ``start_ns``."""
+    """The communication points of a run: ``start_ns + k * step_ns`` for ``k = 0, 1, ...`` (the
+    regular points), then, only where asked for, a shorter last step to ``stop_ns`` and extra
+    points ``breaks`` between regular ones (an input's change times).  ``n_steps`` counts every
+    communication step.  With neither, it is the plain fixed-step grid."""
 
     start_ns: int
     step_ns: int
     n_steps: int
+    stop_ns: int | None = None  # None: start_ns + n_steps * step_ns
+    breaks: tuple[int, ...] = ()
 
     @classmethod
-    def from_seconds(cls, start_time: float, stop_time: float, step_size: float) -> "TimeGrid":
+    def from_seconds(cls, start_time: float, stop_time: float, step_size: float, *, partial_last_step: bool = False,
+                     breaks: Sequence[float] = ()) -> "TimeGrid":
+        """The grid from ``start_time`` to ``stop_time`` by ``step_size`` (s).  ``stop - start``
+        must be a whole number of steps unless ``partial_last_step``; ``breaks`` (s) are extra
+        communication points, those outside (start, stop) or on a regular point dropped."""
         start = to_ns(start_time, "start time")
         stop = to_ns(stop_time, "stop time")
         step = to_ns(step_size, "step size")
@@ -90,20 +107,87 @@ class TimeGrid:
             raise ValueError(f"step size = {step_size!r} s: expected a number > 0")
         if stop < start:
             raise ValueError(f"stop time {stop_time!r} s is before the start time {start_time!r} s")
-        if (stop - start) % step:
+        regular, rest = divmod(stop - start, step)
+        if rest and not partial_last_step:
+            below, above = nearest_stop_times(start, stop, step)
             raise ValueError(
                 f"stop time - start time = {(stop - start) / NS_PER_S!r} s is not a whole number of steps "
-                f"of {step_size!r} s ({(stop - start) / step:.6g} steps)"
+                f"of {step_size!r} s ({(stop - start) / step:.6g} steps): the nearest stop times are "
+                f"{below!r} s and {above!r} s"
             )
-        return cls(start, step, (stop - start) // step)
+        points = sorted({b for b in (round(float(t) * NS_PER_S) for t in breaks)
+                         if start < b < stop and (b - start) % step})
+        if not rest and not points:
+            return cls(start, step, regular)
+        return cls(start, step, regular + (1 if rest else 0) + len(points), stop, tuple(points))
+
+    @property
+    def uniform(self) -> bool:
+        """Every step is ``step_ns`` long (the only grid on which decimation is defined)."""
+        return self.stop_ns is None
+
+    @property
+    def end_ns(self) -> int:
+        return self.start_ns + self.n_steps * self.step_ns if self.stop_ns is None else self.stop_ns
+
+    def segments(self, every: int = 1) -> list[tuple[int, int, int, int, int]]:
+        """The steps as runs of equal steps: ``(t0_ns, dt_ns, m, offset, modulus)``, steps ``i =
+        0 .. m-1`` from ``t0_ns + i*dt_ns`` to ``t0_ns + (i+1)*dt_ns``, whose end gets a row when
+        ``(offset + i) % modulus == 0`` (and the last).  Rows: on the regular points that are
+        multiples of ``every`` steps; on the other points only when ``every`` is 1."""
+        start, step = self.start_ns, self.step_ns
+        if self.stop_ns is None:
+            return [(start, step, self.n_steps, 1, every)]
+        never = self.n_steps + 2  # (1 + i) % never is never 0: no row
+        odd = (0, 1) if every == 1 else (1, never)
+        out: list[tuple[int, int, int, int, int]] = []
+        t, k = start, 0  # the point reached, and the last regular point at or before it
+        for p in (*self.breaks, self.stop_ns):
+            regular = start + k * step
+            if t != regular and regular + step <= p:  # from a break point on to the next regular point
+                k += 1
+                out.append((t, regular + step - t, 1, k, every))
+                t = regular = regular + step
+            if t == regular and p - t >= step:  # whole steps
+                m = (p - t) // step
+                out.append((t, step, m, k + 1, every))
+                k += m
+                t = start + k * step
+            if t < p:  # to a break point, or the last, shorter step to the stop
+                out.append((t, p - t, 1, *odd))
+                t = p
+        return out
+
+    def points_ns(self) -> list[int]:
+        """Every communication point (ns), the start first (for the irregular grids of a single
+        FMU; a uniform grid has :meth:`time`)."""
+        out = [self.start_ns]
+        for t0, dt, m, _, _ in self.segments():
+            out += [t0 + (i + 1) * dt for i in range(m)]
+        return out
 
     def time(self, n: int) -> float:
         """Communication point ``n`` in seconds."""
-        return (self.start_ns + n * self.step_ns) / NS_PER_S
+        if self.stop_ns is None or n == 0:
+            return (self.start_ns + n * self.step_ns) / NS_PER_S
+        for t0, dt, m, _, _ in self.segments():
+            if n <= m:
+                return (t0 + n * dt) / NS_PER_S
+            n -= m
+        return self.end_ns / NS_PER_S
+
+    def n_rows(self, every: int = 1) -> int:
+        """Rows of a run that records every ``every``-th regular point (the start and the end too)."""
+        segments = self.segments(every)
+        rows = 1 + sum((offset + m - 1) // modulus - (offset - 1) // modulus for _, _, m, offset, modulus in segments)
+        _, _, m, offset, modulus = segments[-1]
+        if self.n_steps and (offset + m - 1) % modulus:
+            rows += 1  # the end is always recorded
+        return rows
 
     @property
     def stop_time(self) -> float:
-        return self.time(self.n_steps)
+        return self.end_ns / NS_PER_S
 
 
 @dataclass(frozen=True)
@@ -119,43 +203,155 @@ class Link:
         return f"{self.src}.{self.src_var} -> {self.dst}.{self.dst_var}"
 
 
-def dependency_order(names: Sequence[str], links: Sequence[Link], preferred: Sequence[str] | None = None) -> list[str]:
+class AlgebraicLoopError(ValueError):
+    """Components that Gauss-Seidel cannot order: outputs that depend on their own value within a
+    step through direct feedthrough (``cycle``: the variables around the loop, ``C.V`` names)."""
+
+    def __init__(self, cycle: Sequence[str], message: str):
+        self.cycle = list(cycle)
+        super().__init__(message)
+
+
+def feedthrough_cycle(links: Sequence[Link], depends: Mapping[tuple[str, str], Sequence[str]]) -> list[str] | None:
+    """A loop of variables ``C.V`` that each depend on the one before within a communication step,
+    or None: through the links (output to input) and each component's direct feedthrough
+    ``depends[(component, output)]`` (the inputs it depends on, its ModelStructure).  The loop is
+    given from its first variable back to it."""
+    graph: dict[str, list[str]] = {}
+    for link in links:
+        graph.setdefault(f"{link.src}.{link.src_var}", []).append(f"{link.dst}.{link.dst_var}")
+    for (comp, out), inputs in depends.items():
+        for u in inputs:
+            graph.setdefault(f"{comp}.{u}", []).append(f"{comp}.{out}")
+    state: dict[str, int] = {}  # 1 on the path, 2 done
+    for root in graph:
+        if state.get(root):
+            continue
+        path, stack = [root], [iter(graph.get(root, ()))]
+        state[root] = 1
+        while stack:
+            nxt = next(stack[-1], None)
+            if nxt is None:
+                state[path.pop()] = 2
+                stack.pop()
+            elif state.get(nxt) == 1:
+                return path[path.index(nxt):] + [nxt]
+            elif not state.get(nxt):
+                state[nxt] = 1
+                path.append(nxt)
+                stack.append(iter(graph.get(nxt, ())))
+    return None
+
+
+def direct_feedthrough(components: Sequence, links: Sequence[Link]) -> dict[tuple[str, str], list[str]]:
+    """``{(component, output): [inputs]}``: the outputs that depend within a communication step on
+    inputs that ``links`` drive, by each component's ModelStructure (``VariableInfo.depends_on``;
+    ``None``, no declaration, means every input, as FMI 2.0 says).  Only these outputs are passed
+    on within a Gauss-Seidel step as values at ``t_n`` read after the inputs are set."""
+    driven = {(l.dst, l.dst_var) for l in links}
+    out: dict[tuple[str, str], list[str]] = {}
+    for c in components:
+        inputs = [n for n, v in c.variables.items() if v.causality == "input" and (c.name, n) in driven]
+        if not inputs:
+            continue
+        for name, v in c.variables.items():
+            if v.causality != "output":
+                continue
+            declared = getattr(v, "depends_on", ())
+            deps = inputs if declared is None else [u for u in declared if u in inputs]
+            if deps:
+                out[(c.name, name)] = deps
+    return out
+
+
+def dependency_order(names: Sequence[str], links: Sequence[Link], preferred: Sequence[str] | None = None,
+                     strict: Sequence[Link] = ()) -> list[str]:
     """An order in which every component comes after the components that drive it by ``links``.
 
-    The master passes the links from held (discrete) outputs only.  Loops have no such order; a
-    loop is opened at the component listed first (in ``preferred``, by default ``names``, i.e.
-    the SSD's element order).  Ties too follow that order.
+    The master passes the links from held (discrete) outputs as ``links`` and those from outputs
+    of direct feedthrough as ``strict``.  A loop of ``links`` has no such order: it is opened at
+    the component listed first (in ``preferred``, by default ``names``, i.e. the SSD's element
+    order) among those whose ``strict`` sources are placed; a loop of ``strict`` links cannot be
+    opened and is an :class:`AlgebraicLoopError`.  Ties too follow the preferred order.
     """
     rank = {n: i for i, n in enumerate(preferred if preferred is not None else names)}
     missing = [n for n in names if n not in rank]
     if missing or len(rank) != len(names) or set(rank) != set(names):
         raise ValueError(f"the order {list(preferred or [])} must name each component once: {sorted(names)}")
     sources: dict[str, set[str]] = {n: set() for n in names}
+    needed: dict[str, set[str]] = {n: set() for n in names}
     for link in links:
         if link.src != link.dst:
+            sources[link.dst].add(link.src)
+    for link in strict:
+        if link.src != link.dst:  # a component's output to its own input: feedthrough_cycle judges it
+            needed[link.dst].add(link.src)
             sources[link.dst].add(link.src)
     order: list[str] = []
     placed: set[str] = set()
     remaining = sorted(names, key=rank.__getitem__)
     while remaining:
         ready = [n for n in remaining if sources[n] <= placed]
-        pick = ready[0] if ready else remaining[0]
+        if not ready:
+            ready = [n for n in remaining if needed[n] <= placed]
+        if not ready:
+            loop = [l for l in strict if l.src in remaining and l.dst in remaining]
+            raise AlgebraicLoopError(
+                [str(l) for l in loop],
+                "components that feed each other through direct feedthrough (outputs their ModelStructure "
+                f"says depend on inputs within the step): {'; '.join(map(str, loop))}; Gauss-Seidel steps whole "
+                "components and cannot order them (--algorithm jacobi couples them with a step of delay)")
+        pick = ready[0]
         order.append(pick)
         placed.add(pick)
         remaining.remove(pick)
     return order
 
 
+def algebraic_loop_message(cycle: Sequence[str]) -> str:
+    """What an algebraic loop through direct feedthrough is, for the error of ``cycle``."""
+    return (f"algebraic loop through direct feedthrough: {' -> '.join(cycle)} (each output depends on the "
+            "input before it within the step, by its FMU's ModelStructure; an output without declared "
+            "dependencies depends on every input, as FMI 2.0 says): Gauss-Seidel cannot order it; "
+            "--algorithm jacobi couples it with a step of delay")
+
+
+def coupling(components: Sequence, links: Sequence[Link], algorithm: str, preferred: Sequence[str] | None = None
+             ) -> tuple[list[str], dict[tuple[str, str], list[str]]]:
+    """(the step order, the outputs of direct feedthrough) of ``components`` (objects with
+    ``name`` and ``variables``) coupled by ``links``: the one decision the master and the checks
+    share.  Gauss-Seidel orders by the links from held (non-continuous) outputs and from outputs
+    of direct feedthrough (:func:`direct_feedthrough`); an algebraic loop is an
+    :class:`AlgebraicLoopError`.  Under Jacobi the order is only that of initialization, by the
+    held outputs, and no output is passed on within a step."""
+    names = [c.name for c in components]
+    by_name = {c.name: c for c in components}
+    if algorithm != GAUSS_SEIDEL:  # the order of initialization only: by the held outputs, as always
+        held = [l for l in links if by_name[l.src].variables[l.src_var].variability != "continuous"]
+        return dependency_order(names, held, preferred), {}
+    feedthrough = direct_feedthrough(components, links)
+    cycle = feedthrough_cycle(links, feedthrough)
+    if cycle is not None:
+        raise AlgebraicLoopError(cycle, algebraic_loop_message(cycle))
+    strict = [l for l in links if (l.src, l.src_var) in feedthrough]
+    held = [l for l in links if (l.src, l.src_var) not in feedthrough
+            and by_name[l.src].variables[l.src_var].variability != "continuous"]
+    return dependency_order(names, held, preferred, strict=strict), feedthrough
+
+
 class Slot:
     """One component in a run: its accessors, decimation factor and the values it exchanges.
 
     ``outputs`` are the values other components see now; ``held[i]`` is True for an output that
-    is not continuous (visible in Gauss-Seidel as soon as its component has stepped)."""
+    is not continuous and not of direct feedthrough (visible in Gauss-Seidel as soon as its
+    component has stepped); ``through`` are the positions of the outputs of direct feedthrough
+    that feed other components (read in Gauss-Seidel after the inputs are set, before the step,
+    by ``get_through``)."""
 
     __slots__ = ("name", "component", "factor", "in_names", "in_sources", "in_values", "set_inputs",
-                 "out_names", "outputs", "get_outputs", "held", "pending")
+                 "out_names", "outputs", "get_outputs", "held", "pending", "through", "get_through")
 
-    def __init__(self, name, component, factor: int, in_names, out_names, held=None):
+    def __init__(self, name, component, factor: int, in_names, out_names, held=None, through=()):
         self.name = name
         self.component = component
         self.factor = factor
@@ -164,10 +360,29 @@ class Slot:
         self.in_values: list = []
         self.out_names = list(out_names)
         self.held = list(held) if held is not None else [False] * len(self.out_names)
+        self.through = list(through)
         self.outputs: list = []
         self.pending: list | None = None
         self.set_inputs = None
         self.get_outputs = None
+        self.get_through = None
+
+
+@dataclass(frozen=True)
+class RunEnd:
+    """A run that a component ended before its stop time (fmi2DoStep returned Discard and the FMU
+    reports fmi2Terminated): ``component`` asked for it at ``requested`` (its
+    fmi2LastSuccessfulTime, s); the run ended at ``time`` (s), its last row."""
+
+    component: str
+    requested: float
+    time: float
+
+    def __str__(self) -> str:
+        at = "" if self.requested == self.time else (
+            f"; the run ends at {self.time!r} s, the last communication point every component reached")
+        return (f"component {self.component!r} ended the simulation at t = {self.requested!r} s "
+                f"(fmi2DoStep returned Discard with fmi2Terminated true){at}")
 
 
 class StepTimes:
@@ -231,20 +446,25 @@ def _clock_cost(n: int = 4000) -> float:
 class Stepper:
     """Advances a list of :class:`Slot` over the grid with the chosen algorithm.
 
-    ``current`` names the component being called and ``n`` the base step being taken, for the
+    ``current`` names the component being called and ``n`` the step being taken, for the
     master's error boundary.  :meth:`run` is the hot loop of a simulation: everything it needs
-    per step is looked up once, before the first step.
+    per step is looked up once, before the first step.  A component that ends the simulation
+    (:class:`~dmservo_orchestrator.errors.SimulationEnded`) ends the run after the step it came
+    in: ``end`` then says where (:meth:`_end`).
     """
 
     def __init__(self, slots: list[Slot], grid: TimeGrid, algorithm: str, order: Sequence[int]):
         if algorithm not in ALGORITHMS:
             raise ValueError(f"algorithm {algorithm!r}: expected one of {', '.join(ALGORITHMS)}")
+        if not grid.uniform and any(s.factor != 1 for s in slots):
+            raise ValueError("decimation needs a grid of equal steps (no input change times, no shorter last step)")
         self.slots = slots
         self.grid = grid
         self.algorithm = algorithm
         self.order = list(order)
         self.current: Slot | None = None
         self.n = 0
+        self.end: RunEnd | None = None
         # Jacobi transfers, each at base-step counts that are multiples of lcm(source, target)
         self.transfers = [
             (math.lcm(slots[src].factor, dst.factor), dst, k, slots[src], pos)
@@ -275,11 +495,30 @@ class Stepper:
         return set_inputs, do_step, get_outputs
 
     def run(self, every: int, record: Callable[[float], None], times: StepTimes | None = None) -> None:
-        """Take every base step of the grid; ``record(t)`` after each ``every``-th step and the last."""
+        """Take every step of the grid; ``record(t)`` after each ``every``-th regular step and the last."""
         if self.algorithm == JACOBI:
             self._run_jacobi(every, record, times)
         else:
             self._run_gauss_seidel(every, record, times)
+
+    def _end(self, ended: list, t: float, t_next: float, record) -> None:
+        """After the step from ``t`` to ``t_next`` in which ``ended`` ((slot, time or None), ...)
+        asked to end the simulation: the run ends at ``t_next`` if every one of them reached it
+        (the others took that step too), else at the earliest time asked for if every other
+        component is an input table (``signal_only``: defined at any time, as fmpy's
+        ``simulate_fmu`` ends a single FMU), else at ``t``, the last point every component reached
+        (its row, if on the output grid, is written).  The row at the end time is written."""
+        tol = 0.5 / NS_PER_S * max(1.0, abs(t_next))
+        slot, asked = min(((s, t_next if at is None or at > t_next else at) for s, at in ended), key=lambda e: e[1])
+        if asked >= t_next - tol:
+            end = t_next
+        elif all(getattr(s.component, "signal_only", False) for s in self.slots if s not in [e[0] for e in ended]):
+            end = max(asked, t)
+        else:
+            end = t
+        if end > t:
+            record(end)
+        self.end = RunEnd(slot.name, asked, end)
 
     def _run_jacobi(self, every: int, record, times: StepTimes | None) -> None:
         grid, slots = self.grid, self.slots
@@ -287,72 +526,94 @@ class Stepper:
         plan = [(s, s.factor, *self._calls(s, times)) for s in slots]
         transfers = self.transfers
         all_every_step = all(s.factor == 1 for s in slots)
+        ended: list = []
         t = grid.time(0)
-        for n in range(last):
-            self.n = n
-            t_next = (start + (n + 1) * step) / NS_PER_S
-            due = plan if all_every_step else [e for e in plan if n % e[1] == 0]
-            for s, _, set_inputs, _, _ in due:
-                if set_inputs is not None:
+        n = 0
+        for t0, dt, m, offset, modulus in grid.segments(every):
+            for i in range(m):
+                self.n = n
+                t_next = (t0 + (i + 1) * dt) / NS_PER_S
+                due = plan if all_every_step else [e for e in plan if n % e[1] == 0]
+                for s, _, set_inputs, _, _ in due:
+                    if set_inputs is not None:
+                        self.current = s
+                        set_inputs(s.in_values)
+                for s, factor, _, do_step, _ in due:
                     self.current = s
-                    set_inputs(s.in_values)
-            for s, factor, _, do_step, _ in due:
-                self.current = s
-                do_step(t, t_next - t if factor == 1 else (start + (n + factor) * step) / NS_PER_S - t)
-            count = n + 1
-            for s, factor, _, _, get_outputs in plan:
-                if factor == 1 or count % factor == 0:
-                    self.current = s
-                    s.outputs = get_outputs()
-            for m, dst, k, src, pos in transfers:
-                if m == 1 or count % m == 0:
-                    dst.in_values[k] = src.outputs[pos]
-            t = t_next
-            if count % every == 0 or count == last:
-                record(t)
+                    try:
+                        do_step(t, t_next - t if factor == 1 else (start + (n + factor) * step) / NS_PER_S - t)
+                    except SimulationEnded as stop:
+                        ended.append((s, stop.time))
+                n += 1
+                for s, factor, _, _, get_outputs in plan:
+                    if factor == 1 or n % factor == 0:
+                        self.current = s
+                        s.outputs = get_outputs()
+                for k, dst, pos_in, src, pos in transfers:
+                    if k == 1 or n % k == 0:
+                        dst.in_values[pos_in] = src.outputs[pos]
+                if ended:
+                    return self._end(ended, t, t_next, record)
+                t = t_next
+                if (offset + i) % modulus == 0 or n == last:
+                    record(t)
 
     def _run_gauss_seidel(self, every: int, record, times: StepTimes | None) -> None:
         grid, slots = self.grid, self.slots
         start, step, last = grid.start_ns, grid.step_ns, grid.n_steps
-        # per slot in order: held is None (no held output), True (all held) or their positions
+        # per slot in order: held is None (no held output), True (all held) or their positions;
+        # through: the outputs of direct feedthrough read after the inputs are set, and their positions
         plan = [(slots[i], slots[i].factor, [(slots[src], pos) for src, pos in slots[i].in_sources],
                  *self._calls(slots[i], times),
-                 True if self._held[i] == "all" else None if self._held[i] == "none" else self._held[i])
+                 True if self._held[i] == "all" else None if self._held[i] == "none" else self._held[i],
+                 slots[i].get_through, slots[i].through)
                 for i in self.order]
         # only outputs that are not all held wait for the end of the base step
         waiting = [(s, s.factor) for s, held in zip(slots, self._held) if held != "all"]
+        ended: list = []
         t = grid.time(0)
-        for n in range(last):
-            self.n = n
-            t_next = (start + (n + 1) * step) / NS_PER_S
-            h1 = t_next - t
-            for s, factor, sources, set_inputs, do_step, get_outputs, held in plan:
-                if factor == 1:
-                    h = h1
-                elif n % factor:
-                    continue
-                else:
-                    h = (start + (n + factor) * step) / NS_PER_S - t
-                self.current = s
-                if set_inputs is not None:
-                    values = []  # a loop, not a comprehension: in Python 3.11 that is a function call
-                    for src, pos in sources:
-                        values.append(src.outputs[pos])
-                    set_inputs(values)
-                do_step(t, h)
-                if held is True:
-                    s.outputs = get_outputs()
-                else:
-                    new = s.pending = get_outputs()
-                    if held is not None:
-                        outputs = s.outputs = list(s.outputs)
-                        for pos in held:
-                            outputs[pos] = new[pos]
-            count = n + 1
-            for s, factor in waiting:
-                if s.pending is not None and (factor == 1 or count % factor == 0):
-                    s.outputs = s.pending
-                    s.pending = None
-            t = t_next
-            if count % every == 0 or count == last:
-                record(t)
+        n = 0
+        for t0, dt, m, offset, modulus in grid.segments(every):
+            for i in range(m):
+                self.n = n
+                t_next = (t0 + (i + 1) * dt) / NS_PER_S
+                h1 = t_next - t
+                for s, factor, sources, set_inputs, do_step, get_outputs, held, get_through, through in plan:
+                    if factor == 1:
+                        h = h1
+                    elif n % factor:
+                        continue
+                    else:
+                        h = (start + (n + factor) * step) / NS_PER_S - t
+                    self.current = s
+                    if set_inputs is not None:
+                        values = []  # a loop, not a comprehension: in Python 3.11 that is a function call
+                        for src, pos in sources:
+                            values.append(src.outputs[pos])
+                        set_inputs(values)
+                        if get_through is not None:  # y(t_n) of direct feedthrough, for those after it
+                            outputs = s.outputs = list(s.outputs)
+                            for pos, value in zip(through, get_through()):
+                                outputs[pos] = value
+                    try:
+                        do_step(t, h)
+                    except SimulationEnded as stop:
+                        ended.append((s, stop.time))
+                    if held is True:
+                        s.outputs = get_outputs()
+                    else:
+                        new = s.pending = get_outputs()
+                        if held is not None:
+                            outputs = s.outputs = list(s.outputs)
+                            for pos in held:
+                                outputs[pos] = new[pos]
+                n += 1
+                for s, factor in waiting:
+                    if s.pending is not None and (factor == 1 or n % factor == 0):
+                        s.outputs = s.pending
+                        s.pending = None
+                if ended:
+                    return self._end(ended, t, t_next, record)
+                t = t_next
+                if (offset + i) % modulus == 0 or n == last:
+                    record(t)

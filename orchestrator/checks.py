@@ -12,7 +12,7 @@ from pathlib import Path, PurePosixPath
 
 from .archive import check_archive
 from .modeldescription import ModelInfo, VariableInfo, read_model_info
-from .errors import Problem, error, warning
+from .errors import ArchiveError, Problem, error, warning
 from .structure import ComponentSpec, ConnectionSpec, SystemStructure
 
 _KIND_TO_CAUSALITY = {"input": "input", "output": "output", "parameter": "parameter",
@@ -42,7 +42,7 @@ def load_model_infos(structure: SystemStructure) -> tuple[dict[str, ModelInfo | 
         path, why = fmu_path(structure, comp)
         infos[comp.name] = None
         if path is None:
-            problems.append(error(f"component {comp.name!r}", why))
+            problems.append(error(f"component {comp.name!r}", why, "ssd"))
             continue
         paths[comp.name] = path
         try:
@@ -50,7 +50,8 @@ def load_model_infos(structure: SystemStructure) -> tuple[dict[str, ModelInfo | 
             infos[comp.name] = read_model_info(path)
         except ValueError as exc:
             # the FMU's path is in a temporary extraction of the SSP: name it as the SSD does
-            problems.append(error(f"component {comp.name!r}", str(exc).replace(str(path), comp.source)))
+            problems.append(error(f"component {comp.name!r}", str(exc).replace(str(path), comp.source),
+                                  "archive" if isinstance(exc, ArchiveError) else "description"))
     return infos, paths, problems
 
 
@@ -77,55 +78,55 @@ def check_system(structure: SystemStructure, infos: dict[str, ModelInfo | None])
             where = f"{ssd}:{conn.line} connector {comp.name}.{conn.name}"
             var: VariableInfo | None = info.variables.get(conn.name)
             if var is None:
-                problems.append(error(where, f"unknown variable: the FMU {info.model_identifier} has no variable {conn.name!r}"))
+                problems.append(error(where, f"unknown variable: the FMU {info.model_identifier} has no variable {conn.name!r}", "connections"))
                 continue
             expected = _KIND_TO_CAUSALITY.get(conn.kind)
             if expected is None:
-                problems.append(error(where, f"connector kind {conn.kind!r} is not supported"))
+                problems.append(error(where, f"connector kind {conn.kind!r} is not supported", "connections"))
             elif expected != var.causality:
                 problems.append(error(where, f"causality mismatch: the connector is an {conn.kind}, "
-                                             f"the FMU variable has causality {var.causality!r}"))
+                                             f"the FMU variable has causality {var.causality!r}", "connections"))
             if conn.type is not None and conn.type != var.type:
-                problems.append(error(where, f"type mismatch: the connector is {conn.type}, the FMU variable is {var.type}"))
+                problems.append(error(where, f"type mismatch: the connector is {conn.type}, the FMU variable is {var.type}", "connections"))
             if conn.unit is not None and var.unit is not None and conn.unit != var.unit:
-                problems.append(error(where, f"unit mismatch: the connector says {conn.unit!r}, the FMU variable {var.unit!r}"))
+                problems.append(error(where, f"unit mismatch: the connector says {conn.unit!r}, the FMU variable {var.unit!r}", "connections"))
 
     driven: dict[tuple[str, str], ConnectionSpec] = {}
     for c in structure.connections:
         where = f"{ssd}:{c.line} connection {c.start} -> {c.end}"
         if c.start_element is None or c.end_element is None:
-            problems.append(error(where, "connections to the system's own connectors are not supported"))
+            problems.append(error(where, "connections to the system's own connectors are not supported", "connections"))
             continue
         ok = True
         for role, elem, connector, kind in (("start", c.start_element, c.start_connector, "output"),
                                             ("end", c.end_element, c.end_connector, "input")):
             comp = comps.get(elem)
             if comp is None:
-                problems.append(error(where, f"unknown component {elem!r}"))
+                problems.append(error(where, f"unknown component {elem!r}", "connections"))
                 ok = False
                 continue
             spec = comp.connectors.get(connector)
             if spec is None:
                 problems.append(error(where, f"unknown connector {connector!r}: component {elem!r} declares "
-                                             f"{', '.join(comp.connectors) or 'no connectors'}"))
+                                             f"{', '.join(comp.connectors) or 'no connectors'}", "connections"))
                 ok = False
                 continue
             if spec.kind != kind:
                 problems.append(error(where, f"causality mismatch: the {role} {elem}.{connector} is an {spec.kind}, "
-                                             f"a connection goes from an output to an input"))
+                                             f"a connection goes from an output to an input", "connections"))
                 ok = False
         if not ok:
             continue
         (t1, u1), (t2, u2) = (_effective(comps[c.start_element], infos.get(c.start_element), c.start_connector),
                               _effective(comps[c.end_element], infos.get(c.end_element), c.end_connector))
         if t1 and t2 and t1 != t2:
-            problems.append(error(where, f"type mismatch: {c.start} is {t1}, {c.end} is {t2}"))
+            problems.append(error(where, f"type mismatch: {c.start} is {t1}, {c.end} is {t2}", "connections"))
         if u1 and u2 and u1 != u2:
-            problems.append(error(where, f"units differ: {c.start} is in {u1!r}, {c.end} in {u2!r}"))
+            problems.append(error(where, f"units differ: {c.start} is in {u1!r}, {c.end} in {u2!r}", "connections"))
         key = (c.end_element, c.end_connector)
         if key in driven:
             first = driven[key]
-            problems.append(error(where, f"input {c.end} is driven twice: also by {first.start} (line {first.line})"))
+            problems.append(error(where, f"input {c.end} is driven twice: also by {first.start} (line {first.line})", "connections"))
         else:
             driven[key] = c
 
@@ -138,5 +139,6 @@ def check_system(structure: SystemStructure, infos: dict[str, ModelInfo | None])
                 declared = var.name in comp.connectors
                 extra = " (fmpy's SSP runner fails on an unconnected input connector)" if declared else ""
                 problems.append(warning(f"component {comp.name!r}", f"input {var.name} is not connected: "
-                                                                    f"its start value {var.start!r} is used{extra}"))
+                                                                    f"its start value {var.start!r} is used{extra}",
+                                                                    "connections.unconnected-input"))
     return problems

@@ -6,6 +6,8 @@
 * :class:`FmiCallError` (a ``RuntimeError``): a component's FMI call returned a status worse than
   Warning (:data:`WORST_SUCCESS`), or the call could not be made; raised by the component
   adapters (and fakes), which know no simulation time.
+* :class:`SimulationEnded` (an :class:`FmiCallError`): fmi2DoStep returned Discard and the FMU
+  reports ``fmi2Terminated``: it asks to end the simulation, a legal end, not a failure.
 * :class:`SimulationError` (a ``RuntimeError``): the run stopped; built by the master's one error
   boundary from an :class:`FmiCallError`, naming component, time, call, status and the FMU's
   last log message.
@@ -29,22 +31,30 @@ def status_name(status: int) -> str:
 
 @dataclass(frozen=True)
 class Problem:
-    """One finding of a check: ``severity`` is "error" or "warning"; ``where`` names the thing."""
+    """One finding of a check: ``severity`` is "error" or "warning"; ``where`` names the thing;
+    ``check`` is its code in the one table of checks (``validation.CHECKS``: severity, and whether
+    it affects the run)."""
 
     severity: str
     where: str
     message: str
+    check: str = ""
 
     def __str__(self) -> str:
-        return f"{self.severity}: {self.where}: {self.message}" if self.where else f"{self.severity}: {self.message}"
+        text = f"{self.severity}: {self.where}: {self.message}" if self.where else f"{self.severity}: {self.message}"
+        from .validation import ACCEPT_FLAG, harmless
+
+        if harmless(self):
+            text += f" [{self.check}: does not affect the run; {ACCEPT_FLAG} runs it]"
+        return text
 
 
-def error(where: str, message: str) -> Problem:
-    return Problem("error", where, message)
+def error(where: str, message: str, check: str) -> Problem:
+    return Problem("error", where, message, check)
 
 
-def warning(where: str, message: str) -> Problem:
-    return Problem("warning", where, message)
+def warning(where: str, message: str, check: str) -> Problem:
+    return Problem("warning", where, message, check)
 
 
 def errors_of(problems: list[Problem]) -> list[Problem]:
@@ -73,6 +83,18 @@ class FmiCallError(RuntimeError):
         self.function = function
         self.status = status
         super().__init__(f"{function} returned {status_name(status)}" + (f": {detail}" if detail else ""))
+
+
+class SimulationEnded(FmiCallError):
+    """fmi2DoStep returned Discard and ``fmi2GetBooleanStatus(fmi2Terminated)`` is true (FMI 2.0,
+    4.2.3): the FMU ended the simulation at ``time`` (``fmi2LastSuccessfulTime``, s; None when it
+    does not say).  The stepping loop catches it and ends the run there; anywhere else it is the
+    Discard it also is."""
+
+    def __init__(self, time: float | None):
+        self.time = time
+        at = f" at t = {time!r} s" if time is not None else ""
+        super().__init__("fmi2DoStep", DISCARD, f"the FMU ended the simulation{at} (fmi2Terminated)")
 
 
 class SimulationError(RuntimeError):

@@ -34,6 +34,7 @@ import collections
 import ctypes
 import itertools
 import logging
+import math
 import operator
 import os
 import shutil
@@ -44,7 +45,7 @@ from typing import Callable, Sequence
 
 from . import accel
 from .archive import safe_extract
-from .errors import ERROR, FATAL, WARNING, WORST_SUCCESS, FmiCallError
+from .errors import DISCARD, ERROR, FATAL, WARNING, WORST_SUCCESS, FmiCallError, SimulationEnded
 from .modeldescription import ModelInfo, Value, integer_range_problem, read_model_info
 
 LOG = logging.getLogger("dmservo_orchestrator.fmu")
@@ -82,6 +83,7 @@ def _logger():
 _SIG_DO_STEP = (ctypes.c_int, ctypes.c_void_p, ctypes.c_double, ctypes.c_double, ctypes.c_int)
 _SIG_VALUES = (ctypes.c_int,)
 _FMI2_TRUE = ctypes.c_int(1)  # noSetFMUStatePriorToCurrentPoint
+_FMI2_LAST_SUCCESSFUL_TIME, _FMI2_TERMINATED = 2, 3  # fmi2StatusKind
 
 
 class FmuComponent:
@@ -136,9 +138,31 @@ class FmuComponent:
 
     # -- the status boundary (see the module doc) -----------------------------------------------
     def _failed(self, function: str, status: int) -> FmiCallError:
-        """The FmiCallError of ``function`` having returned ``status`` (worse than WORST_SUCCESS)."""
+        """The FmiCallError of ``function`` having returned ``status`` (worse than WORST_SUCCESS);
+        for fmi2DoStep's Discard from an FMU that reports fmi2Terminated, a SimulationEnded."""
         self._worst_status = max(self._worst_status, status)
+        if function == "fmi2DoStep" and status == DISCARD:
+            ended = self._ended()
+            if ended is not None:
+                return ended
         return FmiCallError(function, status)
+
+    def _ended(self) -> SimulationEnded | None:
+        """After fmi2DoStep returned Discard: a SimulationEnded if the FMU reports that it ended the
+        simulation (fmi2GetBooleanStatus(fmi2Terminated), FMI 2.0 4.2.3), at its
+        fmi2LastSuccessfulTime if it gives one; None if it does not say so (then the Discard is
+        a failure: the step was not completed, and this master does not retry a step)."""
+        c_int, c_double = ctypes.c_int, ctypes.c_double
+        try:
+            get_boolean = self._bind("fmi2GetBooleanStatus", (c_int, ctypes.c_void_p, c_int, ctypes.POINTER(c_int)))
+            get_real = self._bind("fmi2GetRealStatus", (c_int, ctypes.c_void_p, c_int, ctypes.POINTER(c_double)))
+        except FmiCallError:
+            return None
+        terminated, last = c_int(0), c_double(math.nan)
+        if get_boolean(self._cp, _FMI2_TERMINATED, ctypes.byref(terminated)) > WORST_SUCCESS or not terminated.value:
+            return None
+        status = get_real(self._cp, _FMI2_LAST_SUCCESSFUL_TIME, ctypes.byref(last))
+        return SimulationEnded(last.value if status <= WORST_SUCCESS and math.isfinite(last.value) else None)
 
     def _not_passed(self, function: str) -> FmiCallError:
         """Values that cannot be passed to ``function`` (no numbers, or too few or many): reported

@@ -10,7 +10,9 @@ after the last the last.  Its outputs are ``continuous`` to the master, so that 
 the value at ``t_n`` for the step from ``t_n``, under both algorithms.
 
 The table is a CSV file as the FMI cross-check's ``<Model>_in.csv``: a header, time first and
-non-decreasing, then one column per FMU input (by name, quoted or not).
+non-decreasing, then one column per FMU input (by name, quoted or not): numbers, the text itself
+for a String input.  :func:`input_change_times` gives the times at which the inputs jump, as
+fmpy's ``Input.findEvents`` finds them.
 """
 from __future__ import annotations
 
@@ -50,38 +52,61 @@ def read_signals(path: Path | str, inputs: Mapping[str, VariableInfo]) -> tuple[
                          f"(its inputs: {', '.join(inputs) or 'none'})")
     if len(set(header)) != len(header):
         raise ValueError(f"input file {path}: a column is named twice in {','.join(header)!r}")
+    text = [i for i, h in enumerate(header) if i and inputs[h].type == "String"]  # kept as they are
     data = []
     for line, row in enumerate(rows[1:], start=2):
         if not row:
             continue
         if len(row) != len(header):
             raise ValueError(f"input file {path}:{line}: {len(row)} values, expected {len(header)}")
+        numbers = [x for i, x in enumerate(row) if i not in text]
         try:
-            values = [float(x) for x in row]
+            values = [float(x) for x in numbers]
         except ValueError:
-            raise ValueError(f"input file {path}:{line}: expected numbers, got {','.join(row)!r}") from None
+            raise ValueError(f"input file {path}:{line}: expected numbers, got {','.join(numbers)!r}") from None
         if not all(math.isfinite(v) for v in values):
-            raise ValueError(f"input file {path}:{line}: expected finite numbers, got {','.join(row)!r}")
-        data.append(values)
+            raise ValueError(f"input file {path}:{line}: expected finite numbers, got {','.join(numbers)!r}")
+        data.append(row)
     if not data:
         raise ValueError(f"input file {path}: no rows after the header")
-    table = np.array(data)
-    times = table[:, 0]
+    table = np.array([[x if i in text else float(x) for i, x in enumerate(r)] for r in data], dtype=object)
+    times = table[:, 0].astype(float)
     back = np.flatnonzero(np.diff(times) < 0)
     if len(back):
         raise ValueError(f"input file {path}:{back[0] + 3}: time {float(times[back[0] + 1])!r} is before the row above "
                          f"({float(times[back[0]])!r}): times must not decrease")
-    return times, {name: table[:, i + 1] for i, name in enumerate(header[1:])}
+    return times, {name: table[:, i + 1] if i + 1 in text else table[:, i + 1].astype(float)
+                   for i, name in enumerate(header[1:])}
+
+
+def input_change_times(times: np.ndarray, signals: Mapping[str, np.ndarray],
+                       targets: Mapping[str, VariableInfo]) -> list[float]:
+    """The times at which the inputs jump (s), as fmpy's ``Input.findEvents``: a time given on two
+    rows, and for an input that is not a continuous Real, each row whose value differs from the
+    row before."""
+    found = set(times[1:][np.diff(times) == 0].tolist())
+    for name, values in signals.items():
+        var = targets[name]
+        if var.type == "Real" and var.variability == "continuous":
+            continue
+        for i in range(1, len(times)):
+            if values[i] != values[i - 1]:
+                found.add(float(times[i]))
+    return sorted(found)
 
 
 class SignalSource:
     """A component whose outputs are tabulated signals (see the module docstring)."""
 
+    #: its outputs are functions of time alone: a run may end between its communication points
+    signal_only = True
+
     def __init__(self, name: str, times: np.ndarray, signals: Mapping[str, np.ndarray],
                  targets: Mapping[str, VariableInfo]) -> None:
         self.name = name
         self._times = np.asarray(times, dtype=float)
-        self._signals = {k: np.asarray(v, dtype=float) for k, v in signals.items()}
+        self._signals = {k: np.asarray(v, dtype=object if targets[k].type == "String" else float)
+                         for k, v in signals.items()}
         self._kind = {k: targets[k] for k in signals}
         self.variables = {k: VariableInfo(k, i, v.type if v.type != "Enumeration" else "Integer", "output",
                                           "continuous", unit=v.unit)
@@ -95,11 +120,13 @@ class SignalSource:
             v = values[0]
         elif i == len(times) - 1 or abs(times[i] - t) <= TIME_TOLERANCE:
             v = values[i]
-        elif var.type == "Real" and var.variability == "continuous":
+        elif var.type == "Real" and var.variability == "continuous":  # interpolated; the rest held
             t0, t1 = times[i], times[i + 1]
             v = values[i] + (values[i + 1] - values[i]) * (t - t0) / (t1 - t0)
         else:
             v = values[i]
+        if var.type == "String":
+            return str(v)
         if var.type == "Real":
             return float(v)
         if var.type == "Boolean":

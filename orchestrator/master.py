@@ -19,7 +19,7 @@ from typing import Mapping, Sequence
 import numpy as np
 
 from .algorithms import (
-    GAUSS_SEIDEL, JACOBI, Link, Slot, Stepper, StepTimes, TimeGrid, dependency_order, to_ns, whole_multiple,
+    GAUSS_SEIDEL, JACOBI, Link, RunEnd, Slot, Stepper, StepTimes, TimeGrid, coupling, to_ns, whole_multiple,
 )
 from .components import Component, Value
 from .errors import FmiCallError, SimulationError
@@ -43,6 +43,8 @@ class SimulationResult:
     decimation: dict[str, int] = field(default_factory=dict)
     parameters: dict = field(default_factory=dict)
     timing: "RunTiming | None" = None
+    #: set when a component ended the run before its stop time (Discard with fmi2Terminated)
+    end: RunEnd | None = None
 
     def to_pandas(self):
         """The rows as a pandas DataFrame: ``time`` then ``component.variable`` columns, with the
@@ -110,11 +112,15 @@ class Master:
     ----------
     components : Component objects (names unique); their order is the preferred order.
     links : :class:`Link` or ``("a.y", "b.u")`` pairs, output to input.
-    start_time, stop_time, step_size : s; ``stop - start`` must be a whole number of steps.
+    start_time, stop_time, step_size : s; ``stop - start`` must be a whole number of steps, unless
+        ``partial_last_step`` (a shorter last step then ends at ``stop_time``).
+    breaks : extra communication points (s) between the regular ones (a single FMU's input
+        change times); the steps to them are recorded only when every step is.
     algorithm : ``"gauss-seidel"`` (default) or ``"jacobi"``.
     order : Gauss-Seidel preference by name; default the order of ``components``.  The run's
-        order is :func:`dependency_order` over the links from held (discrete) outputs, loops opened
-        at the component preferred first.
+        order is :func:`dependency_order` over the links from held (discrete) outputs and from
+        outputs of direct feedthrough (:func:`direct_feedthrough`), loops of the former opened at
+        the component preferred first, loops of the latter an :class:`AlgebraicLoopError`.
     decimation : ``{name: factor}``, a component steps every ``factor`` base steps.
     output_interval : s, a whole multiple of the step size (default: every step).  The final
         time is always recorded.
@@ -145,8 +151,11 @@ class Master:
         keep_in_memory: bool = True,
         timing: bool = False,
         column_names: Sequence[str] | None = None,
+        partial_last_step: bool = False,
+        breaks: Sequence[float] = (),
     ) -> None:
-        self.grid = TimeGrid.from_seconds(start_time, stop_time, step_size)
+        self.grid = TimeGrid.from_seconds(start_time, stop_time, step_size, partial_last_step=partial_last_step,
+                                          breaks=breaks)
         if algorithm not in (GAUSS_SEIDEL, JACOBI):
             raise ValueError(f"algorithm {algorithm!r}: expected {GAUSS_SEIDEL} or {JACOBI}")
         self.algorithm = algorithm
@@ -156,10 +165,9 @@ class Master:
             raise ValueError(f"component names must be unique: {names}")
         self.links = [as_link(l) for l in links]
         self._check_links()
-        by_name = {c.name: c for c in self.components}
-        # Only held (non-continuous) outputs are passed on within a Gauss-Seidel step: only they order.
-        self.order = dependency_order(names, [l for l in self.links if is_held(by_name[l.src].variables[l.src_var])],
-                                      order)
+        # Only held (non-continuous) outputs and those of direct feedthrough are passed on within a
+        # Gauss-Seidel step: only they order the components.
+        self.order, self.feedthrough = coupling(self.components, self.links, algorithm, order)
         decimation = dict(decimation or {})
         unknown = sorted(set(decimation) - set(names))
         if unknown:
@@ -253,18 +261,21 @@ class Master:
             v = self.components[i].variables[var]
             columns.append(Column(name if self.column_names is None else self.column_names[len(columns)],
                                   v.type, v.unit))
+        linked = {(l.src, l.src_var) for l in self.links}
         slots = []
         for i, c in enumerate(self.components):
+            through = [(c.name, v) in self.feedthrough for v in outs[i]]
             slot = Slot(c.name, c, self.decimation[c.name], [n for n, _, _ in ins[i]], outs[i],
-                        [is_held(c.variables[v]) for v in outs[i]])
+                        [is_held(c.variables[v]) and not ft for v, ft in zip(outs[i], through)],
+                        [p for p, v in enumerate(outs[i]) if through[p] and (c.name, v) in linked])
             slot.in_sources = [(s, p) for _, s, p in ins[i]]
             slot.in_values = [None] * len(slot.in_names)
             slots.append(slot)
         return slots, recorded, columns
 
     def n_rows(self) -> int:
-        n = self.grid.n_steps
-        return 1 + n // self.output_every + (1 if n % self.output_every else 0)
+        """Rows of a run to the stop time (fewer if a component ends it earlier)."""
+        return self.grid.n_rows(self.output_every)
 
     # -- running ----------------------------------------------------------------------------------
     def run(self) -> SimulationResult:
@@ -292,6 +303,7 @@ class Master:
         segments = [(slot, a, b) if (a, b) != (0, len(slot.out_names)) else (slot, None, None)
                     for slot, a, b in segments]
         observers = self.observers
+        rows = [0]
 
         def row(t: float) -> None:
             values = []
@@ -299,6 +311,7 @@ class Master:
                 values += slot.outputs if a is None else slot.outputs[a:b]
             for obs in observers:
                 obs.record(t, values)
+            rows[0] += 1
 
         try:
             for s in slots:
@@ -316,6 +329,8 @@ class Master:
                 stepper.current = s
                 s.set_inputs = s.component.setter(s.in_names) if s.in_names else None
                 s.get_outputs = s.component.getter(s.out_names)
+                if s.through:
+                    s.get_through = s.component.getter([s.out_names[p] for p in s.through])
                 s.component.enter_initialization_mode()
             # Propagate initial values through the connections, one pass per component (libcosim).
             for s in order:
@@ -339,6 +354,8 @@ class Master:
             timing.setup = _time.perf_counter() - wall
             stepper.run(self.output_every, row, timing.calls if self.timing else None)
             timing.steps = _time.perf_counter() - wall - timing.setup
+            if stepper.end is not None:
+                LOG.info("%s", stepper.end)
             phase, n = "termination", grid.n_steps
             for s in slots:
                 stepper.current = s
@@ -376,8 +393,9 @@ class Master:
             algorithm=self.algorithm,
             order=list(self.order),
             grid=grid,
-            rows=self.n_rows(),
+            rows=rows[0],
             wall_time=wall,
             decimation={k: v for k, v in self.decimation.items() if v != 1},
             timing=timing,
+            end=stepper.end,
         )

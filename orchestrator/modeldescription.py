@@ -11,6 +11,7 @@ FMU adapter (``fmu.py``) all work on these records; nothing here loads a binary.
 from __future__ import annotations
 
 import collections
+import dataclasses
 import hashlib
 import io
 import zipfile
@@ -39,6 +40,22 @@ class VariableInfo:
     initial: str | None = None
     min: float | int | None = None  # the modelDescription's bounds (inclusive, FMI 2.0), None when absent
     max: float | int | None = None
+    #: an output's inputs of direct feedthrough (ModelStructure/Outputs ``dependencies``, inputs
+    #: only); None: not declared, which FMI 2.0 reads as every input; () for anything else
+    depends_on: tuple[str, ...] | None = ()
+
+
+def initial_of(var: VariableInfo) -> str | None:
+    """``var``'s ``initial``: as declared, else FMI 2.0's default for its causality and
+    variability (parameters and constants "exact", inputs none, the rest "calculated"); fmpy
+    fills in the same for the descriptions it reads."""
+    if var.initial is not None:
+        return var.initial
+    if var.causality in ("input", "independent"):
+        return None
+    if var.causality == "parameter" or var.variability == "constant":
+        return "exact"
+    return "calculated"
 
 
 #: the range of fmi2Integer (a C int, 32 bits on every FMI 2.0 platform): ctypes wraps a larger
@@ -63,6 +80,10 @@ class ModelInfo:
     variables: Mapping[str, VariableInfo]
     units: Mapping[str, dict[str, float]]
     can_get_set_state: bool = False
+    #: the CoSimulation capability flag: steps of any length (to input change times, a shorter last step)
+    can_handle_variable_step: bool = False
+    #: the DefaultExperiment's (startTime, stopTime, stepSize), each None when absent
+    default_experiment: tuple[float | None, float | None, float | None] = (None, None, None)
 
 
 def _convert_start(type_: str, start) -> Value | None:
@@ -112,8 +133,7 @@ def model_description_bytes(fmu_path: Path | str) -> bytes:
 
 
 def _copy(info: ModelInfo) -> ModelInfo:
-    return ModelInfo(info.model_identifier, info.guid, dict(info.variables),
-                     {k: dict(v) for k, v in info.units.items()}, info.can_get_set_state)
+    return dataclasses.replace(info, variables=dict(info.variables), units={k: dict(v) for k, v in info.units.items()})
 
 
 def read_model_info(fmu_path: Path | str) -> ModelInfo:
@@ -150,6 +170,8 @@ def _parse_model_info(name: str, raw: bytes) -> ModelInfo:
         raise ValueError(f"{Path(fmu_path).name} is FMI {md.fmiVersion}; only FMI 2.0 is supported")
     if md.coSimulation is None:
         raise ValueError(f"{Path(fmu_path).name} does not support co-simulation")
+    # an output the ModelStructure does not list, or lists without dependencies: every input
+    dependencies = {u.variable.name: u.dependencies for u in md.outputs if u.variable is not None}
     variables = {}
     for v in md.modelVariables:
         declared = v.declaredType
@@ -159,7 +181,7 @@ def _parse_model_info(name: str, raw: bytes) -> ModelInfo:
         variables[v.name] = VariableInfo(
             v.name, int(v.valueReference), v.type, v.causality or "local", v.variability or "continuous",
             _convert_start(v.type, v.start), v.unit or (declared.unit if declared is not None else None), v.initial,
-            *bounds)
+            *bounds, depends_on=_inputs_of(dependencies.get(v.name)) if v.causality == "output" else ())
     units = {}
     for u in md.unitDefinitions:
         b = u.baseUnit
@@ -167,7 +189,18 @@ def _parse_model_info(name: str, raw: bytes) -> ModelInfo:
             k: float(getattr(b, k)) for k in ("kg", "m", "s", "A", "K", "mol", "cd", "rad", "factor", "offset")
             if getattr(b, k, None) not in (None, 0, 0.0) or k in ("factor",)
         }
+    exp = md.defaultExperiment
+    experiment = tuple(None if exp is None or getattr(exp, k) is None else float(getattr(exp, k))
+                       for k in ("startTime", "stopTime", "stepSize"))
     return ModelInfo(md.coSimulation.modelIdentifier, md.guid, variables, units,
-                     bool(md.coSimulation.canGetAndSetFMUstate))
+                     bool(md.coSimulation.canGetAndSetFMUstate),
+                     bool(md.coSimulation.canHandleVariableCommunicationStepSize), experiment)
+
+
+def _inputs_of(dependencies) -> tuple[str, ...] | None:
+    """The names of the inputs among fmpy's ``Unknown.dependencies`` (None stays None)."""
+    if dependencies is None:
+        return None
+    return tuple(d.name for d in dependencies if d.causality == "input")
 
 

@@ -16,12 +16,12 @@ import math
 from dataclasses import dataclass
 from typing import Iterable, Mapping
 
-from .modeldescription import ModelInfo, Value, VariableInfo, integer_range_problem
-from .errors import Problem, error, warning
+from .modeldescription import ModelInfo, Value, VariableInfo, initial_of, integer_range_problem
+from . import errors
+from .errors import Problem, warning
 from .structure import SystemStructure, parse_literal
 
 COMMAND_LINE = "command line"
-SETTABLE_CAUSALITIES = ("parameter", "input")
 
 
 @dataclass(frozen=True)
@@ -40,6 +40,11 @@ def parse_assignment(text: str) -> tuple[str, str, str]:
     if not sep or not dot or not comp or not var or not raw.strip():
         raise ValueError(f"--param {text!r}: expected COMPONENT.VARIABLE=VALUE, e.g. plant.alpha=0.3")
     return comp, var.strip(), raw.strip()
+
+
+def error(where: str, message: str) -> Problem:
+    """An error of a value to set: every one is of the parameters' check (``validation.CHECKS``)."""
+    return errors.error(where, message, "parameters")
 
 
 def convert(var: VariableInfo, value: Value) -> Value:
@@ -87,12 +92,21 @@ def _as_type(var: VariableInfo, value: Value) -> Value:
 
 
 def settable_problem(var: VariableInfo) -> str | None:
-    """Why ``var`` may not be given a value before initialization, or None."""
-    if var.causality not in SETTABLE_CAUSALITIES:
-        return f"{var.name} has causality {var.causality!r}; only parameters and inputs can be set"
+    """Why ``var`` may not be given a value before initialization, or None.
+
+    FMI 2.0 (the table of fmi2SetXXX in the state Instantiated, where the master sets values):
+    an input, or a variable that is not constant and whose ``initial`` is "exact" or "approx"
+    (parameters; outputs and states with a start value the FMU takes, e.g. an oscillator's
+    initial position).  ``initial`` is the declared one or the standard's default for its
+    causality and variability (fmpy fills it in), as fmpy's ``simulate_fmu`` decides."""
     if var.variability == "constant":
         return f"{var.name} is a constant"
-    return None
+    initial = initial_of(var)
+    if var.causality == "input" or initial in ("exact", "approx"):
+        return None
+    initial = f'initial="{initial}"' if initial else "no initial value"
+    return (f"{var.name} ({var.causality}, {initial}) cannot be set: FMI 2.0 lets a master set inputs and "
+            'variables with initial="exact" or "approx" before initialization')
 
 
 def resolve_parameters(
@@ -135,14 +149,16 @@ def resolve_parameters(
         for comp in structure.components:
             if len(comp.parameter_sets) > 1:
                 problems.append(warning(comp.name, f"{len(comp.parameter_sets)} parameter bindings: all are applied "
-                                                   "(later ones win); libcosim applies only the first"))
+                                                   "(later ones win); libcosim applies only the first",
+                                                   "parameters.several-bindings"))
             for pset in comp.parameter_sets:
                 for p in pset.values:
                     put(comp.name, p.name, p.value, f"parameter set {pset.name!r} ({p.origin})", p.origin, p.type)
         names = {pset.name for comp in structure.components for pset in comp.parameter_sets}
         if len(names) > 1:
             problems.append(warning(structure.ssd_path.name, f"parameter sets have different names {sorted(names)}: "
-                                                             "Ecos applies one named set across components"))
+                                                             "Ecos applies one named set across components",
+                                                             "parameters.set-names"))
 
     items = overrides.items() if isinstance(overrides, Mapping) else [(None, o) for o in overrides]
     for key, value in items:

@@ -20,7 +20,14 @@ from pathlib import Path
 from lxml import etree
 
 from .archive import read_bounded
-from .errors import ArchiveError, Problem, error, warning
+from . import errors
+from .errors import ArchiveError, Problem, warning
+
+
+def error(where: str, message: str) -> Problem:
+    """An error this module finds: every one is of the SSD's check (``validation.CHECKS``)."""
+    return errors.error(where, message, "ssd")
+
 
 NS = {
     "ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
@@ -198,7 +205,8 @@ def _parameter_set(node: etree._Element, where_file: str, prefix: str, problems:
             continue
         if prefix:
             if not name.startswith(prefix):
-                problems.append(warning(where, f"parameter {name!r} does not start with the binding's prefix {prefix!r}: ignored"))
+                problems.append(warning(where, f"parameter {name!r} does not start with the binding's prefix {prefix!r}: ignored",
+                                        "ssd.parameter-prefix"))
                 continue
             name = name[len(prefix):]
         typed = [child for child in p if isinstance(child.tag, str) and child.tag.startswith(f"{{{NS['ssv']}}}")]
@@ -258,7 +266,7 @@ def _bindings(comp: etree._Element, folder: Path, ssd_name: str, problems: list[
         elif inline is not None:
             sets.append(_parameter_set(inline, ssd_name, prefix, problems))
         else:
-            problems.append(warning(where, "parameter binding without a source or values: ignored"))
+            problems.append(warning(where, "parameter binding without a source or values: ignored", "ssd.empty-binding"))
     return sets
 
 
@@ -278,7 +286,7 @@ def _connectors(elem: etree._Element, where_file: str, problems: list[Problem]) 
                 break
         if type_ is None:
             problems.append(warning(where, f"connector {name!r} has no type element (<ssc:Real/> ...): "
-                                           "libcosim refuses such a connector"))
+                                           "libcosim refuses such a connector", "ssd.untyped-connector"))
         if name in out:
             problems.append(error(where, f"connector {name!r} is declared twice"))
         out[name] = ConnectorSpec(name, kind, type_, unit, c.sourceline)
@@ -304,7 +312,7 @@ def read_system_structure(ssd_path: Path | str) -> tuple[SystemStructure | None,
         expected = {v: k for k, v in NS.items()}.get(uri)
         if expected and prefix != expected:
             problems.append(warning(name, f"namespace {uri} has the prefix {prefix!r}; libcosim only "
-                                          f"understands {expected!r}"))
+                                          f"understands {expected!r}", "ssd.namespace-prefix"))
     structure = SystemStructure(root.get("name") or ssd_path.parent.name, ssd_path)
 
     for u in root.findall("ssd:Units/ssc:Unit", NS):
@@ -326,7 +334,7 @@ def read_system_structure(ssd_path: Path | str) -> tuple[SystemStructure | None,
                                                     "baseStepSize", problems)
     if structure.experiment.step_size is None:
         problems.append(warning(name, "no osp:FixedStepAlgorithm baseStepSize annotation on the DefaultExperiment: "
-                                      "give --step-size; libcosim cannot run the file"))
+                                      "give --step-size; libcosim cannot run the file", "ssd.no-base-step"))
 
     system = root.find("ssd:System", NS)
     if system is None:

@@ -1,8 +1,10 @@
 """An SSP system end to end: open (extract, parse, check), resolve the settings, run.
 
-:func:`simulate` is what ``dmservo simulate`` calls; :func:`system_problems` is what
-``dmservo validate`` calls for an SSP.  Nothing is stepped unless the whole system checked
-clean: every error found is raised at once in a
+:func:`simulate` is what ``dmservo simulate`` calls, :func:`simulate_fmu` for one FMU alone;
+:func:`validate` is what ``dmservo validate`` calls.  Both judge the same problems
+(:func:`system_problems`, :func:`fmu_problems`, by the one table of ``validation.py``): nothing
+is stepped unless the run has no error (or, with ``accept_flawed_fmu``, only errors of checks
+that do not affect the run), and every error found is raised at once in a
 :class:`~dmservo_orchestrator.errors.SystemStructureError`.
 """
 from __future__ import annotations
@@ -13,16 +15,17 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterable, Iterator, Mapping, Sequence
 
-from .algorithms import GAUSS_SEIDEL, Link, to_ns, whole_multiple
+from .algorithms import GAUSS_SEIDEL, AlgebraicLoopError, Link, coupling, nearest_stop_times, to_ns, whole_multiple
 from .archive import unpacked_ssp
 from .checks import check_system, load_model_infos
 from .fmu import FmuComponent
 from .modeldescription import ModelInfo, Value, model_description_bytes, read_model_info
-from .errors import Problem, SystemStructureError, errors_of
+from .errors import ArchiveError, Problem, SystemStructureError, error, errors_of, warning
 from .master import Master, SimulationResult
 from .observers import Observer, ParquetWriter, result_writer
-from .parameters import ResolvedValue, resolve_parameters
+from .parameters import COMMAND_LINE, ResolvedValue, resolve_parameters
 from .structure import SystemStructure, read_system_structure
+from .validation import fmi_problems, refuse_or_warn
 
 LOG = logging.getLogger("dmservo_orchestrator")
 
@@ -53,23 +56,48 @@ def open_system(path: Path | str) -> Iterator[LoadedSystem]:
         yield LoadedSystem(path, structure, infos, paths, problems)
 
 
-def system_problems(path: Path | str, overrides: Iterable[str] = (), validate_fmus: bool = True) -> list[Problem]:
-    """Every problem of the SSP (archive, SSD/SSV schemas, structure, parameters, FMUs)."""
-    from .errors import ArchiveError, error
+def run_problems(system: LoadedSystem, overrides: Iterable[str] | Mapping[str, Value] = (),
+                 algorithm: str = GAUSS_SEIDEL) -> tuple[dict[str, dict[str, ResolvedValue]], list[Problem]]:
+    """(the values to set, every problem) of the open ``system`` run with ``overrides`` by
+    ``algorithm``: the archive, the SSD and SSVs, the structure against the FMUs, the parameter
+    values, fmpy's validation of each FMU and, for Gauss-Seidel, algebraic loops.  What
+    :func:`simulate` refuses (its errors) and :func:`validate` reports, computed once."""
+    resolved, problems = resolve_parameters(system.structure, system.infos, overrides)
+    problems = list(system.problems) + problems
+    sources = {c.name: c.source for c in system.structure.components}
+    for name, fmu in system.fmu_paths.items():
+        if system.infos.get(name) is not None:  # else its archive or description is reported
+            problems += fmi_problems(fmu, f"component {name!r} ({sources[name]})")
+    if not errors_of(problems):  # a structure with errors has no order to judge
+        problems += _order_problems(system, algorithm)
+    return resolved, problems
 
+
+def _order_problems(system: LoadedSystem, algorithm: str) -> list[Problem]:
+    """An algebraic loop, as the master would find it (``coupling``)."""
+    from types import SimpleNamespace
+
+    components = [SimpleNamespace(name=c.name, variables=system.infos[c.name].variables)
+                  for c in system.structure.components]
+    links = [Link(c.start_element, c.start_connector, c.end_element, c.end_connector)
+             for c in system.structure.connections]
+    try:
+        coupling(components, links, algorithm)
+    except AlgebraicLoopError as exc:
+        return [error(system.structure.ssd_path.name, str(exc), "gauss-seidel.algebraic-loop")]
+    return []
+
+
+def system_problems(path: Path | str, overrides: Iterable[str] | Mapping[str, Value] = (),
+                    algorithm: str = GAUSS_SEIDEL) -> list[Problem]:
+    """Every problem of the SSP (:func:`run_problems`); an unreadable SSD or archive is one."""
     try:
         with open_system(path) as system:
-            problems = list(system.problems)
-            problems += resolve_parameters(system.structure, system.infos, overrides)[1]
-            if validate_fmus:
-                for name, fmu in system.fmu_paths.items():
-                    if system.infos.get(name) is not None:  # else its archive or description is reported
-                        problems += _fmpy_problems(fmu, f"component {name!r} ({fmu.name})")
-            return problems
+            return run_problems(system, overrides, algorithm)[1]
     except SystemStructureError as exc:
         return exc.problems
     except ArchiveError as exc:  # its message starts with the archive's path
-        return [error("", str(exc))]
+        return [error("", str(exc), "archive")]
 
 
 def experiment_settings(structure: SystemStructure, start_time: float | None, stop_time: float | None,
@@ -102,6 +130,7 @@ def simulate(
     decimation: Mapping[str, int] | None = None,
     record: Sequence[str] | None = None,
     timing: bool = False,
+    accept_flawed_fmu: bool = False,
 ) -> SimulationResult:
     """Run the SSP (``.ssp`` archive, folder, or ``.ssd`` file) at ``path``.
 
@@ -112,16 +141,15 @@ def simulate(
     in ``.parquet`` or ``.pq``, with the run's settings in its metadata) appears only if the run
     succeeds.
     ``timing``: also time each component's FMI calls of the steps (``result.timing.calls``).
+    ``accept_flawed_fmu``: run despite errors of checks that do not affect the run (logged as
+    warnings).  A component that ends the simulation early (Discard with fmi2Terminated) ends the
+    run there: ``result.end`` says when and why, every row up to it is written.
     """
     writer = result_writer(output_file) if output_file is not None else None  # the destination, checked first
     with open_system(path) as system:
         structure = system.structure
-        resolved, found = resolve_parameters(structure, system.infos, parameters)
-        problems = system.problems + found
-        if errors_of(problems):
-            raise SystemStructureError(str(path), problems)
-        for p in problems:
-            LOG.warning("%s", p)
+        resolved, problems = run_problems(system, parameters, algorithm)
+        refuse_or_warn(str(path), problems, accept_flawed_fmu, LOG)
         start, stop, step = experiment_settings(structure, start_time, stop_time, step_size)
         step_ns = to_ns(step, "step size")
         factors = {}
@@ -181,48 +209,61 @@ def parameter_report(resolved: Mapping[str, Mapping[str, ResolvedValue]]) -> lis
     return [f"{c}.{v} = {r.value!r}  ({r.origin})" for c, vals in resolved.items() for v, r in vals.items()]
 
 
-def _fmpy_problems(path: Path, where: str) -> list[Problem]:
-    """fmpy's validation of an FMU (schema, structure, InitialUnknowns, ...) as problems.  Called
-    only after :func:`~dmservo_orchestrator.archive.check_archive` and the bounded read of the
-    description passed: fmpy opens the archive and parses the description unchecked."""
-    from fmpy.validation import validate_fmu
-
-    from .errors import error
-
-    try:
-        messages = validate_fmu(str(path))
-    except Exception as exc:  # noqa: BLE001 - fmpy raises bare Exceptions for unreadable archives
-        return [error(where, f"cannot be validated: {exc}")]
-    return [error(where, m.strip()) for m in messages]
-
-
-def fmu_problems(path: Path | str) -> list[Problem]:
-    """Every problem of an FMU: what a run's extraction would refuse
-    (:func:`~dmservo_orchestrator.archive.check_archive`), an unreadable or too large model
-    description, then fmpy's validation."""
+def fmu_problems(path: Path | str, parameters: Iterable[str] | Mapping[str, Value] = ()) -> list[Problem]:
+    """Every problem of an FMU run alone with ``parameters`` (``"V=X"`` or ``{"V": X}``): what a
+    run's extraction would refuse (:func:`~dmservo_orchestrator.archive.check_archive`), an
+    unreadable or too large model description, fmpy's validation, the values to set."""
     from .archive import check_archive
-    from .errors import error
 
     path = Path(path)
     if not path.is_file():
-        return [error(str(path), "no such file")]
+        return [error(str(path), "no such file", "archive")]
     try:
         check_archive(path)
         model_description_bytes(path)
     except ValueError as exc:  # its message starts with the archive's path
-        return [error("", str(exc))]
-    problems = _fmpy_problems(path, path.name)
-    if not problems:
-        try:
-            read_model_info(path)
-        except ValueError as exc:
-            problems.append(error(path.name, str(exc)))
+        return [error("", str(exc), "archive")]
+    problems = fmi_problems(path, path.name)
+    try:
+        info = read_model_info(path)
+    except ValueError as exc:
+        problems.append(error(path.name, str(exc), "description"))
+        return problems
+    try:
+        problems += _fmu_values(info, parameters)[1]
+    except ValueError as exc:
+        problems.append(error(COMMAND_LINE, str(exc), "parameters"))
     return problems
 
 
-def path_problems(path: Path | str) -> list[Problem]:
-    """Every problem of an FMU (``.fmu``) or an SSP (``.ssp``, folder, ``.ssd``)."""
-    return fmu_problems(path) if str(path).lower().endswith(".fmu") else system_problems(path)
+def _fmu_values(info: ModelInfo, parameters: Iterable[str] | Mapping[str, Value]
+                ) -> tuple[dict[str, ResolvedValue], list[Problem]]:
+    """The values to set of a single FMU (``"V=X"`` or ``{"V": X}``), checked as an SSP's are."""
+    items = parameters.items() if isinstance(parameters, Mapping) else (_split_assignment(p) for p in parameters)
+    model = info.model_identifier
+    resolved, problems = resolve_parameters(None, {model: info}, {f"{model}.{n}": v for n, v in items})
+    return resolved[model], problems
+
+
+def path_problems(path: Path | str, parameters: Iterable[str] | Mapping[str, Value] = (),
+                  algorithm: str = GAUSS_SEIDEL) -> list[Problem]:
+    """Every problem of an FMU (``.fmu``) or an SSP (``.ssp``, folder, ``.ssd``) for a run with
+    ``parameters`` by ``algorithm`` (:func:`fmu_problems`, :func:`system_problems`)."""
+    if str(path).lower().endswith(".fmu"):
+        return fmu_problems(path, parameters)
+    return system_problems(path, parameters, algorithm)
+
+
+#: the one validation function: what ``dmservo validate`` prints and ``dmservo simulate`` refuses
+validate = path_problems
+
+
+def default_step_size(start: float, stop: float) -> float:
+    """fmpy's ``simulate_fmu`` step for an FMU whose DefaultExperiment gives none (s): 500 to 1000
+    steps of a round size (``fmpy.util.auto_interval``)."""
+    from fmpy.util import auto_interval
+
+    return float(auto_interval(stop - start)) if stop > start else 1.0
 
 
 def simulate_fmu(
@@ -238,47 +279,47 @@ def simulate_fmu(
     keep_in_memory: bool = True,
     observers: Sequence[Observer] = (),
     record: Sequence[str] | None = None,
+    accept_flawed_fmu: bool = False,
 ) -> SimulationResult:
     """Run one co-simulation FMU on its own, as fmpy's ``simulate_fmu`` does (times in s).
 
-    ``parameters``: ``"V=X"`` strings or ``{"V": value}`` by the FMU's variable names: parameters,
-    and inputs held constant.  ``input_file``: a CSV table (time, then FMU inputs by name) whose
-    values the inputs take at each communication point (:mod:`~dmservo_orchestrator.inputs`);
-    it beats a constant given for the same input.  Start, stop and step default to the FMU's
-    ``DefaultExperiment``.  Columns are the bare variable names (``time``, ``theta_m``, ...), as in
-    fmpy's results and the FMI cross-check's ``_ref.csv``; ``record`` names them the same way,
-    default every output."""
-    from fmpy import read_model_description
-
-    from .archive import check_archive
-    from .inputs import SignalSource, read_signals
+    ``parameters``: ``"V=X"`` strings or ``{"V": value}`` by the FMU's variable names: what FMI 2.0
+    lets a master set before initialization (parameters, inputs held constant, variables with
+    ``initial="exact"`` or ``"approx"``).  ``input_file``: a CSV table (time, then FMU inputs by
+    name) whose values the inputs take at each communication point
+    (:mod:`~dmservo_orchestrator.inputs`); it beats a constant given for the same input.  As
+    fmpy: start, stop and step default to the FMU's ``DefaultExperiment``, else 0, start + 1 s
+    and fmpy's step (:func:`default_step_size`); an FMU that can take a variable step
+    (``canHandleVariableCommunicationStepSize``) also steps to each input change time (a row there
+    too) and takes a shorter last step to a stop time between points; one that cannot is told of
+    a change between points at the next point (a warning says so), and a stop time between
+    points is refused with the nearest valid ones.  Columns are the bare variable names
+    (``time``, ``theta_m``, ...), as in fmpy's results and the FMI cross-check's ``_ref.csv``;
+    ``record`` names them the same way, default every output.  ``accept_flawed_fmu``: run
+    despite errors of checks that do not affect the run (logged as warnings)."""
+    from .inputs import SignalSource, input_change_times, read_signals
 
     writer = result_writer(output_file) if output_file is not None else None  # the destination, checked first
     path = Path(path)
-    problems = fmu_problems(path)
-    if errors_of(problems):
-        raise SystemStructureError(str(path), problems)
-    check_archive(path)
+    refuse_or_warn(str(path), fmu_problems(path, parameters), accept_flawed_fmu, LOG)
     info = read_model_info(path)
-    exp = read_model_description(str(path), validate=False).defaultExperiment
-    exp_start = float(exp.startTime) if exp is not None and exp.startTime is not None else None
-    exp_stop = float(exp.stopTime) if exp is not None and exp.stopTime is not None else None
-    exp_step = float(exp.stepSize) if exp is not None and exp.stepSize is not None else None
+    exp_start, exp_stop, exp_step = info.default_experiment
     start = start_time if start_time is not None else (exp_start if exp_start is not None else 0.0)
-    stop = stop_time if stop_time is not None else exp_stop
-    step = step_size if step_size is not None else exp_step
-    if stop is None:
-        raise ValueError(f"{path.name} has no DefaultExperiment stopTime: give a stop time")
-    if step is None:
-        raise ValueError(f"{path.name} has no DefaultExperiment stepSize: give a step size")
-
-    values: dict[str, Value] = {}
-    items = parameters.items() if isinstance(parameters, Mapping) else (_split_assignment(p) for p in parameters)
-    for name, value in items:
-        values[name] = value
-    inputs = {n: v for n, v in info.variables.items() if v.causality == "input"}
+    stop = stop_time if stop_time is not None else (exp_stop if exp_stop is not None else start + 1.0)
+    step = step_size if step_size is not None else (exp_step if exp_step is not None else default_step_size(start, stop))
     model = info.model_identifier
-    components, links = [FmuComponent(model, path, info)], []
+    variable_step = info.can_handle_variable_step
+    start_ns, stop_ns, step_ns = to_ns(start, "start time"), to_ns(stop, "stop time"), to_ns(step, "step size")
+    if not variable_step and step_ns > 0 and stop_ns > start_ns and (stop_ns - start_ns) % step_ns:
+        below, above = nearest_stop_times(start_ns, stop_ns, step_ns)
+        raise ValueError(f"stop time - start time = {(stop_ns - start_ns) / 1e9!r} s is not a whole number of steps "
+                         f"of {step!r} s, and {model} cannot take a shorter last step (its "
+                         f"canHandleVariableCommunicationStepSize is false): the nearest valid stop times are "
+                         f"{below!r} s and {above!r} s")
+
+    values = {n: r.value for n, r in _fmu_values(info, parameters)[0].items()}
+    inputs = {n: v for n, v in info.variables.items() if v.causality == "input"}
+    components, links, breaks = [FmuComponent(model, path, info)], [], []
     if input_file is not None:
         times, signals = read_signals(input_file, inputs)
         source = SignalSource("input", times, signals, inputs)
@@ -286,6 +327,18 @@ def simulate_fmu(
         links = [Link("input", n, model, n) for n in signals]
         for n in signals:
             values.pop(n, None)
+        changes = input_change_times(times, signals, inputs)
+        if variable_step:
+            breaks = changes
+        else:
+            for t in changes:
+                ns = round(t * 1e9)
+                if start_ns < ns < stop_ns and (ns - start_ns) % step_ns:
+                    after = start_ns + ((ns - start_ns) // step_ns + 1) * step_ns
+                    LOG.warning("%s", warning(
+                        f"input file {input_file}", f"the inputs change at t = {t!r} s, between communication points, "
+                        f"and {model} cannot take a variable step (canHandleVariableCommunicationStepSize is false): "
+                        f"it gets the new value at t = {after / 1e9!r} s", "inputs.between-steps"))
     if record is None:
         record = [n for n, v in info.variables.items() if v.causality == "output"]
     unknown = [n for n in record if n not in info.variables]
@@ -298,6 +351,7 @@ def simulate_fmu(
         components, links, start_time=start, stop_time=stop, step_size=step, output_interval=output_interval,
         record=[f"{model}.{n}" for n in record], parameters={model: values} if values else None,
         observers=all_observers, keep_in_memory=keep_in_memory, column_names=list(record),
+        partial_last_step=variable_step, breaks=breaks,
     )
     if isinstance(writer, ParquetWriter):
         writer.metadata.update({

@@ -9,7 +9,7 @@ from __future__ import annotations
 from typing import Callable
 
 from dmservo_orchestrator.modeldescription import VariableInfo
-from dmservo_orchestrator.errors import FmiCallError
+from dmservo_orchestrator.errors import FmiCallError, SimulationEnded
 
 
 class Fake:
@@ -18,7 +18,11 @@ class Fake:
                  step: Callable[[float, float, dict], dict] | None = None,
                  init: Callable[[float, dict], dict] | None = None,
                  calls: list | None = None, fail: Callable[[float], int | None] | None = None,
-                 message: str | None = None, discrete: tuple[str, ...] = ()):
+                 message: str | None = None, discrete: tuple[str, ...] = (), through: dict[str, str] | None = None,
+                 ends_at: float | None = None):
+        """``through``: {output: input} outputs of direct feedthrough, equal to their input at once
+        (declared in ``depends_on``, as an FMU's ModelStructure); ``ends_at``: the step that reaches
+        this time raises SimulationEnded there (an FMU's Discard with fmi2Terminated)."""
         self.name = name
         self.values: dict[str, float] = {}
         self.variables: dict[str, VariableInfo] = {}
@@ -26,7 +30,8 @@ class Fake:
         for causality, group in (("input", inputs), ("output", outputs), ("parameter", parameters)):
             for n, start in (group or {}).items():
                 variability = "fixed" if causality == "parameter" else "discrete" if n in discrete else "continuous"
-                self.variables[n] = VariableInfo(n, vr, "Real", causality, variability, start)
+                depends = (through[n],) if through and n in through else ()
+                self.variables[n] = VariableInfo(n, vr, "Real", causality, variability, start, depends_on=depends)
                 self.values[n] = start
                 vr += 1
         self._step = step or (lambda t, h, v: {})
@@ -34,6 +39,8 @@ class Fake:
         self.calls = calls  # None: record nothing (long runs)
         self._fail = fail
         self._message = message
+        self._through = dict(through or {})
+        self._ends_at = ends_at
         self.freed = False
         self.terminated = False
         self.set_before_init: dict[str, float] = {}
@@ -54,7 +61,11 @@ class Fake:
         self.phase = "step"
 
     def getter(self, names):
-        return lambda: [self.values[n] for n in names]
+        def get():
+            for out, u in self._through.items():
+                self.values[out] = self.values[u]
+            return [self.values[n] for n in names]
+        return get
 
     def setter(self, names):
         def set_(values):
@@ -72,6 +83,9 @@ class Fake:
             status = self._fail(t)
             if status is not None:
                 raise FmiCallError("fmi2DoStep", status)
+        if self._ends_at is not None and t + h >= self._ends_at - 1e-12:
+            self.values.update(self._step(t, self._ends_at - t, dict(self.values)))
+            raise SimulationEnded(self._ends_at)
         self.values.update(self._step(t, h, dict(self.values)))
 
     def terminate(self):
@@ -100,3 +114,8 @@ def gain(name="g", k=2.0, calls=None, discrete=False):
 def sampler(name="smp", calls=None):
     """Held output y = the time of the step's start (a zero-order hold of the clock)."""
     return Fake(name, outputs={"y": 0.0}, step=lambda t, h, v: {"y": t}, calls=calls, discrete=("y",))
+
+
+def passthrough(name="f", calls=None):
+    """Output y = input u at once: direct feedthrough, declared (as the FMI Reference Feedthrough)."""
+    return Fake(name, inputs={"u": 0.0}, outputs={"y": 0.0}, calls=calls, through={"y": "u"})

@@ -110,7 +110,8 @@ def test_interface_units_causality_and_variability(fmu_path):
 def test_the_same_sources_build_the_same_fmu_and_guid(fmu_path, tmp_path):
     """A second build, through the `dmservo build` command line, gives the same bytes."""
     extra = [] if HAVE_NATIVE_WRAPPER else ["--stock-binary"]
-    exe = shutil.which("dmservo")
+    # the command of this Python's environment (another dmservo on PATH builds other sources)
+    exe = shutil.which("dmservo", path=os.path.dirname(sys.executable))
     cmd = [exe] if exe else [sys.executable, "-m", "dmservo.cli"]
     r = subprocess.run(cmd + ["build", "--out-dir", str(tmp_path / "b"), "--fmu", "AcacController", *extra],
                        capture_output=True, text=True, env=os.environ.copy())

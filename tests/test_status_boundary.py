@@ -16,7 +16,9 @@ from ctypes import POINTER, c_char_p, c_double, c_int, c_size_t, c_uint, c_void_
 import pytest
 
 from dmservo_orchestrator import accel
-from dmservo_orchestrator.errors import ERROR, FATAL, OK, PENDING, WARNING, WORST_SUCCESS, FmiCallError
+from dmservo_orchestrator.errors import (
+    DISCARD, ERROR, FATAL, OK, PENDING, WARNING, WORST_SUCCESS, FmiCallError, SimulationEnded,
+)
 from dmservo_orchestrator.fmu import FmuComponent
 from dmservo_orchestrator.modeldescription import ModelInfo, VariableInfo
 
@@ -66,6 +68,25 @@ class FakeBinary:
                     self.values[vrs[i]] = values[i]
             fn(f"fmi2Get{t}", c_int, c_void_p, POINTER(c_uint), c_size_t, POINTER(ctype), body=get)
             fn(f"fmi2Set{t}", c_int, c_void_p, POINTER(c_uint), c_size_t, POINTER(ctype), body=set_)
+
+    def report_status(self, terminated: bool, last_successful_time: float) -> None:
+        """Add fmi2GetBooleanStatus(fmi2Terminated) and fmi2GetRealStatus(fmi2LastSuccessfulTime)
+        (an FMU that can end the simulation; without them the adapter never learns of it)."""
+        self.terminated, self.last_successful_time = terminated, last_successful_time
+
+        def boolean(c, kind, out):
+            self.called.append("fmi2GetBooleanStatus")
+            out[0] = int(self.terminated) if kind == 3 else 0
+            return self.status.get("fmi2GetBooleanStatus", OK)
+
+        def real(c, kind, out):
+            self.called.append("fmi2GetRealStatus")
+            out[0] = self.last_successful_time if kind == 2 else 0.0
+            return self.status.get("fmi2GetRealStatus", OK)
+        for name, body, ctype in (("fmi2GetBooleanStatus", boolean, c_int), ("fmi2GetRealStatus", real, c_double)):
+            cb = ctypes.CFUNCTYPE(c_int, c_void_p, c_int, POINTER(ctype))(body)
+            self._keep.append(cb)
+            setattr(self, name, cb)
 
 
 def _on_fake(monkeypatch, tmp_path, binary: FakeBinary, hosts_python: bool, variables) -> FmuComponent:
@@ -195,3 +216,32 @@ def test_a_getter_of_mixed_types_keeps_the_order_and_checks_each_call(component)
             get()
         assert (info.value.function, info.value.status) == (function, ERROR)
     binary.status = {}
+
+
+def test_a_discard_with_fmi2terminated_ends_the_simulation_at_the_last_successful_time(component):
+    c, binary = component
+    binary.report_status(terminated=True, last_successful_time=0.05)
+    binary.status = {"fmi2DoStep": DISCARD}
+    with pytest.raises(SimulationEnded) as info:
+        c.do_step(0.0, 0.1)
+    assert (info.value.function, info.value.status, info.value.time) == ("fmi2DoStep", DISCARD, 0.05)
+    assert binary.called[-3:] == ["fmi2DoStep", "fmi2GetBooleanStatus", "fmi2GetRealStatus"]
+    binary.status["fmi2GetRealStatus"] = DISCARD  # no time given: the run ends where the step began
+    with pytest.raises(SimulationEnded) as info:
+        c.do_step(0.0, 0.1)
+    assert info.value.time is None
+    c.terminate()  # FMI 2.0: allowed after a Discard
+    assert binary.called[-1] == "fmi2Terminate"
+
+
+@pytest.mark.parametrize("case", ["not-terminated", "status-fails", "no-status-functions"])
+def test_a_discard_the_fmu_does_not_call_the_end_is_the_failure_it_is(component, case):
+    c, binary = component
+    if case != "no-status-functions":
+        binary.report_status(terminated=case != "not-terminated", last_successful_time=0.05)
+    if case == "status-fails":
+        binary.status["fmi2GetBooleanStatus"] = ERROR
+    binary.status["fmi2DoStep"] = DISCARD
+    with pytest.raises(FmiCallError) as info:
+        c.do_step(0.0, 0.1)
+    assert type(info.value) is FmiCallError and (info.value.function, info.value.status) == ("fmi2DoStep", DISCARD)

@@ -65,13 +65,13 @@ from .execution import (CONNECT_TIMEOUT_S, IN_FLIGHT_PER_THREAD, MIN_IN_FLIGHT, 
                         check_workers, default_workers, run_study, scheduler_problem, start_client)
 from .report import PLOT_METRICS, format_summary, plot_study, study_title, summarize
 from .store import FORMAT, META_KEY, ResultStore, StudyBusyError, StudyMismatchError, flat_row, table_schema
-from .systems import (DIVERGED, FAILED, INTERRUPTED, OK, RECORD, SCENARIO, STATUSES, SystemFile, metric_names,
+from .systems import (DIVERGED, ENDED, FAILED, INTERRUPTED, OK, RECORD, SCENARIO, STATUSES, SystemFile, metric_names,
                       preflight, resolve_systems, scenario_kinds, scenario_values)
 from .worker import (SCRATCH_PREFIX, UNCLAIMED_AGE_S, ShipSsps, claim_scratch, clean_leftovers, register_ssp,
                      release_scratch, run_sample, run_task, scratch_root, system_folder, system_scenario, warm_up)
 
 __all__ = [
-    "CONNECT_TIMEOUT_S", "DIVERGED", "FAILED", "FORMAT", "INTERRUPTED", "IN_FLIGHT_PER_THREAD", "META_KEY",
+    "CONNECT_TIMEOUT_S", "DIVERGED", "ENDED", "FAILED", "FORMAT", "INTERRUPTED", "IN_FLIGHT_PER_THREAD", "META_KEY",
     "MIN_IN_FLIGHT", "OK", "PLOT_METRICS", "RECORD", "SCENARIO", "SCRATCH_PREFIX", "STATUSES", "UNCLAIMED_AGE_S",
     "WAIT_FOR_WORKERS_S", "ResultStore", "ShipSsps", "StudyBusyError", "StudyMismatchError", "StudyOutcome",
     "SystemFile", "check_workers", "claim_scratch", "clean_leftovers", "default_workers", "flat_row",

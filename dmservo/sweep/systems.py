@@ -22,7 +22,10 @@ from ..metrics import scenario_metric_names, scenario_metrics  # noqa: F401 - sc
 from ..study_spec import StudySpec, StudySpecError
 
 OK, FAILED, DIVERGED = "ok", "failed", "diverged"
-STATUSES = (OK, FAILED, DIVERGED)
+#: a run that an FMU ended before the stop time (Discard with fmi2Terminated, FMI 2.0): a legal end,
+#: not a failure, but its metrics cover a shorter run than the others'
+ENDED = "ended"
+STATUSES = (OK, FAILED, DIVERGED, ENDED)
 #: what each run records (the metrics need no more)
 RECORD = ("scenario.theta_ref", "scenario.T_d", "controller.u", "plant.theta_m")
 #: the status of a run interrupted in its worker: no result, never stored (resuming runs it)
@@ -125,7 +128,7 @@ def preflight(spec: StudySpec, systems: Sequence[SystemFile]) -> dict[str, dict[
     from dmservo_orchestrator.algorithms import TimeGrid
     from dmservo_orchestrator.errors import SystemStructureError, errors_of
     from dmservo_orchestrator.parameters import resolve_parameters
-    from dmservo_orchestrator.system import experiment_settings, open_system
+    from dmservo_orchestrator.system import experiment_settings, open_system, run_problems
 
     problems = []
     scenarios: dict[str, dict[str, Any]] = {}
@@ -135,7 +138,7 @@ def preflight(spec: StudySpec, systems: Sequence[SystemFile]) -> dict[str, dict[
     for system in systems:
         try:
             with open_system(system.path) as loaded:
-                errs = errors_of(loaded.problems)
+                errs = errors_of(run_problems(loaded, (), spec.algorithm)[1])
                 if errs:
                     problems.append(f"--system {system.name}: {system.path}: " + "; ".join(str(p) for p in errs))
                     continue

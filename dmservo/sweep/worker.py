@@ -19,7 +19,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from .systems import DIVERGED, FAILED, INTERRUPTED, OK, RECORD, SCENARIO, scenario_metrics, scenario_values
+from .systems import DIVERGED, ENDED, FAILED, INTERRUPTED, OK, RECORD, SCENARIO, scenario_metrics, scenario_values
 
 LOG = logging.getLogger(__name__)
 
@@ -252,6 +252,8 @@ def run_sample(task: dict[str, Any]) -> dict[str, Any]:
     why, row["max_abs_e"] = _diverged(d, task["divergence_bound"])
     if why is not None:
         row["status"], row["reason"] = DIVERGED, why
+    elif result.end is not None:  # an FMU ended the run early: the metrics cover [start, end]
+        row["status"], row["reason"] = ENDED, str(result.end)
     run = {"time": np.asarray(d["time"], float), "theta_ref": np.asarray(d["scenario.theta_ref"], float),
            "theta_m": np.asarray(d["plant.theta_m"], float), "u": np.asarray(d["controller.u"], float),
            "T_d": np.asarray(d["scenario.T_d"], float)}

@@ -1,0 +1,166 @@
+"""One validation policy: every check of an FMU or a system in one table, :data:`CHECKS`.
+
+Each check has a code (the ``check`` of every :class:`~dmservo_orchestrator.errors.Problem` it
+finds), a severity, and whether a flaw it finds can change a run of this master.  ``dmservo
+validate`` prints every problem; ``dmservo simulate`` refuses to run when there is an error
+(:func:`blocking`), except that ``--accept-flawed-fmu`` runs an FMU whose only errors are of
+checks that do not affect the run, printing them as warnings.  fmpy's ``validate_fmu`` findings
+are sorted into the table by their text (:func:`fmi_problems`).
+"""
+from __future__ import annotations
+
+import collections
+import hashlib
+import io
+import re
+import zipfile
+from dataclasses import dataclass
+from pathlib import Path
+
+from .errors import Problem, SystemStructureError, errors_of
+
+
+@dataclass(frozen=True)
+class Check:
+    code: str
+    severity: str  # "error" or "warning"
+    affects_run: bool  # False: the master does not read what it checks (an error it may run despite)
+    what: str
+
+
+#: every check, in the order of the README's table
+CHECKS: dict[str, Check] = {c.code: c for c in (
+    Check("archive", "error", True, "an `.ssp` or `.fmu` that the extraction refuses: not a zip, truncated or corrupt, "
+          "an unsafe entry (absolute, `..`, backslash, link, special file), beyond the size or entry bounds"),
+    Check("description", "error", True, "an FMU's modelDescription.xml missing, over 64 MiB, unreadable, not FMI 2.0, "
+          "or without co-simulation"),
+    Check("fmi.schema", "error", True, "the modelDescription violates the FMI 2.0 XML schema (fmpy's validation)"),
+    Check("fmi.variables", "error", True, "a variable name or value reference used twice, a start value missing or "
+          "not allowed, an illegal combination of causality, variability and initial (fmpy)"),
+    Check("fmi.model-structure", "error", False, "ModelStructure inconsistent: `dependencies` and `dependenciesKind` "
+          "counts differ, Outputs not one per output, InitialUnknowns not the expected set (fmpy). The master reads "
+          "only Outputs' `dependencies`, an output they do not list as depending on every input"),
+    Check("fmi.units", "error", False, "a unit or display unit used but not defined (fmpy); the master compares unit "
+          "names only"),
+    Check("fmi.variable-names", "error", False, "a name that breaks the variableNamingConvention, or holds a tab or "
+          "line break (fmpy); the master uses names as keys only"),
+    Check("fmi.independent", "error", False, "not exactly one independent variable (fmpy); the master keeps its own time"),
+    Check("fmi.other", "error", True, "any other finding of fmpy's validation"),
+    Check("ssd", "error", True, "SystemStructure.ssd or an .ssv not well-formed, against the SSP 1.0 schema, "
+          "inconsistent (names used twice, a source outside the SSP) or using an unsupported feature"),
+    Check("ssd.parameter-prefix", "warning", False, "a parameter whose name lacks its binding's prefix: ignored"),
+    Check("ssd.empty-binding", "warning", False, "a parameter binding without a source or values: ignored"),
+    Check("ssd.untyped-connector", "warning", False, "a connector without a type element (the FMU's type is used)"),
+    Check("ssd.namespace-prefix", "warning", False, "an SSP namespace with another prefix than libcosim expects"),
+    Check("ssd.no-base-step", "warning", False, "no osp:FixedStepAlgorithm baseStepSize (give --step-size)"),
+    Check("connections", "error", True, "the SSD against the FMUs: an unknown component, connector or variable, "
+          "causality, type or unit mismatches, an input driven twice, the system's own connectors"),
+    Check("connections.unconnected-input", "warning", False, "an input no connection drives: its start value is used"),
+    Check("gauss-seidel.algebraic-loop", "error", True, "outputs that depend on themselves within a step through "
+          "direct feedthrough (ModelStructure): Gauss-Seidel cannot order them (Jacobi runs them)"),
+    Check("parameters", "error", True, "a value that cannot be set: malformed, unknown component or variable, not "
+          "settable by FMI 2.0, of the wrong type, beyond fmi2Integer or the variable's min/max"),
+    Check("parameters.several-bindings", "warning", False, "a component with several parameter bindings (all apply, "
+          "later ones win; libcosim applies the first)"),
+    Check("parameters.set-names", "warning", False, "parameter sets of different names (Ecos applies one name)"),
+    Check("inputs.between-steps", "warning", False, "an input change between communication points of an FMU that "
+          "cannot take a variable step: it reaches the FMU at the next point"),
+    Check("settings", "error", True, "start, stop, step, output interval, step-size hints or decimation that the "
+          "integer time grid cannot hold (`dmservo simulate` only: `ValueError`)"),
+    Check("output-file", "error", True, "an output file that cannot be written whole (`dmservo simulate` only: "
+          "`ValueError`)"),
+)}
+
+#: what the command line's flag is called, for the messages
+ACCEPT_FLAG = "--accept-flawed-fmu"
+
+
+def check_of(p: Problem) -> Check:
+    """The table's entry of ``p`` (``fmi.other``'s severity rules for an unknown code)."""
+    return CHECKS.get(p.check) or CHECKS["fmi.other"]
+
+
+def harmless(p: Problem) -> bool:
+    """An error of a check that does not affect the run."""
+    return p.severity == "error" and not check_of(p).affects_run
+
+
+def blocking(problems: list[Problem], accept_flawed_fmu: bool = False) -> list[Problem]:
+    """The errors that keep ``simulate`` from running: every error, or with
+    ``accept_flawed_fmu`` those of checks that affect the run."""
+    return [p for p in errors_of(problems) if not (accept_flawed_fmu and harmless(p))]
+
+
+def refuse_or_warn(source: str, problems: list[Problem], accept_flawed_fmu: bool, log) -> None:
+    """Raise the SystemStructureError of ``problems`` if any blocks the run; else log each of
+    them as a warning (the errors it runs despite, marked so)."""
+    if blocking(problems, accept_flawed_fmu):
+        raise SystemStructureError(source, problems)
+    for p in problems:
+        if p.severity == "error":
+            log.warning("accepted (%s): %s", ACCEPT_FLAG, p)
+        else:
+            log.warning("%s", p)
+
+
+# -- fmpy's findings, sorted into the table ------------------------------------------------------
+_FMPY_CHECKS = (
+    (re.compile(r"^(ERROR|WARNING|FATAL) \(line \d+, column \d+\)"), "fmi.schema"),
+    (re.compile(r"contains a backslash"), "archive"),
+    (re.compile(r"dependencies|ModelStructure|referenced by the continuous state derivative"), "fmi.model-structure"),
+    (re.compile(r"unit .* is not defined"), "fmi.units"),
+    (re.compile(r"illegal (carriage return|line feed|tab) character|is not a legal variable name"), "fmi.variable-names"),
+    (re.compile(r"independent variable must be defined"), "fmi.independent"),
+    (re.compile(r"is not unique|same value reference|has no start value|combination causality|initial=\"calculated\" "
+                r"but provides a start value|causality=\"independent\" but provides|is of type"), "fmi.variables"),
+)
+
+
+def fmpy_check(message: str) -> str:
+    """The code of the check that fmpy's validation ``message`` reports."""
+    for pattern, code in _FMPY_CHECKS:
+        if pattern.search(message):
+            return code
+    return "fmi.other"
+
+
+#: fmpy's findings by the SHA-256 of the description (a sweep validates the same FMUs each run)
+_FOUND: "collections.OrderedDict[bytes, tuple[str, ...]]" = collections.OrderedDict()
+
+
+def fmi_problems(path: Path | str, where: str) -> list[Problem]:
+    """fmpy's validation of the FMU at ``path`` (schema, variables, ModelStructure, units, names:
+    ``fmpy.validation.validate_fmu`` on the bounded description), each finding a Problem of its
+    check.  Call it only once the archive checks and the bounded read passed (``fmu_problems``)."""
+    from fmpy import read_model_description
+    from fmpy.model_description import ValidationError
+
+    from .modeldescription import model_description_bytes
+
+    raw = model_description_bytes(path)
+    key = hashlib.sha256(raw).digest()
+    if key not in _FOUND:
+        buffer = io.BytesIO()
+        with zipfile.ZipFile(buffer, "w", zipfile.ZIP_STORED) as zf:
+            zf.writestr("modelDescription.xml", raw)
+        buffer.seek(0)
+        try:
+            read_model_description(buffer, validate=True, validate_variable_names=True, validate_model_structure=True)
+            found: tuple[str, ...] = ()
+        except ValidationError as exc:
+            found = tuple(exc.problems)
+        except Exception as exc:  # noqa: BLE001 - fmpy raises bare Exceptions for unreadable descriptions
+            found = (f"cannot be validated: {exc}",)
+        _FOUND[key] = found
+        while len(_FOUND) > 64:
+            _FOUND.popitem(last=False)
+    _FOUND.move_to_end(key)
+    return [Problem("error", where, m.strip(), fmpy_check(m)) for m in _FOUND[key]]
+
+
+def check_table_markdown() -> str:
+    """The README's table of the checks (kept equal to :data:`CHECKS` by a test)."""
+    lines = ["| check | severity | affects the run | what |", "|---|---|---|---|"]
+    for c in CHECKS.values():
+        lines.append(f"| `{c.code}` | {c.severity} | {'yes' if c.affects_run else 'no'} | {c.what} |")
+    return "\n".join(lines)
