@@ -258,3 +258,22 @@ def test_fmpys_findings_are_sorted_into_the_table(message, code):
     assert fmpy_check(message) == code
     assert CHECKS[code].affects_run == (code not in ("fmi.model-structure", "fmi.units", "fmi.variable-names",
                                                      "fmi.independent"))
+
+
+# -- the sweep ---------------------------------------------------------------------------------------
+def test_a_sweep_run_that_an_fmu_ended_early_is_stored_as_ended_not_ok(monkeypatch):
+    import dmservo_orchestrator
+    from dmservo.sweep import ENDED, STATUSES, worker
+
+    scenario = Fake("scenario", outputs={"theta_ref": 0.0, "T_d": 0.0}, step=lambda t, h, v: {"theta_ref": 1.0})
+    controller = Fake("controller", inputs={"e": 0.0}, outputs={"u": 0.0}, discrete=("u",))
+    plant = Fake("plant", inputs={"u": 0.0}, outputs={"theta_m": 0.0}, step=lambda t, h, v: {"theta_m": 1.0},
+                 ends_at=0.5)
+    result = Master([scenario, controller, plant], [("controller.u", "plant.u")], stop_time=1.0, step_size=H).run()
+    monkeypatch.setattr(dmservo_orchestrator, "simulate", lambda *a, **k: result)
+    monkeypatch.setattr(worker, "system_folder", lambda digest: Path("unused"))
+    monkeypatch.setattr(worker, "system_scenario", lambda digest: {"reference": 0})
+    row = worker.run_sample({"system": "s", "digest": "d", "sample_id": 0, "parameters": {}, "stop_time": 1.0,
+                             "step_size": H, "algorithm": GAUSS_SEIDEL, "divergence_bound": 10.0})
+    assert ENDED in STATUSES and row["status"] == ENDED
+    assert "component 'plant' ended the simulation at t = 0.5 s" in row["reason"]

@@ -1,11 +1,13 @@
 /* fmi2_cs.c -- the FMI 2.0 Co-Simulation layer shared by the native test FMUs (model.h).
  *
- * Written for the swap tests of issue 6 (tests/test_swap_fmus.py): FMUs from "another generator"
- * than pythonfmu, a plain C library with no Python in it. The state machine follows the FMI 2.0
- * co-simulation calling sequence: every call outside its allowed states, every unknown value
- * reference, a fixed parameter or an output set at the wrong time, a non-finite value and a step
- * that does not continue from the last communication point return fmi2Error with a logged
- * message; the instance stays usable.
+ * FMUs from "another generator" than pythonfmu, a plain C library with no Python in it, for the
+ * swap tests (tests/test_swap_fmus.py) and the foreign-style FMUs (tests/test_foreign_fmus.py).
+ * The state machine follows the FMI 2.0 co-simulation calling sequence: every call outside its
+ * allowed states, every unknown value reference or one of another type, a fixed parameter or an
+ * output set at the wrong time, a non-finite value and a step that does not continue from the
+ * last communication point return fmi2Error with a logged message; the instance stays usable. A
+ * model that ends the simulation (model_end_time) makes the step that reaches that time return
+ * fmi2Discard, with fmi2Terminated and fmi2LastSuccessfulTime saying so (FMI 2.0, 4.2.3).
  *
  * Build (done by the test):
  *     gcc -O2 -shared -fPIC -std=c99 -Wall -Wextra -Werror -I<fmpy>/c-code fmi2_cs.c MODEL.c -lm -o MODEL.so
@@ -19,16 +21,42 @@
 #include "fmi2Functions.h"
 #include "model.h"
 
-enum { S_INSTANTIATED = 1, S_INIT = 2, S_STEP_COMPLETE = 4, S_TERMINATED = 8, S_ERROR = 16 };
+enum { S_INSTANTIATED = 1, S_INIT = 2, S_STEP_COMPLETE = 4, S_TERMINATED = 8, S_ERROR = 16, S_STEP_FAILED = 32 };
+#define M_GET (S_INIT | S_STEP_COMPLETE | S_TERMINATED | S_ERROR | S_STEP_FAILED)
 
 typedef struct {
     char *name;
     fmi2CallbackLogger logger;
     fmi2ComponentEnvironment env;
-    int logging_on, state;
+    int logging_on, state, dirty, terminated;
     double start_time, time;
     double *values, *model_state;
+    char (*strings)[MODEL_STRING_LEN];
 } Instance;
+
+/* The defaults of model.h's optional functions. */
+__attribute__((weak)) void model_calculate(double *values, char (*strings)[MODEL_STRING_LEN], double *state) {
+    (void)values;
+    (void)strings;
+    (void)state;
+}
+
+__attribute__((weak)) double model_end_time(const double *values, const double *state, double start_time) {
+    (void)values;
+    (void)state;
+    (void)start_time;
+    return INFINITY;
+}
+
+static void start_values(Instance *c) {
+    for (size_t i = 0; i < MODEL_N_VARIABLES; ++i) {
+        c->values[i] = MODEL_VARIABLES[i].start;
+        c->strings[i][0] = 0;
+        if (MODEL_VARIABLES[i].start_string)
+            snprintf(c->strings[i], MODEL_STRING_LEN, "%s", MODEL_VARIABLES[i].start_string);
+    }
+    c->dirty = 1;
+}
 
 static void log_msg(const Instance *c, fmi2Status status, const char *fmt, ...) {
     char buf[512];
@@ -51,6 +79,7 @@ static const char *state_name(int s) {
     case S_INIT: return "InitializationMode";
     case S_STEP_COMPLETE: return "StepComplete";
     case S_TERMINATED: return "Terminated";
+    case S_STEP_FAILED: return "StepFailed";
     default: return "Error";
     }
 }
@@ -96,16 +125,18 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
     c->name = malloc(strlen(tmp.name) + 1);
     c->values = calloc(MODEL_N_VARIABLES, sizeof(double));
     c->model_state = calloc(MODEL_N_STATES ? MODEL_N_STATES : 1, sizeof(double));
-    if (!c->name || !c->values || !c->model_state) {
+    c->strings = calloc(MODEL_N_VARIABLES, sizeof *c->strings);
+    if (!c->name || !c->values || !c->model_state || !c->strings) {
         free(c->name);
         free(c->values);
         free(c->model_state);
+        free(c->strings);
         free(c);
         return NULL;
     }
     strcpy(c->name, tmp.name);
     c->logging_on = loggingOn ? 1 : 0;
-    for (size_t i = 0; i < MODEL_N_VARIABLES; ++i) c->values[i] = MODEL_VARIABLES[i].start;
+    start_values(c);
     c->state = S_INSTANTIATED;
     return c;
 }
@@ -116,6 +147,7 @@ void fmi2FreeInstance(fmi2Component component) {
     free(c->name);
     free(c->values);
     free(c->model_state);
+    free(c->strings);
     free(c);
 }
 
@@ -155,93 +187,160 @@ fmi2Status fmi2ExitInitializationMode(fmi2Component component) {
     if (model_initialize(c->values, c->model_state, c->start_time, msg, sizeof msg))
         return fail(c, "fmi2ExitInitializationMode", msg); /* still in initialization mode: fix and retry */
     c->time = c->start_time;
+    c->dirty = 1;
     c->state = S_STEP_COMPLETE;
     return fmi2OK;
 }
 
 fmi2Status fmi2Terminate(fmi2Component component) {
     INSTANCE("fmi2Terminate");
-    if (!allowed(c, "fmi2Terminate", S_STEP_COMPLETE | S_ERROR)) return fmi2Error;
+    if (!allowed(c, "fmi2Terminate", S_STEP_COMPLETE | S_ERROR | S_STEP_FAILED)) return fmi2Error;
     c->state = S_TERMINATED;
     return fmi2OK;
 }
 
 fmi2Status fmi2Reset(fmi2Component component) {
     INSTANCE("fmi2Reset");
-    for (size_t i = 0; i < MODEL_N_VARIABLES; ++i) c->values[i] = MODEL_VARIABLES[i].start;
+    start_values(c);
     memset(c->model_state, 0, (MODEL_N_STATES ? MODEL_N_STATES : 1) * sizeof(double));
     c->start_time = c->time = 0.0;
+    c->terminated = 0;
     c->state = S_INSTANTIATED;
     return fmi2OK;
 }
 
 /* ---------------------------------------------------------------------------------------------- */
-static int known_vrs(Instance *c, const char *fn, const fmi2ValueReference vr[], size_t nvr) {
+static const char *const TYPE_NAMES[] = {"Real", "Integer", "Boolean", "String"};
+
+/* Every vr is known and of the type the function handles. */
+static int known_vrs(Instance *c, const char *fn, const fmi2ValueReference vr[], size_t nvr, VariableType type) {
     if (nvr && !vr) {
         fail(c, fn, "vr is NULL");
         return 0;
     }
-    for (size_t i = 0; i < nvr; ++i)
+    for (size_t i = 0; i < nvr; ++i) {
         if (vr[i] >= MODEL_N_VARIABLES) {
             log_msg(c, fmi2Error, "%s: unknown value reference %u (this FMU has 0..%u)", fn, (unsigned)vr[i],
                     (unsigned)MODEL_N_VARIABLES - 1);
             return 0;
         }
+        if (MODEL_VARIABLES[vr[i]].type != type) {
+            log_msg(c, fmi2Error, "%s: value reference %u (%s) is a %s variable", fn, (unsigned)vr[i],
+                    MODEL_VARIABLES[vr[i]].name, TYPE_NAMES[MODEL_VARIABLES[vr[i]].type]);
+            return 0;
+        }
+    }
     return 1;
 }
 
-fmi2Status fmi2GetReal(fmi2Component component, const fmi2ValueReference vr[], size_t nvr, fmi2Real value[]) {
-    INSTANCE("fmi2GetReal");
-    /* FMI 2.0 allows getting values after fmi2Terminate (the final results) */
-    if (!allowed(c, "fmi2GetReal", S_INIT | S_STEP_COMPLETE | S_TERMINATED | S_ERROR)) return fmi2Error;
-    if (!known_vrs(c, "fmi2GetReal", vr, nvr)) return fmi2Error;
-    if (nvr && !value) return fail(c, "fmi2GetReal", "value is NULL");
-    for (size_t i = 0; i < nvr; ++i) value[i] = c->values[vr[i]];
+/* The outputs as of the inputs last set (the model computes them on demand). */
+static void calculate(Instance *c) {
+    if (c->dirty) {
+        model_calculate(c->values, c->strings, c->model_state);
+        c->dirty = 0;
+    }
+}
+
+static fmi2Status get_values(Instance *c, const char *fn, const fmi2ValueReference vr[], size_t nvr, VariableType type,
+                             void *value) {
+    /* FMI 2.0 allows getting values after fmi2Terminate (the final results) and after a failed step */
+    if (!allowed(c, fn, M_GET)) return fmi2Error;
+    if (!known_vrs(c, fn, vr, nvr, type)) return fmi2Error;
+    if (nvr && !value) return fail(c, fn, "value is NULL");
+    calculate(c);
+    for (size_t i = 0; i < nvr; ++i) {
+        const double v = c->values[vr[i]];
+        switch (type) {
+        case T_REAL: ((fmi2Real *)value)[i] = v; break;
+        case T_INTEGER: ((fmi2Integer *)value)[i] = (fmi2Integer)v; break;
+        case T_BOOLEAN: ((fmi2Boolean *)value)[i] = v != 0.0 ? fmi2True : fmi2False; break;
+        case T_STRING: ((fmi2String *)value)[i] = c->strings[vr[i]]; break;
+        }
+    }
     return fmi2OK;
 }
 
-fmi2Status fmi2SetReal(fmi2Component component, const fmi2ValueReference vr[], size_t nvr, const fmi2Real value[]) {
+/* May variable vr be set now to value (a number; text for a String)? */
+static int settable(Instance *c, const char *fn, fmi2ValueReference vr, double value, const char *text) {
     char msg[400];
-    INSTANCE("fmi2SetReal");
-    if (!allowed(c, "fmi2SetReal", S_INSTANTIATED | S_INIT | S_STEP_COMPLETE)) return fmi2Error;
-    if (!known_vrs(c, "fmi2SetReal", vr, nvr)) return fmi2Error;
-    if (nvr && !value) return fail(c, "fmi2SetReal", "value is NULL");
-    for (size_t i = 0; i < nvr; ++i) { /* check all first: a refused call changes nothing */
-        const ModelVariable *v = &MODEL_VARIABLES[vr[i]];
-        if (v->causality == C_OUTPUT) {
-            snprintf(msg, sizeof msg, "%s is an output: it cannot be set", v->name);
-            return fail(c, "fmi2SetReal", msg);
-        }
-        if (v->variability == V_FIXED && c->state == S_STEP_COMPLETE) {
-            snprintf(msg, sizeof msg, "%s is a fixed parameter: it can only be set before "
-                     "fmi2ExitInitializationMode (got %g during the simulation)", v->name, value[i]);
-            return fail(c, "fmi2SetReal", msg);
-        }
-        if (!isfinite(value[i])) {
-            snprintf(msg, sizeof msg, "%s = %g is not a finite number", v->name, value[i]);
-            return fail(c, "fmi2SetReal", msg);
-        }
-        if (model_check_value(vr[i], value[i], msg, sizeof msg)) return fail(c, "fmi2SetReal", msg);
+    const ModelVariable *v = &MODEL_VARIABLES[vr];
+    if (v->causality == C_OUTPUT && !(v->initial_exact && (c->state & (S_INSTANTIATED | S_INIT)))) {
+        snprintf(msg, sizeof msg, v->initial_exact ? "%s is an output with initial=\"exact\": it can only be set "
+                 "before fmi2ExitInitializationMode" : "%s is an output: it cannot be set", v->name);
+        fail(c, fn, msg);
+        return 0;
     }
-    for (size_t i = 0; i < nvr; ++i) c->values[vr[i]] = value[i];
+    if (v->variability == V_FIXED && c->state == S_STEP_COMPLETE) {
+        snprintf(msg, sizeof msg, "%s is a fixed parameter: it can only be set before "
+                 "fmi2ExitInitializationMode (got %g during the simulation)", v->name, value);
+        fail(c, fn, msg);
+        return 0;
+    }
+    if (text) {
+        if (strlen(text) >= MODEL_STRING_LEN) {
+            snprintf(msg, sizeof msg, "%s: a text of %zu bytes, expected fewer than %d", v->name, strlen(text),
+                     MODEL_STRING_LEN);
+            fail(c, fn, msg);
+            return 0;
+        }
+        return 1;
+    }
+    if (!isfinite(value)) {
+        snprintf(msg, sizeof msg, "%s = %g is not a finite number", v->name, value);
+        fail(c, fn, msg);
+        return 0;
+    }
+    if (model_check_value(vr, value, msg, sizeof msg)) {
+        fail(c, fn, msg);
+        return 0;
+    }
+    return 1;
+}
+
+static fmi2Status set_values(Instance *c, const char *fn, const fmi2ValueReference vr[], size_t nvr, VariableType type,
+                             const void *value) {
+    if (!allowed(c, fn, S_INSTANTIATED | S_INIT | S_STEP_COMPLETE)) return fmi2Error;
+    if (!known_vrs(c, fn, vr, nvr, type)) return fmi2Error;
+    if (nvr && !value) return fail(c, fn, "value is NULL");
+    for (size_t i = 0; i < nvr; ++i) { /* check all first: a refused call changes nothing */
+        double v = 0.0;
+        const char *text = NULL;
+        switch (type) {
+        case T_REAL: v = ((const fmi2Real *)value)[i]; break;
+        case T_INTEGER: v = ((const fmi2Integer *)value)[i]; break;
+        case T_BOOLEAN: v = ((const fmi2Boolean *)value)[i] ? 1.0 : 0.0; break;
+        case T_STRING:
+            text = ((const fmi2String *)value)[i];
+            if (!text) return fail(c, fn, "a String value is NULL");
+            break;
+        }
+        if (!settable(c, fn, vr[i], v, text)) return fmi2Error;
+    }
+    for (size_t i = 0; i < nvr; ++i) {
+        switch (type) {
+        case T_REAL: c->values[vr[i]] = ((const fmi2Real *)value)[i]; break;
+        case T_INTEGER: c->values[vr[i]] = ((const fmi2Integer *)value)[i]; break;
+        case T_BOOLEAN: c->values[vr[i]] = ((const fmi2Boolean *)value)[i] ? 1.0 : 0.0; break;
+        case T_STRING: snprintf(c->strings[vr[i]], MODEL_STRING_LEN, "%s", ((const fmi2String *)value)[i]); break;
+        }
+    }
+    c->dirty = 1;
     return fmi2OK;
 }
 
-#define NO_SUCH_TYPE(fn, T, qual)                                                                         \
-    fmi2Status fn(fmi2Component component, const fmi2ValueReference vr[], size_t nvr, qual T value[]) {  \
-        INSTANCE(#fn);                                                                                     \
-        (void)value;                                                                                       \
-        if (nvr == 0) return fmi2OK;                                                                       \
-        log_msg(c, fmi2Error, "%s: unknown value reference %u (this FMU has Real variables only)", #fn,    \
-                (unsigned)(vr ? vr[0] : 0));                                                               \
-        return fmi2Error;                                                                                  \
+#define VALUE_FUNCTIONS(Name, T, TYPE)                                                                          \
+    fmi2Status fmi2Get##Name(fmi2Component component, const fmi2ValueReference vr[], size_t nvr, T value[]) {       \
+        INSTANCE("fmi2Get" #Name);                                                                            \
+        return get_values(c, "fmi2Get" #Name, vr, nvr, TYPE, value);                                          \
+    }                                                                                                          \
+    fmi2Status fmi2Set##Name(fmi2Component component, const fmi2ValueReference vr[], size_t nvr, const T value[]) { \
+        INSTANCE("fmi2Set" #Name);                                                                            \
+        return set_values(c, "fmi2Set" #Name, vr, nvr, TYPE, value);                                          \
     }
-NO_SUCH_TYPE(fmi2GetInteger, fmi2Integer, )
-NO_SUCH_TYPE(fmi2GetBoolean, fmi2Boolean, )
-NO_SUCH_TYPE(fmi2GetString, fmi2String, )
-NO_SUCH_TYPE(fmi2SetInteger, fmi2Integer, const)
-NO_SUCH_TYPE(fmi2SetBoolean, fmi2Boolean, const)
-NO_SUCH_TYPE(fmi2SetString, fmi2String, const)
+VALUE_FUNCTIONS(Real, fmi2Real, T_REAL)
+VALUE_FUNCTIONS(Integer, fmi2Integer, T_INTEGER)
+VALUE_FUNCTIONS(Boolean, fmi2Boolean, T_BOOLEAN)
+VALUE_FUNCTIONS(String, fmi2String, T_STRING)
 
 /* ---------------------------------------------------------------------------------------------- */
 fmi2Status fmi2DoStep(fmi2Component component, fmi2Real t, fmi2Real h, fmi2Boolean noSetFMUStatePriorToCurrentPoint) {
@@ -258,9 +357,20 @@ fmi2Status fmi2DoStep(fmi2Component component, fmi2Real t, fmi2Real h, fmi2Boole
                  t, c->time);
         return fail(c, "fmi2DoStep", msg);
     }
-    if (model_do_step(c->values, c->model_state, c->start_time, t, h, msg, sizeof msg)) {
+    const double end = model_end_time(c->values, c->model_state, c->start_time);
+    const int ends = t + h >= end - 1e-9 * fmax(1.0, fabs(end));
+    if (ends) h = fmax(0.0, end - t); /* the step stops where the model ends the simulation */
+    if (h > 0.0 && model_do_step(c->values, c->model_state, c->start_time, t, h, msg, sizeof msg)) {
         c->state = S_ERROR;
         return fail(c, "fmi2DoStep", msg);
+    }
+    c->dirty = 1;
+    if (ends) {
+        c->time = t + h;
+        c->terminated = 1;
+        c->state = S_STEP_FAILED;
+        log_msg(c, fmi2OK, "fmi2DoStep: the model ends the simulation at t = %.17g s", c->time);
+        return fmi2Discard;
     }
     c->time = t + h;
     return fmi2OK;
@@ -305,7 +415,7 @@ fmi2Status fmi2GetRealStatus(fmi2Component component, const fmi2StatusKind s, fm
 fmi2Status fmi2GetBooleanStatus(fmi2Component component, const fmi2StatusKind s, fmi2Boolean *value) {
     INSTANCE("fmi2GetBooleanStatus");
     if (s == fmi2Terminated && value) {
-        *value = fmi2False;
+        *value = c->terminated ? fmi2True : fmi2False;
         return fmi2OK;
     }
     return fail(c, "fmi2GetBooleanStatus", "only fmi2Terminated is provided");
