@@ -25,7 +25,15 @@ the sampled controller's ``u(k)`` is such a value.
   ``T_d(t_k)``: the sampled loop without extra delay.  (Classic Gauss-Seidel would hand the
   controller ``theta_ref(t_k + h)`` from a source stepped before it: a preview of one step.)
   A continuous output of a decimated component becomes visible when its step of ``d`` base
-  steps is over; a discrete one at once.
+  steps is over; a discrete one at once.  An output of *direct feedthrough* (its ModelStructure
+  says it depends on a driven input: :func:`direct_feedthrough`) is read after its component's
+  inputs at ``t_n`` are set and before it steps, and that value is passed on: its component steps
+  first, and a loop of such outputs is an :class:`AlgebraicLoopError` (:func:`coupling`).
+
+A component that ends the simulation (fmi2DoStep's Discard with fmi2Terminated:
+:class:`~dmservo_orchestrator.errors.SimulationEnded`) ends the run after the step it came in
+(:meth:`Stepper._end` says where).  A single FMU's grid may also hold its input change times and
+a shorter last step (:class:`TimeGrid`).  This module is the one place of these semantics.
 """
 from __future__ import annotations
 

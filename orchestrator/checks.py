@@ -78,7 +78,8 @@ def check_system(structure: SystemStructure, infos: dict[str, ModelInfo | None])
             where = f"{ssd}:{conn.line} connector {comp.name}.{conn.name}"
             var: VariableInfo | None = info.variables.get(conn.name)
             if var is None:
-                problems.append(error(where, f"unknown variable: the FMU {info.model_identifier} has no variable {conn.name!r}", "connections"))
+                problems.append(error(where, f"unknown variable: the FMU {info.model_identifier} has no variable "
+                                             f"{conn.name!r}", "connections"))
                 continue
             expected = _KIND_TO_CAUSALITY.get(conn.kind)
             if expected is None:
@@ -87,9 +88,11 @@ def check_system(structure: SystemStructure, infos: dict[str, ModelInfo | None])
                 problems.append(error(where, f"causality mismatch: the connector is an {conn.kind}, "
                                              f"the FMU variable has causality {var.causality!r}", "connections"))
             if conn.type is not None and conn.type != var.type:
-                problems.append(error(where, f"type mismatch: the connector is {conn.type}, the FMU variable is {var.type}", "connections"))
+                problems.append(error(where, f"type mismatch: the connector is {conn.type}, the FMU variable is "
+                                             f"{var.type}", "connections"))
             if conn.unit is not None and var.unit is not None and conn.unit != var.unit:
-                problems.append(error(where, f"unit mismatch: the connector says {conn.unit!r}, the FMU variable {var.unit!r}", "connections"))
+                problems.append(error(where, f"unit mismatch: the connector says {conn.unit!r}, the FMU variable "
+                                             f"{var.unit!r}", "connections"))
 
     driven: dict[tuple[str, str], ConnectionSpec] = {}
     for c in structure.connections:
@@ -126,7 +129,8 @@ def check_system(structure: SystemStructure, infos: dict[str, ModelInfo | None])
         key = (c.end_element, c.end_connector)
         if key in driven:
             first = driven[key]
-            problems.append(error(where, f"input {c.end} is driven twice: also by {first.start} (line {first.line})", "connections"))
+            problems.append(error(where, f"input {c.end} is driven twice: also by {first.start} (line {first.line})",
+                                  "connections"))
         else:
             driven[key] = c
 

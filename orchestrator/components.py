@@ -27,7 +27,10 @@ class Component(Protocol):
     enter_initialization_mode, exit_initialization_mode, do_step..., terminate, free."""
 
     name: str
+    #: the variables; an output's ``depends_on`` declares its direct feedthrough (ModelStructure)
     variables: Mapping[str, VariableInfo]
+    # optional: ``signal_only = True`` for a component whose outputs are functions of time alone
+    # (an input table), at which a run may end between communication points
 
     def instantiate(self, start_time: float, stop_time: float | None) -> None:
         """Create the instance and set up the experiment (fmi2Instantiate + fmi2SetupExperiment)."""
@@ -43,7 +46,8 @@ class Component(Protocol):
         """A function setting ``names`` to the values it is given, in that order."""
 
     def do_step(self, t: float, h: float) -> None:
-        """Advance from communication point ``t`` (s) by ``h`` (s)."""
+        """Advance from communication point ``t`` (s) by ``h`` (s); SimulationEnded if the
+        component ends the simulation in that step (at its ``time``)."""
 
     def terminate(self) -> None: ...
 

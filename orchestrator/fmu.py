@@ -21,7 +21,8 @@ anyway; other FMUs are called with the GIL released, as fmpy does.
 
 The status boundary.  Every status the FMU's functions return is judged in this module, by one
 rule (:data:`~dmservo_orchestrator.errors.WORST_SUCCESS`: OK and Warning are success), and every
-failure is raised by :meth:`FmuComponent._failed` as an ``FmiCallError``, which also keeps the
+failure is raised by :meth:`FmuComponent._failed` as an ``FmiCallError`` (fmi2DoStep's Discard
+from an FMU that reports fmi2Terminated as a ``SimulationEnded``: the legal end), which also keeps the
 worst status (FMI 2.0 forbids fmi2Terminate after Error and fmi2FreeInstance after Fatal).  The
 calls of the steps compare inline (``status > WORST_SUCCESS``: a checking function would add a
 Python frame, about as costly as the call); the C helper is given the same threshold and

@@ -63,6 +63,9 @@ CHECKS: dict[str, Check] = {c.code: c for c in (
     Check("parameters.several-bindings", "warning", False, "a component with several parameter bindings (all apply, "
           "later ones win; libcosim applies the first)"),
     Check("parameters.set-names", "warning", False, "parameter sets of different names (Ecos applies one name)"),
+    Check("inputs", "error", True, "an input file that is not a table of the FMU's inputs: unreadable, a header "
+          "not `time` and input names, values not numbers, times that decrease (`dmservo simulate --input-file` "
+          "only: `ValueError`)"),
     Check("inputs.between-steps", "warning", False, "an input change between communication points of an FMU that "
           "cannot take a variable step: it reaches the FMU at the next point"),
     Check("settings", "error", True, "start, stop, step, output interval, step-size hints or decimation that the "
@@ -124,14 +127,39 @@ def fmpy_check(message: str) -> str:
     return "fmi.other"
 
 
+# FMI 2.0's "structured" variable names (2.2.9), the grammar fmpy checks with lark, as one regular
+# expression (lark's parser costs about 1 ms a name, 70 ms for the controller at each run). Inside
+# quotes it accepts what fmpy's grammar does as lark reads it: the quoted characters, a backslash,
+# \' , a double quote, and tab, line feed, form feed and carriage return themselves.
+_BNAME = r"(?:[_a-zA-Z][_a-zA-Z0-9]*|'(?:\\'|[_a-zA-Z0-9!#$%&()*+,\-./:;<>=?@\[\]^{}|~ \\\"\t\n\f\r])+')"
+_IDENTIFIER = rf"{_BNAME}(?:\[[0-9]+(?:,[0-9]+)*\])?(?:\.{_BNAME}(?:\[[0-9]+(?:,[0-9]+)*\])?)*"
+_STRUCTURED = re.compile(rf"(?:{_IDENTIFIER}|der\({_IDENTIFIER}(?:,[0-9]+)?\))")
+
+
+def name_problems(md) -> list[str]:
+    """fmpy's findings of its variable-name check (``validate_variable_names``), in its words."""
+    found = []
+    for v in md.modelVariables:
+        if md.variableNamingConvention == "flat":
+            for char, what in (("\r", "carriage return"), ("\n", "line feed"), ("\t", "tab")):
+                if char in v.name:
+                    found.append(f'Variable "{v.name}" (line {v.sourceline}) contains an illegal {what} character '
+                                 f'(U+{ord(char):04X}).')
+        elif not _STRUCTURED.fullmatch(v.name):
+            found.append(f'"{v.name}" (line {v.sourceline}) is not a legal variable name for naming convention '
+                         '"structured".')
+    return found
+
+
 #: fmpy's findings by the SHA-256 of the description (a sweep validates the same FMUs each run)
 _FOUND: "collections.OrderedDict[bytes, tuple[str, ...]]" = collections.OrderedDict()
 
 
 def fmi_problems(path: Path | str, where: str) -> list[Problem]:
     """fmpy's validation of the FMU at ``path`` (schema, variables, ModelStructure, units, names:
-    ``fmpy.validation.validate_fmu`` on the bounded description), each finding a Problem of its
-    check.  Call it only once the archive checks and the bounded read passed (``fmu_problems``)."""
+    what ``fmpy.validation.validate_fmu`` finds, on the bounded description, the names checked by
+    :func:`name_problems`), each finding a Problem of its check.  Call it only once the archive
+    checks and the bounded read passed (``fmu_problems``)."""
     from fmpy import read_model_description
     from fmpy.model_description import ValidationError
 
@@ -145,10 +173,13 @@ def fmi_problems(path: Path | str, where: str) -> list[Problem]:
             zf.writestr("modelDescription.xml", raw)
         buffer.seek(0)
         try:
-            read_model_description(buffer, validate=True, validate_variable_names=True, validate_model_structure=True)
-            found: tuple[str, ...] = ()
+            md = read_model_description(buffer, validate=True, validate_model_structure=True)
+            found: tuple[str, ...] = tuple(name_problems(md))
         except ValidationError as exc:
             found = tuple(exc.problems)
+            if not any(fmpy_check(m) == "fmi.schema" for m in found):  # fmpy would have checked the names too
+                buffer.seek(0)
+                found += tuple(name_problems(read_model_description(buffer, validate=False)))
         except Exception as exc:  # noqa: BLE001 - fmpy raises bare Exceptions for unreadable descriptions
             found = (f"cannot be validated: {exc}",)
         _FOUND[key] = found

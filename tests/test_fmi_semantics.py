@@ -277,3 +277,21 @@ def test_a_sweep_run_that_an_fmu_ended_early_is_stored_as_ended_not_ok(monkeypat
                              "step_size": H, "algorithm": GAUSS_SEIDEL, "divergence_bound": 10.0})
     assert ENDED in STATUSES and row["status"] == ENDED
     assert "component 'plant' ended the simulation at t = 0.5 s" in row["reason"]
+
+
+NAMES = ["a", "a.b[1,2].c", "der(x)", "der(a.b,2)", "'q r'", "1a", "a b", "a..b", "'it\\'s'", "der(x", "_x9", "x[]",
+         "x[1].y[2,3]", "'a\"b'", "''", "der(der(x))", "x.", "'#$%&()*+,-./:;<>=?@[]^{}|~ '", "é", "a-b", "'a\\nb'",
+         "'a\\\\b'", "'a'b'", "'a\\zb'", "'a\\'", "'a\tb'", "'a\x07b'", "'a\x0cb'", "theta_m", "plant.tau_1"]
+
+
+@pytest.mark.parametrize("convention", ["structured", "flat"])
+def test_the_variable_name_check_finds_what_fmpys_does(convention):
+    from types import SimpleNamespace
+
+    from fmpy.validation import _validate_variable_names
+
+    from dmservo_orchestrator.validation import name_problems
+
+    for name in NAMES + ["a\nb", "a\rb"]:
+        md = SimpleNamespace(variableNamingConvention=convention, modelVariables=[SimpleNamespace(name=name, sourceline=3)])
+        assert bool(name_problems(md)) == bool(_validate_variable_names(md)), name
