@@ -517,7 +517,8 @@ class Stepper:
         ``simulate_fmu`` ends a single FMU), else at ``t``, the last point every component reached
         (its row, if on the output grid, is written).  The row at the end time is written."""
         tol = 0.5 / NS_PER_S * max(1.0, abs(t_next))
-        slot, asked = min(((s, t_next if at is None or at > t_next else at) for s, at in ended), key=lambda e: e[1])
+        # a time not given is the step's start, the last one known good; none beyond the step's end
+        slot, asked = min(((s, t if at is None else min(at, t_next)) for s, at in ended), key=lambda e: e[1])
         if asked >= t_next - tol:
             end = t_next
         elif all(getattr(s.component, "signal_only", False) for s in self.slots if s not in [e[0] for e in ended]):

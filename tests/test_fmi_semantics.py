@@ -295,3 +295,14 @@ def test_the_variable_name_check_finds_what_fmpys_does(convention):
     for name in NAMES + ["a\nb", "a\rb"]:
         md = SimpleNamespace(variableNamingConvention=convention, modelVariables=[SimpleNamespace(name=name, sourceline=3)])
         assert bool(name_problems(md)) == bool(_validate_variable_names(md)), name
+
+
+def test_an_end_without_a_last_successful_time_is_the_start_of_its_step():
+    from dmservo_orchestrator.errors import SimulationEnded
+
+    def fail(t):
+        if t >= 0.3 - 1e-12:
+            raise SimulationEnded(None)
+    r = run([Fake("c", outputs={"n": 0.0}, fail=fail)], [])
+    assert (r.end.requested, r.end.time) == (pytest.approx(0.3), pytest.approx(0.3))
+    assert r.data["time"][-1] == pytest.approx(0.3) and r.rows == 4
