@@ -309,3 +309,22 @@ def test_a_feedthrough_between_controller_and_plant_changes_nothing_under_gauss_
     print(f"sine_facac with a feedthrough between controller and plant: max |d theta_m| = {worst:.3g} rad")
     assert worst <= 1e-12
     np.testing.assert_allclose(through.data["controller.u"], plain.data["controller.u"], rtol=0, atol=1e-9)
+
+
+def test_the_projects_systems_declare_no_feedthrough_and_keep_their_order(built_fmus):
+    from types import SimpleNamespace
+
+    from dmservo_orchestrator import Link
+    from dmservo_orchestrator.algorithms import coupling
+    from dmservo_orchestrator.system import open_system
+
+    ssps = sorted((next(iter(built_fmus.values())).parent.parent / "ssp").glob("*.ssp"))
+    assert len(ssps) == 8
+    for ssp in ssps:
+        with open_system(ssp) as system:
+            components = [SimpleNamespace(name=c.name, variables=system.infos[c.name].variables)
+                          for c in system.structure.components]
+            links = [Link(c.start_element, c.start_connector, c.end_element, c.end_connector)
+                     for c in system.structure.connections]
+            order, feedthrough = coupling(components, links, "gauss-seidel")
+        assert feedthrough == {} and order == ["scenario", "controller", "plant"], ssp.name
