@@ -14,7 +14,8 @@ module                role
 ``observers``         recording: CSV and Parquet (atomic), numpy structured array, progress bar
 ``inputs``            input tables for a single FMU run
 ``master``            the run: initialization, stepping, the one error boundary
-``system``            an SSP end to end (``simulate``), one FMU (``simulate_fmu``), problems for ``validate``
+``system``            an SSP end to end (``simulate``), one FMU (``simulate_fmu``), ``validate``
+``validation``        the one table of checks: severity, whether a check affects the run
 ``ssp_pack``          packing the project's SSP sources with the built FMUs
 ====================  =====================================================================
 
@@ -27,11 +28,12 @@ from .modeldescription import ModelInfo, VariableInfo, read_model_info
 from .errors import ArchiveError, FmiCallError, Problem, SimulationError, SystemStructureError
 from .master import Master, SimulationResult
 from .observers import ArrayRecorder, Column, CsvWriter, Observer, ParquetWriter, ProgressBar, result_writer
-from .system import open_system, simulate, simulate_fmu, system_problems
+from .system import open_system, simulate, simulate_fmu, system_problems, validate
 
 __all__ = [
     "GAUSS_SEIDEL", "JACOBI", "Link", "TimeGrid", "dependency_order", "Component", "FmuComponent", "ModelInfo",
     "VariableInfo", "read_model_info", "ArchiveError", "FmiCallError", "Problem", "SimulationError",
     "SystemStructureError", "Master", "SimulationResult", "ArrayRecorder", "Column", "CsvWriter", "Observer",
     "ParquetWriter", "ProgressBar", "result_writer", "open_system", "simulate", "simulate_fmu", "system_problems",
+    "validate",
 ]
