@@ -24,7 +24,7 @@ from .algorithms import (
 from .components import Component, Value
 from .errors import FmiCallError, SimulationError
 from .observers import ArrayRecorder, Column, Observer
-from .parameters import convert
+from .parameters import convert, did_you_mean
 
 LOG = logging.getLogger("dmservo_orchestrator")
 
@@ -201,7 +201,7 @@ class Master:
             for name, value in values.items():
                 var = c.variables.get(name)
                 if var is None:
-                    problems.append(f"component {comp!r} has no variable {name!r}")
+                    problems.append(f"component {comp!r} has no variable {name!r}{did_you_mean(name, c.variables)}")
                     continue
                 try:
                     out[comp][name] = convert(var, value)

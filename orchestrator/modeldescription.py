@@ -39,6 +39,7 @@ class VariableInfo:
     initial: str | None = None
     min: float | int | None = None  # the modelDescription's bounds (inclusive, FMI 2.0), None when absent
     max: float | int | None = None
+    description: str | None = None
 
 
 #: the range of fmi2Integer (a C int, 32 bits on every FMI 2.0 platform): ctypes wraps a larger
@@ -159,7 +160,7 @@ def _parse_model_info(name: str, raw: bytes) -> ModelInfo:
         variables[v.name] = VariableInfo(
             v.name, int(v.valueReference), v.type, v.causality or "local", v.variability or "continuous",
             _convert_start(v.type, v.start), v.unit or (declared.unit if declared is not None else None), v.initial,
-            *bounds)
+            *bounds, v.description)
     units = {}
     for u in md.unitDefinitions:
         b = u.baseUnit

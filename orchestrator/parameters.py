@@ -12,6 +12,7 @@ problem found (unknown variable, a variable that may not be set, a value of the 
 """
 from __future__ import annotations
 
+import difflib
 import math
 from dataclasses import dataclass
 from typing import Iterable, Mapping
@@ -28,6 +29,26 @@ SETTABLE_CAUSALITIES = ("parameter", "input")
 class ResolvedValue:
     value: Value
     origin: str
+
+
+def did_you_mean(name: str, candidates: Iterable[str]) -> str:
+    """``"; did you mean 'J_m'?"``: the candidates equal to ``name`` but for case, else the (at
+    most three) closest: those it begins, then :func:`difflib.get_close_matches` ignoring case;
+    ``""`` when none is close."""
+    candidates = list(dict.fromkeys(candidates))
+    low = name.lower()
+    close = [c for c in candidates if c.lower() == low and c != name]
+    if close:
+        return "; did you mean " + " or ".join(repr(c) for c in close[:3]) + "?"
+    close = [c for c in candidates if c.lower().startswith(low) and low]
+    lowered: dict[str, list[str]] = {}
+    for c in candidates:
+        lowered.setdefault(c.lower(), []).append(c)
+    for match in difflib.get_close_matches(low, lowered, n=3, cutoff=0.6):
+        close += [c for c in lowered[match] if c not in close and c != name]
+    if not close:
+        return ""
+    return "; did you mean " + " or ".join(repr(c) for c in close[:3]) + "?"
 
 
 def parse_assignment(text: str) -> tuple[str, str, str]:
@@ -111,11 +132,13 @@ def resolve_parameters(
         info = infos.get(comp)
         if info is None:
             if comp not in infos:
-                problems.append(error(where, f"unknown component {comp!r} (components: {', '.join(infos) or 'none'})"))
+                problems.append(error(where, f"unknown component {comp!r} (components: {', '.join(infos) or 'none'})"
+                                             f"{did_you_mean(comp, infos)}"))
             return  # an FMU that could not be read is reported elsewhere
         var = info.variables.get(var_name)
         if var is None:
-            problems.append(error(where, f"component {comp!r} has no variable {var_name!r}"))
+            problems.append(error(where, f"component {comp!r} has no variable {var_name!r}"
+                                         f"{did_you_mean(var_name, info.variables)}"))
             return
         why = settable_problem(var)
         if why:
