@@ -11,9 +11,17 @@ Grammar (the command line and the study file say the same)::
     --vary NAME=normal:MEAN:STD        normal, STD > 0 (not truncated: a draw may leave the
                                        FMU's range; that sample then fails with the FMU's message)
     --vary NAME=choice:V1,V2,...       one of the values, equally likely (numbers, true/false, text)
+    --vary NAMES=scale:DIST            one factor drawn from DIST (any of the above, of numbers > 0)
+                                       multiplies each of NAMES (comma-separated), as set otherwise
     --grid NAME=V1,V2,...              every value, for every sample
 
 NAME is ``component.variable`` as in ``dmservo simulate --param``.
+
+Scales.  ``plant.F_c,plant.F_s=scale:uniform:0.8:1.2`` draws one factor f per sample and sets
+F_c = f F_c0 and F_s = f F_s0, where F_c0 and F_s0 are the values the system would run with
+otherwise (its SSP's parameter set, else the FMU's start value), so every relation the nominal
+values satisfy that a positive factor keeps (the plant's F_s >= F_c) holds for every sample.  The
+factor's column is ``scale(plant.F_c,plant.F_s)``; the table also has the values set, per system.
 
 Samples and ids.  With P grid points (the Cartesian product of the ``--grid`` axes in the order
 given, the last axis fastest; P = 1 without a grid) and N samples, the study has N·P sample ids:
@@ -40,7 +48,14 @@ import numpy as np
 
 Value = float | int | bool | str
 
-VARY_FORMS = ("NAME=uniform:LOW:HIGH", "NAME=loguniform:LOW:HIGH", "NAME=normal:MEAN:STD", "NAME=choice:V1,V2,...")
+VARY_FORMS = ("NAME=uniform:LOW:HIGH", "NAME=loguniform:LOW:HIGH", "NAME=normal:MEAN:STD", "NAME=choice:V1,V2,...",
+              "NAME1,NAME2,...=scale:DISTRIBUTION")
+#: the prefix of a distribution of factors (see "Scales" above)
+SCALE = "scale:"
+#: a scale's normal needs MEAN >= SCALE_NORMAL_REACH * STD: a factor <= 0 (a reversed order of the
+#: scaled values, or a value out of its range: the run then fails with the FMU's message) has a
+#: probability below 1e-23 per draw
+SCALE_NORMAL_REACH = 10.0
 VARY_EXPECTED = "expected " + " | ".join(VARY_FORMS)
 GRID_EXPECTED = "expected NAME=V1,V2,... (NAME is component.variable)"
 ALGORITHMS = ("gauss-seidel", "jacobi")
@@ -182,10 +197,40 @@ def _check_name(name: str) -> None:
         raise ValueError(f"{name!r} is not component.variable")
 
 
+def _scale_problem(d: Distribution) -> str | None:
+    """Why ``d`` could draw a factor <= 0 (which would reverse every order between the scaled
+    values, F_s >= F_c among them), or None."""
+    if d.kind == "choice":
+        if all(isinstance(v, (int, float)) and not isinstance(v, bool) and v > 0 for v in d.args):
+            return None
+        return "a scale's choice needs numbers > 0"
+    if d.kind == "normal":
+        if d.args[0] >= SCALE_NORMAL_REACH * d.args[1]:
+            return None
+        return (f"a scale needs factors > 0: normal needs MEAN >= {SCALE_NORMAL_REACH:g} STD, got normal:{d.args[0]!r}:"
+                f"{d.args[1]!r}; use loguniform, or a smaller STD")
+    if d.args[0] > 0:
+        return None
+    return f"a scale needs factors > 0: {d.kind} needs LOW > 0, got {d.args[0]!r}"
+
+
 @dataclass(frozen=True)
 class Vary:
+    """A varied parameter, or for a scale (``targets`` not empty) the factor that multiplies the
+    parameters ``targets``; ``name`` is its column."""
+
     name: str
     distribution: Distribution
+    targets: tuple[str, ...] = ()
+
+    @property
+    def sets(self) -> tuple[str, ...]:
+        """The parameters this item gives values to."""
+        return self.targets or (self.name,)
+
+    def text(self) -> str:
+        """The distribution as written on the command line (``scale:`` included)."""
+        return (SCALE if self.targets else "") + self.distribution.text()
 
 
 @dataclass(frozen=True)
@@ -201,8 +246,21 @@ def parse_vary(text: str, where: str = "--vary") -> Vary:
     try:
         if not sep or not name:
             raise ValueError("no NAME=")
-        _check_name(name)
-        return Vary(name, parse_distribution(spec))
+        names = [n.strip() for n in name.split(",")]
+        for n in names:
+            _check_name(n)
+        scale = spec.strip().lower().startswith(SCALE)
+        if not scale:
+            if len(names) > 1:
+                raise ValueError(f"several parameters share one draw only as a scale: {name}=scale:{spec.strip()}")
+            return Vary(name, parse_distribution(spec))
+        if len(set(names)) != len(names):
+            raise ValueError("a parameter is listed twice")
+        distribution = parse_distribution(spec.strip()[len(SCALE):])
+        why = _scale_problem(distribution)
+        if why:
+            raise ValueError(why)
+        return Vary(f"scale({','.join(names)})", distribution, tuple(names))
     except ValueError as exc:
         raise StudySpecError([f"{where} {text!r}: {exc}; {VARY_EXPECTED}"]) from None
 
@@ -254,6 +312,11 @@ class StudySpec:
         return [v.name for v in self.vary] + [g.name for g in self.grid]
 
     @property
+    def scaled(self) -> list[str]:
+        """The parameters set by a scale, in order (each is a column too: its values per system)."""
+        return [t for v in self.vary for t in v.targets]
+
+    @property
     def grid_points(self) -> int:
         return math.prod(len(g.values) for g in self.grid) if self.grid else 1
 
@@ -266,7 +329,7 @@ class StudySpec:
         return {
             "systems": list(self.systems),
             "seed": self.seed,
-            "vary": {v.name: v.distribution.text() for v in sorted(self.vary, key=lambda v: v.name)},
+            "vary": {v.name: v.text() for v in sorted(self.vary, key=lambda v: v.name)},
             "grid": [[g.name, [_literal_text(x) for x in g.values]] for g in self.grid],
             "stop_time": self.stop_time,
             "step_size": self.step_size,
@@ -291,7 +354,7 @@ def _check_spec(spec: StudySpec) -> list[str]:
     if not isinstance(spec.seed, int) or isinstance(spec.seed, bool) or spec.seed < 0:
         problems.append(f"seed = {spec.seed!r}: expected an integer >= 0")
     seen: dict[str, str] = {}
-    for where, name in [("--vary", v.name) for v in spec.vary] + [("--grid", g.name) for g in spec.grid]:
+    for where, name in [("--vary", t) for v in spec.vary for t in v.sets] + [("--grid", g.name) for g in spec.grid]:
         if name in seen:
             problems.append(f"{where} {name}: {name} is already given by {seen[name]}; give each parameter once")
         seen.setdefault(name, where)
@@ -406,9 +469,10 @@ def build_spec(*, spec_file: Path | str | None = None, systems: Sequence[str] = 
             cli_grid.append(parse_grid(text))
         except StudySpecError as exc:
             problems += exc.problems
-    for v in cli_vary + cli_grid:
-        base["vary"] = [x for x in base["vary"] if x.name != v.name]
-        base["grid"] = [x for x in base["grid"] if x.name != v.name]
+    for v in cli_vary + cli_grid:  # an option replaces the file's entries of the parameters it sets
+        sets = set(v.sets if isinstance(v, Vary) else (v.name,))
+        base["vary"] = [x for x in base["vary"] if not sets & set(x.sets)]
+        base["grid"] = [x for x in base["grid"] if x.name not in sets]
     merged_vary = tuple(base["vary"]) + tuple(cli_vary)
     merged_grid = tuple(base["grid"]) + tuple(cli_grid)
 
@@ -471,9 +535,10 @@ def parameter_kinds(spec: StudySpec) -> dict[str, str]:
     """``{name: kind}`` of every parameter column (see :func:`column_kind`)."""
     kinds = {}
     for v in spec.vary:
-        kinds[v.name] = column_kind(v.distribution.args) if v.distribution.kind == "choice" else "float"
+        kinds[v.name] = column_kind(v.distribution.args) if v.distribution.kind == "choice" and not v.targets else "float"
     for g in spec.grid:
         kinds[g.name] = column_kind(g.values)
+    kinds.update({name: "float" for name in spec.scaled})
     return kinds
 
 
@@ -512,6 +577,18 @@ class Design:
         for axis, d in zip(self.spec.grid, reversed(digits)):
             row[axis.name] = axis.values[d]
         return {k: _as_kind(row[k], self.kinds[k]) for k in self.spec.names}
+
+
+def applied(spec: StudySpec, row: dict[str, Value], nominal: dict[str, float]) -> dict[str, Value]:
+    """What a run of a system sets, from a design row: the row's values, each scale factor
+    replaced by its parameters, ``nominal[name] * factor`` (``nominal``: the system's values of
+    ``spec.scaled``, which it would run with otherwise)."""
+    out = dict(row)
+    for v in spec.vary:
+        if v.targets:
+            factor = out.pop(v.name)
+            out.update({t: float(nominal[t]) * float(factor) for t in v.targets})
+    return out
 
 
 def design(spec: StudySpec) -> list[dict[str, Value]]:

@@ -189,6 +189,79 @@ def test_grid_ids_are_sample_major():
     assert build_spec(systems=["s"], grid=["p.k=1,2"]).samples == 1
 
 
+# -- one drawn factor scaling several parameters ----------------------------------------------------
+def test_a_scale_parses_to_one_factor_column_and_its_parameters():
+    v = parse_vary("plant.F_c, plant.F_s=scale:uniform:0.5:2")
+    assert (v.name, v.targets, v.sets, v.text()) == ("scale(plant.F_c,plant.F_s)", ("plant.F_c", "plant.F_s"),
+                                                     ("plant.F_c", "plant.F_s"), "scale:uniform:0.5:2.0")
+    spec = build_spec(systems=["s"], samples=3, vary=["plant.F_c,plant.F_s=scale:uniform:0.5:2", "plant.J_m=uniform:0.02:0.03"])
+    assert spec.names == ["scale(plant.F_c,plant.F_s)", "plant.J_m"] and spec.scaled == ["plant.F_c", "plant.F_s"]
+    assert spec.identity()["vary"] == {"plant.J_m": "uniform:0.02:0.03", "scale(plant.F_c,plant.F_s)": "scale:uniform:0.5:2.0"}
+    from dmservo.study_spec import parameter_kinds
+
+    assert parameter_kinds(spec) == {"scale(plant.F_c,plant.F_s)": "float", "plant.J_m": "float", "plant.F_c": "float",
+                                     "plant.F_s": "float"}
+    assert parse_vary("plant.J_m=scale:choice:1,2").targets == ("plant.J_m",)  # one parameter, scaled
+
+
+@pytest.mark.parametrize("text, says", [
+    ("plant.F_c,plant.F_s=uniform:1:2", "several parameters share one draw only as a scale: "
+                                        "plant.F_c,plant.F_s=scale:uniform:1:2"),
+    ("plant.F_c,plant.F_c=scale:uniform:1:2", "a parameter is listed twice"),
+    ("plant.F_c,F_s=scale:uniform:1:2", "'F_s' is not component.variable"),
+    ("plant.F_c,plant.F_s=scale:uniform:0:2", "a scale needs factors > 0: uniform needs LOW > 0, got 0.0"),
+    ("plant.F_c,plant.F_s=scale:normal:1:0.2", "a scale needs factors > 0: normal needs MEAN >= 10 STD, got normal:1.0:0.2"),
+    ("plant.F_c,plant.F_s=scale:choice:1,-1", "a scale's choice needs numbers > 0"),
+    ("plant.F_c,plant.F_s=scale:choice:1,true", "a scale's choice needs numbers > 0"),
+    ("plant.F_c,plant.F_s=scale:", "no distribution given"),
+])
+def test_a_bad_scale_is_named_with_the_reason(text, says):
+    with pytest.raises(StudySpecError) as err:
+        parse_vary(text)
+    assert str(err.value).startswith(f"--vary {text!r}: ") and says in str(err.value)
+    assert "NAME1,NAME2,...=scale:DISTRIBUTION" in str(err.value)
+
+
+def test_a_scaled_parameter_is_given_once():
+    with pytest.raises(StudySpecError) as err:
+        build_spec(systems=["s"], samples=2, vary=["plant.F_c,plant.F_s=scale:uniform:0.5:2", "plant.F_s=uniform:1:2"])
+    assert err.value.problems == ["--vary plant.F_s: plant.F_s is already given by --vary; give each parameter once"]
+    with pytest.raises(StudySpecError, match="--grid plant.F_c: plant.F_c is already given by --vary"):
+        build_spec(systems=["s"], samples=2, vary=["plant.F_c,plant.F_s=scale:uniform:0.5:2"], grid=["plant.F_c=1,2"])
+
+
+def test_a_scale_in_the_study_file_and_an_option_that_replaces_it(tmp_path):
+    f = tmp_path / "study.toml"
+    f.write_text('systems = ["sine_facac"]\nsamples = 4\n[vary]\n"plant.F_c,plant.F_s" = "scale:loguniform:0.5:2"\n'
+                 '"plant.J_m" = "normal:0.028:0.003"\n')
+    spec = build_spec(spec_file=f)
+    assert spec == build_spec(systems=["sine_facac"], samples=4,
+                              vary=["plant.F_c,plant.F_s=scale:loguniform:0.5:2", "plant.J_m=normal:0.028:0.003"])
+    # an option for one of the scaled parameters replaces the file's scale of both
+    replaced = build_spec(spec_file=f, vary=["plant.F_s=uniform:1.5:2"])
+    assert sorted(replaced.identity()["vary"]) == ["plant.F_s", "plant.J_m"] and replaced.scaled == []
+
+
+def test_a_scale_keeps_f_s_above_f_c_in_every_sample():
+    """The plant refuses F_s < F_c: scaled together from the plant's own values, every draw holds,
+    also where independent draws of the same ranges would cross."""
+    from dmservo.study_spec import applied
+    from dmservo_plant.model import PlantParameters
+
+    nominal = {"plant.F_c": PlantParameters().F_c, "plant.F_s": PlantParameters().F_s}
+    assert nominal["plant.F_s"] > nominal["plant.F_c"] > 0
+    for dist in ("uniform:0.25:4", "loguniform:0.1:10", "normal:1:0.1", "choice:0.5,1,3"):
+        spec = build_spec(systems=["s"], samples=1000, seed=11, vary=[f"plant.F_c,plant.F_s=scale:{dist}"])
+        rows = [applied(spec, r, nominal) for r in design(spec)]
+        factors = [r["scale(plant.F_c,plant.F_s)"] for r in design(spec)]
+        assert all(set(r) == {"plant.F_c", "plant.F_s"} for r in rows)
+        assert all(r["plant.F_s"] >= r["plant.F_c"] > 0 for r in rows), dist
+        assert all(r["plant.F_c"] == nominal["plant.F_c"] * f for r, f in zip(rows, factors))
+        assert len(set(factors)) > 2
+    independent = build_spec(systems=["s"], samples=1000, seed=11, vary=["plant.F_c=uniform:0.25:4", "plant.F_s=uniform:0.375:6"])
+    assert any(r["plant.F_s"] < r["plant.F_c"] for r in design(independent))  # what the scale avoids
+
+
 # ----------------------------------------------------------------------------------------------
 # Runs through the FMUs
 # ----------------------------------------------------------------------------------------------
@@ -398,7 +471,7 @@ def test_cli_bad_vary_is_one_clear_error():
     assert r.stderr.strip().splitlines() == [
         "dmservo sweep: error: --vary 'plant.alpha=uniform:0.6:0.2': uniform needs LOW < HIGH, got LOW = 0.6, "
         "HIGH = 0.2; expected NAME=uniform:LOW:HIGH | NAME=loguniform:LOW:HIGH | NAME=normal:MEAN:STD | "
-        "NAME=choice:V1,V2,..."]
+        "NAME=choice:V1,V2,... | NAME1,NAME2,...=scale:DISTRIBUTION"]
 
 
 @pytest.mark.integration
@@ -658,6 +731,48 @@ def test_metrics_follow_the_scenario_not_the_file_name(build_dir, tmp_path, one_
     assert step["overshoot"] is not None and step["rms_error_before"] is None
     assert sines["rms_error_before"] is not None and sines["overshoot"] is None
     assert set(out.summary["systems"]["sine_facac"]["metrics"]) >= {"overshoot", "rms_error_before"}
+
+
+@pytest.mark.integration
+def test_a_scale_multiplies_each_systems_own_values(build_dir, tmp_path, one_worker):
+    from dmservo.sweep import run_study
+
+    spec = build_spec(systems=["sine_facac", "sine_facac_preloaded"], samples=3, seed=4, stop_time=0.5,
+                      vary=["plant.F_c,plant.F_s=scale:uniform:0.5:2", "plant.w=scale:uniform:0.8:1.2"])
+    out = run_study(spec, tmp_path / "s.parquet", client=one_worker, build_dir=build_dir, progress=False,
+                    log=lambda m: None)
+    rows = out.table.to_pylist()
+    assert len(rows) == 6 and all(r["status"] == "ok" for r in rows)
+    w0 = {"sine_facac": 5.0, "sine_facac_preloaded": 50.0}  # the plant's default and the preloaded regime's
+    for r in rows:
+        f, g = r["scale(plant.F_c,plant.F_s)"], r["scale(plant.w)"]
+        assert r["plant.F_c"] == 1.0 * f and r["plant.F_s"] == 1.5 * f and r["plant.F_s"] >= r["plant.F_c"]
+        assert r["plant.w"] == w0[r["system"]] * g
+    # both systems ran the same factors (common random numbers)
+    by_id = {}
+    for r in rows:
+        by_id.setdefault(r["sample_id"], set()).add(r["scale(plant.F_c,plant.F_s)"])
+    assert all(len(v) == 1 for v in by_id.values())
+
+
+@pytest.mark.integration
+def test_a_scale_of_what_cannot_be_scaled_is_refused_before_running(build_dir, tmp_path):
+    from dmservo.sweep import run_study
+
+    spec = build_spec(systems=["sine_facac"], samples=2, vary=["plant.F_c,plant.Fs=scale:uniform:0.5:2",
+                                                               "plant.backlash_model,plant.k_a=scale:uniform:0.5:2",
+                                                               "plant.theta_m_0=scale:uniform:0.5:2"])
+    with pytest.raises(StudySpecError) as err:
+        run_study(spec, tmp_path / "x.parquet", build_dir=build_dir, progress=False, log=lambda m: None)
+    assert err.value.problems == [
+        "--vary plant.F_c,plant.Fs=scale:uniform:0.5:2.0: system sine_facac: component 'plant' has no variable 'Fs'; "
+        "did you mean 'F_s'?",
+        "--vary plant.backlash_model,plant.k_a=scale:uniform:0.5:2.0: system sine_facac: plant.backlash_model is "
+        "Integer: a scale multiplies Reals",
+        "--vary plant.theta_m_0=scale:uniform:0.5:2.0: system sine_facac: plant.theta_m_0 is 0.0 in this system, so a "
+        "scale would leave it there",
+    ]
+    assert not (tmp_path / "x.parquet").exists()
 
 
 @pytest.mark.integration

@@ -15,10 +15,11 @@ from pathlib import Path
 from typing import Any, Callable
 
 from ..fileio import jsonable, write_atomic
-from ..study_spec import Design, StudySpec, StudySpecError, identity_json, workers_problem
+from ..study_spec import Design, StudySpec, StudySpecError, applied, identity_json, workers_problem
 from .report import format_summary, plot_study, study_title, summarize
 from .store import FORMAT, ResultStore, flat_row, table_schema
-from .systems import FAILED, INTERRUPTED, OK, metric_names, preflight, resolve_systems, scenario_kinds
+from .systems import (FAILED, INTERRUPTED, OK, metric_names, preflight, resolve_systems, scaled_nominals,
+                      scenario_kinds)
 from .worker import ShipSsps, clean_leftovers, run_task
 
 LOG = logging.getLogger(__name__)
@@ -157,6 +158,18 @@ def run_study(spec: StudySpec, output_file: Path | str, *, workers: int | None =
     systems = resolve_systems(spec.systems, build_dir)
     scenarios = preflight(spec, systems)
     table_rows = Design(spec)
+    nominals = scaled_nominals(spec, systems)
+
+    def run_values(system: str, i: int) -> dict:
+        """What run i of ``system`` sets (a scale's factor turned into its parameters' values)."""
+        return applied(spec, table_rows[i], nominals[system])
+
+    def row_values(system: str, i: int) -> dict:
+        """The table row's parameter columns: the design's, and the values a scale set."""
+        values = table_rows[i]
+        if spec.scaled:
+            values.update({k: v for k, v in run_values(system, i).items() if k in spec.scaled})
+        return values
     by_system = {s.name: metric_names(scenario_kinds(spec, scenarios[s.name])) for s in systems}
     metrics: list[str] = []
     for names in by_system.values():
@@ -199,9 +212,9 @@ def run_study(spec: StudySpec, output_file: Path | str, *, workers: int | None =
                     + (where or " (local processes)"))
                 settings = {"stop_time": spec.stop_time, "step_size": spec.step_size, "algorithm": spec.algorithm,
                             "divergence_bound": float(spec.divergence_bound)}
-                tasks = ({"system": system.name, "digest": system.digest, "sample_id": i, "parameters": table_rows[i],
-                          **settings} for system, i in todo)
-                ran, interrupted = _execute(client, tasks, n_todo, table_rows, store, progress, on_batch, futures,
+                tasks = ({"system": system.name, "digest": system.digest, "sample_id": i,
+                          "parameters": run_values(system.name, i), **settings} for system, i in todo)
+                ran, interrupted = _execute(client, tasks, n_todo, row_values, store, progress, on_batch, futures,
                                             window=max(MIN_IN_FLIGHT, IN_FLIGHT_PER_THREAD * n_threads))
             finally:
                 if futures:  # left over after an interruption: one message for all
@@ -253,7 +266,7 @@ IN_FLIGHT_PER_THREAD = 4
 MIN_IN_FLIGHT = 32
 
 
-def _execute(client, tasks, n_todo, table_rows, store, progress, on_batch, futures, window) -> tuple[int, bool]:
+def _execute(client, tasks, n_todo, row_values, store, progress, on_batch, futures, window) -> tuple[int, bool]:
     """Submit ``tasks`` (at most ``window`` in flight), store each batch of results as it comes.
     Returns (runs stored, interrupted)."""
     import itertools
@@ -302,7 +315,7 @@ def _execute(client, tasks, n_todo, table_rows, store, progress, on_batch, futur
                     continue
                 written.add(key)
                 bad += result["status"] != OK
-                rows.append(flat_row(result, table_rows[key[1]]))
+                rows.append(flat_row(result, row_values(*key)))
             store.append(rows)
             if bar is not None:
                 bar.update(len(rows))

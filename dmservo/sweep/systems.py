@@ -116,6 +116,50 @@ def scenario_values(loaded) -> dict[str, Any]:
     return base
 
 
+def nominal_values(loaded, names: Sequence[str]) -> dict[str, float]:
+    """The values of the Real parameters ``names`` (``component.variable``) that an open system
+    (``open_system``) runs with when nothing overrides them: its SSP's parameter set, else the
+    FMU's start value; what a scale multiplies.  ValueError naming every name that is unknown,
+    not a settable Real, or 0 (a scale would leave it at 0)."""
+    from dmservo_orchestrator.errors import errors_of
+    from dmservo_orchestrator.parameters import resolve_parameters
+
+    resolved, _ = resolve_parameters(loaded.structure, loaded.infos, {})
+    out, problems = {}, []
+    for name in names:
+        comp, _, var = name.partition(".")
+        found = errors_of(resolve_parameters(None, loaded.infos, {name: 1.0})[1])
+        info = loaded.infos.get(comp)
+        vinfo = info.variables.get(var) if info is not None else None
+        if vinfo is not None and vinfo.type != "Real":
+            problems.append(f"{name} is {vinfo.type}: a scale multiplies Reals")
+        elif found:
+            problems += [p.message for p in found]
+        else:
+            r = resolved.get(comp, {}).get(var)
+            value = r.value if r is not None else vinfo.start
+            if not value:
+                problems.append(f"{name} is {value!r} in this system, so a scale would leave it there")
+            else:
+                out[name] = float(value)
+    if problems:
+        raise ValueError("; ".join(problems))
+    return out
+
+
+def scaled_nominals(spec: StudySpec, systems: Sequence[SystemFile]) -> dict[str, dict[str, float]]:
+    """:func:`nominal_values` of ``spec.scaled`` per system (empty dicts when nothing is scaled)."""
+    from dmservo_orchestrator.system import open_system
+
+    if not spec.scaled:
+        return {s.name: {} for s in systems}
+    out = {}
+    for system in systems:
+        with open_system(system.path) as loaded:
+            out[system.name] = nominal_values(loaded, spec.scaled)
+    return out
+
+
 def preflight(spec: StudySpec, systems: Sequence[SystemFile]) -> dict[str, dict[str, Any]]:
     """Every problem a study would meet in every sample, before anything runs: unknown or
     unsettable parameters, values of the wrong type or range, a time grid that does not fit, a
@@ -130,7 +174,7 @@ def preflight(spec: StudySpec, systems: Sequence[SystemFile]) -> dict[str, dict[
     problems = []
     scenarios: dict[str, dict[str, Any]] = {}
     items = [("--vary", v.name, v.distribution.text(), list(v.distribution.args) if v.distribution.kind == "choice"
-              else [float(v.distribution.args[0])]) for v in spec.vary]
+              else [float(v.distribution.args[0])]) for v in spec.vary if not v.targets]
     items += [("--grid", g.name, ",".join(map(str, g.values)), list(g.values)) for g in spec.grid]
     for system in systems:
         try:
@@ -155,6 +199,21 @@ def preflight(spec: StudySpec, systems: Sequence[SystemFile]) -> dict[str, dict[
                             problems.append(f"{where} {name}={text}: system {system.name}: " + "; ".join(p.message for p in found))
                             bad_value = True
                             break
+                for v in spec.vary:
+                    if not v.targets:
+                        continue
+                    where = f"--vary {','.join(v.targets)}={v.text()}: system {system.name}"
+                    try:
+                        nominal = nominal_values(loaded, v.targets)
+                    except ValueError as exc:
+                        problems.append(f"{where}: {exc}")
+                        bad_value = True
+                        continue
+                    low = min(v.distribution.args) if v.distribution.kind == "choice" else v.distribution.args[0]
+                    found = errors_of(resolve_parameters(None, loaded.infos, {t: nominal[t] * low for t in v.targets})[1])
+                    if found:
+                        problems.append(f"{where}: " + "; ".join(p.message for p in found))
+                        bad_value = True
                 try:
                     start, stop, step = experiment_settings(loaded.structure, None, spec.stop_time, spec.step_size)
                     TimeGrid.from_seconds(start, stop, step)
