@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import os
 import signal
 import sys
 from pathlib import Path
@@ -161,6 +162,48 @@ def _cmd_validate(args: argparse.Namespace) -> int:
     return min(n, 100)  # exit statuses wrap at 256: cap so that a count never reads as success
 
 
+def _system_path(text: str, build_dir: str) -> Path:
+    """A file or folder as given, else a system of the catalogue: its SSP in BUILD_DIR/ssp."""
+    from dmservo_ssp.catalogue import SYSTEMS
+
+    path = Path(text)
+    if path.exists() or text not in SYSTEMS:
+        return path
+    from .build import ensure_built
+
+    return ensure_built(Path(build_dir), lambda msg: print(msg, file=sys.stderr, flush=True))[text]
+
+
+def _cmd_swap(args: argparse.Namespace) -> int:
+    from dmservo_orchestrator.swap import swap_component
+
+    report = swap_component(_system_path(args.system, args.build_dir), args.component, Path(args.fmu),
+                            Path(args.output_file))
+    for line in report.lines():
+        print(line)
+    return 0
+
+
+def _cmd_params(args: argparse.Namespace) -> int:
+    from dmservo_orchestrator.errors import errors_of
+    from dmservo_orchestrator.parameter_listing import fmu_parameters, format_table, select, system_parameters
+
+    source = _system_path(args.path, args.build_dir)
+    listing = fmu_parameters if source.name.lower().endswith(".fmu") else system_parameters
+    rows, problems = listing(source, args.param or [])
+    rows, unmatched = select(rows, args.names)
+    problems = errors_of(problems) + unmatched
+    if problems:
+        raise ValueError(f"{source}: " + "; ".join(str(p) for p in problems) if len(problems) == 1 else
+                         f"{source}: {len(problems)} problems:\n" + "\n".join(f"  {p}" for p in problems))
+    try:
+        sys.stdout.write("".join(f"{line}\n" for line in format_table(rows)))
+        sys.stdout.flush()
+    except BrokenPipeError:  # `dmservo params ... | head`: the reader has all it wanted
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+    return 0
+
+
 def _cmd_paper(args: argparse.Namespace) -> int:
     from .paper import run_paper
 
@@ -232,7 +275,8 @@ def make_parser() -> argparse.ArgumentParser:
                    help="plot theta_ref, theta_m, e, u after the run (on the screen, else to the result's name .png)")
     p.add_argument("--plot-output", metavar="FIG.png", help="write the plot there (.png, .svg, .pdf); implies --plot")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar and no summary line")
-    p.add_argument("-v", "--verbose", action="store_true", help="also list the parameter values set and their origin")
+    p.add_argument("-v", "--verbose", action="store_true",
+                   help="also list the parameter values set and their origin (every parameter: dmservo params)")
     p.set_defaults(func=_cmd_simulate)
 
     p = sub.add_parser("plot", help="plot signals of a result file (CSV or Parquet) against time")
@@ -248,6 +292,24 @@ def make_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("validate", help="check an FMU or an SSP; prints every problem, exits with their count")
     p.add_argument("path", metavar="PATH", help="an .fmu, an .ssp, an unpacked SSP folder or a SystemStructure.ssd")
     p.set_defaults(func=_cmd_validate)
+
+    p = sub.add_parser("swap", help="replace a component's FMU in a system, connected by variable names; "
+                                    "validated, written to a new SSP")
+    p.add_argument("system", metavar="SYSTEM", help="a system of the catalogue (e.g. sine_facac), an .ssp or its folder")
+    p.add_argument("component", metavar="COMPONENT", help="the component to replace (e.g. controller)")
+    p.add_argument("fmu", metavar="NEW.fmu", help="the FMU it runs instead")
+    p.add_argument("-o", "--output-file", required=True, metavar="OUT.ssp", help="the new SSP (never one of the inputs)")
+    p.add_argument("--build-dir", default="build", help="build folder of the catalogue's SSPs (default: build)")
+    p.set_defaults(func=_cmd_swap)
+
+    p = sub.add_parser("params", help="list every parameter of a system or an FMU: value, unit, origin, description")
+    p.add_argument("path", metavar="SSP_OR_FMU", help="a system of the catalogue, an .ssp, its folder or .ssd, or an .fmu")
+    p.add_argument("names", nargs="*", metavar="NAME",
+                   help="only these: component.variable, a component, or a pattern such as 'plant.F_*'")
+    p.add_argument("--param", action="append", metavar="C.V=X",
+                   help="a value as dmservo simulate --param sets it (shown with its origin); repeatable")
+    p.add_argument("--build-dir", default="build", help="build folder of the catalogue's SSPs (default: build)")
+    p.set_defaults(func=_cmd_params)
 
     p = sub.add_parser("paper", help="reproduce the paper's Figures 4-8, measure, and check its claims")
     p.add_argument("--out-dir", default="results/paper", help="where the CSVs, figures, metrics and report go")

@@ -7,6 +7,7 @@ module                role
 ``checks``            the structure against the FMUs: names, causality, types, units
 ``archive``           safe extraction of .ssp and .fmu archives, temporary folders
 ``parameters``        parameter precedence, in one place: command line > SSP > start value
+``parameter_listing`` every parameter with its value, unit, origin, description (``dmservo params``)
 ``modeldescription``  what is read of an FMU's modelDescription.xml: variables, units
 ``components``        the Component protocol (what the master needs of a component)
 ``fmu``               the FMU adapter: the binary, values, steps; the one check of FMI statuses
@@ -16,6 +17,7 @@ module                role
 ``master``            the run: initialization, stepping, the one error boundary
 ``system``            an SSP end to end (``simulate``), one FMU (``simulate_fmu``), problems for ``validate``
 ``ssp_pack``          packing the project's SSP sources with the built FMUs
+``swap``              one component's FMU replaced, connected by variable names (``dmservo swap``)
 ====================  =====================================================================
 
 See README.md in this folder for the semantics and the error messages.

@@ -52,6 +52,13 @@ def pack_ssp(system_dir: Path, fmu_dir: Path, dest: Path) -> Path:
         if not fmu.is_file():
             raise FileNotFoundError(f"{system_dir.name}: component {comp.name!r} needs {fmu} (build it first)")
         entries[str(rel)] = fmu.read_bytes()
+    write_atomic(dest, archive_bytes(entries), "SSP")
+    return dest
+
+
+def archive_bytes(entries: dict[str, bytes]) -> bytes:
+    """A reproducible SSP archive of ``entries`` ({name in the archive: bytes}): sorted, fixed
+    timestamps, FMUs stored (they are zip files already), the rest deflated."""
     buffer = io.BytesIO()
     with zipfile.ZipFile(buffer, "w", zipfile.ZIP_DEFLATED) as zf:
         for name in sorted(entries):
@@ -59,8 +66,7 @@ def pack_ssp(system_dir: Path, fmu_dir: Path, dest: Path) -> Path:
             info.compress_type = zipfile.ZIP_STORED if name.endswith(".fmu") else zipfile.ZIP_DEFLATED
             info.external_attr = 0o644 << 16
             zf.writestr(info, entries[name])
-    write_atomic(dest, buffer.getvalue(), "SSP")
-    return dest
+    return buffer.getvalue()
 
 
 def pack_all(src_root: Path, fmu_dir: Path, out_dir: Path) -> tuple[list[Path], list[tuple[str, str]]]:

@@ -2,7 +2,8 @@
 
 ``tests/native_fmus`` holds a linear two-inertia plant and a plain PID controller written in C
 against the FMI 2.0 headers fmpy ships (built by gcc in the test, ``c_fmus.py``); each honours its
-side of ``fmus/INTERFACE.md`` and nothing more. The SSP is copied with one FMU swapped:
+side of ``fmus/INTERFACE.md`` and nothing more. The SSP is copied with one FMU swapped by
+``dmservo swap`` (``dmservo_orchestrator.swap``):
 
 * plant: only the component's ``source`` changes (and the FMU file in ``resources/``), because
   the SSD declares exactly the interface's connectors for the plant and binds no parameter of it;
@@ -25,6 +26,7 @@ from lxml import etree
 from c_fmus import build_c_fmu
 from ecos_host import require
 from dmservo_orchestrator import simulate
+from dmservo_orchestrator.swap import swap_component
 from fmu_harness import HAVE_NATIVE_WRAPPER
 
 pytestmark = [
@@ -34,7 +36,6 @@ pytestmark = [
 ]
 
 SSD = "{http://ssp-standard.org/SSP1/SystemStructureDescription}"
-SSV = "{http://ssp-standard.org/SSP1/SystemStructureParameterValues}"
 #: tracking bounds after the first second (rad); measured: C plant + FACAC rms 0.0073, max 0.0138;
 #: our plant + C PID rms 0.044, max 0.068 (a PID without feedforward lags the 1 Hz sine), on
 #: sine_facac_preloaded: in the default regime the gears open and the PID, tuned for the
@@ -62,27 +63,10 @@ def c_fmus(tmp_path_factory) -> dict[str, Path]:
 
 def swap(ssp: Path, component: str, fmu: Path, out: Path) -> list[str]:
     """Copy ``ssp`` to ``out`` with ``component`` running ``fmu``; return the SSD entries dropped
-    because the new FMU has no such variable (connectors, parameter bindings)."""
-    from fmpy import read_model_description
-
-    names = {v.name for v in read_model_description(str(fmu)).modelVariables}
-    with zipfile.ZipFile(ssp) as z:
-        entries = {i.filename: z.read(i) for i in z.infolist()}
-    root = etree.fromstring(entries["SystemStructure.ssd"])
-    comp = next(c for c in root.iter(f"{SSD}Component") if c.get("name") == component)
-    del entries[comp.get("source")]
-    comp.set("source", f"resources/{fmu.name}")
-    dropped = []
-    for elem in [*comp.iter(f"{SSD}Connector"), *comp.iter(f"{SSV}Parameter")]:
-        if elem.get("name") not in names:
-            elem.getparent().remove(elem)
-            dropped.append(elem.get("name"))
-    entries[f"resources/{fmu.name}"] = fmu.read_bytes()
-    entries["SystemStructure.ssd"] = etree.tostring(root, xml_declaration=True, encoding="UTF-8")
-    with zipfile.ZipFile(out, "w", zipfile.ZIP_DEFLATED) as z:
-        for name, data in entries.items():
-            z.writestr(name, data)
-    return dropped
+    because the new FMU has no such variable (connectors, parameter values)."""
+    plan = swap_component(ssp, component, fmu, out).plan
+    assert plan.added_connectors == {} and plan.notes == []  # the C FMUs declare their units
+    return plan.dropped_connectors + plan.dropped_parameters
 
 
 def tracking(data, t_from: float = 1.0) -> tuple[float, float]:

@@ -1,0 +1,241 @@
+"""``dmservo swap``: a component's FMU replaced, connected by variable names.
+
+The plan (what is kept, dropped, added or refused) is tested on the committed ``sine_facac`` SSD
+against model descriptions made up here (no FMU); the command end to end on the built SSP with
+pythonfmu controllers: the PI controller of ``examples/PiController.py`` (dropped connectors and
+parameters, said; the result runs and tracks), and variants that must be refused.
+"""
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+from lxml import etree
+
+from dmservo_orchestrator.modeldescription import ModelInfo, VariableInfo
+from dmservo_orchestrator.structure import read_system_structure
+from dmservo_orchestrator.swap import plan_swap
+
+ROOT = Path(__file__).resolve().parents[1]
+SINE_FACAC = ROOT / "ssp" / "sine_facac" / "SystemStructure.ssd"
+ACAC_DIAGNOSTICS = ["f1_hat", "f2_hat", "g0_hat", "g1_hat", "u_gs", "u_i", "u_f", "saturated", "n_samples"]
+#: the PI's tracking after the first second in sine_facac (measured: RMS 0.076 rad, max 0.197 rad)
+PI_RMS, PI_MAX = 0.1, 0.25
+
+
+def _var(name, causality, type_="Real", unit=None, variability=None):
+    variability = variability or {"parameter": "fixed", "output": "discrete"}.get(causality, "continuous")
+    return VariableInfo(name, 0, type_, causality, variability, 0.0 if type_ == "Real" else 0, unit)
+
+
+def _info(*variables, model="Other") -> ModelInfo:
+    return ModelInfo(model, "{guid}", {v.name: v for v in variables}, {"mV": {"kg": 1.0, "factor": 0.001}})
+
+
+def _pi(**replace) -> ModelInfo:
+    """A PI controller's description (as pythonfmu writes one: no units), with ``replace`` instead."""
+    variables = {v.name: v for v in (_var("theta_ref", "input"), _var("theta_m", "input"), _var("u", "output"),
+                                     _var("e", "output"), _var("Ts", "parameter"), _var("k_p", "parameter"))}
+    variables.update(replace)
+    return _info(*[v for v in variables.values() if v is not None], model="PiController")
+
+
+@pytest.fixture(scope="module")
+def structure():
+    s, problems = read_system_structure(SINE_FACAC)
+    assert s is not None and not [p for p in problems if p.severity == "error"]
+    return s
+
+
+def test_a_controller_with_the_interface_only_drops_the_rest_and_says_why(structure):
+    plan = plan_swap(structure, "controller", _pi())
+    assert plan.refused == []
+    assert list(plan.connected) == ["theta_ref", "theta_m", "u", "e"]
+    assert plan.connections == ["scenario.theta_ref -> controller.theta_ref", "plant.theta_m -> controller.theta_m",
+                                "controller.u -> plant.u"]
+    assert plan.dropped_connectors == ACAC_DIAGNOSTICS
+    assert (plan.kept_parameters, plan.dropped_parameters) == (["Ts"], ["feedforward"])
+    assert plan.added_connectors == {}
+    # no units in the FMU: the connectors keep the system's, and the swap says so
+    assert plan.connected["u"].unit == "V" and plan.connected["theta_m"].unit == "rad"
+    assert plan.notes == ["PiController declares no unit for theta_ref [rad], theta_m [rad], u [V], e [rad]: the "
+                          "connectors keep the system's units in brackets; check that it computes in them"]
+
+
+def test_inputs_and_outputs_the_system_did_not_declare_are_added(structure):
+    plan = plan_swap(structure, "controller", _pi(u_p=_var("u_p", "output", unit="V"),
+                                                  k=_var("k", "output", "Integer")))
+    assert plan.refused == []
+    assert {n: (d.kind, d.type, d.unit) for n, d in plan.added_connectors.items()} == {
+        "u_p": ("output", "Real", "V"), "k": ("output", "Integer", None)}
+
+
+@pytest.mark.parametrize("replace, says", [
+    ({"u": _var("u", "output", "Integer")}, "connection controller.u -> plant.u: type: PiController's u is Integer, "
+                                            "plant.u is Real"),
+    ({"u": _var("u", "output", "Boolean")}, "connection controller.u -> plant.u: type: PiController's u is Boolean, "
+                                            "plant.u is Real"),
+    ({"u": _var("u", "input")}, "connection controller.u -> plant.u: causality: PiController's u is an input, the "
+                                "connection needs an output"),
+    ({"theta_m": _var("theta_m", "output")}, "connection plant.theta_m -> controller.theta_m: causality: "
+                                             "PiController's theta_m is an output, the connection needs an input"),
+    ({"u": _var("u", "output", unit="mV")}, "connection controller.u -> plant.u: unit: PiController's u is in 'mV', "
+                                            "plant.u in 'V' (the master does not convert units)"),
+    ({"u": None, "U": _var("U", "output")}, "connection controller.u -> plant.u: PiController has no variable 'u'; "
+                                            "did you mean 'U'?"),
+    ({"u": _var("u", "local")}, "connection controller.u -> plant.u: PiController's u has causality 'local'"),
+    ({"Ts": _var("Ts", "parameter", "Integer")}, "parameter Ts (SystemStructure.ssd:93, set 'sine_facac'): type: the "
+                                                 "parameter set gives a Real, PiController's Ts is Integer"),
+    ({"Ts": _var("Ts", "output")}, "parameter Ts (SystemStructure.ssd:93, set 'sine_facac'): PiController: Ts has "
+                                   "causality 'output'; only parameters and inputs can be set"),
+])
+def test_what_cannot_connect_is_refused_with_the_reason(structure, replace, says):
+    plan = plan_swap(structure, "controller", _pi(**replace))
+    assert says in plan.refused, plan.refused
+
+
+def test_an_unknown_component_gets_the_closest_name(structure):
+    assert plan_swap(structure, "controler", _pi()).refused == [
+        "the system has no component 'controler' (components: scenario, controller, plant); did you mean 'controller'?"]
+
+
+def test_the_plant_swapped_for_one_with_its_interface_keeps_everything(structure):
+    plant = [_var(n, "input", unit=u) for n, u in (("u", "V"), ("T_d", "N.m"))]
+    plant += [_var(n, "output", unit=u) for n, u in (("theta_m", "rad"), ("omega_m", "rad/s"), ("theta_1", "rad"),
+                                                     ("theta_2", "rad"), ("omega_1", "rad/s"), ("omega_2", "rad/s"),
+                                                     ("i_1", "A"), ("i_2", "A"), ("tau_1", "N.m"), ("tau_2", "N.m"))]
+    plan = plan_swap(structure, "plant", _info(*plant, _var("J_m", "parameter", unit="kg.m2")))
+    assert (plan.refused, plan.dropped_connectors, plan.added_connectors, plan.notes) == ([], [], {}, [])
+    assert len(plan.connected) == 12 and plan.connections == ["controller.u -> plant.u", "scenario.T_d -> plant.T_d",
+                                                              "plant.theta_m -> controller.theta_m"]
+
+
+# ------------------------------------------------------------------------------------------------
+# The command, on the built SSP, with pythonfmu controllers
+# ------------------------------------------------------------------------------------------------
+def _dmservo(*args, cwd=None):
+    return subprocess.run([sys.executable, "-m", "dmservo.cli", *args], capture_output=True, text=True, cwd=cwd,
+                          timeout=600)
+
+
+def _pythonfmu(source: str, name: str, out: Path) -> Path:
+    from pythonfmu.builder import FmuBuilder
+
+    script = out / f"{name}.py"
+    script.write_text(source)
+    return FmuBuilder.build_FMU(script, dest=out)
+
+
+@pytest.fixture(scope="module")
+def ssp(built_fmus) -> Path:
+    return next(iter(built_fmus.values())).parent.parent / "ssp" / "sine_facac.ssp"
+
+
+@pytest.fixture(scope="module")
+def controllers(tmp_path_factory) -> dict[str, Path]:
+    """The example's PI controller, and variants of it that cannot replace the ACAC controller."""
+    out = tmp_path_factory.mktemp("pythonfmu")
+    pi = (ROOT / "examples" / "PiController.py").read_text()
+    variants = {
+        "PiController": pi,
+        # u an Integer: the plant's u is a Real
+        "IntegerU": pi.replace("class PiController", "class IntegerU").replace(
+            "from pythonfmu import Fmi2Causality, Fmi2Initial, Fmi2Slave, Fmi2Variability, Real",
+            "from pythonfmu import Fmi2Causality, Fmi2Initial, Fmi2Slave, Fmi2Variability, Integer, Real").replace(
+            '        for name, text in outputs.items():\n            self.register_variable(Real(',
+            '        for name, text in outputs.items():\n            self.register_variable((Integer if name == "u" '
+            'else Real)('),
+        # theta_m an output: the plant drives it
+        "OutputThetaM": pi.replace("class PiController", "class OutputThetaM").replace(
+            'inputs = {"theta_ref": "reference angle theta_r, rad", "theta_m": "measured load angle theta_m, rad"}',
+            'inputs = {"theta_ref": "reference angle theta_r, rad"}').replace(
+            'outputs = {"u":', 'outputs = {"theta_m": "an output here", "u":'),
+        # outputs without initial="exact": pythonfmu 0.7 then writes an FMU that fails validation
+        "NoInitial": pi.replace("class PiController", "class NoInitial").replace(
+            "initial=Fmi2Initial.exact, ", ""),
+    }
+    assert all(v != pi for k, v in variants.items() if k != "PiController")
+    return {name: _pythonfmu(source, name, out) for name, source in variants.items()}
+
+
+def _entries(path: Path) -> dict[str, bytes]:
+    with zipfile.ZipFile(path) as z:
+        return {i.filename: z.read(i) for i in z.infolist()}
+
+
+def test_the_pi_controller_swapped_in_drops_connectors_says_which_and_tracks(ssp, controllers, tmp_path):
+    out = tmp_path / "sine_pi.ssp"
+    r = _dmservo("swap", str(ssp), "controller", str(controllers["PiController"]), "-o", str(out))
+    assert r.returncode == 0, r.stderr
+    lines = r.stdout.splitlines()
+    assert lines[0] == "sine_facac.ssp: component 'controller': resources/AcacController.fmu -> resources/PiController.fmu"
+    assert f"  dropped connectors (PiController has no such variable): {', '.join(ACAC_DIAGNOSTICS)}" in lines
+    assert "  dropped parameter values (PiController has no such variable): feedforward" in lines
+    assert "  parameter values kept: Ts" in lines
+    assert any(line.startswith("  warning: PiController declares no unit for theta_ref [rad]") for line in lines)
+    assert lines[-1] == f"{out}: written; validated: 0 errors, 0 warnings"
+    # the other FMUs are the same bytes; the ACAC FMU is gone
+    old, new = _entries(ssp), _entries(out)
+    assert set(old) - set(new) == {"resources/AcacController.fmu"}
+    assert set(new) - set(old) == {"resources/PiController.fmu"}
+    assert all(old[n] == new[n] for n in set(old) & set(new) - {"SystemStructure.ssd"})
+    ssd = etree.fromstring(new["SystemStructure.ssd"])
+    ns = {"ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription"}
+    comp = ssd.find("ssd:System/ssd:Elements/ssd:Component[@name='controller']", ns)
+    assert [c.get("name") for c in comp.findall("ssd:Connectors/ssd:Connector", ns)] == ["theta_ref", "theta_m", "u", "e"]
+    assert _dmservo("validate", str(out)).returncode == 0
+
+    from dmservo_orchestrator import simulate
+
+    d = simulate(out).data
+    e = (d["plant.theta_m"] - d["scenario.theta_ref"])[d["time"] > 1.0]
+    rms, worst = float(np.sqrt(np.mean(e ** 2))), float(np.abs(e).max())
+    assert rms < PI_RMS and worst < PI_MAX, (rms, worst)
+    # the PI samples at Ts: u changes only in the row after a sample instant (as the C PID's, test_swap_fmus.py)
+    changes = np.flatnonzero(np.diff(d["controller.u"])) + 1
+    k = (d["time"][changes] - 0.001) / 0.01
+    assert len(changes) > 900 and np.allclose(k, np.round(k), rtol=0, atol=1e-6)
+
+
+@pytest.mark.parametrize("model, says", [
+    ("IntegerU", "connection controller.u -> plant.u: type: IntegerU's u is Integer, plant.u is Real"),
+    ("OutputThetaM", "connection plant.theta_m -> controller.theta_m: causality: OutputThetaM's theta_m is an output, "
+                     "the connection needs an input"),
+    ("NoInitial", "the result does not validate: error: component 'controller' (NoInitial.fmu): "
+                  "ModelStructure/InitialUnknowns does not contain the expected set of variables."),
+])
+def test_a_controller_that_cannot_connect_is_refused_and_nothing_is_written(ssp, controllers, tmp_path, model, says):
+    out = tmp_path / "swapped.ssp"
+    r = _dmservo("swap", str(ssp), "controller", str(controllers[model]), "-o", str(out))
+    assert r.returncode == 1 and r.stdout == ""
+    assert r.stderr.startswith(f"dmservo swap: error: swap of {model}.fmu into sine_facac.ssp as 'controller': refused")
+    assert says in r.stderr, r.stderr
+    if model == "NoInitial":
+        assert "declare each output with initial=Fmi2Initial.exact" in r.stderr
+    assert list(tmp_path.iterdir()) == []  # no output, no partial file
+
+
+def test_the_output_is_never_an_input(ssp, controllers, tmp_path):
+    copy = tmp_path / "sine_facac.ssp"
+    copy.write_bytes(ssp.read_bytes())
+    before = copy.read_bytes()
+    link = tmp_path / "link.ssp"
+    os.symlink(copy, link)
+    for target in (copy, link, controllers["PiController"]):
+        r = _dmservo("swap", str(copy), "controller", str(controllers["PiController"]), "-o", str(target))
+        assert r.returncode == 1 and "the swap reads; give another file name" in r.stderr, r.stderr
+    assert copy.read_bytes() == before
+
+
+def test_a_catalogue_name_is_its_built_ssp(ssp, controllers, tmp_path):
+    out = tmp_path / "x.ssp"
+    build_dir = ssp.parent.parent
+    r = _dmservo("swap", "sine_facac", "controller", str(controllers["PiController"]), "-o", str(out),
+                 "--build-dir", str(build_dir))
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.startswith("sine_facac.ssp: component 'controller'") and out.is_file()
