@@ -2,9 +2,9 @@
 from __future__ import annotations
 
 import os
-import shutil
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -14,8 +14,9 @@ pytestmark = pytest.mark.integration
 
 
 def dmservo(*args, cwd):
-    exe = shutil.which("dmservo") or sys.executable
-    cmd = [exe, *args] if exe != sys.executable else [exe, "-m", "dmservo.cli", *args]
+    # the console script of this Python (another `dmservo` on PATH may be another install)
+    exe = Path(sys.executable).with_name("dmservo")
+    cmd = [str(exe), *args] if exe.is_file() else [sys.executable, "-m", "dmservo.cli", *args]
     return subprocess.run(cmd, cwd=cwd, capture_output=True, text=True, env=os.environ.copy())
 
 

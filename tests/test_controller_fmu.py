@@ -4,11 +4,11 @@ from __future__ import annotations
 import json
 import math
 import os
-import shutil
 import subprocess
 import sys
 import zipfile
 from dataclasses import replace
+from pathlib import Path
 from xml.etree import ElementTree as ET
 
 import pytest
@@ -110,8 +110,9 @@ def test_interface_units_causality_and_variability(fmu_path):
 def test_the_same_sources_build_the_same_fmu_and_guid(fmu_path, tmp_path):
     """A second build, through the `dmservo build` command line, gives the same bytes."""
     extra = [] if HAVE_NATIVE_WRAPPER else ["--stock-binary"]
-    exe = shutil.which("dmservo")
-    cmd = [exe] if exe else [sys.executable, "-m", "dmservo.cli"]
+    # the console script of this Python (another `dmservo` on PATH may be another install)
+    exe = Path(sys.executable).with_name("dmservo")
+    cmd = [str(exe)] if exe.is_file() else [sys.executable, "-m", "dmservo.cli"]
     r = subprocess.run(cmd + ["build", "--out-dir", str(tmp_path / "b"), "--fmu", "AcacController", *extra],
                        capture_output=True, text=True, env=os.environ.copy())
     assert r.returncode == 0, r.stderr
