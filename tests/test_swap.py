@@ -239,3 +239,30 @@ def test_a_catalogue_name_is_its_built_ssp(ssp, controllers, tmp_path):
                  "--build-dir", str(build_dir))
     assert r.returncode == 0, r.stderr
     assert r.stdout.startswith("sine_facac.ssp: component 'controller'") and out.is_file()
+
+
+def test_an_unpacked_system_with_an_ssv_file_loses_the_dropped_values_there(ssp, controllers, tmp_path):
+    """The controller's parameter set moved into controller.ssv of an unpacked SSP folder."""
+    folder = tmp_path / "sine_facac"
+    with zipfile.ZipFile(ssp) as z:
+        z.extractall(folder)
+    ns = {"ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
+          "ssv": "http://ssp-standard.org/SSP1/SystemStructureParameterValues"}
+    tree = etree.parse(str(folder / "SystemStructure.ssd"))
+    binding = tree.find(".//ssd:Component[@name='controller']/ssd:ParameterBindings/ssd:ParameterBinding", ns)
+    values = binding.find("ssd:ParameterValues", ns)
+    (folder / "controller.ssv").write_bytes(etree.tostring(values.find("ssv:ParameterSet", ns), xml_declaration=True,
+                                                           encoding="UTF-8"))
+    binding.remove(values)
+    binding.set("source", "controller.ssv")
+    tree.write(str(folder / "SystemStructure.ssd"), xml_declaration=True, encoding="UTF-8")
+    assert _dmservo("validate", str(folder)).returncode == 0
+
+    out = tmp_path / "out.ssp"
+    r = _dmservo("swap", str(folder), "controller", str(controllers["PiController"]), "-o", str(out))
+    assert r.returncode == 0, r.stderr
+    assert "  dropped parameter values (PiController has no such variable): feedforward" in r.stdout.splitlines()
+    ssv = etree.fromstring(_entries(out)["controller.ssv"])
+    assert [p.get("name") for p in ssv.findall("ssv:Parameters/ssv:Parameter", ns)] == ["Ts"]
+    r = _dmservo("swap", str(folder), "controller", str(controllers["PiController"]), "-o", str(folder / "x.ssp"))
+    assert r.returncode == 1 and "is inside the system folder the swap reads" in r.stderr
