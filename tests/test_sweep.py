@@ -10,6 +10,7 @@ import re
 import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -935,6 +936,16 @@ def test_a_killed_workers_files_are_removed(build_dir, tmp_path, monkeypatch):
                     folders = list(root.glob(f"w{pids[0]}-*"))
                     os.kill(pids[0], signal.SIGKILL)
                     killed.append(folders)
+                    # the nanny's new worker cleans up when the study's plugin is set up on it: wait
+                    # for it here, while the study runs (on a loaded machine the study could end first)
+                    for _ in range(600):
+                        try:
+                            now = set(client.run(os.getpid).values())
+                        except Exception:  # noqa: BLE001 - the dying worker is still listed
+                            now = set()
+                        if len(now) == 2 and pids[0] not in now:
+                            break
+                        time.sleep(0.2)
 
             outcome = run_study(build_spec(**STUDY), tmp_path / "k.parquet", client=client, build_dir=build_dir,
                                 progress=False, log=lambda m: None, on_batch=kill_one)
