@@ -43,6 +43,7 @@ class VariableInfo:
     #: an output's inputs of direct feedthrough (ModelStructure/Outputs ``dependencies``, inputs
     #: only); None: not declared, which FMI 2.0 reads as every input; () for anything else
     depends_on: tuple[str, ...] | None = ()
+    description: str | None = None
 
 
 def initial_of(var: VariableInfo) -> str | None:
@@ -181,7 +182,8 @@ def _parse_model_info(name: str, raw: bytes) -> ModelInfo:
         variables[v.name] = VariableInfo(
             v.name, int(v.valueReference), v.type, v.causality or "local", v.variability or "continuous",
             _convert_start(v.type, v.start), v.unit or (declared.unit if declared is not None else None), v.initial,
-            *bounds, depends_on=_inputs_of(dependencies.get(v.name)) if v.causality == "output" else ())
+            *bounds, depends_on=_inputs_of(dependencies.get(v.name)) if v.causality == "output" else (),
+            description=v.description)
     units = {}
     for u in md.unitDefinitions:
         b = u.baseUnit
