@@ -252,10 +252,17 @@ def feedthrough_cycle(links: Sequence[Link], depends: Mapping[tuple[str, str], S
 
 
 def direct_feedthrough(components: Sequence, links: Sequence[Link]) -> dict[tuple[str, str], list[str]]:
-    """``{(component, output): [inputs]}``: the outputs that depend within a communication step on
-    inputs that ``links`` drive, by each component's ModelStructure (``VariableInfo.depends_on``;
-    ``None``, no declaration, means every input, as FMI 2.0 says).  Only these outputs are passed
-    on within a Gauss-Seidel step as values at ``t_n`` read after the inputs are set."""
+    """``{(component, output): [inputs]}``: the continuous outputs that depend within a
+    communication step on inputs that ``links`` drive, by each component's ModelStructure
+    (``VariableInfo.depends_on``; ``None``, no declaration, means every input, as FMI 2.0 says).
+    Only these outputs are passed on within a Gauss-Seidel step as values at ``t_n`` read after
+    the inputs are set, before the step.
+
+    A discrete output is never read before its FMU's step, declared dependencies or not: it is
+    the value its FMU computes at ``t_n`` from the inputs at ``t_n`` (a sampled controller's
+    u(k)), so it is passed on after that step, which is the same-step value a feedthrough needs.
+    Read before the step it would be the previous sample's: pythonfmu declares no dependencies,
+    which FMI 2.0 reads as "every input", and every pythonfmu controller would lag a sample."""
     driven = {(l.dst, l.dst_var) for l in links}
     out: dict[tuple[str, str], list[str]] = {}
     for c in components:
@@ -263,7 +270,7 @@ def direct_feedthrough(components: Sequence, links: Sequence[Link]) -> dict[tupl
         if not inputs:
             continue
         for name, v in c.variables.items():
-            if v.causality != "output":
+            if v.causality != "output" or v.variability != "continuous":
                 continue
             declared = getattr(v, "depends_on", ())
             deps = inputs if declared is None else [u for u in declared if u in inputs]

@@ -102,6 +102,25 @@ def test_an_output_without_declared_dependencies_depends_on_every_input_that_is_
     assert direct_feedthrough([clock(), gain()], [Link("src", "y", "g", "u")]) == {}  # declared: none
 
 
+def test_a_discrete_output_is_passed_after_its_step_whatever_its_declared_dependencies():
+    # a sampled controller computes u(k) in its step from y(t_k): read before that step it would
+    # still be u(k-1).  pythonfmu declares no dependencies (FMI 2.0: every input), the project's
+    # FMUs declare none; both must give the loop without delay
+    from dmservo_orchestrator.algorithms import direct_feedthrough
+
+    results = []
+    for depends in ((), None, ("y",)):
+        controller = Fake("controller", inputs={"y": 0.0}, outputs={"u": 0.0},
+                          step=lambda t, h, v: {"u": 1.0 - v["y"]}, discrete=("u",))
+        controller.variables["u"] = VariableInfo("u", 1, "Real", "output", "discrete", 0.0, depends_on=depends)
+        plant = Fake("plant", inputs={"u": 0.0}, outputs={"y": 0.0}, step=lambda t, h, v: {"y": v["y"] + h * v["u"]})
+        links = [("controller.u", "plant.u"), ("plant.y", "controller.y")]
+        assert direct_feedthrough([controller, plant], [Link("plant", "y", "controller", "y")]) == {}
+        results.append(list(run([controller, plant], links).data["plant.y"]))
+    assert results[0][1] == pytest.approx(H)  # u(0) = 1 drove the first step: no delay
+    assert results[1] == results[0] and results[2] == results[0]
+
+
 # -- an FMU that ends the simulation ------------------------------------------------------------------
 @pytest.mark.parametrize("algorithm", [GAUSS_SEIDEL, JACOBI])
 def test_an_fmu_that_ends_at_a_communication_point_ends_the_run_there_with_every_row(algorithm):

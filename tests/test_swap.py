@@ -207,7 +207,7 @@ def test_the_pi_controller_swapped_in_drops_connectors_says_which_and_tracks(ssp
     ("IntegerU", "connection controller.u -> plant.u: type: IntegerU's u is Integer, plant.u is Real"),
     ("OutputThetaM", "connection plant.theta_m -> controller.theta_m: causality: OutputThetaM's theta_m is an output, "
                      "the connection needs an input"),
-    ("NoInitial", "the result does not validate: error: component 'controller' (NoInitial.fmu): "
+    ("NoInitial", "the result does not validate: error: component 'controller' (resources/NoInitial.fmu): "
                   "ModelStructure/InitialUnknowns does not contain the expected set of variables."),
 ])
 def test_a_controller_that_cannot_connect_is_refused_and_nothing_is_written(ssp, controllers, tmp_path, model, says):
