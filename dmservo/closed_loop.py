@@ -38,13 +38,18 @@ Values = Mapping[str, Any]
 class Trajectories(dict):
     """The signals of one run by name (1-d arrays on the grid t_n), with the run's ``system``
     (:class:`System`), its component ``parameters`` (element -> values by FMU variable name:
-    the system's with the overrides) and ``diverged`` (the run was stopped, see :func:`run`)."""
+    the system's with the overrides), ``diverged`` (the run was stopped, see :func:`run`) and
+    ``estimator``: the controller's RLS counters at the end (``updates``, ``unexcited``: updates
+    in which the excitation guard held the forgetting off, ``trace_limits``: in which the
+    constant-trace bound scaled P, ``resets``)."""
 
-    def __init__(self, arrays, system: System, parameters: dict[str, dict[str, Any]], diverged: bool):
+    def __init__(self, arrays, system: System, parameters: dict[str, dict[str, Any]], diverged: bool,
+                 estimator: dict[str, int] | None = None):
         super().__init__(arrays)
         self.system = system
         self.parameters = parameters
         self.diverged = diverged
+        self.estimator = dict(estimator or {})
 
 
 def _grid(Ts: float, base_step: float, stop_time: float) -> tuple[int, int]:
@@ -136,4 +141,7 @@ def run(system: Union[str, System], *, scenario: Values | None = None, controlle
     arrays = {"time": time[:m], "theta_ref": cols[:, 0], "theta_m": cols[:, 1], "e": cols[:, 1] - cols[:, 0],
               "e_sampled": cols[:, 3], "u": cols[:, 2], "saturated": cols[:, 9] != 0.0, "T_d": cols[:, 4],
               "tau_1": cols[:, 5], "tau_2": cols[:, 6], "omega_1": cols[:, 7], "omega_2": cols[:, 8]}
-    return Trajectories(arrays, s, values, diverged)
+    rls = law.rls
+    estimator = {"updates": rls.n_updates, "unexcited": rls.n_unexcited, "trace_limits": rls.n_trace_limits,
+                 "resets": rls.n_resets}
+    return Trajectories(arrays, s, values, diverged, estimator)

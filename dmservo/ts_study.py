@@ -18,7 +18,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from dmservo_controller.law import AcacParameters
+from dmservo_controller.law import RLS_GUARD_NONE, RLS_GUARD_TRACE, RLS_GUARDS, AcacParameters
 from dmservo_plant.integrator import PlantSetup
 from dmservo_plant.model import REGIMES, THM, PlantParameters
 from dmservo_scenario.signals import SINES, STEP, ScenarioParameters
@@ -143,22 +143,30 @@ def format_table(rows) -> str:
 DECISIONS: tuple[tuple[str, dict], ...] = (
     ("defaults", {}),
     ("no reset rule", dict(ui_reset=False)),
+    ("(16) reset where the reference moves", dict(ui_literal=False)),
     ("u_max = 350 V", dict(u_max=350.0)),
     ("no saturation", dict(u_max=1e6)),
     ("g0_max = 3e-3", dict(g0_max=3e-3)),
     ("loose g box, no pole bound", dict(g0_min=1e-5, g0_max=1e-2, g1_max=1e-2, gs_pole_max=1e9)),
     ("loose g box, pole bound", dict(g0_min=1e-5, g0_max=1e-2, g1_max=1e-2)),
+    ("RLS without covariance guard", dict(rls_guard=RLS_GUARD_NONE)),
+    ("RLS without guard, loose g box, no pole bound",
+     dict(rls_guard=RLS_GUARD_NONE, g0_min=1e-5, g0_max=1e-2, g1_max=1e-2, gs_pole_max=1e9)),
+    # the constant-trace form (rls_guard = 2), the estimator before the paper's RLS became the default
+    ("P_trace_max = 10", dict(rls_guard=RLS_GUARD_TRACE, P_trace_max=10.0)),
     ("P_trace_max = 1e4, loose g box, no pole bound",
-     dict(P_trace_max=1e4, g0_min=1e-5, g0_max=1e-2, g1_max=1e-2, gs_pole_max=1e9)),
-    ("P_trace_max = 1e4, loose g box, pole bound", dict(P_trace_max=1e4, g0_min=1e-5, g0_max=1e-2, g1_max=1e-2)),
-    ("P_trace_max = 1e4, g0_max = 3e-3", dict(P_trace_max=1e4, g0_max=3e-3)),
-    ("P_trace_max = 3", dict(P_trace_max=3.0)),
-    ("P_trace_max = 1e4", dict(P_trace_max=1e4)),
-    ("P_trace_max = 1e8", dict(P_trace_max=1e8)),
+     dict(rls_guard=RLS_GUARD_TRACE, P_trace_max=1e4, g0_min=1e-5, g0_max=1e-2, g1_max=1e-2, gs_pole_max=1e9)),
+    ("P_trace_max = 1e4, loose g box, pole bound",
+     dict(rls_guard=RLS_GUARD_TRACE, P_trace_max=1e4, g0_min=1e-5, g0_max=1e-2, g1_max=1e-2)),
+    ("P_trace_max = 1e4, g0_max = 3e-3", dict(rls_guard=RLS_GUARD_TRACE, P_trace_max=1e4, g0_max=3e-3)),
+    ("P_trace_max = 3", dict(rls_guard=RLS_GUARD_TRACE, P_trace_max=3.0)),
+    ("P_trace_max = 1e4", dict(rls_guard=RLS_GUARD_TRACE, P_trace_max=1e4)),
+    ("P_trace_max = 1e8", dict(rls_guard=RLS_GUARD_TRACE, P_trace_max=1e8)),
     ("P0_f = 1e-2, P0_g = 1e-8", dict(P0_f=1e-2, P0_g=1e-8)),
     ("P0_f = 1e2, P0_g = 1e-4", dict(P0_f=1e2, P0_g=1e-4)),
     ("theta0 = [1.8, -0.8, 5e-4, 2e-4]", dict(f1_0=1.8, f2_0=-0.8, g0_0=5e-4, g1_0=2e-4)),
     ("lambda_rls = 0.99", dict(lambda_rls=0.99)),
+    ("lambda_rls = 0.99, P_trace_max = 10", dict(lambda_rls=0.99, rls_guard=RLS_GUARD_TRACE, P_trace_max=10.0)),
 )
 _DECISION_STEP = (("settling_time", ".2f"), ("overshoot", ".1f"), ("disturbance_deviation", ".4f"),
                   ("recovery_time", ".2f"), ("e_end", ".4f"))
@@ -237,12 +245,18 @@ def main(argv: list[str] | None = None) -> int:
                     help="plant parameter set (default: %(default)s)")
     ap.add_argument("--gs-literal", action="store_true",
                     help="feed (15) with its unsaturated u_gs(k-1), the paper read literally")
+    guards = {v.replace(" ", "-"): k for k, v in RLS_GUARDS.items()}
+    ap.add_argument("--rls-guard", choices=sorted(guards), default=None,
+                    help="the estimator's covariance guard (default: the controller's, excitation); "
+                         "constant-trace repeats the tables measured before the paper's RLS became the default")
     args = ap.parse_args(argv)
     periods = [float(s) for s in args.periods.split(",") if s]
     if args.identify:
         print(identify(periods, regime=args.regime))
         return 0
     law = AcacParameters(gs_literal=args.gs_literal)
+    if args.rls_guard is not None:
+        law = replace(law, rls_guard=guards[args.rls_guard])
     if args.decisions:
         t0 = time.perf_counter()
         print(decisions(args.stop_time, law, args.regime))

@@ -4,11 +4,11 @@ from __future__ import annotations
 import json
 import math
 import os
-import shutil
 import subprocess
 import sys
 import zipfile
 from dataclasses import replace
+from pathlib import Path
 from xml.etree import ElementTree as ET
 
 import pytest
@@ -93,7 +93,8 @@ def test_interface_units_causality_and_variability(fmu_path):
     for name in ("e", "f1_hat", "f2_hat", "g0_hat", "g1_hat", "u_gs", "u_i", "u_f"):
         assert table[name][0] == "output", name
     assert table["Ts"][:2] == ("parameter", "fixed")
-    for name in ("eta", "k_i_plus", "k_i_minus", "c_i", "k_f", "feedforward", "ui_reset", "lambda_rls", "u_max"):
+    for name in ("eta", "k_i_plus", "k_i_minus", "c_i", "k_f", "feedforward", "ui_reset", "ui_literal", "lambda_rls",
+                 "rls_guard", "excitation_dy", "excitation_du", "u_max"):
         assert table[name][:2] == ("parameter", "tunable"), name
     for name in ("f1_min", "f1_max", "f2_min", "f2_max", "g0_min", "g0_max", "g1_min", "g1_max",
                  "f1_0", "f2_0", "g0_0", "g1_0", "P0_f", "P0_g"):
@@ -110,8 +111,9 @@ def test_interface_units_causality_and_variability(fmu_path):
 def test_the_same_sources_build_the_same_fmu_and_guid(fmu_path, tmp_path):
     """A second build, through the `dmservo build` command line, gives the same bytes."""
     extra = [] if HAVE_NATIVE_WRAPPER else ["--stock-binary"]
-    exe = shutil.which("dmservo")
-    cmd = [exe] if exe else [sys.executable, "-m", "dmservo.cli"]
+    # this interpreter's own dmservo: the one on PATH may belong to another checkout's install
+    exe = Path(sys.executable).with_name("dmservo")
+    cmd = [str(exe)] if exe.is_file() else [sys.executable, "-m", "dmservo.cli"]
     r = subprocess.run(cmd + ["build", "--out-dir", str(tmp_path / "b"), "--fmu", "AcacController", *extra],
                        capture_output=True, text=True, env=os.environ.copy())
     assert r.returncode == 0, r.stderr
@@ -260,7 +262,7 @@ BAD_VALUES = [
     ("theta_m", math.nan), ("theta_ref", math.inf), ("theta_m", -math.inf),
     ("lambda_rls", 0.0), ("lambda_rls", 1.5), ("lambda_rls", -0.5),
     ("Ts", 0.0), ("Ts", -0.01), ("eta", -1e-4), ("u_max", 0.0), ("c_i", 1.5), ("P0_f", 0.0),
-    ("g0_min", math.nan),
+    ("g0_min", math.nan), ("rls_guard", 3), ("rls_guard", -1), ("excitation_dy", -1e-5),
 ]
 
 

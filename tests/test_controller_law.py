@@ -10,7 +10,7 @@ from dataclasses import replace
 import pytest
 
 from dmservo_controller.law import (
-    G0, G1, L1, L2, AcacLaw, AcacParameters, Rls, project,
+    G0, G1, L1, L2, RLS_GUARD_EXCITATION, RLS_GUARD_NONE, RLS_GUARD_TRACE, AcacLaw, AcacParameters, Rls, project,
 )
 
 # Tolerances and bars, named once
@@ -48,7 +48,7 @@ def difference_equation(theta, n, seed=1, u_amp=1.0):
     # a stable system, box wide open, P(0) = I
     ([1.5, -0.7, 0.5, 0.3], wide(P0_g=1.0), 1000, 1.0),
     # the plant's characteristic model at Ts = 10 ms (an integrator: f1 + f2 = 1) with every
-    # default (box, P(0), trace bound, which slows the weakly excited directions down)
+    # default (box, P(0), the paper's lambda; white input: the excitation guard never acts)
     ([1.87, -0.87, 3e-4, 1.5e-4], AcacParameters(), 10_000, 50.0),
 ])
 def test_rls_recovers_the_coefficients_under_persistent_excitation(theta, p, n, u_amp):
@@ -88,23 +88,93 @@ def test_every_estimate_stays_in_its_box_whatever_the_data():
     assert rls.n_updates + rls.n_resets == 5000
 
 
-def test_covariance_stays_bounded_over_1e5_samples_of_constant_output():
-    p = AcacParameters()
+@pytest.mark.parametrize("guard", [RLS_GUARD_EXCITATION, RLS_GUARD_TRACE])
+def test_covariance_stays_bounded_over_1e5_samples_of_constant_output(guard):
+    p = replace(AcacParameters(), rls_guard=guard)
     law = AcacLaw(p)
     for _ in range(100_000):
         law.sample(1.0, 1.0)  # plant at rest at the reference: constant output, u = 0
     P = law.rls.P
     trace = sum(P[5 * i] for i in range(4))
-    assert math.isfinite(trace) and trace <= p.P_trace_max * (1 + 1e-12)
+    assert math.isfinite(trace) and trace <= sum(p.P0()[5 * i] for i in range(4)) * (1 + 1e-12) \
+        if guard == RLS_GUARD_EXCITATION else trace <= p.P_trace_max * (1 + 1e-12)
     assert all(P[4 * i + j] == P[4 * j + i] for i in range(4) for j in range(4))  # exactly symmetric
     assert all(P[5 * i] >= 0.0 for i in range(4))
-    assert law.rls.n_resets == 0 and law.rls.n_trace_limits > 0
+    assert law.rls.n_resets == 0
+    if guard == RLS_GUARD_EXCITATION:  # every update at rest is unexcited: no forgetting in any
+        assert law.rls.n_unexcited == law.rls.n_updates == 100_000 - 2 and law.rls.n_trace_limits == 0
+    else:
+        assert law.rls.n_trace_limits > 0 and law.rls.n_unexcited == 0
     assert all(math.isfinite(v) for v in law.theta)
-    # without the bound the same data makes P grow like lambda^-k
-    free = Rls(p.theta0(), p.P0(), p.box())
+    # without a guard (the paper as written) the same data makes P grow like lambda^-k
+    free = AcacLaw(replace(p, rls_guard=RLS_GUARD_NONE))
     for _ in range(1000):
-        free.update([1.0, 1.0, 0.0, 0.0], 1.0, p.lambda_rls, math.inf)
-    assert sum(free.P[5 * i] for i in range(4)) > 1e10
+        free.sample(1.0, 1.0)
+    assert sum(free.rls.P[5 * i] for i in range(4)) > 1e10
+
+
+def paper_rls(theta, P, phi, y, lam):
+    """The paper's update (after eq. 13), written out from its three lines with plain lists:
+    K = P phi / (lam + phi^T P phi), theta += K (y - phi^T theta), P = (I - K phi^T) P / lam."""
+    n = len(theta)
+    Pphi = [sum(P[i][j] * phi[j] for j in range(n)) for i in range(n)]
+    K = [v / (lam + sum(phi[i] * Pphi[i] for i in range(n))) for v in Pphi]
+    eps = y - sum(phi[i] * theta[i] for i in range(n))
+    theta = [theta[i] + K[i] * eps for i in range(n)]
+    IKphi = [[(1.0 if i == j else 0.0) - K[i] * phi[j] for j in range(n)] for i in range(n)]
+    P = [[sum(IKphi[i][m] * P[m][j] for m in range(n)) / lam for j in range(n)] for i in range(n)]
+    return theta, P
+
+
+def test_the_default_estimator_is_the_papers_rls_wherever_the_guard_does_not_act():
+    """The default law in the loop with the pure plant (sine_facac, whose regressor always moves,
+    then the step, whose loop comes to rest): each update is compared with the paper's formula
+    applied to the same estimates and covariance, then projected onto the box as the law does (the
+    projection moves the estimates only, never P).  Where the guard did not act the two agree to
+    rounding; where it acted, the paper's formula with lambda = 1."""
+    from dmservo import closed_loop
+    import dmservo_controller.law as law_module
+
+    p = AcacParameters()
+    checked = {"paper": 0, "guard": 0}
+
+    class Checked(Rls):
+        __slots__ = ()
+
+        def update(self, phi, y, lam, trace_max=math.inf, eta=0.0, pole_max=math.inf, dy_min=0.0, du_min=0.0):
+            theta0, P0 = list(self.theta), [self.P[4 * i:4 * i + 4] for i in range(4)]
+            before = self.n_unexcited
+            super().update(phi, y, lam, trace_max, eta, pole_max, dy_min, du_min)
+            acted = self.n_unexcited > before
+            theta, P = paper_rls(theta0, P0, phi, y, 1.0 if acted else p.lambda_rls)
+            theta = project(theta, self.box, eta, pole_max)
+            scale = max(abs(v) for row in P for v in row)
+            assert self.theta == pytest.approx(theta, rel=1e-9, abs=1e-15)
+            assert max(abs(self.P[4 * i + j] - P[i][j]) for i in range(4) for j in range(4)) <= 1e-9 * scale
+            checked["guard" if acted else "paper"] += 1
+
+    original = law_module.Rls
+    law_module.Rls = Checked
+    try:
+        closed_loop.run("sine_facac", base_step=0.01)
+        sine = dict(checked)
+        closed_loop.run("step_acac", base_step=0.01)
+    finally:
+        law_module.Rls = original
+    assert sine["guard"] == 0 and sine["paper"] > 900  # the sine: the paper's update throughout
+    assert checked["guard"] > 500  # the step at rest: the guard holds the forgetting off
+
+
+def test_the_excitation_guard_acts_only_when_both_differences_are_below_their_thresholds():
+    p = AcacParameters()
+    args = (p.lambda_rls, math.inf, p.eta, p.gs_pole_max, p.excitation_dy, p.excitation_du)
+    for phi, acts in (([1.0, 1.0, 5.0, 5.0], True),
+                      ([1.0, 1.0 - 0.5 * p.excitation_dy, 5.0, 5.0 + 0.5 * p.excitation_du], True),
+                      ([1.0, 1.0 - 2 * p.excitation_dy, 5.0, 5.0], False),
+                      ([1.0, 1.0, 5.0, 5.0 + 2 * p.excitation_du], False)):
+        rls = Rls(p.theta0(), p.P0(), p.box())
+        rls.update(phi, 1.0, *args)
+        assert rls.n_unexcited == int(acts), phi
 
 
 # ---------------------------------------------------------------------------------------------
@@ -181,6 +251,30 @@ def test_paper_reset_rule_zeroes_the_integral_while_the_reference_is_constant():
     assert ui_on[4] == pytest.approx(-85.0 * (0.4 - 1.5))
     assert ui_off[3] == pytest.approx(85.0 * (1.0 + 0.9 + 0.8))  # without the rule it integrates
     assert ui_off[0] == 0.0  # e(0) = 0
+
+
+def test_the_other_reading_of_16_integrates_while_the_reference_holds_and_resets_where_it_moves():
+    samples = [(0.0, 0.0), (1.0, 0.0), (1.0, 0.1), (1.0, 0.2), (1.5, 0.4), (1.5, 0.5)]
+    law = AcacLaw(replace(AcacParameters(), ui_literal=False, u_max=1e6))
+    ui = []
+    for r, y in samples:
+        law.sample(r, y)
+        ui.append(law.u_i)
+    # k=0: r(-1) = r(0), integrates (e(0) = 0); k=1: the step, reset; k=2, 3: integrates; k=4: the
+    # reference moves, reset; k=5: integrates from 0
+    assert ui[0] == 0.0 and ui[1] == 0.0 and ui[4] == 0.0
+    assert ui[3] == pytest.approx(85.0 * (0.9 + 0.8))
+    assert ui[5] == pytest.approx(-85.0 * (0.5 - 1.5))
+
+
+@pytest.mark.parametrize("ui_literal, final_error", [(True, -6.8e-3), (False, 1.5e-4)])
+def test_the_reading_of_16_decides_the_steps_final_error(ui_literal, final_error):
+    """Fig. 4 with the pure plant: literally, no integral acts after k = 0 and the 5 N.m load leaves
+    a steady error; with the integral acting while the reference holds, the error returns to zero."""
+    from dmservo import closed_loop
+
+    r = closed_loop.run("step_acac", controller={"ui_literal": ui_literal}, base_step=0.01)
+    assert r["e"][-1] == pytest.approx(final_error, abs=1e-4)
 
 
 def test_saturation_and_anti_windup():

@@ -61,8 +61,8 @@ def test_closed_loop_sine_facac_tracks_through_the_disturbance(gs_sine):
 
 
 def test_facac_tracks_better_than_acac(gs_sine):
-    # the paper's conclusion; measured 0.1678 (FACAC) versus 0.1827 (ACAC) in the default regime
-    # (0.0149 versus 0.0204 in the preloaded one)
+    # the paper's conclusion; measured 0.2055 (FACAC) versus 0.2134 (ACAC) in the default regime
+    # (0.0228 versus 0.0276 in the preloaded one)
     assert tracking_error(gs_sine["sine_facac"]) < tracking_error(gs_sine["sine_acac"])
 
 
@@ -75,11 +75,14 @@ def test_step_settles_on_the_unit_step(ssp_dir):
 
 def test_gauss_seidel_loop_does_not_depend_on_the_communication_step(ssp_dir, gs_sine):
     # The sampled loop without extra delay: Ts/10 or Ts gives the same samples (up to the plant's
-    # integration tolerance), because the plant always integrates [t_k, t_k + Ts] with u(k).
+    # integration tolerance), because the plant always integrates [t_k, t_k + Ts] with u(k).  The
+    # paper's RLS amplifies those integration differences (an adaptive step restarted at every
+    # communication point) in u: measured 1.6e-5 V (6e-6 V with the constant-trace estimator);
+    # one sample of extra delay would be volts
     coarse = simulate(ssp_dir / "sine_facac.ssp", step_size=0.01).data
     fine = gs_sine["sine_facac"]
     assert np.array_equal(coarse["time"], fine["time"][::10])
-    assert np.abs(coarse["controller.u"] - fine["controller.u"][::10]).max() < 1e-5
+    assert np.abs(coarse["controller.u"] - fine["controller.u"][::10]).max() < 1e-4
     assert np.abs(coarse["plant.theta_m"] - fine["plant.theta_m"][::10]).max() < 1e-7
 
 

@@ -55,6 +55,11 @@ PRINT_ATOL = 5.000001e-7
 #: on the default ones
 SYSTEMS = names("alternating")
 FLOAT_TIME_SYSTEMS = names("preloaded")
+#: the one preloaded loop that amplifies rounding: with the paper's RLS (its forgetting, no trace
+#: bound) sine_acac_preloaded grows a 1e-14 rad change of theta_m(0) to 1e-8 rad by 10 s
+#: (`dmservo paper`'s report, "The FMU layer adds nothing"); Ecos' 1e-13 s time offsets reach
+#: 1.8e-8 V in u at 100 of its 10000 samples, from 8.2 s.  A coupling error would be 1e-1.
+AMPLIFYING_ATOL = {"sine_acac_preloaded": 1e-6}
 N_STEPS = 10_000  # 10 s at the SSPs' 1 ms base step
 README = Path(__file__).resolve().parent.parent / "README.md"
 README_SECTION = "## Using the FMUs in another tool"
@@ -221,7 +226,8 @@ def test_ecospy_runs_the_ssp_as_dmservo_jacobi(system, ssp_dir, background):
     finally:
         sim.free()
     ours = background.cli[system].result()
-    compare("ecospy", system, ours, {c: got[:, j] for j, c in enumerate(columns)}, columns)
+    compare("ecospy", system, ours, {c: got[:, j] for j, c in enumerate(columns)}, columns,
+            atol=AMPLIFYING_ATOL.get(system, ATOL))
     # measured 3.5e-10 (controller.u of sine_facac), from Ecos' accumulated time
 
 
@@ -233,7 +239,8 @@ def test_ecos_program_runs_the_ssp_as_dmservo_jacobi(system, background):
     assert np.array_equal(got["iterations"], np.arange(N_STEPS + 1))
     assert np.abs(got["time"] - ours["time"]).max() < 1e-5  # ecos prints the time with 6 significant digits
     columns = [c for c in ours if c != "time"]
-    compare("ecos", system, ours, {c: got[c][1:] for c in columns}, columns)  # same numbers as ecospy
+    compare("ecos", system, ours, {c: got[c][1:] for c in columns}, columns,
+            atol=AMPLIFYING_ATOL.get(system, ATOL))  # same numbers as ecospy
 
 
 def readme_commands() -> list[str]:

@@ -20,7 +20,7 @@ require("AcacController", "pythonfmu")
 import math
 from typing import Any
 
-from dmservo_controller.law import AcacLaw, AcacParameters
+from dmservo_controller.law import RLS_GUARDS, AcacLaw, AcacParameters
 from dmservo_fmu_common.slave import FmuInputError, SpecSlave
 from dmservo_fmu_common.spec import Var, parameter, real
 
@@ -75,7 +75,9 @@ VARIABLES: tuple[Var, ...] = (
        min=0.0, max=1.0),
     _p("k_f", "V/rad", "feedforward gain k_f (paper: 115)", True, min=0.0),
     _bool("feedforward", "true: FACAC u = u_gs + u_i + u_f (17); false: ACAC u = u_gs + u_i (14)"),
-    _bool("ui_reset", "paper's rule: u_i(k) = 0 when theta_ref(k) = theta_ref(k-1)"),
+    _bool("ui_reset", "the reset rule of (16) applies (read as ui_literal says); false: a plain logical integral"),
+    _bool("ui_literal", "reading of (16)'s rule: true: u_i(k) = 0 while theta_ref(k) = theta_ref(k-1) (paper "
+          "literally); false: the integral acts while theta_ref holds still and u_i(k) = 0 where it moves"),
     _bool("gs_literal", "true: (15) fed with its unsaturated u_gs(k-1) (paper literally); "
           "false: with the applied share u(k-1) - u_i(k-1) - u_f(k-1) (anti-windup)"),
     _p("lambda_rls", "1", "RLS forgetting factor (paper: 0.97)", True, min=0.0, min_open=True, max=1.0),
@@ -90,8 +92,15 @@ VARIABLES: tuple[Var, ...] = (
     _p("g1_0", "rad/V", "initial estimate of g1", False),
     _p("P0_f", "1", "initial RLS covariance, diagonal entries for f1, f2", False, min=0.0, min_open=True),
     _p("P0_g", "rad2/V2", "initial RLS covariance, diagonal entries for g0, g1", False, min=0.0, min_open=True),
-    _p("P_trace_max", "1", "bound on trace(P): P is scaled down when it exceeds it (mixed units)", True,
-       min=0.0, min_open=True),
+    Var("rls_guard", "Integer", "parameter", "tunable", _D.rls_guard, None,
+        "guard against RLS covariance windup: " + "; ".join(f"{k} {v}" for k, v in RLS_GUARDS.items())
+        + " (1: lambda = 1 in updates whose regressor did not move, else the paper's RLS; "
+        "2: trace(P) <= P_trace_max)", min=min(RLS_GUARDS), max=max(RLS_GUARDS)),
+    _p("excitation_dy", "rad", "rls_guard = 1: an update is unexcited when |theta_m(k-1) - theta_m(k-2)| < this "
+       "and |u(k-1) - u(k-2)| < excitation_du", True, min=0.0),
+    _p("excitation_du", "V", "rls_guard = 1: the command's part of the excitation test", True, min=0.0),
+    _p("P_trace_max", "1", "rls_guard = 2: bound on trace(P), P scaled down when it exceeds it (mixed units)",
+       True, min=0.0, min_open=True),
     _p("gs_pole_max", "1", "projection also keeps |g1_hat| <= gs_pole_max*(g0_hat + eta)", True,
        min=0.0, min_open=True),
 )

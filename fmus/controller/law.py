@@ -35,6 +35,12 @@ import math
 from dataclasses import dataclass, fields
 from typing import Any, Mapping
 
+#: the estimator's guard against covariance windup (``AcacParameters.rls_guard``): none (the
+#: paper's RLS as written), forgetting held off in updates without excitation (the default), or
+#: the constant-trace form (P scaled down to trace P_trace_max)
+RLS_GUARD_NONE, RLS_GUARD_EXCITATION, RLS_GUARD_TRACE = 0, 1, 2
+RLS_GUARDS = {RLS_GUARD_NONE: "none", RLS_GUARD_EXCITATION: "excitation", RLS_GUARD_TRACE: "constant trace"}
+
 #: golden-section constants l1 = (3 - sqrt 5)/2 = 0.382, l2 = (sqrt 5 - 1)/2 = 0.618
 L1 = (3.0 - math.sqrt(5.0)) / 2.0
 L2 = (math.sqrt(5.0) - 1.0) / 2.0
@@ -59,7 +65,11 @@ class AcacParameters:
     c_i: float = 1.0  # 1, logical-integral forgetting c, paper
     k_f: float = 115.0  # V/rad, feedforward gain, paper
     feedforward: bool = False  # False: ACAC (14); True: FACAC (17)
-    ui_reset: bool = True  # paper: u_i(k) = 0 when r(k) - r(k-1) = 0
+    ui_reset: bool = True  # paper: the reset rule of (16) applies
+    # which reading of the reset rule of (16) (README, "The two readings of (16)"): True (default)
+    # the paper literally, u_i(k) = 0 while r(k) - r(k-1) = 0; False: the integral acts while r
+    # holds still and is reset, u_i(k) = 0, in every sample where r moves
+    ui_literal: bool = True
     lambda_rls: float = 0.97  # 1, RLS forgetting factor, paper
     u_max: float = 50.0  # V, |u| <= u_max (chosen: the plant's bias voltage, README)
     # box of admissible coefficients (projection after every RLS update); f: characteristic-
@@ -79,7 +89,15 @@ class AcacParameters:
     g1_0: float = 2e-4  # rad/V
     P0_f: float = 1.0  # 1, P(0) diagonal for f1, f2
     P0_g: float = 1e-6  # (rad/V)^2, P(0) diagonal for g0, g1
-    P_trace_max: float = 10.0  # bound on trace(P) (mixed units, see README)
+    # the guard against covariance windup (README, "The estimator"): RLS_GUARD_EXCITATION
+    # (default) holds the forgetting off (lambda = 1) in an update whose regressor did not move,
+    # |y(k-1) - y(k-2)| < excitation_dy and |u(k-1) - u(k-2)| < excitation_du; elsewhere the
+    # update is the paper's, exactly.  RLS_GUARD_TRACE: the constant-trace form, P scaled down to
+    # trace P_trace_max after every update that exceeds it; RLS_GUARD_NONE: the paper as written
+    rls_guard: int = RLS_GUARD_EXCITATION
+    excitation_dy: float = 1e-5  # rad, about a 20-bit encoder's resolution (2 pi / 2^20 = 6e-6)
+    excitation_du: float = 1e-3  # V, about a 16-bit command's resolution on +-50 V (1.5e-3)
+    P_trace_max: float = 10.0  # bound on trace(P) with RLS_GUARD_TRACE (mixed units, see README)
     gs_pole_max: float = 0.9  # 1, |g1_hat| <= gs_pole_max*(g0_hat + eta) (README)
     # what the golden-section recursion (15) is fed as u_gs(k-1) (README, "Anti-windup"):
     # False (default) the share of the *applied* command, u(k-1) - u_i(k-1) - u_f(k-1);
@@ -146,6 +164,11 @@ class AcacParameters:
         need(("P0_f",), self.P0_f > 0.0, "P0_f > 0")
         need(("P0_g",), self.P0_g > 0.0, "P0_g > 0")
         need(("P_trace_max",), self.P_trace_max > 0.0, "P_trace_max > 0")
+        need(("excitation_dy",), self.excitation_dy >= 0.0, "excitation_dy >= 0 rad")
+        need(("excitation_du",), self.excitation_du >= 0.0, "excitation_du >= 0 V")
+        if isinstance(self.rls_guard, bool) or self.rls_guard not in RLS_GUARDS:
+            out.append(f"rls_guard = {self.rls_guard!r}: expected one of "
+                       + ", ".join(f"{k} ({v})" for k, v in RLS_GUARDS.items()))
         need(("gs_pole_max",), self.gs_pole_max > 0.0, "gs_pole_max > 0")
         need(("g0_min",), self.g0_min > 0.0, "g0_min > 0 (the golden-section law divides by g0 + eta)")
         for name in THETA_NAMES:
@@ -176,18 +199,27 @@ def project(theta: list[float], box, eta: float = 0.0, pole_max: float = math.in
 
 
 class Rls:
-    """Recursive least squares with forgetting, box projection and a trace bound on P.
+    """Recursive least squares with forgetting (the paper's, after eq. 13), box projection and a
+    guard against covariance windup.
 
-    ``P`` is kept exactly symmetric (the update subtracts w w^T / d with w = P phi, which is
-    symmetric in floating point too).  With forgetting and a regressor that does not excite
-    every direction (constant output), P grows like lambda^-k in the unexcited directions; after
-    every update P is scaled down to trace(P) <= P_trace_max when it exceeds it (the direction
-    of P is kept, so the gain direction is unchanged).  Should P ever lose positivity through
-    rounding (phi^T P phi < -lambda/2, or a non-finite value), it is reset to P(0) and the
-    update skipped; ``n_resets`` counts that.
+    With forgetting and a regressor that does not excite every direction (the loop at rest), P
+    grows like lambda^-k in the unexcited directions and the next disturbance throws the
+    estimates.  Two guards, each off by default in this class (the law chooses, ``rls_guard``):
+
+    * excitation (``dy_min``, ``du_min`` > 0): an update whose regressor did not move,
+      |y(k-1) - y(k-2)| < dy_min and |u(k-1) - u(k-2)| < du_min, is made with lambda = 1 (no
+      forgetting: P cannot grow there); every other update is the paper's, exactly.
+      ``n_unexcited`` counts the updates where it acted;
+    * constant trace (``trace_max`` finite): after every update P is scaled down to
+      trace(P) = trace_max when it exceeds it (the direction of P is kept); ``n_trace_limits``.
+
+    ``P`` is kept exactly symmetric (the upper triangle is computed and mirrored).  Should P ever
+    lose positivity through rounding (d = lambda + phi^T P phi < lambda/2, or a non-finite
+    value), it is reset to P(0) and the update skipped; ``n_resets`` counts that.
     """
 
-    __slots__ = ("theta", "P", "P0", "box", "n_updates", "n_resets", "n_trace_limits", "last_error")
+    __slots__ = ("theta", "P", "P0", "box", "n_updates", "n_resets", "n_trace_limits", "n_unexcited",
+                 "last_error")
 
     def __init__(self, theta0: list[float], P0: list[float], box) -> None:
         self.box = tuple((float(lo), float(hi)) for lo, hi in box)
@@ -197,15 +229,23 @@ class Rls:
         self.n_updates = 0
         self.n_resets = 0
         self.n_trace_limits = 0
+        self.n_unexcited = 0
         self.last_error = 0.0
 
     def update(self, phi: list[float], y: float, lam: float, trace_max: float = math.inf,
-               eta: float = 0.0, pole_max: float = math.inf) -> None:
-        """One update with regressor phi and measurement y: forgetting factor lam, trace bound
-        trace_max, pole bound |g1| <= pole_max*(g0 + eta) in the projection."""
+               eta: float = 0.0, pole_max: float = math.inf, dy_min: float = 0.0,
+               du_min: float = 0.0) -> None:
+        """One update with regressor phi = [y(k-1), y(k-2), u(k-1), u(k-2)] and measurement y:
+        forgetting factor lam, trace bound trace_max, pole bound |g1| <= pole_max*(g0 + eta) in
+        the projection, and the excitation guard dy_min (rad), du_min (V) (0: off)."""
         P = self.P
         th = self.theta
         p0, p1, p2, p3 = phi
+        dy = p0 - p1
+        du = p2 - p3
+        if -dy_min < dy < dy_min and -du_min < du < du_min:
+            lam = 1.0  # no new direction in the data: keep what is known, do not forget
+            self.n_unexcited += 1
         # w = P phi
         w = [P[4 * i] * p0 + P[4 * i + 1] * p1 + P[4 * i + 2] * p2 + P[4 * i + 3] * p3 for i in range(4)]
         d = lam + (p0 * w[0] + p1 * w[1] + p2 * w[2] + p3 * w[3])
@@ -238,7 +278,7 @@ class Rls:
     def save(self) -> dict[str, Any]:
         return {"theta": list(self.theta), "P": list(self.P), "n_updates": self.n_updates,
                 "n_resets": self.n_resets, "n_trace_limits": self.n_trace_limits,
-                "last_error": self.last_error}
+                "n_unexcited": self.n_unexcited, "last_error": self.last_error}
 
     def load(self, s: dict[str, Any]) -> None:
         self.theta = [float(v) for v in s["theta"]]
@@ -248,6 +288,7 @@ class Rls:
         self.n_updates = int(s["n_updates"])
         self.n_resets = int(s["n_resets"])
         self.n_trace_limits = int(s["n_trace_limits"])
+        self.n_unexcited = int(s.get("n_unexcited", 0))  # absent from states saved before the guard
         self.last_error = float(s["last_error"])
 
 
@@ -291,8 +332,14 @@ class AcacLaw:
             self.y1 = self.y2 = y
             self.r1 = y
         elif self.k >= 2:
-            self.rls.update([self.y1, self.y2, self.u1, self.u2], y, p.lambda_rls, p.P_trace_max,
-                            p.eta, p.gs_pole_max)
+            guard = p.rls_guard
+            if guard == RLS_GUARD_EXCITATION:
+                self.rls.update([self.y1, self.y2, self.u1, self.u2], y, p.lambda_rls, math.inf,
+                                p.eta, p.gs_pole_max, p.excitation_dy, p.excitation_du)
+            else:
+                self.rls.update([self.y1, self.y2, self.u1, self.u2], y, p.lambda_rls,
+                                p.P_trace_max if guard == RLS_GUARD_TRACE else math.inf,
+                                p.eta, p.gs_pole_max)
         f1, f2, g0, g1 = self.rls.theta
 
         e = y - r
@@ -300,8 +347,9 @@ class AcacLaw:
         de = e - self.e1
         # golden-section control (15)
         u_gs = -(L1 * f1 * e + L2 * f2 * self.e1 + g1 * self.ugs1) / (g0 + p.eta)
-        # logical integral (16) with switching gain; the paper's reset rule as an option
-        if p.ui_reset and dr == 0.0:
+        # logical integral (16) with switching gain; the paper's reset rule in either reading:
+        # literally no integral while r holds still, or the integral reset where r moves
+        if p.ui_reset and (dr == 0.0) == p.ui_literal:
             held = u_i = 0.0
             increment = 0.0
         else:
