@@ -53,6 +53,14 @@ def _entry_time(t, dev, tol, start, stop):
     return float(tt[i] + (dd[i] - tol) * (tt[i + 1] - tt[i]) / (dd[i] - dd[i + 1]))
 
 
+def rise_interval(t, y, reference: float = 1.0, t_step: float = 0.0) -> tuple[float, float]:
+    """(t10, t90): when y (rad) first reaches 10 % and 90 % of ``reference`` after t_step (s,
+    interpolated; nan where never): the interval the rise time measures."""
+    t, y = _as_arrays(t, y)
+    s = y / float(reference)
+    return _first_crossing(t, s, 0.1, t_step), _first_crossing(t, s, 0.9, t_step)
+
+
 def step_metrics(t, y, u, reference: float = 1.0, t_step: float = 0.0, t_disturbance: float = 5.0,
                  band: float = BAND) -> dict[str, float]:
     """Metrics of a step response y (rad) to ``reference`` applied at t_step, with a load
@@ -175,6 +183,173 @@ def contact_metrics(t, tau_1, tau_2, omega_1, omega_2) -> dict[str, float]:
 
 
 # ----------------------------------------------------------------------------------------------
+# Limit cycles and the largest error
+# ----------------------------------------------------------------------------------------------
+#: The limit-cycle detector (README, "Limit cycles").  A phase of a run *ends in a sustained
+#: oscillation* when, over its last CYCLE_WINDOW s, all three hold: the command sits on its limit
+#: in at least CYCLE_SATURATED_SHARE of the samples; the error swings by at least
+#: CYCLE_PEAK_TO_PEAK peak to peak; and the saturated command reverses (from one limit to the
+#: other) at least 2 CYCLE_MIN_PERIODS times more often than the reference reverses its
+#: direction.  The last test is what tells a self-sustained bang-bang oscillation from a
+#: command that saturates because the reference asks for more (a small u_max on the sine: the
+#: command then reverses with the reference, about as often as it does).  The phases: before the
+#: disturbance (the window ending at it, starting CYCLE_TRANSIENT after the start at the
+#: earliest) and the end of the run.  The oscillation's period is the lag of the first peak of
+#: the error's autocorrelation (mean removed, unbiased) after its lag-0 lobe that reaches
+#: CYCLE_CORRELATION (a periodic cycle); where none does it is irregular (period nan).
+CYCLE_WINDOW = 3.0  # s
+CYCLE_TRANSIENT = 1.0  # s
+CYCLE_SATURATED_SHARE = 0.25
+CYCLE_MIN_PERIODS = 3
+CYCLE_PEAK_TO_PEAK = 0.04  # rad: twice the 2 % band of a unit step
+CYCLE_CORRELATION = 0.5
+
+
+def _reversals(x: np.ndarray) -> int:
+    """How often the sign of the non-zero entries of x changes."""
+    s = np.signbit(x[x != 0.0])
+    return int(np.count_nonzero(s[1:] != s[:-1]))
+
+
+def _cycle_in(t, e, u, sat, r) -> dict[str, float]:
+    """The detector over one window (arrays of its samples)."""
+    pp = float(np.ptp(e))
+    share = float(np.mean(sat))
+    bang = _reversals(u[sat])  # the saturated command, from one limit to the other
+    turns = _reversals(np.diff(r))  # the reference's reversals of direction
+    period = corr = math.nan
+    x = e - np.mean(e)
+    n = len(x)
+    energy = float(np.dot(x, x))
+    if n >= 4 * CYCLE_MIN_PERIODS and energy > 0.0:
+        full = np.correlate(x, x, mode="full")[n - 1:]
+        acf = (full / np.arange(n, 0, -1)) / (energy / n)  # unbiased: acf(0) = 1
+        last = n // CYCLE_MIN_PERIODS
+        below = np.nonzero(acf[1:last + 1] < 0.0)[0]
+        if len(below):  # the lag-0 lobe ends where acf first turns negative; the next peak is the period
+            start = below[0] + 1
+            rest = acf[start:last + 1]
+            above = np.nonzero(rest >= CYCLE_CORRELATION)[0]
+            if len(above):  # the first lobe above the threshold, and its highest point
+                i0 = above[0]
+                gaps = np.nonzero(rest[i0:] < CYCLE_CORRELATION)[0]
+                i1 = i0 + (gaps[0] if len(gaps) else len(rest) - i0)
+                lag = start + i0 + int(np.argmax(rest[i0:i1]))
+                period, corr = float(lag * np.median(np.diff(t))), float(acf[lag])
+            elif len(rest):
+                corr = float(np.max(rest))
+    cycles = (share >= CYCLE_SATURATED_SHARE and pp >= CYCLE_PEAK_TO_PEAK
+              and bang >= turns + 2 * CYCLE_MIN_PERIODS)
+    return {"limit_cycle": 1.0 if cycles else 0.0, "cycle_period": period, "cycle_correlation": corr,
+            "cycle_peak_to_peak": pp, "cycle_saturated_share": share, "cycle_reversals": float(bang),
+            "cycle_reference_reversals": float(turns), "cycle_window_start": float(t[0])}
+
+
+def saturated_from_command(u) -> np.ndarray:
+    """Where a run's command is saturated, read from the command alone: the samples at which |u|
+    is at its largest value in the run (to 1e-12).  For a controller that clamps at +-u_max that
+    is where it clamps, whenever it clamps at all (else a few samples at its peak: too few to
+    count as saturated for :func:`limit_cycle`).  For a run whose controller has no ``saturated``
+    output (another tool's controller FMU, a sweep that records only u)."""
+    a = np.abs(np.asarray(u, dtype=float))
+    peak = float(np.max(a)) if len(a) else 0.0
+    return (a >= peak * (1.0 - 1e-12)) & (peak > 0.0)
+
+
+def limit_cycle(t, e, u, saturated, theta_ref, t_disturbance: float | None = None) -> dict[str, float]:
+    """The detector above on a run: time t (s), error e (rad), command u (V), ``saturated`` (bool
+    per sample, the controller's flag), the reference theta_ref (rad), the disturbance time (s;
+    None: the end of the run is the one phase).  Returns ``limit_cycle`` (1.0 when a phase ends in
+    a sustained oscillation, else 0.0) and, for the first such phase (else the end of the run),
+    ``cycle_period`` (s; nan: irregular or none), ``cycle_correlation`` (the autocorrelation
+    peak), ``cycle_peak_to_peak`` (rad), ``cycle_saturated_share`` (1), ``cycle_reversals`` and
+    ``cycle_reference_reversals`` (counts) and ``cycle_window_start`` (s: where its window starts)."""
+    t, e, u, r = _as_arrays(t, e, u, theta_ref)
+    sat = np.asarray(saturated, dtype=float) != 0.0
+    if sat.shape != t.shape:
+        raise ValueError(f"saturated must have the shape of t {t.shape}, got {sat.shape}")
+    span = float(t[-1] - t[0])
+    width = CYCLE_WINDOW if span >= 2 * CYCLE_WINDOW else span / 2
+    windows = []
+    if t_disturbance is not None:
+        start = max(t[0] + CYCLE_TRANSIENT, t_disturbance - width)
+        if t_disturbance - start >= CYCLE_TRANSIENT and t_disturbance <= t[-1]:
+            windows.append((t >= start) & (t < t_disturbance))
+    windows.append(t >= t[-1] - width)
+    found = [_cycle_in(t[w], e[w], u[w], sat[w], r[w]) for w in windows if np.count_nonzero(w) >= 2]
+    return next((f for f in found if f["limit_cycle"]), found[-1])
+
+
+#: the largest error is looked for after the start-up, from this time on (s)
+LARGEST_ERROR_FROM = 1.0
+#: a both-gears-out episode that ended this long before the largest error is named as its cause (s)
+RECENT_FREE_FLIGHT = 0.1
+
+
+def _interval_around(mask: np.ndarray, i: int) -> tuple[int, int]:
+    """The run of True in ``mask`` that holds index ``i``: (first, last) indices."""
+    a = i
+    while a > 0 and mask[a - 1]:
+        a -= 1
+    b = i
+    while b + 1 < len(mask) and mask[b + 1]:
+        b += 1
+    return a, b
+
+
+def largest_error(run, t_from: float = LARGEST_ERROR_FROM, t_disturbance: float | None = None) -> dict:
+    """Where and why a run's error is largest after the start-up (t >= t_from): its time (s),
+    value e (rad), the contact state of each gear (from ``tau_1``, ``tau_2``: 0 is out of contact),
+    whether the command was saturated, the command (V), the reference's speed (rad/s), the last
+    interval in which both gears were out (the load free in the gap) if it holds the instant or
+    ended less than RECENT_FREE_FLIGHT before it, and ``why``: all of it in one sentence.
+    ``run`` holds ``time``, ``e``, ``theta_ref``, ``u``, ``saturated`` and the gear torques."""
+    t, e = _as_arrays(run["time"], run["e"])
+    after = np.nonzero(t >= t_from)[0]
+    if len(after) == 0:
+        return {"time": math.nan, "e": math.nan, "why": f"the run ends before {t_from:g} s"}
+    i = int(after[np.argmax(np.abs(e[after]))])
+    out: dict = {"time": float(t[i]), "e": float(e[i])}
+    speed = np.gradient(np.asarray(run["theta_ref"], dtype=float), t)
+    out["reference_speed"] = float(speed[i])
+    u = np.asarray(run["u"], dtype=float)
+    out["u"] = float(u[i])
+    out["saturated"] = bool(np.asarray(run["saturated"])[i]) if "saturated" in run else None
+    parts = [f"|e| = {abs(e[i]):.4g} rad at t = {t[i]:.3f} s"]
+    if t_disturbance is not None and t[i] >= t_disturbance:
+        parts.append(f"{t[i] - t_disturbance:.3f} s after the disturbance")
+    if "tau_1" in run and "tau_2" in run:
+        out1, out2 = np.asarray(run["tau_1"]) == 0.0, np.asarray(run["tau_2"]) == 0.0
+        out["gear_1_in_contact"], out["gear_2_in_contact"] = not out1[i], not out2[i]
+        free = out1 & out2
+        episode = None
+        if free[i]:
+            episode = _interval_around(free, i)
+            parts.append(f"both gears out of contact, the load free in the gap since {t[episode[0]]:.3f} s")
+        else:
+            recent = np.nonzero(free[:i + 1] & (t[:i + 1] >= t[i] - RECENT_FREE_FLIGHT))[0]
+            if len(recent):
+                episode = _interval_around(free, int(recent[-1]))
+                a, b = episode
+                gear = 1 if not out1[b + 1] else 2
+                parts.append(f"gear {gear} re-engaged at {t[b + 1]:.3f} s, {t[i] - t[b + 1]:.3f} s earlier, after the "
+                             f"load was free in the gap for {t[b + 1] - t[a]:.3f} s")
+            elif out1[i] or out2[i]:
+                gone = 1 if out1[i] else 2
+                a, _ = _interval_around(out1 if gone == 1 else out2, i)
+                parts.append(f"held by gear {3 - gone} alone, gear {gone} out of contact since {t[a]:.3f} s")
+            else:
+                parts.append("both gears in contact")
+        if episode is not None:
+            out["free_from"], out["free_to"] = float(t[episode[0]]), float(t[min(episode[1] + 1, len(t) - 1)])
+    if out["saturated"] is not None:
+        parts.append(f"command saturated at {u[i]:+.4g} V" if out["saturated"] else f"command {u[i]:+.4g} V, not saturated")
+    parts.append(f"reference moving at {speed[i]:+.3g} rad/s" if abs(speed[i]) > 1e-9 else "reference at rest")
+    out["why"] = "; ".join(parts)
+    return out
+
+
+# ----------------------------------------------------------------------------------------------
 # The metrics of a run of one of the project's systems, chosen by what its scenario is
 # (``dmservo paper`` and ``dmservo sweep`` both measure their runs with these)
 # ----------------------------------------------------------------------------------------------
@@ -188,7 +363,9 @@ def scenario_metrics(scenario, run) -> dict[str, float]:
     ``reference``, the others default to ServoScenario's).  A step reference (0) gets the step
     metrics of the step from ``theta_0`` to ``theta_0 + step_amplitude`` at ``step_time``, a sum of
     sines (1) the tracking metrics; both measure the disturbance from ``disturbance_time``.
-    ``run`` holds arrays ``time`` (s), ``theta_m``, ``e`` (rad) and ``u`` (V)."""
+    ``run`` holds arrays ``time`` (s), ``theta_m``, ``e`` (rad) and ``u`` (V); with the
+    controller's ``saturated`` flag and ``theta_ref`` too, the limit-cycle detector's values
+    (:func:`limit_cycle`) are added."""
     from dmservo_scenario.signals import SINES, STEP, ScenarioParameters
 
     d = ScenarioParameters()
@@ -197,11 +374,15 @@ def scenario_metrics(scenario, run) -> dict[str, float]:
     # a Boolean is no reference kind, although True == 1
     if kind == STEP and not isinstance(kind, bool):
         level = float(scenario.get("theta_0", d.theta_0)) + float(scenario.get("step_amplitude", d.step_amplitude))
-        return step_metrics(run["time"], run["theta_m"], run["u"], reference=level,
-                            t_step=float(scenario.get("step_time", d.step_time)), t_disturbance=t_d)
-    if kind == SINES and not isinstance(kind, bool):
-        return tracking_metrics(run["time"], run["e"], t_disturbance=t_d, u=run["u"])
-    raise ValueError(f"scenario.reference = {kind!r}: expected {STEP} (step) or {SINES} (sum of sines)")
+        out = step_metrics(run["time"], run["theta_m"], run["u"], reference=level,
+                           t_step=float(scenario.get("step_time", d.step_time)), t_disturbance=t_d)
+    elif kind == SINES and not isinstance(kind, bool):
+        out = tracking_metrics(run["time"], run["e"], t_disturbance=t_d, u=run["u"])
+    else:
+        raise ValueError(f"scenario.reference = {kind!r}: expected {STEP} (step) or {SINES} (sum of sines)")
+    if "saturated" in run:
+        out.update(limit_cycle(run["time"], run["e"], run["u"], run["saturated"], run["theta_ref"], t_disturbance=t_d))
+    return out
 
 
 #: The unit of every metric this module computes (step, tracking and contact metrics), for the
@@ -216,6 +397,9 @@ UNITS: dict[str, str] = {
     "contact_changes_1": "count", "contact_changes_2": "count", "flank_crossings_1": "count",
     "flank_crossings_2": "count", "stick_events_1": "count", "stick_events_2": "count",
     "stick_share_1": "1", "stick_share_2": "1",
+    "limit_cycle": "1", "cycle_period": "s", "cycle_correlation": "1", "cycle_peak_to_peak": "rad",
+    "cycle_saturated_share": "1", "cycle_reversals": "count", "cycle_reference_reversals": "count",
+    "cycle_window_start": "s",
 }
 
 
@@ -224,7 +408,8 @@ def scenario_metric_names(reference: int) -> list[str]:
     # the names only: any run the metrics accept will do
     t = np.linspace(0.0, 10.0, 1001)
     y = 1.0 - np.exp(-5.0 * t)
-    run = {"time": t, "theta_ref": np.ones_like(t), "theta_m": y, "u": np.zeros_like(t), "e": y - 1.0}
+    run = {"time": t, "theta_ref": np.ones_like(t), "theta_m": y, "u": np.zeros_like(t), "e": y - 1.0,
+           "saturated": np.zeros(len(t), dtype=bool)}
     return list(scenario_metrics({"reference": reference}, run))
 
 
