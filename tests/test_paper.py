@@ -22,11 +22,12 @@ from dmservo_ssp.catalogue import REGIME_LABELS, REGIMES, SYSTEMS, variant
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
-FIGURES = [f"fig{n}{r}" for r in ("", "_preloaded") for n in range(4, 9)] + ["fig_contact", "fig_fmu_vs_inprocess"]
-#: the metric of each claim on each figure (smaller is better): (scenario, metric, taken as |x|)
+FIGURES = ([f"fig{n}{r}" for r in ("", "_preloaded") for n in range(4, 9)]
+           + ["fig_step_variants", "fig_limit_cycles", "fig_margin", "fig_contact", "fig_fmu_vs_inprocess"])
+#: the metric of each claim on the paper's figures (smaller is better): (scenario, metric, taken as |x|);
+#: the sine's start-up metric is read after the saturation, so it is checked apart
 CLAIM_METRICS = {
     ("quicker response", "step"): ("rise_time", False),
-    ("quicker response", "sine"): ("max_error_first_second", False),
     ("higher steady accuracy", "step"): ("steady_state_error", True),
     ("higher steady accuracy", "sine"): ("rms_error_before", False),
     ("stronger anti-interference", "step"): ("disturbance_deviation", False),
@@ -34,6 +35,7 @@ CLAIM_METRICS = {
 }
 #: better robustness: the worst over the plant variants of the robustness table's column
 ROBUSTNESS_COLUMNS = {"step": "step_deviation", "sine": "sine_rms"}
+FIGURE_SCENARIO = {"Fig. 4 (unit step)": "step", "Figs. 5-8 (sine)": "sine"}
 
 
 @pytest.fixture(scope="module")
@@ -131,7 +133,9 @@ def test_the_metrics_are_those_of_the_written_runs(paper_dir, summary):
             out = d[f"plant.tau_{gear}"] == 0.0
             assert m[f"gear_{gear}_out_share"] == out.mean(), name
             assert m[f"contact_changes_{gear}"] == np.count_nonzero(out[1:] != out[:-1]), name
-    assert max(summary["fmu_vs_in_process"].values()) <= summary["fmu_layer_tolerance"]
+    for name, d in summary["fmu_vs_in_process"].items():
+        assert d["difference"] <= d["tolerance"], name
+        assert d["tolerance"] == max(summary["fmu_layer_tolerance"], 10 * d["sensitivity"]), name
 
 
 def _allowed_verdicts(acac, facac) -> set[str]:
@@ -146,26 +150,128 @@ def _allowed_verdicts(acac, facac) -> set[str]:
     return {"tie", better}
 
 
-def test_each_claim_compares_the_right_numbers_and_its_verdict_follows_from_them(summary):
+def test_each_claim_compares_the_right_numbers_and_its_verdict_follows_from_them(paper_dir, summary):
+    """Every comparison on a paper figure reads the numbers of metrics.json, is "not decidable
+    here" exactly where the two CSVs hold bit-identical commands (Fig. 4), and otherwise has the
+    verdict its numbers give; nowhere a tie of identical commands."""
     claims = summary["claims"]
     seen = set()
     for c in claims:
-        scenario = c["figure"].split()[0]
-        seen.add((c["claim"], scenario, c["regime"]))
+        assert c["verdict"] in ("holds", "does not hold", "tie", "not decidable here"), c
+        assert c["why"], c
+        scenario = FIGURE_SCENARIO.get(c["figure"])
+        seen.add((c["claim"], c["figure"], c["regime"], c["reading"]))
+        if c["verdict"] != "not decidable here":
+            if c["claim"] == "better robustness" and c["acac_held"] != c["facac_held"]:
+                # first the variants each law holds without a limit cycle
+                assert c["verdict"] == ("holds" if c["facac_held"] > c["acac_held"] else "does not hold"), c
+            else:
+                assert c["verdict"] in _allowed_verdicts(c["acac"], c["facac"]), c
+        if scenario is None:
+            continue
         if c["claim"] == "better robustness":
-            rows = summary["robustness"][c["regime"]].values()
+            rows = summary["robustness"][f"{c['regime']}/{c['reading']}"].values()
             col = ROBUSTNESS_COLUMNS[scenario]
-            expected = [max(r[f"{ctrl}_{col}"] for r in rows) for ctrl in ("acac", "facac")]
-        else:
-            key, absolute = CLAIM_METRICS[c["claim"], scenario]
-            expected = []
-            for ctrl in ("acac", "facac"):
-                v = summary["metrics"][variant(f"{scenario}_{ctrl}", c["regime"]).name][key]
-                expected.append(abs(v) if absolute else v)
+            free = [r for r in rows if not r[f"acac_{scenario}_cycles"] and not r[f"facac_{scenario}_cycles"]]
+            assert [c["acac"], c["facac"]] == [max(r[f"{ctrl}_{col}"] for r in free) for ctrl in ("acac", "facac")]
+            assert c["acac_held"] == sum(not r[f"acac_{scenario}_cycles"] for r in rows)
+            continue
+        if c["reading"] != "literal" or (c["claim"], scenario) not in CLAIM_METRICS:
+            continue
+        key, absolute = CLAIM_METRICS[c["claim"], scenario]
+        expected = []
+        for ctrl in ("acac", "facac"):
+            v = summary["metrics"][variant(f"{scenario}_{ctrl}", c["regime"]).name][key]
+            expected.append(abs(v) if absolute else v)
         assert [c["acac"], c["facac"]] == expected, c
-        assert c["verdict"] in _allowed_verdicts(c["acac"], c["facac"]), c
+        a, f = (read_csv(paper_dir / f"{variant(f'{scenario}_{ctrl}', c['regime']).name}.csv")["controller.u"]
+                for ctrl in ("acac", "facac"))
+        if np.array_equal(a, f):
+            assert c["verdict"] == "not decidable here" and "bit-identical" in c["why"], c
     claim_names = {k[0] for k in CLAIM_METRICS} | {"better robustness"}
-    assert seen == {(k, s, r) for k in claim_names for s in ("step", "sine") for r in REGIMES}
+    for regime in REGIMES:
+        for reading in ("literal", "reset"):
+            for claim in claim_names:
+                for figure in FIGURE_SCENARIO:
+                    assert (claim, figure, regime, reading) in seen
+    # the feedforward acts on the variants: somewhere each claim but robustness is decided on a step
+    for claim in claim_names - {"better robustness"}:
+        assert any(c["claim"] == claim and c["figure"] not in FIGURE_SCENARIO and c["verdict"] != "not decidable here"
+                   for c in claims), claim
+
+
+def test_the_sine_start_up_is_read_after_the_saturation(paper_dir, summary):
+    for regime in REGIMES:
+        row = next(c for c in summary["claims"] if c["claim"] == "quicker response" and c["regime"] == regime
+                   and c["reading"] == "literal" and c["figure"] == "Figs. 5-8 (sine)")
+        t_from = float(re.search(r"saturation \(([0-9.]+) s\)", row["metric"]).group(1))
+        assert t_from > 0.0
+        for ctrl in ("acac", "facac"):
+            d = read_csv(paper_dir / f"{variant(f'sine_{ctrl}', regime).name}.csv")
+            t = d["time"]
+            w = (t >= t_from - 0.005) & (t < 1.0)
+            e = np.abs(d["plant.theta_m"] - d["scenario.theta_ref"])
+            assert row[ctrl] <= e[w].max() + 1e-12 and not d["controller.saturated"][(t >= t_from + 0.005) & (t < t_from + 0.01)].all()
+
+
+def test_limit_cycles_are_marked_and_kept_out_of_the_robustness_error(summary, report):
+    rb = summary["robustness"]["alternating/literal"]
+    for case, period in (("bias w x 0.5", 0.28), ("J_m x 1.5", 0.20)):
+        row = rb[case]
+        assert row["acac_step_cycles"] and row["facac_step_cycles"], case
+        assert row["acac_step_cycle_period"] == pytest.approx(period, abs=0.02)
+        assert re.search(rf"\| {re.escape(case)} \|.*\*\*cycles\*\*", report), case
+    assert not rb["nominal"]["acac_step_cycles"] and not rb["nominal"]["facac_sine_cycles"]
+    for name, m in summary["metrics"].items():
+        assert m["limit_cycle"] == 0.0, name  # the paper's systems themselves settle and track
+    for title, rows in summary["open_choices"].items():
+        if title == "saturation u_max (V)":
+            assert "step" in next(r for r in rows if r["value"] == 100.0)["acac_cycles"]
+
+
+def test_the_estimator_guard_acts_on_the_steps_at_rest_and_never_in_the_sines(summary, report):
+    for name, est in summary["estimator_guard"].items():
+        if SYSTEMS[name].scenario == "sine":
+            assert est["unexcited"] == 0, name
+        else:
+            assert est["unexcited"] > 0.5 * est["updates"], name
+        assert re.search(rf"\| {name} \| {est['updates']} \| {est['unexcited']} \|", report), name
+    titles = set(summary["open_choices"])
+    assert {"estimator (RLS covariance guard)", "reading of the reset rule of the logical integral (16)"} <= titles
+    assert any(t.startswith("forgetting factor λ") for t in titles)
+
+
+def test_the_margin_map_states_the_nominal_distance_per_unknown_and_controller(summary, report):
+    sets = summary["margins"]["sets"]
+    for key in ("defaults", "alternative"):
+        rows = sets[key]["distances"]
+        assert {(r["controller"], r["unknown"], r["direction"]) for r in rows} == {
+            (c, u, d) for c in ("acac", "facac") for u in ("w", "J_m", "u_max") for d in ("down", "up")}
+        for r in rows:
+            assert r["nominal_cycles"] == []
+            if r["factor"] is not None:
+                assert r["within_wanted"] == (r["distance"] < 0.30)
+    near = [r for r in sets["defaults"]["distances"] if r["within_wanted"]]
+    assert near and "within 30 % of the boundary" in report
+    assert not any(r["within_wanted"] for r in sets["alternative"]["distances"])
+    assert "(fig_margin.png)" in report
+
+
+def test_each_runs_largest_error_is_named(summary, report):
+    for name, le in summary["largest_error"].items():
+        assert le["time"] >= 1.0 and le["why"].startswith(f"|e| = "), name
+        assert f"| {name} | " in report
+    sine = summary["largest_error"]["sine_facac"]
+    assert "gear" in sine["why"] and ("saturated" in sine["why"] or "not saturated" in sine["why"])
+
+
+def test_the_report_opens_with_the_summary(report, summary):
+    lines = report.splitlines()
+    assert lines[0].startswith("# ") and lines[2] == "## Summary"
+    head = "\n".join(lines[:20])
+    assert "All-Coefficient Adaptive Control of Dual-Motor Driving Servo System" in head
+    for s in summary["claims_summary"]:
+        assert f"- **{s['claim']}: {s['verdict']}** — " in head
 
 
 def _table_rows(report: str, header: str) -> list[list[str]]:
@@ -188,23 +294,32 @@ def _printed(cell: str, value) -> bool:
 
 
 def test_the_reports_tables_are_the_numbers_of_metrics_json(summary, report):
-    claims = _table_rows(report, "| claim | figure | metric | regime | ACAC | FACAC | verdict |")
-    assert len(claims) == len(summary["claims"])
-    for cells, c in zip(claims, summary["claims"]):
-        assert cells[:4] == [c["claim"], c["figure"], c["metric"], REGIME_LABELS[c["regime"]]]
-        assert _printed(cells[4], c["acac"]) and _printed(cells[5], c["facac"]), (cells, c)
-        assert cells[6] == f"**{c['verdict']}**"
+    rows = []
+    for regime in REGIMES:
+        for reading in ("(16) literally", "(16) reset where θr moves"):
+            lines = report.splitlines()
+            start = lines.index(f"### {REGIME_LABELS[regime]} regime, {reading}")
+            rows += _table_rows("\n".join(lines[start:]), "| claim | figure or variant | metric | ACAC | FACAC |")
+    assert len(rows) == len(summary["claims"])
+    for cells, c in zip(rows, summary["claims"]):
+        assert cells[:3] == [c["claim"], c["figure"], c["metric"]]
+        if c["claim"] != "better robustness":
+            assert _printed(cells[3], c["acac"]) and _printed(cells[4], c["facac"]), (cells, c)
+        assert cells[5] == f"**{c['verdict']}**"
     for scenario in ("step", "sine"):
         names = [n for n, s in SYSTEMS.items() if s.scenario == scenario]
         rows = _table_rows(report, "| metric | " + " | ".join(names) + " |")
         assert rows, scenario
         for key, *cells in rows:
             for name, cell in zip(names, cells, strict=True):
+                if key == "limit cycle":  # the detector's verdict, in words
+                    assert cell.startswith("**cycles**" if summary["metrics"][name]["limit_cycle"] else "no")
+                    continue
                 assert _printed(cell, summary["metrics"][name][key]), (name, key, cell)
-    fmu = _table_rows(report, "| system | max abs θm difference (rad) | within tolerance |")
+    fmu = _table_rows(report, "| system | max abs θm difference (rad) |")
     assert [r[0] for r in fmu] == list(SYSTEMS)
-    for name, cell, ok in fmu:
-        assert float(cell) == pytest.approx(summary["fmu_vs_in_process"][name], rel=5e-3, abs=1e-300)
+    for name, cell, _, _, ok in fmu:
+        assert float(cell) == pytest.approx(summary["fmu_vs_in_process"][name]["difference"], rel=5e-3, abs=1e-300)
         assert ok == "yes"
     for fig in ("fig4.png", "fig8.png", "fig_contact.png", "fig_fmu_vs_inprocess.png"):
         assert f"({fig})" in report
@@ -224,6 +339,6 @@ def test_the_default_regime_opens_the_backlash_and_the_preloaded_does_not(summar
         p = summary["metrics"][variant(f"sine_{controller}", "preloaded").name]
         assert p["gear_1_out_share"] == p["gear_2_out_share"] == 0.0 and p["contact_changes_1"] == 0
     rb = summary["robustness"]
-    assert not rb["alternating"]["alpha x 0.5"]["equals_nominal"]
-    assert rb["preloaded"]["alpha x 0.5"]["equals_nominal"]  # flagged, with its reason in the report
+    assert not rb["alternating/literal"]["alpha x 0.5"]["equals_nominal"]
+    assert rb["preloaded/literal"]["alpha x 0.5"]["equals_nominal"]  # flagged, with its reason in the report
     assert re.search(r"\| alpha x 0\.5 \|.*\| \*\*yes\*\*: the backlash never opens here", report)
