@@ -411,7 +411,7 @@ def test_cli_study_file(build_dir, tmp_path):
                  str(build_dir), "--no-progress")
     assert r.returncode == 0, r.stderr
     assert "study: 1 system (sine_facac) x 2 sample ids = 2 runs, seed 1" in r.stdout
-    assert re.search(r"^sine_facac +2 +2 +0 +0 +100\.0%$", r.stdout, re.M), r.stdout
+    assert re.search(r"^sine_facac +2 +2 +0 +0 +100\.0% +0$", r.stdout, re.M), r.stdout
     assert pq.read_table(tmp_path / "s.parquet").num_rows == 2
 
 
@@ -658,6 +658,27 @@ def test_metrics_follow_the_scenario_not_the_file_name(build_dir, tmp_path, one_
     assert step["overshoot"] is not None and step["rms_error_before"] is None
     assert sines["rms_error_before"] is not None and sines["overshoot"] is None
     assert set(out.summary["systems"]["sine_facac"]["metrics"]) >= {"overshoot", "rms_error_before"}
+
+
+@pytest.mark.integration
+def test_each_row_says_whether_its_run_limit_cycles_and_pairs_are_compared(build_dir, tmp_path, one_worker):
+    """The limit-cycle column (the detector of dmservo.metrics) on a known cycle, the step with bias
+    w x 0.5, and on the nominal step; ACAC and FACAC on the same plants are compared pair by pair."""
+    from dmservo.sweep import run_study
+
+    said = []
+    out = run_study(build_spec(systems=["step_acac", "step_facac"], grid=["plant.w=2.5,5"], step_size=0.01),
+                    tmp_path / "c.parquet", client=one_worker, build_dir=build_dir, progress=False, log=said.append)
+    rows = {(r["system"], r["plant.w"]): r for r in out.table.to_pylist()}
+    for system in ("step_acac", "step_facac"):
+        assert rows[system, 2.5]["limit_cycle"] == 1.0 and rows[system, 2.5]["cycle_period"] == pytest.approx(0.28, abs=0.02)
+        assert rows[system, 5.0]["limit_cycle"] == 0.0
+        assert out.summary["systems"][system]["limit_cycles"] == 1
+    paired = {r["metric"]: r for r in out.summary["paired"]}
+    # one plant cycles (left out); on the other the two laws' runs are identical (the paper's step)
+    assert (paired["settling_time"]["plants"], paired["settling_time"]["cycling"], paired["settling_time"]["identical"]) == (2, 1, 1)
+    assert any("FACAC better" in m for m in said)
+    assert (tmp_path / "c.paired.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
 @pytest.mark.integration

@@ -16,6 +16,7 @@ from typing import Any, Callable
 
 from ..fileio import jsonable, write_atomic
 from ..study_spec import Design, StudySpec, StudySpecError, identity_json, workers_problem
+from ..claim_shares import paired_metrics, plot_paired
 from .report import format_summary, plot_study, study_title, summarize
 from .store import FORMAT, ResultStore, flat_row, table_schema
 from .systems import FAILED, INTERRUPTED, OK, metric_names, preflight, resolve_systems, scenario_kinds
@@ -228,6 +229,7 @@ def run_study(spec: StudySpec, output_file: Path | str, *, workers: int | None =
         store.unlock()
     wall = time.perf_counter() - t_start
     summary = summarize(table, by_system)
+    summary["paired"] = paired_metrics(table)  # ACAC against FACAC plant by plant, where the study has both
     summary.update({"runs_this_time": ran, "skipped": skipped, "wall_time_s": wall, "workers": n_workers,
                     "spec": spec.identity(), "samples": spec.samples, "output_file": str(output_file)})
     summary_file = output_file.with_name(output_file.stem + ".summary.json")
@@ -237,11 +239,17 @@ def run_study(spec: StudySpec, output_file: Path | str, *, workers: int | None =
         # plot_study returns None when no metric has a finite value in an ok run: nothing drawn
         plot_path = plot_study(table, [s.name for s in systems], Path(plot_file) if plot_file
                                else output_file.with_suffix(".png"), title=study_title(spec))
+        if summary["paired"]:
+            paired_path = plot_paired(table, Path(plot_path or output_file).with_suffix(".paired.png"),
+                                      title=study_title(spec))
+            if paired_path:
+                summary["paired_plot"] = str(paired_path)
     log(format_summary(summary))
     if plot and table.num_rows and plot_path is None:
         log("no plot: no run is ok with a finite metric")
     log(f"table: {output_file} ({table.num_rows} rows); summary: {summary_file}"
-        + (f"; plot: {plot_path}" if plot_path else ""))
+        + (f"; plot: {plot_path}" if plot_path else "")
+        + (f"; paired plot: {summary['paired_plot']}" if summary.get("paired_plot") else ""))
     if interrupted:
         log(f"interrupted: {table.num_rows} of {spec.n_ids * len(systems)} runs stored; rerun the same command to resume")
     return StudyOutcome(table, output_file, ran, skipped, wall, n_workers, summary, plot_path, summary_file, interrupted)

@@ -1,5 +1,7 @@
-"""The report of a study: the summary per system (success rate, median and 95th percentile of
-each metric over the ok runs), its plain-text tables, and box plots comparing the systems."""
+"""The report of a study: the summary per system (success rate, runs that limit-cycle, median and
+95th percentile of each metric over the ok runs), its plain-text tables (with the paired
+comparison of ACAC and FACAC, ``dmservo.claim_shares``, where the study has both), and box plots
+comparing the systems."""
 from __future__ import annotations
 
 import math
@@ -41,9 +43,10 @@ def summarize(table, metrics: dict[str, Sequence[str]]) -> dict:
             per_metric[m] = {"n": int(len(values)),
                              "median": float(np.median(values)) if len(values) else math.nan,
                              "p95": float(np.percentile(values, 95)) if len(values) else math.nan}
+        cycling = _floats(table, "limit_cycle")[ok] == 1.0  # dmservo.metrics.limit_cycle
         out["systems"][name] = {
             "runs": runs, **counts, "success_rate": counts[OK] / runs if runs else math.nan,
-            "reasons": reasons, "metrics": per_metric,
+            "limit_cycles": int(np.count_nonzero(cycling)), "reasons": reasons, "metrics": per_metric,
         }
     return out
 
@@ -74,17 +77,19 @@ def format_summary(summary: dict) -> str:
                      f"{'s' if summary.get('workers', 0) != 1 else ''}"
                      + (f" ({runs / wall:.2f} runs/s overall)" if runs and wall > 0 else "")
                      + (f"; {summary['skipped']} taken from the earlier run" if summary.get("skipped") else ""))
-    lines += ["", f"{'system':<14}{'runs':>6}{'ok':>6}{'failed':>8}{'diverged':>10}{'success':>10}"]
+    lines += ["", f"{'system':<14}{'runs':>6}{'ok':>6}{'failed':>8}{'diverged':>10}{'success':>10}"
+              f"{'limit cycle':>13}"]
     for name, s in summary["systems"].items():
         lines.append(f"{name:<14}{s['runs']:>6}{s['ok']:>6}{s['failed']:>8}{s['diverged']:>10}"
-                     f"{100 * s['success_rate']:>9.1f}%")
+                     f"{100 * s['success_rate']:>9.1f}%{s.get('limit_cycles', 0):>13}")
     for name, s in summary["systems"].items():
         for reason, n in s["reasons"].items():
             lines.append(f"  {name}: {n} x {reason}")
     names = list(summary["systems"])
     metrics: list[str] = []
     for v in summary["systems"].values():
-        metrics += [m for m in v["metrics"] if m not in metrics]
+        # the limit-cycle detector's own columns are in the table and the JSON; here its count only
+        metrics += [m for m in v["metrics"] if m not in metrics and m != "limit_cycle" and not m.startswith("cycle_")]
     head = f"{'metric, ok runs':<36}" + "".join(f"{n + ' median':>20}{'p95':>10}" for n in names)
     lines += ["", head]
     for m in metrics:
@@ -93,6 +98,10 @@ def format_summary(summary: dict) -> str:
             v = summary["systems"][n]["metrics"].get(m)
             cells.append(f"{'-':>20}{'-':>10}" if v is None else f"{_g(v['median']):>20}{_g(v['p95']):>10}")
         lines.append(f"{m + ' (' + UNITS.get(m, '') + ')':<36}" + "".join(cells))
+    if summary.get("paired"):
+        from ..claim_shares import format_paired
+
+        lines.append(format_paired(summary["paired"]))
     return "\n".join(lines)
 
 

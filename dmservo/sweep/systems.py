@@ -18,7 +18,8 @@ from typing import Any, Sequence
 from dmservo_ssp.catalogue import SYSTEMS
 
 from ..build import ensure_built
-from ..metrics import scenario_metric_names, scenario_metrics  # noqa: F401 - scenario_metrics is for worker.py
+from ..metrics import (saturated_from_command, scenario_metric_names,  # noqa: F401 - for worker.py
+                       scenario_metrics)
 from ..study_spec import StudySpec, StudySpecError
 
 OK, FAILED, DIVERGED = "ok", "failed", "diverged"

@@ -19,7 +19,8 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from .systems import DIVERGED, FAILED, INTERRUPTED, OK, RECORD, SCENARIO, scenario_metrics, scenario_values
+from .systems import (DIVERGED, FAILED, INTERRUPTED, OK, RECORD, SCENARIO, saturated_from_command, scenario_metrics,
+                      scenario_values)
 
 LOG = logging.getLogger(__name__)
 
@@ -256,6 +257,7 @@ def run_sample(task: dict[str, Any]) -> dict[str, Any]:
            "theta_m": np.asarray(d["plant.theta_m"], float), "u": np.asarray(d["controller.u"], float),
            "T_d": np.asarray(d["scenario.T_d"], float)}
     run["e"] = run["theta_m"] - run["theta_ref"]
+    run["saturated"] = saturated_from_command(run["u"])  # for the limit-cycle columns, any controller FMU
     try:
         # the scenario of this run: the system's own values with the sample's scenario.* on top
         scenario = dict(system_scenario(task["digest"]))
