@@ -35,7 +35,7 @@ from .verdict import DIGITS, verdict as _verdict
 #: (claim, scenario, metric column, description); the value is |column| for signed errors
 CLAIMS = (
     ("quicker response", "step", "rise_time", "rise time 10-90 % (s)"),
-    ("quicker response", "sine", "max_error_first_second", "max abs e over the first second (rad)"),
+    ("quicker response", "sine", "max_error_startup", "max abs e from the end of the start-up saturation to 1 s (rad)"),
     ("higher steady accuracy", "step", "steady_state_error", "abs mean error over the 0.5 s before the disturbance (rad)"),
     ("higher steady accuracy", "sine", "rms_error_before", "RMS error over [1 s, 5 s) (rad)"),
     ("stronger anti-interference", "step", "disturbance_deviation", "max abs e after the 5 N.m step (rad)"),
@@ -49,8 +49,8 @@ ROBUSTNESS = (("step", "disturbance_deviation", "worst max abs e after the distu
 DETECTOR_COLUMNS = ("limit_cycle", "cycle_period", "cycle_correlation", "cycle_peak_to_peak", "cycle_saturated_share",
                     "cycle_reversals", "cycle_reference_reversals", "cycle_window_start")
 #: the metrics of the paired scatter plot, when the table has them
-PAIRED_PLOT = ("rms_error_before", "rms_error_after", "max_error_disturbance_second", "disturbance_deviation",
-               "settling_time", "steady_state_error")
+PAIRED_PLOT = ("max_error_startup", "rms_error_before", "rms_error_after", "max_error_disturbance_second",
+               "disturbance_deviation", "settling_time")
 COUNTS = ("better", "worse", "tie")
 
 
@@ -96,8 +96,8 @@ def pairs(cols: dict[str, np.ndarray]) -> list[dict]:
     if not {"system", "sample_id", "status"} <= set(cols):
         return []
     present = set(cols["system"].tolist())
-    metrics = [c for c in cols if c not in ("sample_id", "max_abs_e", "elapsed_s") and c not in DETECTOR_COLUMNS
-               and cols[c].dtype == float]
+    # the performance metrics (dmservo.metrics), not the parameters, the detector or the run's bookkeeping
+    metrics = [c for c in cols if c in UNITS and c not in DETECTOR_COLUMNS]
     out = []
     for acac, facac in twins().items():
         if acac not in present or facac not in present:
@@ -115,9 +115,10 @@ def pairs(cols: dict[str, np.ndarray]) -> list[dict]:
         for m in metrics:
             a, f = cols[m][ia], cols[m][iF]
             same &= (a == f) | (np.isnan(a) & np.isnan(f))
+        present_metrics = [m for m in metrics if np.any(np.isfinite(cols[m][ia])) or np.any(np.isfinite(cols[m][iF]))]
         out.append({"acac": acac, "facac": facac, "ids": ids, "ia": ia, "if": iF, "cycles_acac": cyc["acac"],
                     "cycles_facac": cyc["facac"], "identical": same, "scenario": SYSTEMS[acac].scenario,
-                    "metrics": metrics})
+                    "metrics": present_metrics})
     return out
 
 

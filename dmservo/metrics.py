@@ -245,6 +245,29 @@ def _cycle_in(t, e, u, sat, r) -> dict[str, float]:
             "cycle_reference_reversals": float(turns), "cycle_window_start": float(t[0])}
 
 
+def start_saturation_end(t, saturated, within: float = 1.0) -> float:
+    """The end of a run's start-up saturation (s): the first sample after its first saturated one
+    at which the command is not saturated; the run's start when it does not saturate in its first
+    ``within`` s (the first sample may hold a controller's start values, before its first step)."""
+    t = np.asarray(t, dtype=float)
+    sat = np.asarray(saturated) != 0
+    first = np.nonzero(sat & (t < t[0] + within))[0]
+    if len(first) == 0:
+        return float(t[0])
+    free = np.nonzero(~sat[first[0]:])[0]
+    return float(t[first[0] + free[0]]) if len(free) else math.nan
+
+
+def startup_error(t, e, saturated, t_from: float | None = None, span: float = 1.0) -> float:
+    """The start-up error read where the controller can act on it: max |e| (rad) from the end of
+    the start-up saturation (or ``t_from``, s) to ``span`` s after the start; the start-up while
+    the command is clamped is the same for any law that saturates there."""
+    t, e = _as_arrays(t, e)
+    lo = start_saturation_end(t, saturated, span) if t_from is None else t_from
+    w = (t >= lo) & (t < t[0] + span)
+    return float(np.max(np.abs(e[w]))) if np.any(w) else math.nan
+
+
 def saturated_from_command(u) -> np.ndarray:
     """Where a run's command is saturated, read from the command alone: the samples at which |u|
     is at its largest value in the run (to 1e-12).  For a controller that clamps at +-u_max that
@@ -365,7 +388,7 @@ def scenario_metrics(scenario, run) -> dict[str, float]:
     sines (1) the tracking metrics; both measure the disturbance from ``disturbance_time``.
     ``run`` holds arrays ``time`` (s), ``theta_m``, ``e`` (rad) and ``u`` (V); with the
     controller's ``saturated`` flag and ``theta_ref`` too, the limit-cycle detector's values
-    (:func:`limit_cycle`) are added."""
+    (:func:`limit_cycle`) are added, and for the sines ``max_error_startup`` (:func:`startup_error`)."""
     from dmservo_scenario.signals import SINES, STEP, ScenarioParameters
 
     d = ScenarioParameters()
@@ -381,6 +404,8 @@ def scenario_metrics(scenario, run) -> dict[str, float]:
     else:
         raise ValueError(f"scenario.reference = {kind!r}: expected {STEP} (step) or {SINES} (sum of sines)")
     if "saturated" in run:
+        if kind == SINES:
+            out["max_error_startup"] = startup_error(run["time"], run["e"], run["saturated"])
         out.update(limit_cycle(run["time"], run["e"], run["u"], run["saturated"], run["theta_ref"], t_disturbance=t_d))
     return out
 
@@ -390,7 +415,7 @@ def scenario_metrics(scenario, run) -> dict[str, float]:
 UNITS: dict[str, str] = {
     "rise_time": "s", "overshoot": "%", "settling_time": "s", "steady_state_error": "rad",
     "disturbance_deviation": "rad", "recovery_time": "s",
-    "max_error_first_second": "rad", "rms_error_before": "rad", "max_error_before": "rad",
+    "max_error_first_second": "rad", "max_error_startup": "rad", "rms_error_before": "rad", "max_error_before": "rad",
     "rms_error_after": "rad", "max_error_after": "rad", "max_error_disturbance_second": "rad",
     "u_max_abs": "V", "u_rms": "V",
     "gear_1_out_share": "1", "gear_2_out_share": "1", "both_out_share": "1",

@@ -30,7 +30,7 @@ from dmservo_ssp.catalogue import REGIME_LABELS, REGIMES, SYSTEMS
 from . import closed_loop, margins
 from .build import ensure_built
 from .fileio import jsonable, write_atomic
-from .metrics import GEAR_SIGNALS, largest_error, rise_interval, system_metrics
+from .metrics import GEAR_SIGNALS, largest_error, rise_interval, start_saturation_end, system_metrics
 from .verdict import DIGITS, verdict as _verdict
 
 #: in-process versus co-simulation, rad: the same code on the same grid, so only rounding differs
@@ -196,24 +196,11 @@ def decidable(a, f, window: tuple[float, float], instants: tuple[float, float] |
     return True, f"the commands first differ at {first:.3f} s"
 
 
-def start_saturation_end(run, within: float = 1.0) -> float:
-    """The end of the start-up saturation (s): the first sample after the first saturated one at
-    which the command is not saturated; the run's start when it does not saturate in its first
-    ``within`` s (the first row may hold the controller's start values, before its first sample)."""
-    t = np.asarray(run["time"])
-    sat = np.asarray(run["saturated"]) & (t < t[0] + within)
-    first = np.nonzero(sat)[0]
-    if len(first) == 0:
-        return float(t[0])
-    free = np.nonzero(~np.asarray(run["saturated"])[first[0]:])[0]
-    return float(t[first[0] + free[0]]) if len(free) else math.nan
-
-
 def startup_after_saturation(a, f, t_end: float = 1.0) -> dict:
     """The sine's start-up metric: max |e| from the moment both commands have left their start-up
     saturation (the later of the two) to ``t_end`` (s), per run, with the times it is taken at."""
     t = np.asarray(a["time"])
-    ts = max(start_saturation_end(a), start_saturation_end(f))
+    ts = max(start_saturation_end(a["time"], a["saturated"]), start_saturation_end(f["time"], f["saturated"]))
     w = (t >= ts) & (t < t[0] + t_end)
     out = {"from": ts, "to": t[0] + t_end}
     for key, run in (("acac", a), ("facac", f)):
@@ -369,7 +356,8 @@ def claim_summary(rows: list[dict]) -> list[dict]:
             nums = "" if default is None else (f"; defaults: FACAC {_fmt(default['facac'])}, ACAC {_fmt(default['acac'])}"
                                                if claim != "better robustness" else f"; defaults: {default['why']}")
             rest = f", {len(rs) - len(dec)} not decidable" if len(dec) < len(rs) else ""
-            parts.append(f"{label}: {h} hold, {d} do not, {t} tie{rest}{nums}")
+            metric = (default or dec[0])["metric"]
+            parts.append(f"{label}, {metric}: {h} hold, {d} do not, {t} tie{rest}{nums}")
         line = "; ".join(parts)
         if undecided:
             line += ("; " if line else "") + "not decidable on " + "; ".join(f"{label} ({why})" for label, why in undecided)

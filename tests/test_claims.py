@@ -6,8 +6,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from dmservo.paper import (claim_summary, decidable, robustness_verdict, start_saturation_end,
-                           startup_after_saturation)
+from dmservo.metrics import start_saturation_end, startup_error
+from dmservo.paper import claim_summary, decidable, robustness_verdict, startup_after_saturation
 
 
 def run(u, e=None, saturated=None, dt=0.01):
@@ -47,9 +47,12 @@ def test_the_sine_start_up_is_read_after_both_commands_leave_saturation():
     # the first row holds the controller's start value (not saturated), then 3 saturated samples
     a = run([0.0, 50.0, 50.0, 50.0, 30.0, 20.0, 10.0], e=[0.0, -0.3, -0.2, -0.1, 0.05, 0.02, 0.0])
     f = run([0.0, 50.0, 50.0, 50.0, 50.0, 20.0, 10.0], e=[0.0, -0.3, -0.2, -0.1, 0.04, 0.03, 0.0])
-    assert start_saturation_end(a) == pytest.approx(0.04) and start_saturation_end(f) == pytest.approx(0.05)
+    assert start_saturation_end(a["time"], a["saturated"]) == pytest.approx(0.04)
+    assert start_saturation_end(f["time"], f["saturated"]) == pytest.approx(0.05)
     s = startup_after_saturation(a, f, t_end=1.0)
     assert s["from"] == pytest.approx(0.05) and (s["acac"], s["facac"]) == (0.02, 0.03)
+    # per run (the sweep's column max_error_startup): from its own end of saturation
+    assert startup_error(a["time"], a["e"], a["saturated"]) == 0.05
 
 
 def test_robustness_counts_variants_held_without_a_cycle_first():
