@@ -96,6 +96,16 @@ def slave_loader_header(loader: Path = SLAVE_LOADER_SOURCE) -> str:
             f"static const char SLAVE_LOADER_SOURCE[] = {{\n    {body}, 0}};\n")
 
 
+def wrapper_id(source: Path = SOURCE, loader: Path = SLAVE_LOADER_SOURCE) -> str:
+    """The identity of a build of the wrapper, compiled into it and into the loader
+    (``DMSERVO_WRAPPER_ID``): a digest of what the library is made from (its source, the embedded
+    slave loader, the flags, this Python's version).  The loader of any FMU uses a wrapper of the
+    same identity already in the process instead of loading its own copy: one wrapper per build
+    and process, however many FMU extractions a host loads."""
+    made_of = repr((Path(source).read_bytes(), slave_loader_header(Path(loader)), FLAGS, sys.version, sys.platform))
+    return hashlib.sha256(made_of.encode()).hexdigest()[:32]
+
+
 def compile_wrapper(build_dir: Path, *, source: Path = SOURCE, loader: Path = SLAVE_LOADER_SOURCE) -> Path:
     """Compile the wrapper into ``build_dir/native/fmi2_python.so`` and return that path.
 
@@ -104,15 +114,18 @@ def compile_wrapper(build_dir: Path, *, source: Path = SOURCE, loader: Path = SL
     to a temporary file and renamed into place, so a failed build never leaves a broken one.
     Raises ``RuntimeError`` (with gcc's stderr) when gcc, the headers or the compilation fail.
     """
+    flags = (*FLAGS, f'-DDMSERVO_WRAPPER_ID="{wrapper_id(source, loader)}"')
     return _compile(Path(source), Path(build_dir) / "native" / "fmi2_python.so", "the native FMI wrapper",
-                    [find_python_headers(), find_fmi2_headers()], FLAGS, (),
+                    [find_python_headers(), find_fmi2_headers()], flags, (),
                     generated={"slave_loader.h": slave_loader_header(Path(loader))})
 
 
 def compile_loader(build_dir: Path, *, source: Path = LOADER_SOURCE) -> Path:
-    """Compile the loader into ``build_dir/native/fmi2_loader.so`` (as :func:`compile_wrapper`)."""
+    """Compile the loader into ``build_dir/native/fmi2_loader.so`` (as :func:`compile_wrapper`),
+    for the wrapper of the same build (:func:`wrapper_id`)."""
+    flags = (*LOADER_FLAGS, f'-DDMSERVO_WRAPPER_ID="{wrapper_id()}"')
     return _compile(Path(source), Path(build_dir) / "native" / "fmi2_loader.so", "the FMUs' Python loader",
-                    [find_fmi2_headers()], LOADER_FLAGS, LOADER_LIBS)
+                    [find_fmi2_headers()], flags, LOADER_LIBS)
 
 
 def find_libpython() -> Path | None:

@@ -21,6 +21,24 @@
  *   5. libpython3.X.so.1.0 in /usr/local/lib, /usr/lib/x86_64-linux-gnu, /usr/lib64, /usr/lib.
  * An override (1, 2) that does not load is an error, not a reason to try the others. When
  * nothing loads, fmi2Instantiate logs every place searched and what to install, and returns NULL.
+ * A library is made global only once it is a libpython of that version (Py_GetVersion).
+ *
+ * Trust (3-5; the overrides are the user's own choice): the record travels with the FMU to other
+ * machines, where its paths may not exist, or may have been created by someone else; and whatever
+ * this loader loads, or starts Python as (a venv's pyvenv.cfg and site-packages: any .pth file in
+ * it runs), runs with the host's rights. So a path found by the search is used only if it, every
+ * folder above it and, through links, every folder and file it leads to are owned by root or by
+ * this user and are not writable by group or others, except a folder with the sticky bit (/tmp):
+ * the rule dmservo_fmu_common.cachedir applies to its cache folders. A candidate refused for trust
+ * is skipped, and the reason logged at fmi2Warning when another one loads (with the search list
+ * when none does).
+ *
+ * One wrapper per build in a process: every fmi2Instantiate of a fresh extraction loads this
+ * library anew, from its own folder; the wrapper, once loaded, stays (RTLD_NODELETE, below). So a
+ * wrapper of the same build (DMSERVO_WRAPPER_ID, a digest of its sources and flags, compiled into
+ * both libraries) already in the process, from any earlier extraction of any FMU of the build, is
+ * used instead of loading this folder's copy: a host that loads FMUs for ever does not map one
+ * more wrapper per load.
  *
  * Which interpreter starts: the wrapper starts Python as if it were the chosen executable
  * (PyConfig.executable), so a virtual environment's python brings its site-packages exactly as
@@ -28,24 +46,30 @@
  *
  * Build (done by dmservo.native.compile_loader; X.Y is the Python the wrapper was built for):
  *     gcc -O2 -shared -fPIC -std=c99 -Wall -Wextra -Werror -fvisibility=hidden \
- *         -DDMSERVO_PY_VERSION='"X.Y"' -I<fmpy>/c-code fmi2_loader.c -o fmi2_loader.so -ldl -pthread
+ *         -DDMSERVO_PY_VERSION='"X.Y"' -DDMSERVO_WRAPPER_ID='"<id>"' -I<fmpy>/c-code fmi2_loader.c \
+ *         -o fmi2_loader.so -ldl -pthread
  */
 #define _GNU_SOURCE /* dladdr, realpath */
 #include <dlfcn.h>
 #include <errno.h>
 #include <limits.h>
+#include <link.h>
 #include <pthread.h>
 #include <stdarg.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
 #include <sys/stat.h>
+#include <sys/types.h>
 #include <unistd.h>
 
 #include "fmi2Functions.h"
 
 #ifndef DMSERVO_PY_VERSION
 #error "compile with -DDMSERVO_PY_VERSION='\"3.11\"' (the Python the wrapper was built for)"
+#endif
+#ifndef DMSERVO_WRAPPER_ID
+#error "compile with -DDMSERVO_WRAPPER_ID='\"<id>\"' (dmservo/native.py: the wrapper's identity)"
 #endif
 #define LIBPYTHON "libpython" DMSERVO_PY_VERSION ".so.1.0"
 #define PYTHON_EXE "python" DMSERVO_PY_VERSION
@@ -72,6 +96,8 @@ static struct {
 static pthread_mutex_t load_lock = PTHREAD_MUTEX_INITIALIZER;
 static int loaded;            /* the wrapper is loaded and api filled (under load_lock) */
 static char failure[8192];    /* why the last attempt failed: what was searched */
+static char notes[4096];      /* candidates refused for trust in the last attempt, logged if it succeeded */
+static int no_python;         /* the last attempt failed because no usable Python was found */
 
 typedef struct {
     char executable[PATH_MAX], libpython[PATH_MAX], prefix[PATH_MAX];
@@ -105,6 +131,70 @@ static int own_folder(char *out) {
     return 1;
 }
 
+/* Why one folder or file may not be trusted (owned by someone else, writable by group or others
+ * without being a sticky folder), or NULL; a link is judged by its owner (lstat). */
+static const char *entry_problem(const char *p, char *buf, size_t n) {
+    struct stat st;
+    uid_t me = getuid();
+    if (lstat(p, &st) != 0) {
+        snprintf(buf, n, "%s: %s", p, strerror(errno));
+        return buf;
+    }
+    if (st.st_uid != 0 && st.st_uid != me) {
+        snprintf(buf, n, "%s is owned by uid %u, neither this user (uid %u) nor root", p, (unsigned)st.st_uid,
+                 (unsigned)me);
+        return buf;
+    }
+    if (!S_ISLNK(st.st_mode) && (st.st_mode & (S_IWGRP | S_IWOTH)) && !(S_ISDIR(st.st_mode) && (st.st_mode & S_ISVTX))) {
+        snprintf(buf, n, "%s is writable by group or others (mode %o)", p, (unsigned)(st.st_mode & 07777));
+        return buf;
+    }
+    return NULL;
+}
+
+/* Why the folders and file along the absolute `path` (as written, not resolved: "/", "/a",
+ * "/a/b", ...) may not be trusted, or NULL (the reason in buf). */
+static const char *chain_problem(const char *path, char *buf, size_t n) {
+    char p[PATH_MAX];
+    size_t len, end;
+    if (snprintf(p, sizeof p, "%s", path) >= (int)sizeof p || p[0] != '/') {
+        snprintf(buf, n, "%s is not an absolute path", path);
+        return buf;
+    }
+    if (entry_problem("/", buf, n)) return buf;
+    len = strlen(p);
+    for (end = 2; end <= len; end++) {
+        char saved;
+        const char *why;
+        if (end < len && p[end] != '/') continue;
+        if (p[end - 1] == '/') continue; /* "//", or a trailing slash: the same folder again */
+        saved = p[end];
+        p[end] = '\0';
+        why = entry_problem(p, buf, n);
+        p[end] = saved;
+        if (why) return buf;
+    }
+    return NULL;
+}
+
+/* Why `path` may not be used as a Python found by the search (see the file comment), or NULL:
+ * the path as written and the path its links resolve to. */
+static const char *trust_problem(const char *path, char *buf, size_t n) {
+    char real[PATH_MAX];
+    if (chain_problem(path, buf, n)) return buf;
+    if (!realpath(path, real)) {
+        snprintf(buf, n, "%s: %s", path, strerror(errno));
+        return buf;
+    }
+    return strcmp(real, path) ? chain_problem(real, buf, n) : NULL;
+}
+
+/* A candidate of the search refused for trust: noted for the log and the search list. */
+static void refuse(const char *what, const char *why) {
+    add(failure, sizeof failure, "\n  %s: not used: %s", what, why);
+    add(notes, sizeof notes, "%snot using %s: %s", notes[0] ? "; " : "", what, why);
+}
+
 /* The libpython of the installation the executable exe belongs to: <prefix>/lib[/<multiarch>|64]. */
 static int libpython_of(const char *exe, Python *py) {
     static const char *const LIBDIRS[] = {"lib", "lib/x86_64-linux-gnu", "lib64"};
@@ -126,18 +216,55 @@ static int libpython_of(const char *exe, Python *py) {
     return 0;
 }
 
-/* dlopen(libpython, RTLD_GLOBAL); notes the outcome in `failure`. */
+/* dlopen(libpython) locally, checked to be a libpython of this version (a library that is not
+ * would otherwise lend its symbols to every later library), then made global; notes the outcome
+ * in `failure`. */
 static int open_python(const Python *py, const char *what) {
-    void *h;
+    void *h, *global;
+    const char *(*version)(void);
+    const char *v;
+    size_t want = strlen(DMSERVO_PY_VERSION);
     if (!is_file(py->libpython)) {
         add(failure, sizeof failure, "\n  %s: %s: no such file", what, py->libpython);
         return 0;
     }
-    if (!(h = dlopen(py->libpython, RTLD_NOW | RTLD_GLOBAL | RTLD_NODELETE))) {
+    if (!(h = dlopen(py->libpython, RTLD_NOW | RTLD_LOCAL))) {
+        add(failure, sizeof failure, "\n  %s: %s", what, dlerror());
+        return 0;
+    }
+    *(void **)&version = dlsym(h, "Py_GetVersion");
+    if (!version || !dlsym(h, "Py_IsInitialized")) {
+        add(failure, sizeof failure, "\n  %s: %s is not a libpython (it has no Py_GetVersion)", what, py->libpython);
+        dlclose(h);
+        return 0;
+    }
+    v = version(); /* a static string, safe before Python starts */
+    if (strncmp(v, DMSERVO_PY_VERSION, want) != 0 || v[want] != '.') {
+        add(failure, sizeof failure, "\n  %s: %s is Python %.20s, not %s", what, py->libpython, v, DMSERVO_PY_VERSION);
+        dlclose(h);
+        return 0;
+    }
+    global = dlopen(py->libpython, RTLD_NOW | RTLD_GLOBAL | RTLD_NODELETE | RTLD_NOLOAD);
+    dlclose(h);
+    if (!global) {
         add(failure, sizeof failure, "\n  %s: %s", what, dlerror());
         return 0;
     }
     return 1;
+}
+
+/* The first found of `paths` (the executable, libpython, prefix of a candidate) that may not be
+ * trusted, with the reason in buf; NULL when all may (a missing one is left to the caller). */
+static const char *candidate_problem(const Python *py, char *buf, size_t n) {
+    const char *paths[3];
+    size_t i;
+    struct stat st;
+    paths[0] = py->libpython;
+    paths[1] = py->executable;
+    paths[2] = py->executable[0] && is_file(py->executable) ? "" : py->prefix; /* the home, without an executable */
+    for (i = 0; i < 3; i++)
+        if (paths[i][0] && stat(paths[i], &st) == 0 && trust_problem(paths[i], buf, n)) return buf;
+    return NULL;
 }
 
 /* fmi2_python.txt: "key=value" lines written by dmservo build (dmservo/fmubuild.py). */
@@ -185,7 +312,11 @@ static int find_python(const char *folder, Python *py) {
     }
     add(failure, sizeof failure, "\n  DMSERVO_PYTHON: not set");
     if (read_record(folder, py)) {
-        if (open_python(py, "the Python the FMU was built with")) {
+        char why[PATH_MAX + 128], what[PATH_MAX + 64];
+        snprintf(what, sizeof what, "the Python the FMU was built with (%s)", py->executable[0] ? py->executable : py->libpython);
+        if (candidate_problem(py, why, sizeof why)) {
+            refuse(what, why);
+        } else if (open_python(py, "the Python the FMU was built with")) {
             if (!is_file(py->executable)) py->executable[0] = '\0'; /* moved: start from its prefix */
             return 1;
         }
@@ -196,29 +327,84 @@ static int find_python(const char *folder, Python *py) {
         char *dirs = strdup(path ? path : ""), *save = NULL, *d;
         int found = 0;
         for (d = dirs ? strtok_r(dirs, ":", &save) : NULL; d && !found; d = strtok_r(NULL, ":", &save)) {
+            char why[PATH_MAX + 128], abs[PATH_MAX];
             snprintf(candidate, sizeof candidate, "%s/%s", *d ? d : ".", PYTHON_EXE);
-            if (access(candidate, X_OK) == 0 && libpython_of(candidate, py))
-                found = open_python(py, "python" DMSERVO_PY_VERSION " on PATH");
+            if (access(candidate, X_OK) != 0 || !libpython_of(candidate, py)) continue;
+            /* a relative PATH entry is judged where it leads from here */
+            if (candidate[0] != '/' && realpath(candidate, abs)) set(py->executable, abs);
+            if (candidate_problem(py, why, sizeof why)) refuse(candidate, why);
+            else found = open_python(py, "python" DMSERVO_PY_VERSION " on PATH");
         }
         free(dirs);
         if (found) return 1;
         add(failure, sizeof failure, "\n  %s on PATH: none with a %s in its installation", PYTHON_EXE, LIBPYTHON);
     }
     for (i = 0; i < sizeof FIXED_BIN / sizeof *FIXED_BIN; i++) {
+        char why[PATH_MAX + 128];
         snprintf(candidate, sizeof candidate, "%s/%s", FIXED_BIN[i], PYTHON_EXE);
-        if (access(candidate, X_OK) == 0 && libpython_of(candidate, py) && open_python(py, candidate)) return 1;
+        if (access(candidate, X_OK) != 0 || !libpython_of(candidate, py)) continue;
+        if (candidate_problem(py, why, sizeof why)) refuse(candidate, why);
+        else if (open_python(py, candidate)) return 1;
     }
     add(failure, sizeof failure, "\n  %s, %s: no %s with a %s", FIXED_BIN[0], FIXED_BIN[1], PYTHON_EXE, LIBPYTHON);
     memset(py, 0, sizeof *py);
     for (i = 0; i < sizeof FIXED_LIB / sizeof *FIXED_LIB; i++) {
+        char why[PATH_MAX + 128];
         snprintf(py->libpython, PATH_MAX, "%s/%s", FIXED_LIB[i], LIBPYTHON);
-        if (open_python(py, "a usual place")) return 1;
+        if (is_file(py->libpython) && candidate_problem(py, why, sizeof why)) refuse(py->libpython, why);
+        else if (open_python(py, "a usual place")) return 1;
     }
     py->libpython[0] = '\0';
     return 0;
 }
 
-/* Loads Python if needed, then the wrapper; 1 on success, else 0 with `failure` filled. */
+/* dl_iterate_phdr's callback: the names of the loaded objects that are some FMU's wrapper. */
+typedef struct {
+    char **names;
+    size_t n, cap;
+} Names;
+
+static int collect_wrapper(struct dl_phdr_info *info, size_t size, void *data) {
+    Names *found = data;
+    const char *name = info->dlpi_name;
+    size_t len = name ? strlen(name) : 0, tail = strlen("/" WRAPPER_FILE);
+    (void)size;
+    if (len <= tail || strcmp(name + len - tail, "/" WRAPPER_FILE)) return 0;
+    if (found->n == found->cap) {
+        size_t cap = found->cap ? 2 * found->cap : 8;
+        char **more = realloc(found->names, cap * sizeof *more);
+        if (!more) return 1;
+        found->names = more;
+        found->cap = cap;
+    }
+    if ((found->names[found->n] = strdup(name))) found->n++;
+    return 0;
+}
+
+/* A wrapper of this build already loaded in the process (by an earlier extraction of this or
+ * another FMU of the build; its file may be gone: dlopen finds a loaded object by name first), as
+ * a new handle, or NULL. Only one whose dmservo_fmi2_python_id is this loader's is taken. */
+static void *loaded_wrapper(void) {
+    Names found = {NULL, 0, 0};
+    void *h = NULL;
+    size_t i;
+    dl_iterate_phdr(collect_wrapper, &found); /* names only: no dlopen inside the iteration */
+    for (i = 0; i < found.n; i++) {
+        if (!h) {
+            void *candidate = dlopen(found.names[i], RTLD_NOW | RTLD_LOCAL | RTLD_NOLOAD);
+            const char *id = candidate ? (const char *)dlsym(candidate, "dmservo_fmi2_python_id") : NULL;
+            if (id && !strcmp(id, DMSERVO_WRAPPER_ID)) h = candidate;
+            else if (candidate) dlclose(candidate);
+        }
+        free(found.names[i]);
+    }
+    free(found.names);
+    dlerror(); /* a failed dlsym above is no error of this load */
+    return h;
+}
+
+/* Loads Python if needed, then the wrapper; 1 on success, else 0 with `failure` filled (and
+ * `no_python` set when no usable Python was found). */
 static int load(void) {
     char folder[PATH_MAX], wrapper[PATH_MAX];
     Python py;
@@ -227,6 +413,8 @@ static int load(void) {
     int (*is_initialized)(void);
     void (*start_as)(const char *, const char *);
     failure[0] = '\0';
+    notes[0] = '\0';
+    no_python = 0;
     if (!own_folder(folder)) {
         snprintf(failure, sizeof failure, "cannot tell the folder of the FMU's binary (dladdr failed)");
         return 0;
@@ -234,20 +422,27 @@ static int load(void) {
     memset(&py, 0, sizeof py);
     if (!(is_initialized = (int (*)(void))dlsym(RTLD_DEFAULT, "Py_IsInitialized"))) {
         /* a C host: no Python in the process yet */
-        if (!find_python(folder, &py)) return 0;
+        if (!find_python(folder, &py)) {
+            no_python = 1;
+            return 0;
+        }
         started_here = 1;
     } else if (!is_initialized()) {
         /* libpython preloaded into a C host: if it is the one the FMU was built with, start as
          * that build's python (its venv's packages) instead of a bare interpreter */
         Dl_info info;
-        char loaded_lib[PATH_MAX], recorded_lib[PATH_MAX];
+        char loaded_lib[PATH_MAX], recorded_lib[PATH_MAX], why[PATH_MAX + 128];
         Python rec;
         memset(&rec, 0, sizeof rec);
         if (dladdr((void *)is_initialized, &info) && info.dli_fname && realpath(info.dli_fname, loaded_lib)
             && read_record(folder, &rec) && realpath(rec.libpython, recorded_lib) && !strcmp(loaded_lib, recorded_lib)
             && is_file(rec.executable)) {
-            py = rec;
-            started_here = 1;
+            if (candidate_problem(&rec, why, sizeof why)) {
+                refuse("the Python the FMU was built with", why);
+            } else {
+                py = rec;
+                started_here = 1;
+            }
         }
         failure[0] = '\0';
     }
@@ -256,8 +451,14 @@ static int load(void) {
         return 0;
     }
     /* RTLD_NODELETE: Python keeps pointers into the wrapper (its objects' code) after a dlclose */
-    if (!(h = dlopen(wrapper, RTLD_NOW | RTLD_LOCAL | RTLD_NODELETE))) {
-        snprintf(failure, sizeof failure, "cannot load the FMU's Python wrapper %s: %s", wrapper, dlerror());
+    if (!(h = loaded_wrapper()) && !(h = dlopen(wrapper, RTLD_NOW | RTLD_LOCAL | RTLD_NODELETE))) {
+        const char *err = dlerror();
+        int oom = errno == ENOMEM || (err && strstr(err, "Cannot allocate memory"));
+        failure[0] = '\0';
+        add(failure, sizeof failure, "cannot load the FMU's Python wrapper %s: %s%s%s%s", wrapper,
+                 err ? err : "unknown error",
+                 oom ? " (the process is out of memory, or of memory mappings: see vm.max_map_count)" : "",
+                 started_here ? "; Python was loaded from " : "", started_here ? py.libpython : "");
         return 0;
     }
 #define RESOLVE(name)                                                                               \
@@ -287,25 +488,37 @@ const char *fmi2GetVersion(void) { return fmi2Version; }
 fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2String fmuGUID,
                               fmi2String fmuResourceLocation, const fmi2CallbackFunctions *functions,
                               fmi2Boolean visible, fmi2Boolean loggingOn) {
-    int ok;
+    int ok, first = 0, searched;
+    char skipped[sizeof notes], why[sizeof failure];
+    const char *name = instanceName ? instanceName : "";
+    int logs = functions && functions->logger;
     pthread_mutex_lock(&load_lock);
-    ok = loaded || (loaded = load());
+    if (!(ok = loaded)) ok = loaded = first = load();
+    snprintf(skipped, sizeof skipped, "%s", first ? notes : "");
+    snprintf(why, sizeof why, "%s", ok ? "" : failure);
+    searched = no_python;
     pthread_mutex_unlock(&load_lock);
     if (!ok) {
-        if (functions && functions->logger)
-            functions->logger(functions->componentEnvironment, instanceName ? instanceName : "", fmi2Error,
-                              "logStatusError",
+        if (!logs) return NULL;
+        if (searched)
+            functions->logger(functions->componentEnvironment, name, fmi2Error, "logStatusError",
                               "%s%s%s", "fmi2Instantiate: this FMU runs its model in Python " DMSERVO_PY_VERSION
                               " inside the importing process, and no usable Python " DMSERVO_PY_VERSION
                               " was found. Searched:",
-                              failure,
+                              why,
                               "\nInstall Python " DMSERVO_PY_VERSION " with its shared library (Debian: apt-get "
                               "install libpython" DMSERVO_PY_VERSION "; a source or pyenv build: configure "
                               "--enable-shared) and the FMU's packages (python" DMSERVO_PY_VERSION " -m pip "
                               "install numpy pythonfmu==0.7.0), or set DMSERVO_PYTHON to such a python "
                               "executable (DMSERVO_LIBPYTHON to its libpython if it lives elsewhere).");
+        else
+            functions->logger(functions->componentEnvironment, name, fmi2Error, "logStatusError",
+                              "fmi2Instantiate: %s", why);
         return NULL;
     }
+    if (skipped[0] && logs) /* a candidate refused for trust: the host hears why another was used */
+        functions->logger(functions->componentEnvironment, name, fmi2Warning, "logStatusWarning",
+                          "fmi2Instantiate: %s", skipped);
     return api.Instantiate(instanceName, fmuType, fmuGUID, fmuResourceLocation, functions, visible, loggingOn);
 }
 

@@ -20,7 +20,7 @@
  *
  * Build (done by dmservo.native.compile_wrapper):
  *     gcc -O2 -shared -fPIC -std=c99 -Wall -Wextra -Werror -fvisibility=hidden \
- *         -I<python include> -I<fmpy>/c-code fmi2_python.c -o fmi2_python.so
+ *         -DDMSERVO_WRAPPER_ID='"<id>"' -I<python include> -I<fmpy>/c-code fmi2_python.c -o fmi2_python.so
  */
 #include <Python.h> /* first: it sets the feature-test macros */
 
@@ -341,6 +341,14 @@ static char *read_module_name(Instance *c) {
 /* Python is initialized once per process; the lock guards it and the interpreter to start as. */
 static pthread_mutex_t py_init_lock = PTHREAD_MUTEX_INITIALIZER;
 static char py_executable[PATH_MAX], py_home[PATH_MAX];
+
+#ifndef DMSERVO_WRAPPER_ID
+#error "compile with -DDMSERVO_WRAPPER_ID='\"<id>\"' (dmservo/native.py: the wrapper's identity)"
+#endif
+/* The identity of this build of the wrapper (a digest of its sources and flags, dmservo/native.py):
+ * the loader of any FMU of the same build uses this copy when it is already in the process
+ * rather than load its own (fmi2_loader.c, "One wrapper per build"). */
+__attribute__((visibility("default"))) const char dmservo_fmi2_python_id[] = DMSERVO_WRAPPER_ID;
 
 /* Called by the loader (fmi2_loader.c) when it loaded libpython into a process that had none:
  * the python executable to start as (a venv's python brings its site-packages, as when it runs a
