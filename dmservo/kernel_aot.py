@@ -11,7 +11,10 @@ What is compiled: the bytes of ``kernel.py`` itself, in Cython's pure-Python mod
 types of ``kernel.pxd`` beside it (the physics stays written once, in Python; the ``.pxd`` holds
 only declarations), plus a two-line record appended at the end of the compiled copy:
 ``SOURCE_SHA256`` (the SHA-256 of ``kernel.py``'s bytes, which the loader compares with the
-``kernel.py`` beside the module before it uses it) and ``BACKEND`` (what compiled it). The module
+``kernel.py`` beside the module before it uses it) and ``BACKEND`` (what compiled it). Beside the
+module the FMU carries ``_kernel_aot.sha256``, the library's own SHA-256: the loader loads only a
+private copy whose bytes match it (a truncated library, mapped as it is, would kill the host with
+SIGBUS when a page past its end is touched). The module
 is named ``_kernel_aot``: an extension's init function is ``PyInit_<last name component>``, and
 the FMU's isolating loader imports it as ``_dmservo_fmu_<digest>.dmservo_plant._kernel_aot``.
 
@@ -68,6 +71,9 @@ KERNEL = PLANT_DIR / "kernel.py"
 PXD = PLANT_DIR / "kernel.pxd"
 #: the module's import name inside dmservo_plant (kernel_loader.AOT_MODULE says the same)
 MODULE = "_kernel_aot"
+#: the record shipped beside the module, ``<sha256>  <file name>`` (kernel_loader.AOT_RECORD says the
+#: same): the loader checks the module's bytes against it on a private copy before it loads that copy
+RECORD = f"{MODULE}.sha256"
 DIRECTIVES = {"boundscheck": False, "wraparound": False, "initializedcheck": False, "infer_types": True,
               "cpow": True}
 CFLAGS = ("-O2", "-fno-strict-aliasing", "-ffp-contract=off", "-shared", "-fPIC")
@@ -188,6 +194,21 @@ def compile_kernel(build_dir: Path) -> Path:
     return target
 
 
+def record_text(library: Path) -> str:
+    """The text of :data:`RECORD` for the compiled ``library``: its SHA-256 and file name."""
+    return f"{hashlib.sha256(library.read_bytes()).hexdigest()}  {library.name}\n"
+
+
 def resources(build_dir: Path) -> dict[str, Path]:
-    """The plant FMU's extra resources: ``{path under resources/: file}``."""
-    return {f"dmservo_plant/{MODULE}{ext_suffix()}": compile_kernel(build_dir)}
+    """The plant FMU's extra resources: ``{path under resources/: file}``: the compiled kernel and
+    its record (:data:`RECORD`)."""
+    library = compile_kernel(build_dir)
+    record = library.with_name(RECORD)
+    text = record_text(library)
+    try:
+        current = record.read_text()
+    except (OSError, UnicodeDecodeError):
+        current = None
+    if current != text:
+        write_atomic(record, text)
+    return {f"dmservo_plant/{library.name}": library, f"dmservo_plant/{RECORD}": record}

@@ -472,7 +472,7 @@ def test_when_code_cannot_be_isolated_the_instance_is_refused_naming_both(probe_
     digest_a = loader.content_digest(str(first.folder / "resources"))
     other = variant(probe_fmu, tmp_path / "other.fmu", scale=13.0)
     real = loader.content_digest
-    monkeypatch.setattr(loader, "content_digest", lambda r: digest_a[:16] + "f" * 48)  # same name, other code
+    monkeypatch.setattr(loader, "content_digest", lambda r, digests=None: digest_a[:16] + "f" * 48)  # same name, other code
     with pytest.raises(Exception, match="Failed to instantiate"):
         opened(other, "collide_b", start=False)
     text = messages("collide_b")[0]

@@ -232,9 +232,12 @@ def test_a_copy_of_the_package_with_the_aot_module_beside_it_uses_it(aot, tmp_pa
     # as a regular package (not an FMU's private one): found beside kernel.py, checked, numba not imported
     import shutil
 
+    from dmservo.kernel_aot import RECORD, record_text
+
     where = tmp_path / "copy"
     shutil.copytree(PLANT_DIR, where / "dmservo_plant", ignore=shutil.ignore_patterns("__pycache__"))
     shutil.copyfile(aot.origin, where / "dmservo_plant" / aot.origin.name)
+    (where / "dmservo_plant" / RECORD).write_text(record_text(aot.origin))  # as dmservo build ships it
     r = _subprocess(_PLANT_RUN.format(prelude=f"sys.path.insert(0, {str(where)!r})"), {}, where)
     assert r["package"].startswith(str(where)) and r["backend"].startswith("aot (Cython")
     assert r["origin"] == str(where / "dmservo_plant" / aot.origin.name)
@@ -272,6 +275,12 @@ _NO_NUMBA = "sys.modules['numba'] = None  # import numba raises ImportError"
 _OTHER_PYTHON = """for f in plant.glob("_kernel_aot.*.so"):
         f.rename(f.with_name("_kernel_aot.cpython-39-x86_64-linux-gnu.so"))"""
 _OTHER_SOURCE = """(plant / "kernel.py").write_bytes((plant / "kernel.py").read_bytes() + b"# changed after the build\\n")"""
+# a library cut short: mapped as it was, its pages past the end of the file killed the host (SIGBUS)
+_TRUNCATED = """for f in plant.glob("_kernel_aot.*.so"):
+        f.write_bytes(f.read_bytes()[: f.stat().st_size // 2])"""
+_NO_AOT = """for f in plant.glob("_kernel_aot.*.so"):
+        f.unlink()"""
+_NO_RECORD = """(plant / "_kernel_aot.sha256").unlink()"""
 #: how -> (environment, prelude, tamper with the extracted FMU, kernel expected, warning expected or None)
 FMU_CASES = {
     "default": ({}, "", "", "aot", None),
@@ -292,7 +301,14 @@ FMU_CASES = {
                                                        "the plant kernel runs as plain Python, about 35 times slower "
                                                        "than compiled (the kernel compiled ahead of time "
                                                        "(_kernel_aot.cpython-"),
+    "aot truncated": ({}, "", _TRUNCATED, "numba", "the kernel compiled ahead of time (_kernel_aot.cpython-"),
+    "aot missing from the FMU": ({}, "", _NO_AOT, "numba", "the FMU has no kernel compiled ahead of time "
+                                                          "(_kernel_aot*.so beside kernel.py is missing)"),
+    "aot without its record": ({}, "", _NO_RECORD, "numba", "the kernel compiled ahead of time (_kernel_aot.cpython-"),
 }
+#: what the warning says besides, for the cases that have more to say
+FMU_WARNING_DETAIL = {"aot truncated": "is not the library the build recorded in _kernel_aot.sha256",
+                      "aot without its record": "has no readable record of its SHA-256 (_kernel_aot.sha256)"}
 
 
 @pytest.mark.integration
@@ -327,7 +343,8 @@ def test_a_fresh_fmu_instance_takes_the_right_kernel(built_fmus, tmp_path, how):
         if kind == "python":
             assert message.endswith("-m pip install numba"), message
         else:
-            assert "rebuild the FMU with this Python (dmservo build)" in message
+            assert "rebuild the FMU" in message and "(dmservo build)" in message, message
+            assert FMU_WARNING_DETAIL.get(how, "") in message, message
             assert message.endswith("the plant kernel is compiled by numba instead (its first use on this machine "
                                     "compiles it for seconds, then it is cached)"), message
     # the same numbers as the plant's integrator here, with the FMU's tolerances

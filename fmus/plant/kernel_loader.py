@@ -6,10 +6,12 @@ Which kernel, in this order (:func:`backend`):
    ``dmservo build`` compiles from ``kernel.py`` with Cython (``dmservo/kernel_aot.py``) and ships
    in the plant FMU. Nothing is compiled and numba is not imported: loading it takes milliseconds.
    It is used only if it loads in this interpreter (its file suffix names the CPython version and
-   platform it was built for; a file for another one is not even tried) and if it was built from
-   exactly the ``kernel.py`` beside it (the SHA-256 recorded in the module at build time).
+   platform it was built for; a file for another one is not even tried), if its bytes are those
+   recorded at build time beside it (``_kernel_aot.sha256``: checked on a private copy, which is
+   what is loaded; a truncated library mapped as it is would kill the host with SIGBUS) and if it
+   was built from exactly the ``kernel.py`` beside it (the SHA-256 recorded in the module).
    A checkout has no such module (``dmservo build`` puts it into the FMU only): there the order
-   starts at numba, without a word.
+   starts at numba, without a word; in an FMU a missing one is a fallback like any other.
 2. **numba**: ``kernel.py`` compiled at its first call, cached (below).
 3. **python**: ``kernel.py`` run as plain Python on lists, about 35 times slower.
 
@@ -38,9 +40,14 @@ source's, and the module is compiled from the FMU's own source bytes (``compile`
 never from a ``.pyc`` that Python's import would pick up beside the copy (a ``.pyc`` header holds
 only the source's size and stamp, both known to anyone).  If no cache folder can be trusted the
 kernel is imported in place (compiled at each start) and a warning says so.
+
+Every file is read once, when this module is imported (:class:`Shipped`): the instances of an FMU
+share this module, and the folder it was imported from is the first instance's, which its host
+may delete and someone else re-create under the same name.
 """
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import importlib
 import importlib.machinery
@@ -48,6 +55,7 @@ import importlib.util
 import logging
 import os
 import sys
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -57,6 +65,8 @@ from dmservo_fmu_common.atomic import replacing
 SOURCE = Path(__file__).with_name("kernel.py")
 #: the ahead-of-time kernel's import name in this package (dmservo/kernel_aot.py builds it)
 AOT_MODULE = "_kernel_aot"
+#: beside it, the build's record of its bytes: ``<sha256>  <file name>`` (dmservo/kernel_aot.py)
+AOT_RECORD = AOT_MODULE + ".sha256"
 #: the kernels, in the order they are tried
 KINDS = ("aot", "numba", "python")
 #: the plain-Python kernel's time over numba's per 10 ms step of the plant (docs/benchmarks.md,
@@ -119,6 +129,39 @@ def aot_files(folder: Path | None = None) -> list[Path]:
                       and f.suffix in (".so", ".pyd", ".dylib") and f.is_file())
     except OSError:
         return []
+
+
+class Shipped:
+    """What the folder of kernel.py holds, read once (see the module doc): the source's bytes, the
+    ahead-of-time kernel for this interpreter (its bytes) and the build's record of them; whether
+    the folder is an FMU's resources (``slavemodule.txt`` above it: a missing kernel is then a
+    fallback to report, not a checkout's normal case)."""
+
+    def __init__(self, folder: Path):
+        self.folder = folder
+        self.source = (folder / "kernel.py").read_bytes()
+        self.in_fmu = (folder.parent / "slavemodule.txt").is_file()
+        self.aot_names = [f.name for f in aot_files(folder)]
+        self.aot_name = next((AOT_MODULE + suffix for suffix in importlib.machinery.EXTENSION_SUFFIXES
+                              if AOT_MODULE + suffix in self.aot_names), None)
+        self.aot_bytes = (folder / self.aot_name).read_bytes() if self.aot_name else None
+        try:
+            self.record = (folder / AOT_RECORD).read_text(encoding="ascii") if self.aot_name else None
+        except (OSError, UnicodeDecodeError):
+            self.record = None
+
+    def aot_problem(self) -> str | None:
+        """Why the ahead-of-time kernel's bytes are not those the build recorded, or None."""
+        if self.record is None:
+            return (f"the kernel compiled ahead of time ({self.aot_name}) has no readable record of its SHA-256 "
+                    f"({AOT_RECORD}) beside it, so it cannot be checked before it is loaded")
+        digest, _, name = self.record.strip().partition("  ")
+        got = hashlib.sha256(self.aot_bytes).hexdigest()
+        if name != self.aot_name or digest != got:
+            return (f"the kernel compiled ahead of time ({self.aot_name}, {len(self.aot_bytes)} bytes) is not the "
+                    f"library the build recorded in {AOT_RECORD} (SHA-256 {got[:16]}..., recorded "
+                    f"{digest[:16] or 'none'}... for {name or 'no file'}): truncated or changed since the build")
+        return None
 
 
 def stable_copy(source: bytes) -> Path | None:
@@ -206,27 +249,57 @@ class Backend:
 
 
 def _load_aot() -> Backend:
-    """The ahead-of-time kernel beside kernel.py, checked: for this interpreter, from this kernel.py."""
-    files = aot_files()
-    if not files:
+    """The ahead-of-time kernel beside kernel.py, checked: for this interpreter, the bytes the build
+    recorded (loaded from a private copy of them), from this kernel.py."""
+    shipped = _SHIPPED
+    if not shipped.aot_names:
+        if shipped.in_fmu:
+            raise KernelUnavailable(f"the FMU has no kernel compiled ahead of time ({AOT_MODULE}*.so beside "
+                                    f"{SOURCE.name} is missing): rebuild the FMU (dmservo build)")
         raise _NotShipped(f"no {AOT_MODULE} module beside {SOURCE} (dmservo build compiles it into the plant FMU)")
-    path = next((p for p in (SOURCE.with_name(AOT_MODULE + suffix)
-                             for suffix in importlib.machinery.EXTENSION_SUFFIXES) if p.is_file()), None)
-    if path is None:
-        raise KernelUnavailable(f"the kernel compiled ahead of time ({', '.join(f.name for f in files)}) is for another "
-                                f"Python than this {_interpreter()}: rebuild the FMU with this Python "
+    if shipped.aot_name is None:
+        raise KernelUnavailable(f"the kernel compiled ahead of time ({', '.join(shipped.aot_names)}) is for "
+                                f"another Python than this {_interpreter()}: rebuild the FMU with this Python "
                                 "(dmservo build)")
-    return load_aot(path, f"{_PACKAGE}.{AOT_MODULE}")
+    problem = shipped.aot_problem()
+    if problem:
+        raise KernelUnavailable(f"{problem}: rebuild the FMU (dmservo build)")
+    with _private_copy(shipped.aot_bytes, shipped.aot_name) as copy:
+        b = load_aot(copy, f"{_PACKAGE}.{AOT_MODULE}", source=shipped.source, shown=shipped.aot_name)
+    origin = SOURCE.with_name(shipped.aot_name)
+    b.kernel.__file__ = str(origin)  # the copy is gone; the module came from the FMU's file
+    return Backend(b.kernel, origin, "aot")
 
 
-def load_aot(path: Path, name: str | None = None) -> Backend:
+@contextlib.contextmanager
+def _private_copy(data: bytes, name: str):
+    """A file of this user's alone holding ``data`` (in the trusted cache folder, else a new
+    private temporary folder), removed when the block ends: once loaded, a library stays mapped."""
+    folder = cachedir.cache_folder("plant-kernel")
+    made = None
+    if folder is None:
+        made = folder = Path(tempfile.mkdtemp(prefix="dmservo_kernel_aot_"))
+    fd, path = tempfile.mkstemp(prefix=".", suffix="." + name, dir=folder)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+        yield Path(path)
+    finally:
+        os.unlink(path)
+        if made is not None:
+            os.rmdir(made)
+
+
+def load_aot(path: Path, name: str | None = None, source: bytes | None = None, shown: str | None = None) -> Backend:
     """The ahead-of-time kernel in the extension file ``path``, imported as ``name`` (default: a
-    name of its own, for tests and benchmarks), if it was built from this ``kernel.py``.
+    name of its own, for tests and benchmarks), if it was built from ``source`` (default: the bytes
+    of :data:`SOURCE`); ``shown`` is the file name the messages give (default ``path``'s).
 
     The last component of ``name`` must be ``_kernel_aot`` (the extension's ``PyInit__kernel_aot``).
     Raises :class:`KernelUnavailable` when it does not load or was built from another source."""
     path = Path(path)
-    expected = hashlib.sha256(SOURCE.read_bytes()).hexdigest()
+    shown = shown or path.name
+    expected = hashlib.sha256(SOURCE.read_bytes() if source is None else source).hexdigest()
     name = name or f"{_PACKAGE}._aot_{hashlib.sha256(str(path).encode()).hexdigest()[:12]}.{AOT_MODULE}"
     module = sys.modules.get(name)
     if module is None:
@@ -236,7 +309,7 @@ def load_aot(path: Path, name: str | None = None) -> Backend:
             module = importlib.util.module_from_spec(spec)
             spec.loader.exec_module(module)
         except Exception as exc:  # ImportError (undefined symbol, wrong ELF), or anything its init raised
-            raise KernelUnavailable(f"the kernel compiled ahead of time ({path.name}) does not load in this "
+            raise KernelUnavailable(f"the kernel compiled ahead of time ({shown}) does not load in this "
                                     f"{_interpreter()} ({type(exc).__name__}: {exc}): rebuild the FMU with this "
                                     "Python (dmservo build)") from exc
         finally:
@@ -246,7 +319,7 @@ def load_aot(path: Path, name: str | None = None) -> Backend:
                 del sys.modules[AOT_MODULE]
     built_from = getattr(module, "SOURCE_SHA256", None)
     if built_from != expected or getattr(module, "AOT", False) is not True:
-        raise KernelUnavailable(f"the kernel compiled ahead of time ({path.name}) was built from another kernel.py "
+        raise KernelUnavailable(f"the kernel compiled ahead of time ({shown}) was built from another kernel.py "
                                 f"(SHA-256 {str(built_from)[:16]}..., the kernel.py beside it has {expected[:16]}...): "
                                 "rebuild the FMU (dmservo build)")
     sys.modules[name] = module
@@ -257,7 +330,7 @@ def _load_numba() -> Backend:
     problem = _numba_problem()
     if problem:
         raise KernelUnavailable(problem)
-    source = SOURCE.read_bytes()
+    source = _SHIPPED.source
     path = stable_copy(source)
     if path is None:  # nowhere to write: compile in place, without a lasting cache
         module = importlib.import_module(f"{_PACKAGE}.kernel")
@@ -270,9 +343,11 @@ def _load_numba() -> Backend:
 
 
 def _load_python() -> Backend:
-    return Backend(_exec_module(f"{_PACKAGE}._kernel_python", SOURCE, force_python=True), SOURCE, "python")
+    return Backend(_exec_module(f"{_PACKAGE}._kernel_python", SOURCE, force_python=True, source=_SHIPPED.source),
+                   SOURCE, "python")
 
 
+_SHIPPED = Shipped(SOURCE.parent)
 _LOADERS = {"aot": _load_aot, "numba": _load_numba, "python": _load_python}
 _BY_KIND: dict[str, Backend] = {}
 _CHOSEN: dict[str, Backend] = {}

@@ -26,7 +26,10 @@ How (see ``fmus/common/README.md``, "Each FMU runs its own code"):
 * One finder on ``sys.meta_path`` serves the private prefixes, and only them.  It compiles each
   module from its source (never from a ``__pycache__`` it did not digest) and looks the files up
   in the most recent resources folder that still exists, so that a deleted first extraction does
-  not break a later lazy import.
+  not break a later lazy import; and it runs only bytes that are those digested (the SHA-256 of
+  each file is kept): a folder of an earlier instance, deleted by its host and re-created under
+  the same name by someone else, serves nothing.  An extension module is checked the same way
+  and against its ELF headers (a truncated library would kill the host with SIGBUS).
 * The same content (same digest) shares one loaded copy: repeated instantiation, as in sweeps,
   imports nothing again.  Different content never shares.
 * Nothing touches ``sys.path``.
@@ -64,9 +67,10 @@ def _walk_problem(path):
                              "(extract the FMU without links)")
 
 
-def content_digest(resources):
+def content_digest(resources, digests=None):
     """SHA-256 (hex) of the regular files under ``resources`` (relative names and bytes), except
-    ``__pycache__`` folders, and of this loader's version."""
+    ``__pycache__`` folders, and of this loader's version; with ``digests`` (a dict), also the
+    SHA-256 of each file by its relative name."""
     h = hashlib.sha256(b"dmservo fmu code\0" + LOADER_DIGEST.encode() + b"\0")
     for folder, dirs, files in os.walk(resources, onerror=_raise):
         dirs[:] = sorted(d for d in dirs if d != "__pycache__")
@@ -83,14 +87,48 @@ def content_digest(resources):
                 continue
             rel = os.fsencode(os.path.relpath(path, resources))
             h.update(len(rel).to_bytes(8, "little") + rel + st.st_size.to_bytes(8, "little"))
+            one = hashlib.sha256()
             with open(path, "rb") as f:
                 n = 0
                 while chunk := f.read(_CHUNK):
                     h.update(chunk)
+                    one.update(chunk)
                     n += len(chunk)
             if n != st.st_size:
                 raise FmuIsolationError(f"{path} changed while it was read")
+            if digests is not None:
+                digests[os.path.relpath(path, resources)] = one.hexdigest()
     return h.hexdigest()
+
+
+def elf_problem(data):
+    """Why the bytes of a shared library are shorter than its ELF headers say (a truncated file:
+    the pages past its end would raise SIGBUS when touched), or None (also for what is no ELF:
+    the dynamic loader then says so itself)."""
+    import struct
+
+    if data[:4] != b"\x7fELF" or len(data) < 52 or data[4] not in (1, 2) or data[5] not in (1, 2):
+        return None
+    e = "<" if data[5] == 1 else ">"
+    if data[4] == 2:  # 64-bit: e_phoff, e_shoff; e_phentsize, e_phnum, e_shentsize, e_shnum
+        if len(data) < 64:
+            return f"{len(data)} bytes, shorter than an ELF header"
+        phoff, shoff = struct.unpack_from(e + "QQ", data, 32)
+        phentsize, phnum, shentsize, shnum = struct.unpack_from(e + "HHHH", data, 54)
+        segment = e + "4xIQ16xQ"  # p_offset, p_filesz of a program header (p_flags skipped)
+    else:
+        phoff, shoff = struct.unpack_from(e + "II", data, 28)
+        phentsize, phnum, shentsize, shnum = struct.unpack_from(e + "HHHH", data, 42)
+        segment = e + "4xI8xI"
+    need = max(phoff + phnum * phentsize, shoff + shnum * shentsize)
+    if need <= len(data):
+        for i in range(phnum):
+            fields = struct.unpack_from(segment, data, phoff + i * phentsize)
+            offset, filesz = fields[-2], fields[-1]
+            need = max(need, offset + filesz)
+    if need > len(data):
+        return f"its ELF headers describe {need} bytes, the file has {len(data)}: it is truncated"
+    return None
 
 
 def _raise(exc):
@@ -156,9 +194,10 @@ def _top_level_names(root):
 class _Package:
     """One FMU's code, loaded once per content digest."""
 
-    def __init__(self, name, digest, root, label):
+    def __init__(self, name, digest, root, label, files):
         self.name = name
         self.digest = digest
+        self.files = files  # relative name -> SHA-256 of the bytes digested
         self.roots = [root]
         self.label = label
         self.top_level = _top_level_names(root)
@@ -192,11 +231,35 @@ class _Package:
         return None
 
     def root(self):
-        """The most recent resources folder that still exists."""
+        """The most recent resources folder that still exists; ImportError when none does (never
+        a folder that is gone: its name may be re-created by someone else)."""
         for r in self.roots:
             if os.path.isdir(r):
                 return r
-        return self.roots[0]
+        raise ImportError(f"the resources folders of {self.label} are gone ({', '.join(self.roots)}): "
+                          "nothing of its code can be imported any more in this process")
+
+    def verified_bytes(self, path):
+        """The bytes of ``path`` (a file under one of the resources folders) if they are those
+        digested when the FMU was loaded, else the same file's bytes from another live resources
+        folder that has them; ImportError when none has."""
+        rel = self.relative(path)
+        expected = self.files.get(rel) if rel is not None else None
+        if expected is None:
+            raise ImportError(f"{path} is not one of the files of {self.label} digested when it was loaded")
+        tried = []
+        for root in [path[: -len(rel) - 1]] + [r for r in self.roots if not path.startswith(r + os.sep)]:
+            candidate = os.path.join(root, rel)
+            try:
+                with open(candidate, "rb") as f:
+                    data = f.read()
+            except OSError:
+                continue
+            if hashlib.sha256(data).hexdigest() == expected:
+                return data
+            tried.append(candidate)
+        raise ImportError(f"{rel} of {self.label} differs from the file digested when the FMU was loaded "
+                          f"({', '.join(tried) or 'no resources folder holds it any more'}): not run")
 
 
 class _SourceLoader(importlib.machinery.SourceFileLoader):
@@ -213,7 +276,7 @@ class _SourceLoader(importlib.machinery.SourceFileLoader):
     def get_code(self, fullname):
         # not SourceLoader.get_code: that one would run a __pycache__/*.pyc whose header merely
         # matches the source's mtime and size (the FMU archives all carry the same 1980 stamp)
-        return self.source_to_code(self.get_data(self.path), self.path)
+        return self.source_to_code(self._package.verified_bytes(self.path), self.path)
 
     def set_data(self, path, data, *, _mode=0o666):
         pass  # no bytecode written into the FMU's folder
@@ -230,6 +293,22 @@ class _SourceLoader(importlib.machinery.SourceFileLoader):
                     with open(path, "rb") as f:
                         return importlib.util.decode_source(f.read())
             raise
+
+
+class _ExtensionLoader(importlib.machinery.ExtensionFileLoader):
+    """Loads a private extension module only if its file is the one digested and is as long as its
+    ELF headers say."""
+
+    def __init__(self, fullname, path, package):
+        super().__init__(fullname, path)
+        self._package = package
+
+    def create_module(self, spec):
+        data = self._package.verified_bytes(self.path)
+        problem = elf_problem(data)
+        if problem:
+            raise ImportError(f"{self.path}: {problem}: not loaded")
+        return super().create_module(spec)
 
 
 class _Finder:
@@ -259,7 +338,7 @@ class _Finder:
         for suffix in importlib.machinery.EXTENSION_SUFFIXES:
             if os.path.isfile(base + suffix):
                 return importlib.util.spec_from_file_location(
-                    fullname, base + suffix, loader=importlib.machinery.ExtensionFileLoader(fullname, base + suffix))
+                    fullname, base + suffix, loader=_ExtensionLoader(fullname, base + suffix, package))
         if os.path.isdir(base):  # a folder without __init__.py: a namespace package, as on sys.path
             spec = importlib.machinery.ModuleSpec(fullname, None, is_package=True)
             spec.submodule_search_locations = [base]
@@ -288,7 +367,8 @@ def _ensure_finder():
 
 
 def _package_for(resources, label):
-    digest = content_digest(resources)
+    files = {}
+    digest = content_digest(resources, files)
     name = PREFIX + digest[:16]
     package = _FINDER.packages.get(name)
     if package is not None:
@@ -305,7 +385,7 @@ def _package_for(resources, label):
     if existing is not None:
         raise FmuIsolationError(f"{label}: the private module name {name} is taken in sys.modules by "
                                 f"{getattr(existing, '__file__', None) or existing!r}")
-    package = _Package(name, digest, resources, label)
+    package = _Package(name, digest, resources, label, files)
     module = type(sys)(name, f"the Python code of {label}")
     module.__path__ = [resources]
     module.__package__ = name
