@@ -3,20 +3,23 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import os
 import signal
 import sys
 from pathlib import Path
 
 #: the exit status after SIGTERM (128 + the signal's number, the shell's convention)
 EXIT_TERMINATED = 128 + signal.SIGTERM
+#: the signals that end a command the way SIGTERM does (a closed terminal, Ctrl-\); exit 128 + N
+STOP_SIGNALS = (signal.SIGTERM, signal.SIGHUP, signal.SIGQUIT)
 
 
 class Terminated(BaseException):
-    """Raised in the main thread on SIGTERM, as KeyboardInterrupt is on Ctrl-C, so that every
-    ``finally`` runs: the FMUs are freed, their temporary folders and the SSP's extraction
-    removed, a ``.partial`` result file deleted.  (Python's default for SIGTERM is to die at
-    once, leaving all of those behind.)  A BaseException, so that no ``except Exception``
-    takes it for a failure."""
+    """Raised in the main thread on SIGTERM (SIGHUP, SIGQUIT), as KeyboardInterrupt is on Ctrl-C,
+    so that every ``finally`` runs: the FMUs are freed, their temporary folders and the SSP's
+    extraction removed, a ``.partial`` result file deleted, a sweep's cluster closed.  (Python's
+    default for these signals is to die at once, leaving all of those behind.)  A BaseException,
+    so that no ``except Exception`` takes it for a failure."""
 
 
 class _StopWhenTerminated:
@@ -44,21 +47,74 @@ class _StopWhenTerminated:
 def _sigterm_raises(state: dict):
     def on_sigterm(signum, frame):
         first = not state["terminated"]
-        state["terminated"] = True
+        state["terminated"] = signum
         # once only, and not after the command returned: a second SIGTERM must not cut the
         # cleanup short, nor one in main()'s last lines escape as a traceback
         if first and state.get("armed", True):
             raise Terminated()
 
+    previous = {}
     try:
-        previous = signal.signal(signal.SIGTERM, on_sigterm)
-    except ValueError:  # not the main thread (main() called from a thread): keep the default
+        for signum in STOP_SIGNALS:
+            previous[signum] = signal.signal(signum, on_sigterm)
+    except ValueError:  # not the main thread (main() called from a thread): keep the defaults
         yield
         return
     try:
         yield
     finally:
-        signal.signal(signal.SIGTERM, previous)
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
+
+
+def _real(text: str) -> float:
+    """argparse's ``type`` of a number option (the project's one grammar: ``literals``)."""
+    from dmservo_orchestrator.literals import argument, parse_real
+
+    return argument(parse_real)(text)
+
+
+def _integer(text: str) -> int:
+    from dmservo_orchestrator.literals import argument, parse_integer
+
+    return argument(parse_integer)(text)
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse's parser, taking ``-1e300`` for a negative number as it takes ``-1.5``: its own
+    pattern has no exponent, so ``--start-time -1e300`` was an error (only ``--start-time=-1e300``
+    worked).  Subcommands' parsers are of the same class."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self._negative_number_matcher = __import__("re").compile(
+            r"^-(?:[0-9]+(?:\.[0-9]*)?|\.[0-9]+)(?:[eE][+-]?[0-9]+)?$")
+
+
+class _Stdout:
+    """Lines for stdout that must not turn a finished job into a failure: when stdout is full or
+    closed (``> /dev/full``, ``| head -0``) after the result was written, the line is dropped and
+    the command says so on stderr once, naming what it did write, and exits 0."""
+
+    def __init__(self) -> None:
+        self.failed: OSError | None = None
+
+    def __call__(self, text: str) -> None:
+        if self.failed is not None:
+            return
+        try:
+            print(text, flush=True)
+        except OSError as exc:
+            self.failed = exc
+            try:  # nothing more may reach the broken stream, not even at exit
+                sys.stdout = open(os.devnull, "w")
+            except OSError:
+                pass
+
+    def report(self, command: str, done: str) -> None:
+        if self.failed is not None:
+            print(f"dmservo {command}: {done}; stdout could not take the summary "
+                  f"({self.failed.strerror or self.failed})", file=sys.stderr)
 
 
 def _cmd_build(args: argparse.Namespace) -> int:
@@ -82,6 +138,9 @@ def _record_names(values: list[str] | None) -> list[str] | None:
     names = [n.strip() for v in values for n in v.split(",")]
     if not all(names):
         raise ValueError(f"--record {','.join(values)!r}: expected names separated by commas, e.g. plant.theta_m,controller.u")
+    twice = sorted({n for n in names if names.count(n) > 1})
+    if twice:
+        raise ValueError(f"--record: {', '.join(twice)} named more than once; record each output once")
     return names
 
 
@@ -108,6 +167,7 @@ def _cmd_simulate(args: argparse.Namespace, state: dict | None = None) -> int:
     if args.plot and output.exists() and not output.is_file():
         # the plot reads the result back: a device or FIFO would give nothing, or block
         raise ValueError(f"--plot: the result {output} is not a regular file, so it cannot be read back to plot")
+    _check_outputs(args, source, output)
     observers = [_StopWhenTerminated(state)] if state is not None else []
     if not args.quiet:
         observers.append(ProgressBar(sys.stderr))
@@ -120,21 +180,40 @@ def _cmd_simulate(args: argparse.Namespace, state: dict | None = None) -> int:
         result = simulate_fmu(source, input_file=args.input_file, **common)
     else:
         result = simulate(source, algorithm=args.algorithm, **common)
+    say = _Stdout()
     if args.verbose:
         for line in parameter_report(result.parameters):
-            print(f"  {line}")
+            say(f"  {line}")
     g = result.grid
     if not args.quiet:
-        print(f"{output}: {result.rows} rows x {len(result.columns) + 1} columns, t = {g.time(0)!r}..{g.stop_time!r} s, "
-              f"step {g.step_ns / 1e9!r} s, {result.algorithm} ({', '.join(result.order)}), {result.wall_time:.2f} s")
+        say(f"{output}: {result.rows} rows x {len(result.columns) + 1} columns, t = {g.time(0)!r}..{g.stop_time!r} s, "
+            f"step {g.step_ns / 1e9!r} s, {result.algorithm} ({', '.join(result.order)}), {result.wall_time:.2f} s")
+    written = None
     if args.plot:
         from .plot import plot_result
 
         units = {c.name: c.unit for c in result.columns if c.unit}
         written = plot_result(output, output=args.plot_output, units=units)
         if written is not None and not args.quiet:
-            print(f"{written}: figure")
+            say(f"{written}: figure")
+    say.report("simulate", f"the result {output} is written" + (f", the figure {written}" if written else ""))
     return 0
+
+
+def _check_outputs(args: argparse.Namespace, source: Path, output: Path) -> None:
+    """The result and the figure of ``simulate`` may replace neither an input nor each other."""
+    from dmservo_orchestrator.fileio import inputs_problem
+
+    from .plot import has_display
+
+    figure = None
+    if args.plot:
+        figure = Path(args.plot_output) if args.plot_output is not None else (
+            None if has_display() else output.with_suffix(".png"))
+    why = inputs_problem({"--output-file": output, "--plot-output" if args.plot_output else "the figure": figure},
+                         {"SSP_OR_FMU": source, "--input-file": args.input_file})
+    if why:
+        raise ValueError(why)
 
 
 def _cmd_plot(args: argparse.Namespace) -> int:
@@ -143,7 +222,9 @@ def _cmd_plot(args: argparse.Namespace) -> int:
     signals = [n.strip() for s in args.signals for n in s.split(",") if n.strip()]
     written = plot_result(args.result, signals, output=args.output, units_from=args.ssp or args.fmu)
     if written is not None:
-        print(f"{written}: figure")
+        say = _Stdout()
+        say(f"{written}: figure")
+        say.report("plot", f"the figure {written} is written")
     return 0
 
 
@@ -178,19 +259,23 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
                       algorithm=args.algorithm, divergence_bound=args.divergence_bound)
     extra = spec.extra
     output = args.output_file or extra.get("output_file") or "results/sweep.parquet"
+    say = _Stdout()
     try:
         outcome = run_study(spec, output, workers=args.workers if args.workers is not None else extra.get("workers"),
                             scheduler=args.scheduler or extra.get("scheduler"), build_dir=Path(args.build_dir),
                             progress=not args.no_progress, plot_file=args.plot_file, plot=not args.no_plot,
-                            log=lambda msg: print(msg, flush=True))
+                            log=say)
     except KeyboardInterrupt:  # outside the runs' loop (start-up, consolidation): the part files stay
         print(f"dmservo sweep: interrupted; rerun the same command to resume {output}", file=sys.stderr)
         return 130
+    say.report("sweep", f"the table {output} is written")
+    if outcome.signal:  # SIGTERM, SIGHUP, SIGQUIT during the runs: stopped as by Ctrl-C, with their status
+        return 128 + outcome.signal
     return 130 if outcome.interrupted else 0
 
 
 def make_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="dmservo", description=__doc__)
+    parser = _Parser(prog="dmservo", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
     p = sub.add_parser("build", help="build every FMU of the project into OUT_DIR/fmus")
     p.add_argument("--out-dir", default="build", help="build folder (default: build)")
@@ -205,9 +290,9 @@ def make_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("simulate", help="run an SSP system (.ssp, folder or .ssd), or one FMU, with the project's master")
     p.add_argument("ssp", metavar="SSP_OR_FMU",
                    help="the system: an .ssp archive, its unpacked folder or a SystemStructure.ssd; or an .fmu alone")
-    p.add_argument("--start-time", type=float, metavar="T0", help="start time in s (default: the DefaultExperiment, else 0)")
-    p.add_argument("--stop-time", type=float, metavar="T", help="stop time in s (default: the DefaultExperiment)")
-    p.add_argument("--step-size", type=float, metavar="H",
+    p.add_argument("--start-time", type=_real, metavar="T0", help="start time in s (default: the DefaultExperiment, else 0)")
+    p.add_argument("--stop-time", type=_real, metavar="T", help="stop time in s (default: the DefaultExperiment)")
+    p.add_argument("--step-size", type=_real, metavar="H",
                    help="base communication step in s (default: the SSD's osp:FixedStepAlgorithm baseStepSize; "
                         "an FMU's DefaultExperiment stepSize)")
     p.add_argument("--algorithm", choices=("gauss-seidel", "jacobi"), default="gauss-seidel",
@@ -222,7 +307,7 @@ def make_parser() -> argparse.ArgumentParser:
     p.add_argument("--record", action="append", metavar="C.V,...",
                    help="record only these outputs (comma-separated, repeatable; default every output connector; "
                         "an FMU's by variable name)")
-    p.add_argument("--output-interval", type=float, metavar="DT",
+    p.add_argument("--output-interval", type=_real, metavar="DT",
                    help="record every DT s (a whole multiple of the step size; default: every step)")
     p.add_argument("--output-file", metavar="FILE",
                    help="result file, time first, columns component.variable (default: results/<name>.csv); "
@@ -257,21 +342,21 @@ def make_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("sweep", help="robustness study: many co-simulations with varied parameters, on Dask")
     p.add_argument("--system", action="append", metavar="NAME",
                    help="a system of ssp/ (e.g. sine_facac; built into BUILD_DIR if missing) or an .ssp path; repeatable")
-    p.add_argument("--samples", type=int, metavar="N", help="random draws (required with --vary; default 1)")
-    p.add_argument("--seed", type=int, metavar="S", help="seed of the draws (default 0)")
+    p.add_argument("--samples", type=_integer, metavar="N", help="random draws (required with --vary; default 1)")
+    p.add_argument("--seed", type=_integer, metavar="S", help="seed of the draws (default 0)")
     p.add_argument("--vary", action="append", metavar="C.V=DIST",
                    help="uniform:LOW:HIGH | loguniform:LOW:HIGH | normal:MEAN:STD | choice:V1,V2,...; repeatable")
     p.add_argument("--grid", action="append", metavar="C.V=V1,V2,...",
                    help="every value for every sample (Cartesian product of the grids); repeatable")
     p.add_argument("--spec", metavar="STUDY.toml", help="a study file with the same content; options beat it")
-    p.add_argument("--workers", type=int, metavar="W", help="local worker processes (default: one per core)")
+    p.add_argument("--workers", type=_integer, metavar="W", help="local worker processes (default: one per core)")
     p.add_argument("--scheduler", metavar="ADDRESS", help="use the Dask cluster at ADDRESS (tcp://host:8786)")
     p.add_argument("--output-file", metavar="FILE.parquet",
                    help="the table (default results/sweep.parquet); rerunning resumes it")
-    p.add_argument("--stop-time", type=float, metavar="T", help="stop time in s (default: the SSP's)")
-    p.add_argument("--step-size", type=float, metavar="H", help="base communication step in s (default: the SSP's)")
+    p.add_argument("--stop-time", type=_real, metavar="T", help="stop time in s (default: the SSP's)")
+    p.add_argument("--step-size", type=_real, metavar="H", help="base communication step in s (default: the SSP's)")
     p.add_argument("--algorithm", choices=("gauss-seidel", "jacobi"), help="coupling (default gauss-seidel)")
-    p.add_argument("--divergence-bound", type=float, metavar="RAD",
+    p.add_argument("--divergence-bound", type=_real, metavar="RAD",
                    help="a run whose |theta_m - theta_ref| exceeds RAD is 'diverged' (default 10)")
     p.add_argument("--build-dir", default="build", help="build folder of the SSPs (default: build)")
     p.add_argument("--plot-file", metavar="FILE.png", help="box plots (default: the output file with .png)")
@@ -283,11 +368,10 @@ def make_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = make_parser().parse_args(argv)
-    # SIGTERM stops a command as an exception, not by killing the process on the spot.  Not for
-    # the sweep, which stops its Dask cluster and keeps its part files on its own terms.
+    # SIGTERM (SIGHUP, SIGQUIT) stops a command as an exception, not by killing the process on the
+    # spot: what it made is cleaned up.  The sweep's runs loop handles them itself, as Ctrl-C.
     state = {"terminated": False}
-    guard = _sigterm_raises(state) if args.command != "sweep" else contextlib.nullcontext()
-    with guard:
+    with _sigterm_raises(state):
         status = None
         try:
             try:
@@ -304,9 +388,12 @@ def main(argv: list[str] | None = None) -> int:
             return 130
         state["armed"] = False
         if state["terminated"]:
-            print(f"dmservo {args.command}: terminated (SIGTERM); temporary files removed, no partial "
-                  "result written", file=sys.stderr)
-            return EXIT_TERMINATED
+            signum = state["terminated"]
+            kept = ("the part files are kept: rerun the same command to resume" if args.command == "sweep"
+                    else "no partial result written")
+            print(f"dmservo {args.command}: terminated ({signal.Signals(signum).name}); temporary files removed, "
+                  f"{kept}", file=sys.stderr)
+            return 128 + signum
         return status
 
 

@@ -31,37 +31,62 @@ def read_result(path: Path | str) -> tuple[dict[str, np.ndarray], dict[str, str]
     import pyarrow as pa
 
     path = Path(path)
-    if not path.is_file():
+    if not path.exists():
         raise ValueError(f"result file {path}: no such file")
+    if not path.is_file():  # a folder; /dev/zero would be read for ever
+        raise ValueError(f"result file {path}: is {'a folder' if path.is_dir() else 'not a regular file'}, "
+                         "expected a result of dmservo simulate (.csv, .parquet or .pq)")
     units: dict[str, str] = {}
+    kind = "Parquet" if path.suffix.lower() in (".parquet", ".pq") else "CSV"
     try:
-        if path.name.lower().endswith((".parquet", ".pq")):
+        if kind == "Parquet":
             import pyarrow.parquet as pq
 
             table = pq.read_table(path)
             meta = (table.schema.metadata or {}).get(b"dmservo")
             if meta:
-                units = dict(json.loads(meta).get("units", {}))
+                units = _units_of(path, meta)
             for f in table.schema:
                 if f.metadata and b"unit" in f.metadata:
-                    units[f.name] = f.metadata[b"unit"].decode()
+                    units[f.name] = f.metadata[b"unit"].decode("utf-8", "replace")
         else:
             import pyarrow.csv as pacsv
 
             table = pacsv.read_csv(path)
     except (pa.ArrowInvalid, OSError) as exc:
-        raise ValueError(f"result file {path}: cannot be read as a "
-                         f"{'Parquet' if path.suffix.lower() in ('.parquet', '.pq') else 'CSV'} result: {exc}") from None
+        raise ValueError(f"result file {path}: cannot be read as a {kind} result: {exc}") from None
     names = table.column_names
     if not names or names[0] != "time":
         raise ValueError(f"result file {path}: expected 'time' as its first column, got {names[:1] or 'none'}")
+    twice = sorted({n for n in names if names.count(n) > 1})
+    if twice:
+        raise ValueError(f"result file {path}: the column{'s' if len(twice) > 1 else ''} {', '.join(map(repr, twice))} "
+                         "occur more than once; a result names each column once")
+    if table.num_rows == 0:
+        raise ValueError(f"result file {path}: no rows (only the header {','.join(names)})")
     columns = {}
     for name in names:
         col = table.column(name)
         if not (pa.types.is_floating(col.type) or pa.types.is_integer(col.type) or pa.types.is_boolean(col.type)):
+            if name == "time":
+                raise ValueError(f"result file {path}: its time column holds {col.type}, expected numbers (s)")
             continue  # strings are not plotted
         columns[name] = col.to_numpy(zero_copy_only=False).astype(float, copy=False)
     return columns, units
+
+
+def _units_of(path: Path, meta: bytes) -> dict[str, str]:
+    """The ``units`` of a Parquet result's ``dmservo`` metadata, checked: ValueError naming the
+    file when it is not what the master writes (``{column: unit}``)."""
+    try:
+        record = json.loads(meta)
+    except ValueError as exc:
+        raise ValueError(f"result file {path}: its dmservo metadata is not JSON ({exc})") from None
+    units = record.get("units", {}) if isinstance(record, dict) else None
+    if not isinstance(units, dict) or not all(isinstance(k, str) and isinstance(v, str) for k, v in units.items()):
+        raise ValueError(f"result file {path}: its dmservo metadata is not what dmservo simulate writes "
+                         f"(expected an object with units = {{column: unit}}, got {str(record)[:80]!r})")
+    return dict(units)
 
 
 def units_of_system(path: Path | str) -> dict[str, str]:
@@ -124,6 +149,16 @@ def figure(columns: Mapping[str, np.ndarray], signals: Sequence[str], units: Map
     return fig
 
 
+def _listed(names, at_most: int = 20) -> str:
+    """Column names for a message: the first ``at_most``, then how many more; "no numeric column
+    besides time" for none."""
+    names = list(names)
+    if not names:
+        return "no numeric column besides time"
+    more = len(names) - at_most
+    return ", ".join(names[:at_most]) + (f" and {more} more" if more > 0 else "")
+
+
 def has_display() -> bool:
     return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
 
@@ -136,12 +171,19 @@ def plot_result(result: Path | str, signals: Sequence[str] = (), output: Path | 
     Returns the file written, or None when shown."""
     from dmservo_orchestrator.fileio import write_atomic
 
+    from dmservo_orchestrator.fileio import inputs_problem
+
     result = Path(result)
     if output is not None:
         fmt = Path(output).suffix.lower().lstrip(".")
         if fmt not in FORMATS:
             raise ValueError(f"--output {output}: expected a file name ending in "
                              f"{', '.join('.' + f for f in FORMATS)}")
+    figure_file = output if output is not None else (None if has_display() else result.with_suffix(".png"))
+    why = inputs_problem({"--output" if output is not None else "the figure": figure_file},
+                         {"RESULT": result, "--ssp/--fmu": units_from})
+    if why:
+        raise ValueError(why)
     columns, file_units = read_result(result)
     merged = dict(file_units)
     if units_from is not None:
@@ -152,13 +194,13 @@ def plot_result(result: Path | str, signals: Sequence[str] = (), output: Path | 
         missing = [s for s in signals if s not in columns]
         if missing:
             raise ValueError(f"{result}: no column {', '.join(map(repr, missing))} "
-                             f"(it has: {', '.join(n for n in names if n != 'time')})")
+                             f"(it has: {_listed(n for n in names if n != 'time')})")
         chosen = list(signals)
     else:
         chosen = default_signals(names)
         if not chosen:
             raise ValueError(f"{result}: none of the default signals ({', '.join(DEFAULT_VARIABLES)}) is in it: "
-                             f"name the columns to plot (it has: {', '.join(n for n in names if n != 'time')})")
+                             f"name the columns to plot (it has: {_listed(n for n in names if n != 'time')})")
     if output is None and has_display():
         import matplotlib.pyplot as plt
 

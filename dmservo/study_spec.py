@@ -30,6 +30,7 @@ from __future__ import annotations
 import itertools
 import json
 import math
+import os
 import tomllib
 import zlib
 from dataclasses import dataclass, field
@@ -61,15 +62,25 @@ FILE_KEYS = ("systems", "samples", "seed", "vary", "grid", "stop_time", "step_si
              "divergence_bound", "output_file", "workers", "scheduler")
 
 
+#: problems a StudySpecError's message lists (all are in its ``problems``)
+PROBLEMS_SHOWN = 20
+#: the largest study file read: a study is a few lines
+MAX_STUDY_FILE_BYTES = 1 << 20
+
+
 class StudySpecError(ValueError):
-    """A study that cannot run as given; ``problems`` lists every reason, each naming its item."""
+    """A study that cannot run as given; ``problems`` lists every reason, each naming its item
+    (the message the first :data:`PROBLEMS_SHOWN`)."""
 
     def __init__(self, problems: Sequence[str]):
         self.problems = list(problems)
         if len(self.problems) == 1:
             super().__init__(self.problems[0])
         else:
-            super().__init__(f"{len(self.problems)} problems in the study:\n" + "\n".join(f"  {p}" for p in self.problems))
+            shown = self.problems[:PROBLEMS_SHOWN]
+            more = len(self.problems) - len(shown)
+            super().__init__(f"{len(self.problems)} problems in the study:\n" + "\n".join(f"  {p}" for p in shown)
+                             + (f"\n  ... and {more} more" if more else ""))
 
 
 # ----------------------------------------------------------------------------------------------
@@ -114,31 +125,22 @@ def _literal_text(v: Value) -> str:
 
 
 def parse_literal(text: str) -> Value:
-    """A choice or grid value: an int, a float, true/false, else the text itself."""
-    t = text.strip()
-    low = t.lower()
-    if low in ("true", "false"):
-        return low == "true"
-    try:
-        return int(t)
-    except ValueError:
-        pass
-    try:
-        x = float(t)
-    except ValueError:
-        return t
-    if not math.isfinite(x):
-        raise ValueError(f"{t!r} is not a finite number")
-    return x
+    """A choice or grid value: true/false, an int, a finite float, else the text itself (the
+    project's one grammar, ``dmservo_orchestrator.literals``: ``True``, ``1_0`` or `` 5`` are
+    texts, which a Real, Integer or Boolean variable then refuses by name)."""
+    from dmservo_orchestrator.literals import parse_value
+
+    return parse_value(text)
 
 
 def _number(text: str, what: str) -> float:
-    try:
-        x = float(text)
-    except ValueError:
-        raise ValueError(f"{what} {text.strip()!r} is not a number") from None
+    from dmservo_orchestrator.literals import REAL_EXPECTED, is_real
+
+    if not is_real(text):
+        raise ValueError(f"{what} {text!r} is not a number (expected {REAL_EXPECTED})")
+    x = float(text)
     if not math.isfinite(x):
-        raise ValueError(f"{what} {text.strip()!r} is not a finite number")
+        raise ValueError(f"{what} {text!r} is not a finite number")
     return x
 
 
@@ -275,7 +277,10 @@ class StudySpec:
         }
 
 
-def _check_spec(spec: StudySpec) -> list[str]:
+def _check_spec(spec: StudySpec, labels: dict[tuple[str, str], str] | None = None) -> list[str]:
+    """Every problem of ``spec``; ``labels`` names where a (``"vary"``/``"grid"``, name) came from
+    (default ``--vary``/``--grid``; a study file's ``<file>: [vary]``)."""
+    labels = labels or {}
     problems = []
     if not spec.systems:
         problems.append("no system: give --system NAME (e.g. sine_facac) or systems = [...] in the study file")
@@ -291,7 +296,8 @@ def _check_spec(spec: StudySpec) -> list[str]:
     if not isinstance(spec.seed, int) or isinstance(spec.seed, bool) or spec.seed < 0:
         problems.append(f"seed = {spec.seed!r}: expected an integer >= 0")
     seen: dict[str, str] = {}
-    for where, name in [("--vary", v.name) for v in spec.vary] + [("--grid", g.name) for g in spec.grid]:
+    for where, name in ([(labels.get(("vary", v.name), "--vary"), v.name) for v in spec.vary]
+                        + [(labels.get(("grid", g.name), "--grid"), g.name) for g in spec.grid]):
         if name in seen:
             problems.append(f"{where} {name}: {name} is already given by {seen[name]}; give each parameter once")
         seen.setdefault(name, where)
@@ -307,18 +313,54 @@ def _check_spec(spec: StudySpec) -> list[str]:
     return problems
 
 
+#: local worker processes per core, at most: each is a Python process of its own (its FMUs loaded)
+#: running co-simulations that keep a core busy, so more only add memory and start-up time (a
+#: million asked for, the client grew past 800 MB and never got to run); a larger cluster is
+#: started apart (``dask scheduler``, ``dask worker``) and given as ``--scheduler``
+WORKERS_PER_CORE = 4
+
+
+def cores() -> int:
+    """The cores this process may run on."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # pragma: no cover - not Linux
+        return os.cpu_count() or 1
+
+
 def workers_problem(value: Any) -> str | None:
-    """Why ``value`` is not a number of local worker processes, or None."""
+    """Why ``value`` is not a number of local worker processes, or None (at most
+    :data:`WORKERS_PER_CORE` per core of this machine)."""
     if isinstance(value, bool) or not isinstance(value, int):
         return "expected a whole number >= 1 of local worker processes"
     if value < 1:
         return f"expected a whole number >= 1 of local worker processes, got {value}"
+    limit = WORKERS_PER_CORE * cores()
+    if value > limit:
+        return (f"at most {limit} local worker processes here ({WORKERS_PER_CORE} per core, {cores()} "
+                f"core{'s' if cores() != 1 else ''}); for more, start a Dask cluster and give --scheduler ADDRESS")
     return None
+
+
+def _read_study_file(path: Path) -> str:
+    """The text of a study file: a regular file of at most :data:`MAX_STUDY_FILE_BYTES`, read with
+    that bound (``/dev/zero`` would be read until memory runs out)."""
+    import stat
+
+    with open(path, "rb") as f:
+        st = os.fstat(f.fileno())
+        if not stat.S_ISREG(st.st_mode):
+            raise StudySpecError([f"--spec {path}: cannot be read: not a regular file (a study file is a TOML file)"])
+        data = f.read(MAX_STUDY_FILE_BYTES + 1)
+    if len(data) > MAX_STUDY_FILE_BYTES:
+        raise StudySpecError([f"--spec {path}: more than {MAX_STUDY_FILE_BYTES} bytes, too large for a study file "
+                              "(a few lines of TOML)"])
+    return data.decode("utf-8")
 
 
 def _file_values(path: Path) -> dict[str, Any]:
     try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
+        data = tomllib.loads(_read_study_file(path))
     except FileNotFoundError:
         raise StudySpecError([f"--spec {path}: no such file"]) from None
     except UnicodeDecodeError as exc:
@@ -328,10 +370,13 @@ def _file_values(path: Path) -> dict[str, Any]:
         raise StudySpecError([f"--spec {path}: cannot be read: {exc.strerror or exc}"]) from None
     except tomllib.TOMLDecodeError as exc:
         raise StudySpecError([f"--spec {path}: not valid TOML: {exc}"]) from None
+    except RecursionError:  # tomllib recurses per level of nested arrays or tables
+        raise StudySpecError([f"--spec {path}: not a study file: its arrays or tables are nested too deeply"]) from None
     problems = []
     unknown = sorted(set(data) - set(FILE_KEYS))
     if unknown:
-        problems.append(f"{path}: unknown key{'s' if len(unknown) > 1 else ''} {', '.join(unknown)}; "
+        shown = ", ".join(unknown[:10]) + (f" and {len(unknown) - 10} more" if len(unknown) > 10 else "")
+        problems.append(f"{path}: unknown key{'s' if len(unknown) > 1 else ''} {shown}; "
                         f"expected some of {', '.join(FILE_KEYS)}")
     out: dict[str, Any] = {k: v for k, v in data.items() if k in FILE_KEYS and k not in ("vary", "grid")}
     if "systems" in out:
@@ -417,8 +462,12 @@ def build_spec(*, spec_file: Path | str | None = None, systems: Sequence[str] = 
 
     n = pick(samples, "samples", None)
     if n is None:
-        if merged_vary:
+        if cli_vary:
             problems.append("--samples N is required with --vary (the number of random draws)")
+            n = 1
+        elif merged_vary:
+            problems.append(f"{spec_file}: samples = N is required with [vary] (the number of random draws), "
+                            "or give --samples N")
             n = 1
         else:
             n = 1  # a plain grid (or the nominal plant): each point once
@@ -434,7 +483,8 @@ def build_spec(*, spec_file: Path | str | None = None, systems: Sequence[str] = 
         divergence_bound=pick(divergence_bound, "divergence_bound", DIVERGENCE_BOUND),
         extra={k: base[k] for k in ("output_file", "workers", "scheduler") if k in base},
     )
-    problems += _check_spec(spec)
+    labels = {(kind, x.name): f"{spec_file}: [{kind}]" for kind in ("vary", "grid") for x in base[kind]}
+    problems += _check_spec(spec, labels)
     if problems:
         raise StudySpecError(problems)
     return spec

@@ -85,6 +85,9 @@ def _checked_entries(zf: zipfile.ZipFile, archive: Path, max_bytes: int, max_ent
     bad = [f"{info.filename!r} {why}" for info in infos if (why := entry_problem(info))]
     if bad:
         raise ArchiveError(f"{archive}: refused entr{'ies' if len(bad) > 1 else 'y'}: " + "; ".join(bad))
+    twice = duplicate_names(infos)
+    if twice:
+        raise ArchiveError(_duplicates_message(archive, twice))
     declared = sum(info.file_size for info in infos)
     if declared > max_bytes:
         raise ArchiveError(f"{archive}: {declared} bytes uncompressed, more than the allowed {max_bytes}")
@@ -92,6 +95,25 @@ def _checked_entries(zf: zipfile.ZipFile, archive: Path, max_bytes: int, max_ent
         if is_description(info.filename) and info.file_size > MAX_XML_BYTES:
             raise ArchiveError(_too_large(f"{archive}: {info.filename}", info.file_size))
     return infos
+
+
+def duplicate_names(infos: list[zipfile.ZipInfo]) -> list[str]:
+    """The entry names that occur more than once (folders' trailing slashes aside)."""
+    seen, twice = set(), []
+    for info in infos:
+        name = info.filename.rstrip("/")
+        if name in seen and name not in twice:
+            twice.append(name)
+        seen.add(name)
+    return twice
+
+
+def _duplicates_message(archive: Path, twice: list[str]) -> str:
+    # tools disagree on which copy counts (Python's zipfile reads the last, others the first): the
+    # description checked and the one run could differ
+    return (f"{archive}: the entr{'ies' if len(twice) > 1 else 'y'} {', '.join(map(repr, twice[:10]))} "
+            f"occur{'' if len(twice) > 1 else 's'} more than once; an archive with two entries of one name is "
+            "ambiguous (tools read different copies): rebuild it")
 
 
 def check_archive(archive: Path | str, *, max_bytes: int = MAX_BYTES, max_entries: int = MAX_ENTRIES) -> None:
@@ -137,6 +159,8 @@ def read_member(archive: Path | str, name: str, limit: int | None = None) -> byt
             info = zf.getinfo(name)
         except KeyError:
             raise ArchiveError(f"{archive}: has no {name}") from None
+        if sum(1 for i in zf.infolist() if i.filename == name) > 1:
+            raise ArchiveError(_duplicates_message(archive, [name]))
         if info.file_size > limit:
             raise ArchiveError(_too_large(f"{archive.name}: {name}", info.file_size, limit))
         try:

@@ -21,6 +21,11 @@ Decisions (issue 11, item 6):
   device for a CSV file (as root).
 * **Any other non-regular destination** (a folder, a socket, a block device) and an empty name
   are refused before anything runs, with a one-line ``ValueError``.
+* **An output that is one of the run's inputs** (the same file, through links and hard links:
+  compared by device and inode; any file of an input folder) is refused before anything runs
+  (:func:`inputs_problem`): ``--output-file v.ssp`` would have replaced the system by its result.
+* **A failed write names the file it was for** (:class:`WriteError`: ``cannot write output file
+  r.csv: No space left on device``), never the temporary file beside it.
 """
 from __future__ import annotations
 
@@ -35,6 +40,77 @@ from typing import IO, Iterator
 from dmservo_fmu_common.atomic import new_partial, put_in_place
 
 _KINDS = {stat.S_IFDIR: "folder", stat.S_IFSOCK: "socket", stat.S_IFBLK: "block device"}
+#: the files of an input folder compared with an output, at most (an SSP folder has a few)
+_FOLDER_FILES = 10_000
+
+
+class WriteError(OSError):
+    """A file could not be written; the message names it (not its temporary file) and why."""
+
+    def __str__(self) -> str:
+        return self.args[1] if len(self.args) > 1 else super().__str__()
+
+
+def write_error(exc: OSError, path: Path | str, what: str = "output file") -> WriteError:
+    """``exc`` (raised while writing ``path`` or its temporary file) as a :class:`WriteError`."""
+    if isinstance(exc, WriteError):
+        return exc
+    return WriteError(exc.errno, f"cannot write {what} {os.fspath(path)}: {exc.strerror or exc}")
+
+
+def _identities(path: Path) -> dict[tuple[int, int], Path]:
+    """(device, inode) of the file ``path`` or of the files under the folder ``path``."""
+    try:
+        st = os.stat(path)
+    except OSError:
+        return {}
+    if not stat.S_ISDIR(st.st_mode):
+        return {(st.st_dev, st.st_ino): path}
+    found = {}
+    for folder, _, files in os.walk(path):
+        for name in files:
+            f = Path(folder, name)
+            try:
+                s = os.stat(f)
+            except OSError:
+                continue
+            found[(s.st_dev, s.st_ino)] = f
+            if len(found) >= _FOLDER_FILES:
+                return found
+    return found
+
+
+def inputs_problem(outputs: dict[str, Path | str | None], inputs: dict[str, Path | str | None]) -> str | None:
+    """Why writing the ``outputs`` (``{what: path}``, e.g. ``{"--output-file": "r.csv"}``) would
+    replace one of the ``inputs`` (``{what: path}``; a folder stands for every file in it) or
+    another of the outputs, or None.  Files are compared by device and inode, so links, hard
+    links and other spellings of a name are found; an output that does not exist yet is
+    compared with the others by its resolved name."""
+    seen: dict[tuple[int, int], tuple[str, Path]] = {}
+    for what, path in inputs.items():
+        if path is not None:
+            for key, f in _identities(Path(path)).items():
+                seen.setdefault(key, (what, f))
+    names: dict[str, str] = {}
+    for what, path in outputs.items():
+        if path is None:
+            continue
+        try:
+            st = os.stat(path)
+            key = (st.st_dev, st.st_ino) if stat.S_ISREG(st.st_mode) else None
+        except OSError:
+            key = None
+        if key is not None and key in seen:
+            other, f = seen[key]
+            same = f"the same file as {other}" + ("" if os.fspath(f) == os.fspath(path) else f" ({f})")
+            return f"{what} {os.fspath(path)} is {same}: it would be replaced; choose another name"
+        real = os.path.realpath(path)
+        if real in names:
+            return f"{what} {os.fspath(path)} is the same file as {names[real]}: choose another name"
+        names[real] = what
+        if key is not None:
+            seen[key] = (what, Path(path))
+    return None
 
 
 class AtomicOutput:
@@ -45,6 +121,7 @@ class AtomicOutput:
         if not isinstance(path, (str, os.PathLike)) or not os.fspath(path).strip():
             raise ValueError(f"{what} {path!r}: expected a file name")
         self.path = Path(path)
+        self.what = what
         # the file a link leads to (a dangling link: where it points); a device is opened by its
         # own name at commit (/dev/stdout is a link into /proc whose target is no path)
         self.target = Path(os.path.realpath(self.path))
@@ -76,11 +153,14 @@ class AtomicOutput:
 
     def open(self, mode: str = "wb", **kwargs) -> IO:
         """A new temporary file (``os.fdopen(fd, mode, **kwargs)``) that :meth:`commit` puts in place."""
-        if self.through:
-            fd, name = tempfile.mkstemp(prefix="dmservo_", suffix=".partial")
-            self._partial = Path(name)
-        else:
-            fd, self._partial = new_partial(self.target)
+        try:
+            if self.through:
+                fd, name = tempfile.mkstemp(prefix="dmservo_", suffix=".partial")
+                self._partial = Path(name)
+            else:
+                fd, self._partial = new_partial(self.target)
+        except OSError as exc:
+            raise write_error(exc, self.path, self.what) from None
         try:
             return os.fdopen(fd, mode, **kwargs)
         except BaseException:
@@ -89,10 +169,18 @@ class AtomicOutput:
             raise
 
     def commit(self) -> Path:
-        """Put the closed temporary file in place (or copy it into the device)."""
+        """Put the closed temporary file in place (or copy it into the device); a failure is a
+        :class:`WriteError` naming the destination."""
         partial = self._partial
         if partial is None:
             raise RuntimeError(f"{self.path}: nothing to commit")
+        try:
+            self._commit(partial)
+        except OSError as exc:
+            raise write_error(exc, self.path, self.what) from None
+        return self.path
+
+    def _commit(self, partial: Path) -> None:
         try:
             if self.through:
                 # no O_CREAT, no O_TRUNC: a device is written to, never created or truncated
@@ -109,7 +197,6 @@ class AtomicOutput:
             self._partial = None
         finally:
             self.discard()
-        return self.path
 
     def discard(self) -> None:
         """Remove the temporary file, if any (a failed or interrupted write)."""
@@ -124,8 +211,11 @@ def atomic_output(path: Path | str, what: str = "output file", mode: str = "wb",
     and ``kwargs``); committed when the block ends normally, discarded when it raises."""
     out = AtomicOutput(path, what)
     try:
-        with out.open(mode, **kwargs) as f:
-            yield f
+        try:
+            with out.open(mode, **kwargs) as f:
+                yield f
+        except OSError as exc:  # the writes, or closing the file: say which file it was for
+            raise write_error(exc, path, what) from None
         out.commit()
     except BaseException:
         out.discard()

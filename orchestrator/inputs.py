@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import csv
 import math
+import os
 from pathlib import Path
 from typing import Callable, Mapping, Sequence
 
@@ -27,51 +28,84 @@ from .modeldescription import Value, VariableInfo
 TIME_TOLERANCE = 1e-9
 
 
+#: the largest input table read, in bytes: far more than any table of inputs a person or a tool
+#: writes for one FMU run (a day at 1 ms with two inputs is about 4 GB only as text with 17 digits)
+MAX_INPUT_BYTES = 1 << 30
+
+
 def read_signals(path: Path | str, inputs: Mapping[str, VariableInfo]) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     """(times, {input name: values}) of the CSV file at ``path``; ValueError naming the problem
-    (line, column) when it is not such a table or names a variable that is no input of the FMU."""
+    (line, column) when it is not such a table or names a variable that is no input of the FMU.
+
+    Read a row at a time into arrays of doubles (memory: 8 bytes a value, not the rows' text);
+    only a regular file of at most :data:`MAX_INPUT_BYTES` is read.  A byte-order mark (Excel's
+    CSV) is no part of the first column's name.  Numbers follow the project's one grammar
+    (``literals``: ``1_0``, other scripts' digits and blanks are refused)."""
+    import stat
+    from array import array
+
+    from .literals import REAL_EXPECTED, parse_real
+
     path = Path(path)
     try:
-        with open(path, newline="", encoding="utf-8") as f:
-            rows = list(csv.reader(f))
-    except UnicodeDecodeError as exc:
-        raise ValueError(f"input file {path}: not a UTF-8 text file ({exc.reason})") from None
+        f = open(path, newline="", encoding="utf-8-sig")
+    except IsADirectoryError:
+        raise ValueError(f"input file {path}: is a folder, expected a CSV file") from None
     except OSError as exc:
         raise ValueError(f"input file {path}: {exc.strerror or exc}") from None
-    if not rows or not rows[0]:
-        raise ValueError(f"input file {path}: empty, expected a header 'time,<input>,...' and rows")
-    header = [h.strip() for h in rows[0]]
-    if header[0].lower() != "time" or len(header) < 2:
-        raise ValueError(f"input file {path}: the header {','.join(header)!r} must be 'time' then the inputs' names")
-    unknown = [h for h in header[1:] if h not in inputs]
-    if unknown:
-        raise ValueError(f"input file {path}: {', '.join(map(repr, unknown))} "
-                         f"{'is no input' if len(unknown) == 1 else 'are no inputs'} of the FMU "
-                         f"(its inputs: {', '.join(inputs) or 'none'})")
-    if len(set(header)) != len(header):
-        raise ValueError(f"input file {path}: a column is named twice in {','.join(header)!r}")
-    data = []
-    for line, row in enumerate(rows[1:], start=2):
-        if not row:
-            continue
-        if len(row) != len(header):
-            raise ValueError(f"input file {path}:{line}: {len(row)} values, expected {len(header)}")
+    with f:
+        st = os.fstat(f.fileno())
+        if not stat.S_ISREG(st.st_mode):
+            kind = "a folder" if stat.S_ISDIR(st.st_mode) else "not a regular file"
+            raise ValueError(f"input file {path}: is {kind}, expected a CSV file")
+        if st.st_size > MAX_INPUT_BYTES:
+            raise ValueError(f"input file {path}: {st.st_size} bytes, more than the {MAX_INPUT_BYTES} read for an "
+                             "input table")
+        reader = csv.reader(f)
         try:
-            values = [float(x) for x in row]
-        except ValueError:
-            raise ValueError(f"input file {path}:{line}: expected numbers, got {','.join(row)!r}") from None
-        if not all(math.isfinite(v) for v in values):
-            raise ValueError(f"input file {path}:{line}: expected finite numbers, got {','.join(row)!r}")
-        data.append(values)
-    if not data:
+            first = next(reader, None)
+            if not first:
+                raise ValueError(f"input file {path}: empty, expected a header 'time,<input>,...' and rows")
+            header = [h.strip() for h in first]
+            if header[0].lower() != "time" or len(header) < 2:
+                raise ValueError(f"input file {path}: the header {','.join(header)!r} must be 'time' then the "
+                                 "inputs' names")
+            unknown = [h for h in header[1:] if h not in inputs]
+            if unknown:
+                raise ValueError(f"input file {path}: {', '.join(map(repr, unknown))} "
+                                 f"{'is no input' if len(unknown) == 1 else 'are no inputs'} of the FMU "
+                                 f"(its inputs: {', '.join(inputs) or 'none'})")
+            if len(set(header)) != len(header):
+                raise ValueError(f"input file {path}: a column is named twice in {','.join(header)!r}")
+            columns = [array("d") for _ in header]
+            for line, row in enumerate(reader, start=2):
+                if not row:
+                    continue
+                if len(row) != len(header):
+                    raise ValueError(f"input file {path}:{line}: {len(row)} values, expected {len(header)}")
+                for name, column, text in zip(header, columns, row):
+                    try:
+                        value = parse_real(text)
+                    except ValueError:
+                        raise ValueError(f"input file {path}:{line}: expected numbers, got {text!r} in column {name!r} "
+                                         f"(expected {REAL_EXPECTED})") from None
+                    if not math.isfinite(value):
+                        raise ValueError(f"input file {path}:{line}: expected finite numbers, got {','.join(row)!r}")
+                    column.append(value)
+        except UnicodeDecodeError as exc:
+            raise ValueError(f"input file {path}: not a UTF-8 text file ({exc.reason})") from None
+        except csv.Error as exc:
+            raise ValueError(f"input file {path}:{reader.line_num}: not a CSV row ({exc})") from None
+        except OSError as exc:
+            raise ValueError(f"input file {path}: {exc.strerror or exc}") from None
+    if not columns[0]:
         raise ValueError(f"input file {path}: no rows after the header")
-    table = np.array(data)
-    times = table[:, 0]
+    times = np.frombuffer(columns[0], dtype=float)
     back = np.flatnonzero(np.diff(times) < 0)
     if len(back):
         raise ValueError(f"input file {path}:{back[0] + 3}: time {float(times[back[0] + 1])!r} is before the row above "
                          f"({float(times[back[0]])!r}): times must not decrease")
-    return times, {name: table[:, i + 1] for i, name in enumerate(header[1:])}
+    return times, {name: np.frombuffer(column, dtype=float) for name, column in zip(header[1:], columns[1:])}
 
 
 class SignalSource:

@@ -351,13 +351,15 @@ class Master:
             raise SimulationError(comp.name, grid.time(n), exc.function, exc.status,
                                   comp.component.last_log_message(), phase) from exc
         finally:
+            finish_error = None  # a result file that could not be written (disk full): raised once all is freed
             for obs in self.observers:
                 try:
                     obs.finish(ok)
-                except Exception:  # noqa: BLE001 - a failing observer must not hide the run's error
+                except Exception as exc:  # noqa: BLE001 - a failing observer must not hide the run's error
                     if ok:
-                        raise
-                    LOG.exception("observer failed while finishing a failed run")
+                        finish_error = finish_error or exc
+                    else:
+                        LOG.exception("observer failed while finishing a failed run")
             interrupt = None
             for s in reversed(started):
                 try:
@@ -368,6 +370,8 @@ class Master:
                     interrupt = exc
             if interrupt is not None:
                 raise interrupt
+            if finish_error is not None:
+                raise finish_error
         wall = _time.perf_counter() - wall
         timing.finish = wall - timing.setup - timing.steps
         return SimulationResult(

@@ -21,7 +21,7 @@ import os
 import struct
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Protocol, Sequence
+from typing import Mapping, Protocol, Sequence
 
 import numpy as np
 
@@ -31,7 +31,7 @@ except ImportError:  # formatted through repr instead (the same text, about 10x 
     orjson = None
 
 from .modeldescription import Value
-from .fileio import AtomicOutput
+from .fileio import AtomicOutput, write_error
 
 _NUMPY_TYPES = {"Real": np.float64, "Integer": np.int32, "Enumeration": np.int32, "Boolean": np.bool_,
                 "String": object}
@@ -281,14 +281,27 @@ class _BlockFileWriter:
     def _end(self, ok: bool) -> None:
         """What a format does after the last block and before its file is closed."""
 
+    def _writing(self, flush_to):
+        """``flush_to`` (a format's block writer), its write errors naming the result file."""
+        def write(block, floats):
+            try:
+                flush_to(block, floats)
+            except OSError as exc:  # disk full, a broken pipe: say which file
+                raise write_error(exc, self.path) from None
+        return write
+
     def finish(self, ok: bool) -> None:
         if self._file is None:
             return
         try:
-            if ok:
-                self._blocks.flush()
-            self._end(ok)
-            self._file.close()
+            try:
+                if ok:
+                    self._blocks.flush()
+                self._end(ok)
+                self._file.close()
+            except OSError as exc:
+                if ok:
+                    raise write_error(exc, self.path) from None
             if ok:
                 self._out.commit()
         finally:
@@ -312,7 +325,7 @@ class CsvWriter(_BlockFileWriter):
         header = io.StringIO(newline="")
         csv.writer(header).writerow(["time"] + [c.name for c in columns])
         self._file.write(header.getvalue().encode("utf-8"))
-        self._blocks = _Blocks(columns, self._write_block)
+        self._blocks = _Blocks(columns, self._writing(self._write_block))
         self.record = self._blocks.add  # the master calls it for every row: no method in between
 
     def _write_block(self, block: np.ndarray, floats: np.ndarray | None) -> None:
@@ -374,7 +387,7 @@ class ParquetWriter(_BlockFileWriter):
         # gathered in small blocks as for the CSV (a row group's worth of live Python floats at
         # once cost twice the time), written a row group at a time
         self._pending: list[np.ndarray] = []
-        self._blocks = _Blocks(columns, self._gather)
+        self._blocks = _Blocks(columns, self._writing(self._gather))
         self.record = self._blocks.add  # the master calls it for every row: no method in between
 
     def _gather(self, block: np.ndarray, floats: np.ndarray | None) -> None:
@@ -406,9 +419,25 @@ PARQUET_ROWS = 1 << 16
 PARQUET_SUFFIXES = (".parquet", ".pq")
 
 
-def result_writer(path: Path | str) -> CsvWriter | ParquetWriter:
-    """The writer for ``path``: Parquet for ``.parquet``/``.pq``, else CSV."""
-    if str(path).lower().endswith(PARQUET_SUFFIXES):
+#: endings of figure files (dmservo plot, simulate --plot): never a result table's name
+FIGURE_SUFFIXES = (".png", ".svg", ".pdf")
+
+
+def result_writer(path: Path | str, inputs: Mapping[str, Path | str | None] | None = None) -> CsvWriter | ParquetWriter:
+    """The writer for ``path``: Parquet for ``.parquet``/``.pq``, else CSV.  Refused before the run
+    (ValueError): a figure's name (a CSV named ``r.png`` would then be overwritten by the plot, or
+    taken for one), and one of the run's ``inputs`` (``{what: path}``: the SSP or FMU, an input
+    table; :func:`~dmservo_orchestrator.fileio.inputs_problem`)."""
+    from .fileio import inputs_problem
+
+    name = os.fspath(path)
+    if name.lower().endswith(FIGURE_SUFFIXES):
+        raise ValueError(f"output file {name}: a figure's name; the result is a table: name it .csv, or .parquet "
+                         "or .pq for Parquet (the plot has its own name: simulate --plot-output)")
+    why = inputs_problem({"output file": path}, dict(inputs or {}))
+    if why:
+        raise ValueError(why)
+    if name.lower().endswith(PARQUET_SUFFIXES):
         return ParquetWriter(path)
     return CsvWriter(path)
 

@@ -18,7 +18,8 @@ from typing import Iterable, Mapping
 
 from .modeldescription import ModelInfo, Value, VariableInfo, integer_range_problem
 from .errors import Problem, error, warning
-from .structure import SystemStructure, parse_literal
+from .literals import parse_typed
+from .structure import SystemStructure
 
 COMMAND_LINE = "command line"
 SETTABLE_CAUSALITIES = ("parameter", "input")
@@ -39,7 +40,7 @@ def parse_assignment(text: str) -> tuple[str, str, str]:
     comp, dot, var = name.strip().partition(".")
     if not sep or not dot or not comp or not var or not raw.strip():
         raise ValueError(f"--param {text!r}: expected COMPONENT.VARIABLE=VALUE, e.g. plant.alpha=0.3")
-    return comp, var.strip(), raw.strip()
+    return comp, var.strip(), raw  # the value as typed: the grammar (literals.py) refuses blanks
 
 
 def convert(var: VariableInfo, value: Value) -> Value:
@@ -63,9 +64,8 @@ def convert(var: VariableInfo, value: Value) -> Value:
 def _as_type(var: VariableInfo, value: Value) -> Value:
     t = "Integer" if var.type == "Enumeration" else var.type
     try:
-        if isinstance(value, str):
-            text = value.strip().lower() if t == "Boolean" else value
-            return parse_literal(t, text)
+        if isinstance(value, str):  # a person's text: the one grammar of literals.py
+            return parse_typed(t, value)
         if t == "Real":
             if isinstance(value, bool):
                 raise ValueError("a Boolean is not a Real")

@@ -113,7 +113,7 @@ def simulate(
     succeeds.
     ``timing``: also time each component's FMI calls of the steps (``result.timing.calls``).
     """
-    writer = result_writer(output_file) if output_file is not None else None  # the destination, checked first
+    writer = result_writer(output_file, {"the system": path}) if output_file is not None else None  # checked first
     with open_system(path) as system:
         structure = system.structure
         resolved, found = resolve_parameters(structure, system.infos, parameters)
@@ -253,7 +253,8 @@ def simulate_fmu(
     from .archive import check_archive
     from .inputs import SignalSource, read_signals
 
-    writer = result_writer(output_file) if output_file is not None else None  # the destination, checked first
+    writer = (result_writer(output_file, {"the FMU": path, "the input file": input_file})
+              if output_file is not None else None)  # the destination, checked first
     path = Path(path)
     problems = fmu_problems(path)
     if errors_of(problems):
@@ -314,4 +315,4 @@ def _split_assignment(text: str) -> tuple[str, str]:
     name, eq, value = str(text).partition("=")
     if not eq or not name.strip():
         raise ValueError(f"parameter {text!r}: expected VARIABLE=VALUE")
-    return name.strip(), value.strip()
+    return name.strip(), value  # as typed: the grammar (literals.py) refuses blanks

@@ -669,7 +669,7 @@ def test_no_plot_is_claimed_when_none_was_written(build_dir, tmp_path, one_worke
                     tmp_path / "f.parquet", client=one_worker, build_dir=build_dir, progress=False, log=said.append)
     assert [r["status"] for r in out.table.to_pylist()] == ["failed"]
     assert out.plot_file is None and not (tmp_path / "f.png").exists()
-    assert "no plot: no run is ok with a finite metric" in said
+    assert "no plot: no run is ok" in said
     assert not any("; plot: " in m for m in said)
 
 

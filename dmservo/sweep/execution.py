@@ -14,9 +14,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
 
+from dmservo_orchestrator.fileio import inputs_problem
+
 from ..fileio import jsonable, write_atomic
 from ..study_spec import Design, StudySpec, StudySpecError, identity_json, workers_problem
-from .report import format_summary, plot_study, study_title, summarize
+from .report import PLOT_METRICS, format_summary, plot_study, study_title, summarize
 from .store import FORMAT, ResultStore, flat_row, table_schema
 from .systems import FAILED, INTERRUPTED, OK, metric_names, preflight, resolve_systems, scenario_kinds
 from .worker import ShipSsps, clean_leftovers, run_task
@@ -37,6 +39,8 @@ class StudyOutcome:
     plot_file: Path | None = None
     summary_file: Path | None = None
     interrupted: bool = False
+    #: the signal that stopped the runs (SIGTERM, SIGHUP, SIGQUIT), None for Ctrl-C or none
+    signal: int | None = None
 
 
 def default_workers() -> int:
@@ -70,7 +74,7 @@ def start_client(workers: int | None = None, scheduler: str | None = None):
     """(client, cluster): a client of the cluster at ``scheduler``, else of a new LocalCluster
     with ``workers`` worker processes of one thread each (cluster None when not ours).  The client
     is not made the process's default, so that a caller's own client stays the default."""
-    from dask.distributed import Client, LocalCluster
+    from dask.distributed import Client
 
     if scheduler:
         why = scheduler_problem(scheduler)
@@ -84,23 +88,65 @@ def start_client(workers: int | None = None, scheduler: str | None = None):
     why = workers_problem(workers) if workers is not None else None
     if why:
         raise ValueError(f"--workers {workers!r}: {why}")
-    n = workers or default_workers()
-    # The worker processes are started with SIGINT ignored (they inherit it): a Ctrl-C at the
-    # terminal reaches the whole process group, and the interrupt is the client's to handle (it
-    # stores what is done and closes the cluster); workers killed by it would only print
-    # tracebacks and could be restarted mid-shutdown.
+    cluster = _local_cluster(workers or default_workers())
+    try:
+        return Client(cluster, set_as_default=False), cluster
+    except BaseException:
+        cluster.close()
+        raise
+
+
+#: the signals a terminal sends to its whole process group (Ctrl-C, a closed terminal, Ctrl-\)
+_GROUP_SIGNALS = ("SIGINT", "SIGHUP", "SIGQUIT")
+
+
+def _local_cluster(n: int):
+    """A LocalCluster of ``n`` worker processes of one thread each, started from a thread of its
+    own that blocks the terminal's signals (:data:`_GROUP_SIGNALS`).
+
+    The worker processes inherit that thread's signal mask, so those signals, which reach the
+    whole process group, are the client's to handle (it stores what is done and closes the
+    cluster): workers killed by them would only print tracebacks and be restarted mid-shutdown.
+    The main thread meanwhile waits with every signal deliverable, so a Ctrl-C while the cluster
+    starts stops the study at once.  (Ignoring SIGINT while the cluster started, as before, made
+    Ctrl-C do nothing for as long as that took.)  A cluster that was being started when the
+    interrupt came is closed once it is up."""
     import signal
     import threading
 
-    main = threading.current_thread() is threading.main_thread()
-    previous = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
+    from dask.distributed import LocalCluster
+
+    made: dict = {}
+    # multiprocessing's resource tracker, started on first use, unblocks SIGINT in the thread that
+    # starts it (resource_tracker.ensure_running): started here, it is running before the mask is set
+    from multiprocessing import resource_tracker
+
+    resource_tracker.ensure_running()
+
+    def start() -> None:
+        if hasattr(signal, "pthread_sigmask"):
+            signal.pthread_sigmask(signal.SIG_BLOCK, [getattr(signal, name) for name in _GROUP_SIGNALS])
+        try:
+            made["cluster"] = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0",
+                                           silence_logs=logging.ERROR)
+        except BaseException as exc:  # noqa: BLE001 - handed to the main thread
+            made["error"] = exc
+
+    starter = threading.Thread(target=start, name="dmservo-sweep-cluster", daemon=True)
+    starter.start()
     try:
-        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0",
-                               silence_logs=logging.ERROR)
-    finally:
-        if main:
-            signal.signal(signal.SIGINT, previous)
-    return Client(cluster, set_as_default=False), cluster
+        while starter.is_alive():
+            starter.join(0.1)
+    except BaseException:
+        # interrupted while the workers start: let them come up, then close them (a second
+        # interrupt gives up waiting; the workers end when this process does)
+        starter.join()
+        if "cluster" in made:
+            made["cluster"].close()
+        raise
+    if "error" in made:
+        raise made["error"]
+    return made["cluster"]
 
 
 def check_workers(client, where: str) -> int:
@@ -149,12 +195,21 @@ def run_study(spec: StudySpec, output_file: Path | str, *, workers: int | None =
     """
     t_start = time.perf_counter()
     output_file = Path(output_file)
+    plot_path = Path(plot_file) if plot_file else output_file.with_suffix(".png")
+    summary_file = output_file.with_name(output_file.stem + ".summary.json")
     # what the options say is checked before anything is built, opened or started
+    why = output_names_problem(output_file, plot_path if plot else None)
+    if why:
+        raise StudySpecError([why])
     if client is None and not scheduler and workers is not None and workers_problem(workers):
         raise StudySpecError([f"--workers {workers!r}: {workers_problem(workers)}"])
     if client is None and scheduler and scheduler_problem(scheduler):
         raise StudySpecError([f"--scheduler {scheduler}: {scheduler_problem(scheduler)}"])
     systems = resolve_systems(spec.systems, build_dir)
+    why = inputs_problem({"--output-file": output_file, "--plot-file": plot_path if plot else None,
+                          "the summary file": summary_file}, {f"--system {s.name}": s.path for s in systems})
+    if why:
+        raise StudySpecError([why])
     scenarios = preflight(spec, systems)
     table_rows = Design(spec)
     by_system = {s.name: metric_names(scenario_kinds(spec, scenarios[s.name])) for s in systems}
@@ -181,6 +236,7 @@ def run_study(spec: StudySpec, output_file: Path | str, *, workers: int | None =
             + (f"; {skipped} already in {output_file}, {n_todo} to run" if skipped else ""))
         store.start()
         ran, interrupted, n_workers = 0, False, 0
+        stopped_by: list[int] = []
         if n_todo:
             own_client = client is None
             cluster = None
@@ -202,7 +258,8 @@ def run_study(spec: StudySpec, output_file: Path | str, *, workers: int | None =
                 tasks = ({"system": system.name, "digest": system.digest, "sample_id": i, "parameters": table_rows[i],
                           **settings} for system, i in todo)
                 ran, interrupted = _execute(client, tasks, n_todo, table_rows, store, progress, on_batch, futures,
-                                            window=max(MIN_IN_FLIGHT, IN_FLIGHT_PER_THREAD * n_threads))
+                                            window=max(MIN_IN_FLIGHT, IN_FLIGHT_PER_THREAD * n_threads),
+                                            stopped_by=stopped_by)
             finally:
                 if futures:  # left over after an interruption: one message for all
                     try:
@@ -230,21 +287,51 @@ def run_study(spec: StudySpec, output_file: Path | str, *, workers: int | None =
     summary = summarize(table, by_system)
     summary.update({"runs_this_time": ran, "skipped": skipped, "wall_time_s": wall, "workers": n_workers,
                     "spec": spec.identity(), "samples": spec.samples, "output_file": str(output_file)})
-    summary_file = output_file.with_name(output_file.stem + ".summary.json")
     write_atomic(summary_file, json.dumps(jsonable(summary), indent=1) + "\n", "summary file")
-    plot_path = None
+    plotted = None
     if plot and table.num_rows:
-        # plot_study returns None when no metric has a finite value in an ok run: nothing drawn
-        plot_path = plot_study(table, [s.name for s in systems], Path(plot_file) if plot_file
-                               else output_file.with_suffix(".png"), title=study_title(spec))
+        # plot_study returns None when no plotted metric has a finite value in an ok run: nothing drawn
+        plotted = plot_study(table, [s.name for s in systems], plot_path, title=study_title(spec))
     log(format_summary(summary))
-    if plot and table.num_rows and plot_path is None:
-        log("no plot: no run is ok with a finite metric")
+    if plot and table.num_rows and plotted is None:
+        log(no_plot_reason(table, metrics))
+    plot_path = plotted
     log(f"table: {output_file} ({table.num_rows} rows); summary: {summary_file}"
         + (f"; plot: {plot_path}" if plot_path else ""))
     if interrupted:
-        log(f"interrupted: {table.num_rows} of {spec.n_ids * len(systems)} runs stored; rerun the same command to resume")
-    return StudyOutcome(table, output_file, ran, skipped, wall, n_workers, summary, plot_path, summary_file, interrupted)
+        how = f"stopped by {signal_name(stopped_by[0])}" if stopped_by else "interrupted"
+        log(f"{how}: {table.num_rows} of {spec.n_ids * len(systems)} runs stored; rerun the same command to resume")
+    return StudyOutcome(table, output_file, ran, skipped, wall, n_workers, summary, plot_path, summary_file, interrupted,
+                        stopped_by[0] if stopped_by else None)
+
+
+def no_plot_reason(table, metrics) -> str:
+    """Why :func:`plot_study` drew nothing for ``table`` (a study's table with ``metrics``): no run
+    is ok, or none of the metrics it plots (:data:`PLOT_METRICS`) has a finite value in one (others,
+    such as u_rms, may)."""
+    if OK not in table.column("status").to_pylist():
+        return "no plot: no run is ok"
+    shown = [m for m in PLOT_METRICS if m in metrics]
+    return (f"no plot: none of the plotted metrics ({', '.join(shown) or 'none is in this study'}) has a finite value "
+            "in an ok run")
+
+
+def output_names_problem(output_file: Path, plot_file: Path | None) -> str | None:
+    """Why the study's file names cannot hold what is written to them, or None: the table is
+    Parquet (a ``.csv`` name would hold Parquet, a ``.png`` one be overwritten by the plot), the
+    plot PNG."""
+    if output_file.suffix.lower() not in (".parquet", ".pq"):
+        return (f"--output-file {output_file}: the study's table is a Parquet file: give a name ending in .parquet "
+                "or .pq")
+    if plot_file is not None and plot_file.suffix.lower() != ".png":
+        return f"--plot-file {plot_file}: the box plots are a PNG image: give a name ending in .png"
+    return None
+
+
+def signal_name(signum: int) -> str:
+    import signal
+
+    return signal.Signals(signum).name
 
 
 #: runs submitted ahead of the results, per worker thread (and at least MIN_IN_FLIGHT): enough to
@@ -253,9 +340,10 @@ IN_FLIGHT_PER_THREAD = 4
 MIN_IN_FLIGHT = 32
 
 
-def _execute(client, tasks, n_todo, table_rows, store, progress, on_batch, futures, window) -> tuple[int, bool]:
+def _execute(client, tasks, n_todo, table_rows, store, progress, on_batch, futures, window,
+             stopped_by: list | None = None) -> tuple[int, bool]:
     """Submit ``tasks`` (at most ``window`` in flight), store each batch of results as it comes.
-    Returns (runs stored, interrupted)."""
+    Returns (runs stored, interrupted); ``stopped_by`` gets the signal that stopped it, if not Ctrl-C."""
     import itertools
 
     from dask.distributed import as_completed
@@ -318,6 +406,8 @@ def _execute(client, tasks, n_todo, table_rows, store, progress, on_batch, futur
         return len(written), True
     finally:
         ctrl_c.disarm()
+        if stopped_by is not None and ctrl_c.signum is not None:
+            stopped_by.append(ctrl_c.signum)
         if bar is not None:
             bar.close()
     return len(written), interrupted
@@ -327,14 +417,21 @@ class _CtrlC:
     """Ctrl-C during the study: raises KeyboardInterrupt at once, as Python's own handler does,
     and remembers it.  Python drops an exception raised inside a finalizer (seen: a Dask
     ``Future.__del__`` took the KeyboardInterrupt, printed "Exception ignored" and the study ran
-    to its end); the loop then stops at the next batch because :attr:`pressed` is set."""
+    to its end); the loop then stops at the next batch because :attr:`pressed` is set.
+    SIGTERM, SIGHUP and SIGQUIT stop the runs the same way (what is done is stored, the cluster
+    closed, its workers' files removed); :attr:`signum` says which came."""
 
     def __init__(self) -> None:
         self.pressed = False
-        self._previous = None
+        self.signum: int | None = None
+        self._previous: dict = {}
 
     def _handler(self, signum, frame):
+        import signal
+
         self.pressed = True
+        if signum != signal.SIGINT and self.signum is None:
+            self.signum = signum
         raise KeyboardInterrupt
 
     def arm(self) -> None:
@@ -343,17 +440,17 @@ class _CtrlC:
 
         if threading.current_thread() is not threading.main_thread():
             return
-        current = signal.getsignal(signal.SIGINT)
-        if current is signal.SIG_IGN:  # started with Ctrl-C ignored (nohup, a background job): keep it so
-            return
-        self._previous = signal.signal(signal.SIGINT, self._handler)
+        for signum in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP, signal.SIGQUIT):
+            if signal.getsignal(signum) is signal.SIG_IGN:  # started ignoring it (nohup, a background job): keep so
+                continue
+            self._previous[signum] = signal.signal(signum, self._handler)
 
     def disarm(self) -> None:
         import signal
 
-        if self._previous is not None:
-            signal.signal(signal.SIGINT, self._previous)
-            self._previous = None
+        for signum, handler in self._previous.items():
+            signal.signal(signum, handler)
+        self._previous = {}
 
 
 def _progress_bar(total: int, enabled: bool):

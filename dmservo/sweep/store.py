@@ -46,6 +46,28 @@ def table_schema(spec: StudySpec, metrics: Sequence[str]):
     return pa.schema(fields)
 
 
+#: the fields of a study's record and their JSON types (``meta.json``, each part's and the table's metadata)
+RECORD_FIELDS = {"format": str, "identity": dict, "samples": int, "ssp_sha256": dict, "columns": list}
+
+
+def record_problem(stored: Any) -> str | None:
+    """Why ``stored`` is not a study's record as :func:`run_study` writes it, or None."""
+    if not isinstance(stored, dict):
+        return f"a JSON {type(stored).__name__}, not an object"
+    for key, kind in RECORD_FIELDS.items():
+        value = stored.get(key)
+        if key not in stored:
+            return f"it has no {key!r}"
+        if not isinstance(value, kind) or isinstance(value, bool):
+            return f"{key} is {json.dumps(value)[:60]}, expected a JSON {kind.__name__.replace('dict', 'object')}"
+    if stored["samples"] < 0:
+        return f"samples is {stored['samples']}, expected a count >= 0"
+    bad = [k for k, v in stored["ssp_sha256"].items() if not isinstance(v, str)]
+    if bad:
+        return f"ssp_sha256 of {bad[0]} is {json.dumps(stored['ssp_sha256'][bad[0]])[:60]}, expected a SHA-256 (a string)"
+    return None
+
+
 class ResultStore:
     """The output file ``path`` (Parquet) and, while a study runs, its part files beside it."""
 
@@ -106,8 +128,9 @@ class ResultStore:
         if meta_file.is_file():
             try:
                 stored = json.loads(meta_file.read_bytes())
-                if not isinstance(stored, dict):
-                    raise ValueError(f"a JSON {type(stored).__name__}, not an object")
+                why = record_problem(stored)
+                if why:
+                    raise ValueError(why)
             except (ValueError, UnicodeDecodeError) as exc:
                 raise StudyMismatchError(
                     f"{meta_file}: not a valid record of the study that wrote the part files beside it ({exc}); "
@@ -122,7 +145,7 @@ class ResultStore:
             if META_KEY not in md:
                 raise StudyMismatchError(f"{self.path} exists and is not a dmservo sweep table; "
                                          "choose another --output-file")
-            return json.loads(md[META_KEY]), str(self.path)
+            return self._record(md[META_KEY], self.path), str(self.path)
         records = {}
         for f in self._part_files():
             try:
@@ -137,12 +160,25 @@ class ResultStore:
                                      "delete the folder to start again, or use another --output-file")
         if records:
             (raw, f), = records.items()
-            return json.loads(raw), str(f)
+            return self._record(raw, f), str(f)
         if self._part_files():
             raise StudyMismatchError(f"{self.parts} holds part files but no {meta_file.name}: cannot check that they "
                                      "belong to this study; not resumed: restore the file, delete the folder to start "
                                      "again, or use another --output-file")
         return None, ""
+
+    @staticmethod
+    def _record(raw: bytes, where: Path) -> dict:
+        """The study's record kept in the metadata of the Parquet file ``where``, checked."""
+        try:
+            stored = json.loads(raw)
+            why = record_problem(stored)
+        except (ValueError, UnicodeDecodeError) as exc:
+            why = f"not JSON: {exc}"
+        if why:
+            raise StudyMismatchError(f"{where}: its record of the study that wrote it is not valid ({why}); "
+                                     "not resumed: use another --output-file")
+        return stored
 
     def check(self) -> None:
         """Refuse to resume another study's file, naming what differs."""

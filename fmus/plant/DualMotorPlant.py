@@ -164,6 +164,19 @@ class DualMotorPlant(SpecSlave):
         self.i_1, self.i_2 = x[I1], x[I2]
         self.tau_1, self.tau_2 = integ.contact_torques()
 
+    def _published(self) -> dict[str, float]:
+        """The outputs the integrator's state gives (what :meth:`_publish` sets)."""
+        x = self._integrator.x
+        tau_1, tau_2 = self._integrator.contact_torques()
+        return {"theta_1": x[TH1], "omega_1": x[W1], "theta_2": x[TH2], "omega_2": x[W2], "theta_m": x[THM],
+                "omega_m": x[WM], "i_1": x[I1], "i_2": x[I2], "tau_1": tau_1, "tau_2": tau_2}
+
+    def _check_torques(self, what: str) -> None:
+        """Model Exchange has no step whose outputs are checked: finite states (1e308) may give
+        contact torques that are not finite, an error where they are made."""
+        integ = self._integrator
+        self._finite(what, ("tau_1", "tau_2"), [self.tau_1, self.tau_2], integ)
+
     def __getattr__(self, name):
         # Only for names no attribute has: the derivatives der(theta_1) ... der(i_2).  They depend
         # on the inputs, which the wrapper stores without a Python call, so they are computed when
@@ -178,8 +191,20 @@ class DualMotorPlant(SpecSlave):
                 if problems:
                     raise FmuInputError(f"{name} in Initialization Mode: " + "; ".join(problems))
                 integ = setup.integrator(self.start_time)
-            return integ.derivatives(self.u, self.T_d)[DERIVATIVE_NAMES.index(name)]
+            return self._finite(f"fmi2GetReal: {name}", DERIVATIVE_NAMES, integ.derivatives(self.u, self.T_d),
+                                integ)[DERIVATIVE_NAMES.index(name)]
         raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
+
+    @staticmethod
+    def _finite(what: str, names, values: list[float], integ: PlantIntegrator) -> list[float]:
+        """``values`` if every one is finite; else FmuInputError naming them and the state (finite
+        states such as 1e308 can overflow in the model: an error, never a number returned with OK)."""
+        bad = [f"{n} = {v!r}" for n, v in zip(names, values) if not math.isfinite(v)]
+        if bad:
+            state = ", ".join(f"{n} = {v!r}" for n, v in zip(STATE_NAMES, integ.x))
+            raise FmuInputError(f"{what}: not finite: {', '.join(bad)} at the states set ({state}): they are outside "
+                                "what the model can compute with")
+        return values
 
     # -- Model Exchange (FMI 2.0 ch. 3): the host integrates x; this class holds t, x and the modes
     # in the integrator's containers and calls the kernel's rhs, event_values and switch_mode
@@ -191,8 +216,15 @@ class DualMotorPlant(SpecSlave):
     def me_set_time(self, t: float) -> None:
         if not math.isfinite(t):
             raise FmuInputError(f"fmi2SetTime: time = {t!r} is not a finite number")
+        before = self._integrator.t
         self._integrator.t = t
         self.tau_1, self.tau_2 = self._integrator.contact_torques()  # k(t), c(t)
+        try:
+            self._check_torques("fmi2SetTime")
+        except FmuInputError:  # refused: the instance keeps the time it had
+            self._integrator.t = before
+            self.tau_1, self.tau_2 = self._integrator.contact_torques()
+            raise
 
     def me_set_states(self, x) -> None:
         if len(x) != N_STATES:
@@ -200,17 +232,26 @@ class DualMotorPlant(SpecSlave):
         bad = [f"{name} = {v!r}" for name, v in zip(STATE_NAMES, x) if not math.isfinite(v)]
         if bad:
             raise FmuInputError("fmi2SetContinuousStates: not finite: " + ", ".join(bad))
+        before = self._integrator.x
         self._integrator.x = x
         self._publish()
+        try:
+            self._check_torques("fmi2SetContinuousStates")
+        except FmuInputError:  # refused: the instance keeps the states it had
+            self._integrator.x = before
+            self._publish()
+            raise
 
     def me_get_states(self) -> list[float]:
         return self._integrator.x
 
     def me_get_derivatives(self) -> list[float]:
-        return self._integrator.derivatives(self.u, self.T_d)
+        integ = self._integrator
+        return self._finite("fmi2GetDerivatives", DERIVATIVE_NAMES, integ.derivatives(self.u, self.T_d), integ)
 
     def me_get_event_indicators(self) -> list[float]:
-        return self._integrator.event_indicators()
+        integ = self._integrator
+        return self._finite("fmi2GetEventIndicators", EVENT_INDICATORS, integ.event_indicators(), integ)
 
     def me_get_nominals(self) -> list[float]:
         # rad, rad/s and A of order one in the paper's scenarios: the FMI default
@@ -276,3 +317,17 @@ class DualMotorPlant(SpecSlave):
         self._integrator.p = self._parameters()
         self._integrator.load(internal["integrator"])
         self._me_entry, self._me_switched = [float(v) for v in entry], list(switched)
+        self._check_loaded(in_model_exchange="me" in internal)
+
+    def _check_loaded(self, in_model_exchange: bool) -> None:
+        """A restored state must be one the plant can be in: its modes those of its state (in
+        co-simulation: a Model Exchange host may save a state between a crossing and its event),
+        its published outputs those of its integrator's state."""
+        problem = None if in_model_exchange else self._integrator.mode_problem()
+        if problem:
+            raise FmuInputError(f"not an FMU state of the plant: {problem}")
+        wrong = [f"{k} = {getattr(self, k)!r} (its state gives {v!r})" for k, v in self._published().items()
+                 if getattr(self, k) != v]
+        if wrong:
+            raise FmuInputError("not an FMU state of the plant: outputs that disagree with its integrator's state: "
+                                + ", ".join(wrong))

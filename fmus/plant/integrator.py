@@ -51,6 +51,15 @@ class IntegrationError(RuntimeError):
     """The plant could not be integrated over a communication step (the message says why)."""
 
 
+#: the largest |state| a saved state may hold, in the states' units (rad, rad/s, A): far beyond any
+#: state of a run (theta_m_0 is limited to 1e6 rad, the drives' speed by U_max), so that a crafted
+#: or corrupted state (x = 1e300, whose products overflow in the kernel) is refused when it is set
+STATE_BOUND = 1e12
+#: an event function below -this at a restored state holds a mode its state has left (advance()
+#: ends every step with each of them >= 0: a negative one would have been located and switched)
+MODE_TOLERANCE = 1e-12
+
+
 def _state_problem(s, n_states: int, n_modes: int) -> str | None:
     import math
 
@@ -64,8 +73,10 @@ def _state_problem(s, n_states: int, n_modes: int) -> str | None:
             return f"h = {s['h']!r} (expected a finite step > 0)"
         if len(s["x"]) != n_states or not all(number(v) for v in s["x"]):
             return f"x = {s['x']!r} (expected {n_states} finite numbers)"
-        if len(s["modes"]) != n_modes or not all(isinstance(m, int) for m in s["modes"]):
-            return f"modes = {s['modes']!r} (expected {n_modes} integers)"
+        if not all(abs(v) <= STATE_BOUND for v in s["x"]):
+            return f"x = {s['x']!r} (a state beyond +-{STATE_BOUND:g}, which no run of the plant reaches)"
+        if len(s["modes"]) != n_modes or not all(type(m) is int and m in (-1, 0, 1) for m in s["modes"]):
+            return f"modes = {s['modes']!r} (expected {n_modes} modes, each -1, 0 or 1)"
         for k in ("n_steps", "n_rejected", "n_events"):
             if not isinstance(s[k], int) or s[k] < 0:
                 return f"{k} = {s[k]!r} (expected an integer >= 0)"
@@ -179,6 +190,15 @@ class PlantIntegrator:
         self.n_steps = s["n_steps"]
         self.n_rejected = s["n_rejected"]
         self.n_events = s["n_events"]
+
+    def mode_problem(self) -> str | None:
+        """Why the modes are not those of the state (an event function of a mode below
+        -:data:`MODE_TOLERANCE`: a gear held in contact with its gap open, a motor held stuck with
+        more torque on it than friction holds), or None.  Every state advance() ends in passes."""
+        names = ("contact of gear 1", "contact of gear 2", "stick/slip of motor 1", "stick/slip of motor 2")
+        bad = [f"{name} (mode {m}: {g!r})" for name, m, g in zip(names, self.modes, self.event_indicators())
+                if not g >= -MODE_TOLERANCE]
+        return ("the modes do not hold at the state: " + ", ".join(bad)) if bad else None
 
     def contact_torques(self) -> tuple[float, float]:
         """tau_1, tau_2 (N.m) at the current state."""

@@ -1045,6 +1045,25 @@ fmi2Status fmi2SerializeFMUstate(fmi2Component c_, fmi2FMUstate FMUstate, fmi2By
     return s;
 }
 
+/* The FMI state of a serialized state's header must be the one its slave state's "phase" says
+ * (the project's slaves record instantiated, initialization or step): bytes edited to StepComplete
+ * over a state still Instantiated would let a host step past initialization and its checks. The
+ * phase that disagrees, or NULL (also for a state without a phase: the slave judges it). GIL held. */
+static const char *phase_mismatch(int state, PyObject *py) {
+    PyObject *phase = PyDict_Check(py) ? PyDict_GetItemString(py, "phase") : NULL; /* borrowed */
+    const char *p = phase && PyUnicode_Check(phase) ? PyUnicode_AsUTF8(phase) : NULL;
+    int agrees;
+    if (!p) {
+        PyErr_Clear();
+        return NULL;
+    }
+    if (!strcmp(p, "instantiated")) agrees = state == S_INSTANTIATED;
+    else if (!strcmp(p, "initialization")) agrees = state == S_INIT;
+    else if (!strcmp(p, "step")) agrees = !(state & (S_INSTANTIATED | S_INIT));
+    else return NULL;
+    return agrees ? NULL : p;
+}
+
 fmi2Status fmi2DeSerializeFMUstate(fmi2Component c_, const fmi2Byte serializedState[], size_t size,
                                    fmi2FMUstate *FMUstate) {
     Instance *c = c_;
@@ -1065,6 +1084,13 @@ fmi2Status fmi2DeSerializeFMUstate(fmi2Component c_, const fmi2Byte serializedSt
     if (b) {
         py = PyObject_CallMethod(c->cls, "_fmu_state_from_bytes", "O", b);
         Py_DECREF(b);
+    }
+    if (py && phase_mismatch(state, py)) {
+        log_fmt(c, fmi2Error, "fmi2DeSerializeFMUstate: the bytes are not a consistent state: their FMI state is %s, "
+                "the slave's phase %s", state_name(state), phase_mismatch(state, py));
+        Py_DECREF(py);
+        PyGILState_Release(g);
+        return fmi2Error;
     }
     s = py ? store_state(c, "fmi2DeSerializeFMUstate", FMUstate, py, state) : py_error(c, NULL);
     PyGILState_Release(g);
