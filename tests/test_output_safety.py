@@ -4,7 +4,6 @@ file it was for and leaves nothing behind (``orchestrator/fileio.py``, ``observe
 from __future__ import annotations
 
 import os
-from pathlib import Path
 
 import pytest
 

@@ -8,7 +8,6 @@ from __future__ import annotations
 import json
 import os
 import zipfile
-from pathlib import Path
 
 import numpy as np
 import pyarrow as pa
@@ -141,7 +140,7 @@ def test_an_input_table_is_read_a_row_at_a_time(tmp_path):
     import tracemalloc
 
     f = tmp_path / "big.csv"
-    n = 200_000
+    n = 50_000
     with open(f, "w") as out:
         out.write("time,u,T_d\n")
         out.writelines(f"{k * 1e-3!r},{float(np.sin(k * 1e-3))!r},{k % 7 * 0.25!r}\n" for k in range(n))

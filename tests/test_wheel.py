@@ -69,4 +69,5 @@ def test_dmservo_build_works_from_the_wheel(tmp_path):
         record = zf.read("binaries/linux64/fmi2_python.txt").decode()
         aot = [n for n in zf.namelist() if n.startswith("resources/dmservo_plant/_kernel_aot.")]
     assert f"executable={python}" in record  # the wheel's environment built it
-    assert aot == [f"resources/dmservo_plant/_kernel_aot{sysconfig.get_config_var('EXT_SUFFIX')}"]  # from kernel.pxd
+    assert sorted(aot) == sorted([f"resources/dmservo_plant/_kernel_aot{sysconfig.get_config_var('EXT_SUFFIX')}",
+                                  "resources/dmservo_plant/_kernel_aot.sha256"])  # from kernel.pxd, with its record

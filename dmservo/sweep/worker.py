@@ -114,7 +114,17 @@ def clean_leftovers(root: Path | None = None) -> int:
         return 0
     removed = 0
     for d in root.iterdir():
-        if d.is_symlink() or not d.is_dir() or not d.name.startswith("w"):
+        if d.is_symlink() or not d.is_dir():
+            continue
+        if d.name.startswith(".w"):  # being made by claim_scratch, or its maker crashed: by age
+            try:
+                if time.time() - d.stat().st_mtime > UNCLAIMED_AGE_S:
+                    shutil.rmtree(d, ignore_errors=True)
+                    removed += 1
+            except OSError:
+                pass
+            continue
+        if not d.name.startswith("w"):
             continue
         try:
             fd = os.open(d / ".alive", os.O_RDWR | os.O_NOFOLLOW)
@@ -155,10 +165,14 @@ def claim_scratch() -> Path:
             clean_leftovers(root)
         except OSError as exc:
             LOG.warning("cannot clean the sweep scratch folder %s: %s", root, exc)
-    folder = Path(tempfile.mkdtemp(prefix=f"w{os.getpid()}-", dir=root))
-    fd = os.open(folder / ".alive", os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW, 0o600)
+    # made under a hidden name and renamed once its .alive is locked: another worker's
+    # clean_leftovers could otherwise lock the new .alive first and remove the folder being made
+    staging = Path(tempfile.mkdtemp(prefix=f".w{os.getpid()}-", dir=root))
+    fd = os.open(staging / ".alive", os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW, 0o600)
     fcntl.flock(fd, fcntl.LOCK_EX)  # held until this process ends or releases it
-    (folder / "tmp").mkdir(mode=0o700)
+    (staging / "tmp").mkdir(mode=0o700)
+    folder = staging.with_name(staging.name[1:])
+    os.rename(staging, folder)
     _SCRATCH.update(folder=folder, fd=fd, users=1, tempdir=tempfile.tempdir)
     tempfile.tempdir = str(folder / "tmp")
     return folder
