@@ -9,6 +9,7 @@ import subprocess
 import sys
 import zipfile
 from dataclasses import replace
+from pathlib import Path
 from xml.etree import ElementTree as ET
 
 import pytest
@@ -110,7 +111,10 @@ def test_interface_units_causality_and_variability(fmu_path):
 def test_the_same_sources_build_the_same_fmu_and_guid(fmu_path, tmp_path):
     """A second build, through the `dmservo build` command line, gives the same bytes."""
     extra = [] if HAVE_NATIVE_WRAPPER else ["--stock-binary"]
-    exe = shutil.which("dmservo")
+    # this environment's command: another dmservo on PATH (a global install of another checkout)
+    # would build from other sources
+    beside = Path(sys.executable).with_name("dmservo")
+    exe = str(beside) if beside.is_file() else shutil.which("dmservo")
     cmd = [exe] if exe else [sys.executable, "-m", "dmservo.cli"]
     r = subprocess.run(cmd + ["build", "--out-dir", str(tmp_path / "b"), "--fmu", "AcacController", *extra],
                        capture_output=True, text=True, env=os.environ.copy())
