@@ -145,7 +145,7 @@ def simulate(
     warnings).  A component that ends the simulation early (Discard with fmi2Terminated) ends the
     run there: ``result.end`` says when and why, every row up to it is written.
     """
-    writer = result_writer(output_file) if output_file is not None else None  # the destination, checked first
+    writer = result_writer(output_file, {"the system": path}) if output_file is not None else None  # checked first
     with open_system(path) as system:
         structure = system.structure
         resolved, problems = run_problems(system, parameters, algorithm)
@@ -299,7 +299,8 @@ def simulate_fmu(
     despite errors of checks that do not affect the run (logged as warnings)."""
     from .inputs import SignalSource, input_change_times, read_signals
 
-    writer = result_writer(output_file) if output_file is not None else None  # the destination, checked first
+    writer = (result_writer(output_file, {"the FMU": path, "the input file": input_file})
+              if output_file is not None else None)  # the destination, checked first
     path = Path(path)
     refuse_or_warn(str(path), fmu_problems(path, parameters), accept_flawed_fmu, LOG)
     info = read_model_info(path)
@@ -368,4 +369,4 @@ def _split_assignment(text: str) -> tuple[str, str]:
     name, eq, value = str(text).partition("=")
     if not eq or not name.strip():
         raise ValueError(f"parameter {text!r}: expected VARIABLE=VALUE")
-    return name.strip(), value.strip()
+    return name.strip(), value  # as typed: the grammar (literals.py) refuses blanks

@@ -214,7 +214,7 @@ def test_a_string_input_column_is_read_as_text(tmp_path):
     assert list(signals["s"]) == ["hello", "a, b"] and list(signals["x"]) == [1.0, 2.0]
     assert input_change_times(times, signals, inputs) == [0.5]
     (tmp_path / "bad.csv").write_text("time,s,x\n0,hello,one\n")
-    with pytest.raises(ValueError, match=r"bad.csv:2: expected numbers, got '0,one'"):
+    with pytest.raises(ValueError, match=r"bad.csv:2: expected numbers, got 'one' in column 'x'"):
         read_signals(tmp_path / "bad.csv", inputs)
 
 

@@ -20,7 +20,7 @@
  *
  * Build (done by dmservo.native.compile_wrapper):
  *     gcc -O2 -shared -fPIC -std=c99 -Wall -Wextra -Werror -fvisibility=hidden \
- *         -I<python include> -I<fmpy>/c-code fmi2_python.c -o fmi2_python.so
+ *         -DDMSERVO_WRAPPER_ID='"<id>"' -I<python include> -I<fmpy>/c-code fmi2_python.c -o fmi2_python.so
  */
 #include <Python.h> /* first: it sets the feature-test macros */
 
@@ -341,6 +341,14 @@ static char *read_module_name(Instance *c) {
 /* Python is initialized once per process; the lock guards it and the interpreter to start as. */
 static pthread_mutex_t py_init_lock = PTHREAD_MUTEX_INITIALIZER;
 static char py_executable[PATH_MAX], py_home[PATH_MAX];
+
+#ifndef DMSERVO_WRAPPER_ID
+#error "compile with -DDMSERVO_WRAPPER_ID='\"<id>\"' (dmservo/native.py: the wrapper's identity)"
+#endif
+/* The identity of this build of the wrapper (a digest of its sources and flags, dmservo/native.py):
+ * the loader of any FMU of the same build uses this copy when it is already in the process
+ * rather than load its own (fmi2_loader.c, "One wrapper per build"). */
+__attribute__((visibility("default"))) const char dmservo_fmi2_python_id[] = DMSERVO_WRAPPER_ID;
 
 /* Called by the loader (fmi2_loader.c) when it loaded libpython into a process that had none:
  * the python executable to start as (a venv's python brings its site-packages, as when it runs a
@@ -1037,6 +1045,25 @@ fmi2Status fmi2SerializeFMUstate(fmi2Component c_, fmi2FMUstate FMUstate, fmi2By
     return s;
 }
 
+/* The FMI state of a serialized state's header must be the one its slave state's "phase" says
+ * (the project's slaves record instantiated, initialization or step): bytes edited to StepComplete
+ * over a state still Instantiated would let a host step past initialization and its checks. The
+ * phase that disagrees, or NULL (also for a state without a phase: the slave judges it). GIL held. */
+static const char *phase_mismatch(int state, PyObject *py) {
+    PyObject *phase = PyDict_Check(py) ? PyDict_GetItemString(py, "phase") : NULL; /* borrowed */
+    const char *p = phase && PyUnicode_Check(phase) ? PyUnicode_AsUTF8(phase) : NULL;
+    int agrees;
+    if (!p) {
+        PyErr_Clear();
+        return NULL;
+    }
+    if (!strcmp(p, "instantiated")) agrees = state == S_INSTANTIATED;
+    else if (!strcmp(p, "initialization")) agrees = state == S_INIT;
+    else if (!strcmp(p, "step")) agrees = !(state & (S_INSTANTIATED | S_INIT));
+    else return NULL;
+    return agrees ? NULL : p;
+}
+
 fmi2Status fmi2DeSerializeFMUstate(fmi2Component c_, const fmi2Byte serializedState[], size_t size,
                                    fmi2FMUstate *FMUstate) {
     Instance *c = c_;
@@ -1057,6 +1084,13 @@ fmi2Status fmi2DeSerializeFMUstate(fmi2Component c_, const fmi2Byte serializedSt
     if (b) {
         py = PyObject_CallMethod(c->cls, "_fmu_state_from_bytes", "O", b);
         Py_DECREF(b);
+    }
+    if (py && phase_mismatch(state, py)) {
+        log_fmt(c, fmi2Error, "fmi2DeSerializeFMUstate: the bytes are not a consistent state: their FMI state is %s, "
+                "the slave's phase %s", state_name(state), phase_mismatch(state, py));
+        Py_DECREF(py);
+        PyGILState_Release(g);
+        return fmi2Error;
     }
     s = py ? store_state(c, "fmi2DeSerializeFMUstate", FMUstate, py, state) : py_error(c, NULL);
     PyGILState_Release(g);
