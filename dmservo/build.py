@@ -16,7 +16,7 @@ from .targets import TARGETS
 #: sources makes a build folder stale (conservative: a change anywhere in them rebuilds)
 SOURCE_PACKAGES = ("dmservo_fmu_common", "dmservo_plant", "dmservo_controller", "dmservo_scenario", "dmservo_ssp",
                    "dmservo_orchestrator", "dmservo")
-_SOURCE_SUFFIXES = {".py", ".c", ".h", ".pxd", ".ssd", ".csv"}
+_SOURCE_SUFFIXES = {".py", ".c", ".h", ".pxd", ".pxi", ".ssd", ".csv"}
 #: beside fmus/ and ssp/ in a build folder: the digest of the sources it was built from
 STAMP = "sources.sha256"
 
@@ -62,12 +62,6 @@ def build_all(out_dir: Path, stock_binary: bool = False, only: list[str] | None 
     from dmservo_ssp import SOURCES
 
     ssps, _skipped = pack_all(SOURCES, out_dir / "fmus", out_dir / "ssp")
-    # The plant FMU carries its kernel compiled ahead of time (dmservo/kernel_aot.py); in-process
-    # callers of the checkout (dmservo paper's studies, the tests) run numba's. Compile that one now
-    # (cached per machine and kernel version), so that their first run does not pay for it.
-    from dmservo_plant.kernel_loader import warm_up
-
-    warm_up()
     # FMI cross-check artefacts (<Model>_in.csv, _ref.csv, _ref.opt) made by running each FMU, into
     # out_dir/cross-check (dmservo/crosscheck.py). Not with pythonfmu's stock binary: a process that
     # loaded two of its FMUs aborts at exit.

@@ -14,8 +14,10 @@ T_d(t_n) and, by the coupling,
 The components are set up from the catalogue system's parameter values and the overrides, all by
 FMU variable name, through the same functions the FMUs use (``ScenarioParameters.from_variables``,
 ``AcacParameters.from_variables``, ``PlantSetup.from_variables``), so a value cannot be read here
-differently from the FMU.  Used to show that the FMU layer adds nothing (``dmservo paper``) and by
-the studies with many quick runs (``dmservo.ts_study``).
+differently from the FMU.  The models run compiled ahead of time, the modules the FMUs ship
+(``dmservo_fmu_common.compiled``), or, with ``pure=True``, as their pure-Python sources (the
+reference).  Used to show that the FMU layer adds nothing (``dmservo paper``) and by the studies
+with many quick runs (``dmservo.ts_study``).
 """
 from __future__ import annotations
 
@@ -24,10 +26,11 @@ from typing import Any, Mapping, Union
 
 import numpy as np
 
-from dmservo_controller.law import AcacLaw, AcacParameters
+from dmservo_controller.law import AcacParameters
+from dmservo_fmu_common.compiled import load
 from dmservo_plant.integrator import IntegrationError, PlantSetup
 from dmservo_plant.model import THM, W1, W2
-from dmservo_scenario.signals import ScenarioParameters, disturbance, reference
+from dmservo_scenario.signals import ScenarioParameters
 from dmservo_ssp.catalogue import System, system as catalogue_system
 
 COUPLINGS = ("gauss-seidel", "jacobi")
@@ -68,7 +71,7 @@ def _grid(Ts: float, base_step: float, stop_time: float) -> tuple[int, int]:
 
 def run(system: Union[str, System], *, scenario: Values | None = None, controller: Values | None = None,
         plant: Values | None = None, stop_time: float | None = None, base_step: float | None = None,
-        coupling: str = "gauss-seidel", divergence: float | None = None) -> Trajectories:
+        coupling: str = "gauss-seidel", divergence: float | None = None, pure: bool = False) -> Trajectories:
     """Run a catalogue system (its name or the :class:`System`) with overrides per component by
     FMU variable name (``scenario={"disturbance": 3.0}``, ``controller={"u_max": 40.0}``,
     ``plant={"w": 4.0, "rtol": 1e-10}``).
@@ -77,7 +80,8 @@ def run(system: Union[str, System], *, scenario: Values | None = None, controlle
     steps per sample period (Ts/10), at the controller's Ts.  ``coupling``: see the module.
     ``divergence`` (rad): when given, a run whose |theta_m| exceeds it, becomes non-finite or
     cannot be integrated is stopped there and returned with ``diverged`` set and its signals up
-    to that point; without it an :class:`IntegrationError` propagates.
+    to that point; without it an :class:`IntegrationError` propagates.  ``pure``: run the models'
+    pure-Python sources instead of their compiled modules (the same numbers, slower).
 
     Returns :class:`Trajectories` with ``time`` (s), ``theta_ref``, ``theta_m``, ``e`` =
     theta_m - theta_ref (rad), the controller's ``u`` (V), ``e_sampled`` (rad) and ``saturated``
@@ -103,8 +107,10 @@ def run(system: Union[str, System], *, scenario: Values | None = None, controlle
     jacobi = coupling == "jacobi"
     limit = math.inf if divergence is None else float(divergence)
 
-    plant_int = setup.integrator(0.0)
-    law = AcacLaw(cp)
+    plant_int = setup.integrator(0.0, kernel=load("dmservo_plant.kernel", pure).module)
+    law = load("dmservo_controller.law", pure).module.AcacLaw(cp)
+    signals = load("dmservo_scenario.signals", pure).module.Signals(sp)
+    reference, disturbance, state = signals.reference, signals.disturbance, plant_int.state
     n_points = n_steps + 1
     time = np.arange(n_points) * h
     out = np.empty((n_points, 10))  # theta_ref, theta_m, u, e_sampled, T_d, tau_1, tau_2, omega_1, omega_2, sat
@@ -114,17 +120,16 @@ def run(system: Union[str, System], *, scenario: Values | None = None, controlle
     n = 0
     for n in range(n_points):
         t = n * h
-        r = reference(t, sp)
-        td = disturbance(t, sp)
-        x = plant_int.x_view
-        y = float(x[THM])
+        r = reference(t)
+        td = disturbance(t)
+        y = state(THM)
         u_held = u  # the controller's output at the previous communication point
         if n % per_sample == 0:
             u = law.sample(r, y)
             e = y - r
             saturated = law.saturated
         tau_1, tau_2 = plant_int.contact_torques()
-        out[n] = (r, y, u, e, td, tau_1, tau_2, x[W1], x[W2], saturated)
+        out[n] = (r, y, u, e, td, tau_1, tau_2, state(W1), state(W2), saturated)
         if not abs(y) <= limit:  # also a non-finite y
             diverged = True
             break

@@ -113,8 +113,9 @@ GUID_FILE = "resources/fmu_guid.txt"
 
 
 def _copy_package(src: Path, dest: Path) -> None:
-    # compiled files (an extension module left in a checkout) come only from target.compiled
-    shutil.copytree(src, dest, ignore=shutil.ignore_patterns("__pycache__", "*.pyc", "native", "*.so", "*.pyd"))
+    # compiled files (an extension module left in a checkout, its record) come only from target.compiled
+    shutil.copytree(src, dest, ignore=shutil.ignore_patterns("__pycache__", "*.pyc", "native", "*.so", "*.pyd",
+                                                             "_*_aot.sha256"))
 
 
 def build_fmu(target: FmuTarget, out_dir: Path, native: NativeBinaries | None, work_dir: Path | None = None) -> Path:

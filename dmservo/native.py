@@ -195,7 +195,13 @@ def _compile(source: Path, out: Path, what: str, includes: list[Path], flags: tu
         gen_inc = ["-I", str(gen_dir)] if gen_dir else []
         # gcc writes the temporary file; it becomes ``out`` only when gcc succeeded
         with replacing(out, mode=0o755) as partial:
-            cmd = [gcc, *flags, *gen_inc, *(a for i in includes for a in ("-I", str(i))), str(source),
+            # the paths of the source and of the generated header become relative in what the
+            # compiler embeds (Python's headers expand __FILE__): the same sources give the same
+            # bytes, hence the same FMU, wherever the checkout and the build folder are
+            prefix_maps = [f"-ffile-prefix-map={source.parent}=."]
+            if gen_dir is not None:
+                prefix_maps.append(f"-ffile-prefix-map={gen_dir}=.")
+            cmd = [gcc, *flags, *prefix_maps, *gen_inc, *(a for i in includes for a in ("-I", str(i))), str(source),
                    "-o", str(partial), *libs]
             try:
                 proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300)

@@ -8,8 +8,8 @@ import dmservo_fmu_common
 import dmservo_plant
 import dmservo_scenario
 
+from .aot import resources as compiled_modules
 from .fmubuild import FmuTarget
-from .kernel_aot import resources as plant_kernel_aot
 
 
 def _folder(package) -> Path:
@@ -27,18 +27,21 @@ TARGETS: tuple[FmuTarget, ...] = (
         PLANT / "DualMotorPlant.py",
         {"dmservo_plant": PLANT, "dmservo_fmu_common": COMMON},
         "Dual-motor driving servo with backlash, Stribeck friction and bias torque (paper eqs. 1-4, Table 1)",
-        compiled=plant_kernel_aot,  # resources/dmservo_plant/_kernel_aot<EXT_SUFFIX>
+        # resources/dmservo_plant/_kernel_aot.abi3.so, resources/dmservo_fmu_common/_values_aot.abi3.so
+        compiled=compiled_modules(("dmservo_plant", "dmservo_fmu_common")),
     ),
     FmuTarget(
         "ServoScenario",
         SCENARIO / "ServoScenario.py",
         {"dmservo_scenario": SCENARIO, "dmservo_fmu_common": COMMON},
         "Reference (step or sum of sines) and load disturbance step of the paper's scenarios (section 4)",
+        compiled=compiled_modules(("dmservo_scenario", "dmservo_fmu_common")),
     ),
     FmuTarget(
         "AcacController",
         CONTROLLER / "AcacController.py",
         {"dmservo_controller": CONTROLLER, "dmservo_fmu_common": COMMON},
         "All-coefficient adaptive control ACAC/FACAC (paper eqs. 13-17), sampled at Ts with zero-order hold",
+        compiled=compiled_modules(("dmservo_controller", "dmservo_fmu_common")),
     ),
 )

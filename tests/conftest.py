@@ -20,10 +20,10 @@ import pytest
 from fmu_harness import HAVE_NATIVE_WRAPPER
 
 #: (module, attribute path) of every function that makes an FMU or a binary shipped in one: the
-#: project's build, one FMU of it, the plant's kernel compiled ahead of time (Cython and gcc, as
-#: dmservo build does), pythonfmu's builder (the tests' probe FMUs) and the C test FMUs (tests/c_fmus.py)
-BUILDERS = (("dmservo.build", "build_all"), ("dmservo.fmubuild", "build_fmu"), ("dmservo.kernel_aot", "compile_kernel"),
-            ("pythonfmu.builder", "FmuBuilder.build_FMU"), ("c_fmus", "build_c_fmu"))
+#: project's build, one FMU of it, a model compiled ahead of time (Cython and gcc, as dmservo build
+#: does), pythonfmu's builder (the tests' probe FMUs) and the C test FMUs (tests/c_fmus.py)
+BUILDERS = (("dmservo.build", "build_all"), ("dmservo.fmubuild", "build_fmu"), ("dmservo.aot", "compile_module"),
+            ("dmservo.aot", "compile_bytes"), ("pythonfmu.builder", "FmuBuilder.build_FMU"), ("c_fmus", "build_c_fmu"))
 _BUILDER_NAMES = frozenset(path.rsplit(".", 1)[-1] for _, path in BUILDERS)
 
 
@@ -113,6 +113,11 @@ def _guard() -> None:
 
 
 def pytest_configure(config):
+    # the checkout's compiled models (pip install -e .) must be those of its sources: after a source
+    # changed they are compiled again here, once, before anything imports them (dmservo/aot.py)
+    from dmservo.aot import refresh_in_place
+
+    refresh_in_place()
     _guard()
 
 

@@ -10,12 +10,8 @@ from fmpy.fmi2 import (
     fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, free,
 )
 
-import os
-
-# DMSERVO_STOCK_BINARY=1 runs the tests against pythonfmu's own binary (errors become fatal there,
-# so the bad-input tests are skipped).
-HAVE_NATIVE_WRAPPER = (importlib.util.find_spec("dmservo.native") is not None
-                       and os.environ.get("DMSERVO_STOCK_BINARY") != "1")
+# the project's own FMI wrapper is in the FMUs (dmservo build --stock-binary would keep pythonfmu's)
+HAVE_NATIVE_WRAPPER = importlib.util.find_spec("dmservo.native") is not None
 
 
 # fmpy's logger proxy (which formats the printf-style message) keeps ONE Python logger for the

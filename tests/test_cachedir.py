@@ -1,6 +1,7 @@
 """The cache folders that hold code (``dmservo_fmu_common.cachedir``): nothing planted in a shared
-temporary folder is loaded, neither a ``.pyc`` beside the plant kernel's copy nor the master's C
-helper; what is loaded from a trusted folder is what was verified.
+temporary folder is loaded, neither a compiled model (loaded from a private copy of verified bytes,
+shipped by the build only from a trusted cache) nor the master's C helper; what is loaded from a
+trusted folder is what was verified.
 
 The attacks run in a fresh interpreter whose only cache candidate is ``<TMPDIR>/dmservo-cache-<uid>``
 in a fake shared temporary folder (mode 1777, as ``/tmp``): ``DMSERVO_CACHE_DIR`` unset,
@@ -28,7 +29,6 @@ UID = os.getuid()
 #: folders are writable by others instead, which must be refused just the same
 NOBODY = 65534
 PLANTS = ["writable-by-others"] + (["other-owner"] if UID == 0 else [])
-KERNEL_SOURCE = Path(cachedir.__file__).parent.parent / "plant" / "kernel.py"
 
 
 def _shared_tmp(tmp_path: Path) -> Path:
@@ -41,10 +41,9 @@ def _shared_tmp(tmp_path: Path) -> Path:
 def _env(tmp_path: Path, shared: Path, **extra) -> dict[str, str]:
     blocker = tmp_path / "not-a-folder"
     blocker.write_text("")
-    env = {k: v for k, v in os.environ.items() if k not in ("DMSERVO_CACHE_DIR", "NUMBA_CACHE_DIR",
-                                                              "DMSERVO_NO_NUMBA", "DMSERVO_NO_ACCEL")}
-    # numba's decorators as plain functions: the kernel is imported (what the attack needs), not compiled
-    env.update(TMPDIR=str(shared), XDG_CACHE_HOME=str(blocker / "cache"), NUMBA_DISABLE_JIT="1", **extra)
+    env = {k: v for k, v in os.environ.items() if k not in ("DMSERVO_CACHE_DIR", "DMSERVO_PURE_PYTHON",
+                                                              "DMSERVO_NO_ACCEL")}
+    env.update(TMPDIR=str(shared), XDG_CACHE_HOME=str(blocker / "cache"), **extra)
     return env
 
 
@@ -66,72 +65,54 @@ def _plant_tree(top: Path, how: str) -> None:
             p.chmod(0o777)
 
 
-def _planted_pyc(py: Path, source: bytes, marker: Path) -> None:
-    """A ``.pyc`` that Python's import accepts for ``py`` (its header: the stamp and size of the
-    source) and that writes ``marker`` when run."""
-    from importlib._bootstrap_external import _code_to_timestamp_pyc
-
-    evil = source + f"\nimport pathlib as _p\n_p.Path({str(marker)!r}).write_text('planted')\n".encode()
-    code = compile(evil, str(py), "exec", dont_inherit=True)
-    st = py.stat()
-    pyc = Path(importlib.util.cache_from_source(str(py)))
-    pyc.parent.mkdir(parents=True, exist_ok=True)
-    pyc.write_bytes(_code_to_timestamp_pyc(code, int(st.st_mtime), st.st_size))
-
-
-def _kernel_copy(folder_root: Path) -> tuple[Path, bytes]:
-    """The plant kernel's stable copy as kernel_loader lays it out under ``folder_root``."""
-    import hashlib
-
-    source = KERNEL_SOURCE.read_bytes()
-    digest = hashlib.sha256(source).hexdigest()[:16]
-    folder = folder_root / "plant-kernel" / digest
-    folder.mkdir(parents=True)
-    py = folder / f"dmservo_plant_kernel_{digest}.py"
-    py.write_bytes(source)
-    os.utime(py, (315532800, 315532800))
-    return py, source
-
-
 LOAD_KERNEL = """
     import json, logging
     logging.basicConfig(level=logging.WARNING)
-    from dmservo_plant import kernel_loader
-    b = kernel_loader.backend()
-    print(json.dumps({"origin": str(b.origin), "has_advance": hasattr(b.kernel, "advance")}))
+    from dmservo_fmu_common import compiled
+    t = compiled.load("dmservo_plant.kernel")
+    print(json.dumps({"compiled": t.compiled, "problem": t.problem, "file": t.module.__spec__.origin}))
 """
 
 
 # ----------------------------------------------------------------------------------------------
-# The plant kernel
+# The compiled models
 # ----------------------------------------------------------------------------------------------
 @pytest.mark.parametrize("how", PLANTS)
-def test_a_pyc_planted_in_the_shared_cache_is_not_imported(tmp_path, how):
+def test_a_compiled_model_is_loaded_from_a_private_copy_never_from_a_planted_folder(tmp_path, how):
     shared = _shared_tmp(tmp_path)
     planted_root = shared / f"dmservo-cache-{UID}"
-    py, source = _kernel_copy(planted_root)
-    marker = tmp_path / "ran-planted-code"
-    _planted_pyc(py, source, marker)
+    (planted_root / "aot-load").mkdir(parents=True)
     _plant_tree(planted_root, how)
     out, stderr = _run(LOAD_KERNEL, _env(tmp_path, shared))
-    assert not marker.exists()
-    assert out["has_advance"] and not out["origin"].startswith(str(planted_root))
+    assert out["compiled"] and out["problem"] is None
+    assert not out["file"].startswith(str(planted_root)) and not Path(out["file"]).exists()  # a copy, removed
     assert f"not using the cache folder {planted_root}" in stderr
-    assert "no trusted cache folder for the plant kernel" in stderr and "compiled in place" in stderr
 
 
-def test_a_pyc_beside_the_trusted_copy_is_not_used(tmp_path):
-    """Even in a folder of our own: the kernel is compiled from the verified source bytes."""
+@pytest.mark.parametrize("how", PLANTS)
+def test_a_compiled_module_planted_in_the_shared_build_cache_is_not_shipped(tmp_path, how):
+    """dmservo build takes a module from its cache only from a trusted folder (and checks its record)."""
+    from dmservo import aot
+
+    module = aot.BY_NAME["dmservo_plant.kernel"]
     shared = _shared_tmp(tmp_path)
-    cache = tmp_path / "mine"
-    cache.mkdir(mode=0o700)
-    py, source = _kernel_copy(cache)
-    marker = tmp_path / "ran-planted-code"
-    _planted_pyc(py, source, marker)
-    out, stderr = _run(LOAD_KERNEL, _env(tmp_path, shared, DMSERVO_CACHE_DIR=str(cache)))
-    assert out["origin"] == str(py) and out["has_advance"]
-    assert not marker.exists(), "the planted .pyc was imported"
-    assert "WARNING" not in stderr
+    planted_root = shared / f"dmservo-cache-{UID}"
+    planted = planted_root / "aot" / aot.cache_key(module) / module.file_name
+    planted.parent.mkdir(parents=True)
+    planted.write_bytes(b"planted")
+    planted.with_name(planted.name + ".json").write_text(json.dumps({"sha256": __import__("hashlib").sha256(
+        b"planted").hexdigest()}))
+    _plant_tree(planted_root, how)
+    code = f"""
+        import json
+        from pathlib import Path
+        from dmservo import aot
+        path = aot.compile_module(aot.BY_NAME["dmservo_plant.kernel"], Path({str(tmp_path / "build")!r}))
+        print(json.dumps({{"path": str(path), "bytes": len(path.read_bytes())}}))
+    """
+    out, stderr = _run(code, _env(tmp_path, shared))
+    assert out["path"].startswith(str(tmp_path / "build")) and out["bytes"] > 1000
+    assert f"not using the cache folder {planted_root}" in stderr
 
 
 # ----------------------------------------------------------------------------------------------

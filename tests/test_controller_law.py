@@ -156,9 +156,9 @@ def test_the_default_estimator_is_the_papers_rls_wherever_the_guard_does_not_act
     original = law_module.Rls
     law_module.Rls = Checked
     try:
-        closed_loop.run("sine_facac", base_step=0.01)
+        closed_loop.run("sine_facac", base_step=0.01, pure=True)  # the source, whose Rls is replaced
         sine = dict(checked)
-        closed_loop.run("step_acac", base_step=0.01)
+        closed_loop.run("step_acac", base_step=0.01, pure=True)
     finally:
         law_module.Rls = original
     assert sine["guard"] == 0 and sine["paper"] > 900  # the sine: the paper's update throughout

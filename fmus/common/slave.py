@@ -7,6 +7,10 @@ final), :meth:`SpecSlave.step` (one communication step) and
 variable: solver state, counters, covariance).  Everything else, the FMI state machine
 checks, value checks and FMU state, is done here once.
 
+Every variable with a stored value lives in a :class:`~dmservo_fmu_common.values.Values` store
+by value reference (the attributes of those names are properties on it): compiled, the native
+wrapper gets, sets and steps on it without the interpreter (``README.md``, "The hot path").
+
 Errors are raised as :class:`FmuInputError`; the project's native FMI wrapper
 (``native/fmi2_python.c``) turns any Python exception into ``fmi2Error`` with the message
 logged, and keeps the instance alive.
@@ -20,6 +24,7 @@ from typing import Any, ClassVar
 
 from pythonfmu import Boolean, Fmi2Causality, Fmi2Initial, Fmi2Slave, Fmi2Variability, Integer, Real
 
+from . import values as _pure_values
 from .spec import Var, by_name
 
 
@@ -35,10 +40,55 @@ def _open_range(var: Var) -> tuple[float, float]:
     return (-math.inf if var.min is None else float(var.min), math.inf if var.max is None else float(var.max))
 
 
+_KINDS = {"Real": _pure_values.REAL, "Integer": _pure_values.INTEGER, "Boolean": _pure_values.BOOLEAN}
+
+
+def _stored(var: Var) -> bool:
+    """Whether ``var`` has a stored value (a calculated one is the subclass's to compute when read)."""
+    return var.initial != "calculated"
+
+
+def _value_property(vr: int, var: Var) -> property:
+    """The attribute ``var.name``: the value in the slave's store at value reference ``vr``."""
+    if var.type == "Real":
+        def get(self):
+            return self._values.real_value(vr)
+
+        def set_(self, value):
+            self._values.set_real_value(vr, value)
+    elif var.type == "Integer":
+        def get(self):
+            return self._values.integer_value(vr)
+
+        def set_(self, value):
+            self._values.set_integer_value(vr, int(value))
+    else:
+        def get(self):
+            return self._values.integer_value(vr) != 0
+
+        def set_(self, value):
+            self._values.set_integer_value(vr, 1 if value else 0)
+    return property(get, set_, doc=f"{var.name} [{var.unit or '-'}]: {var.description}")
+
+
 class SpecSlave(Fmi2Slave):
     """Base class of the project's slaves (not itself an FMU)."""
 
     VARIABLES: ClassVar[tuple[Var, ...]] = ()
+    #: the modules the slave runs (``compiled.fmu_modules``): its model and the value store, compiled
+    #: together or both their sources; None: the sources
+    MODULES: ClassVar[Any] = None
+
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        # every stored variable is an attribute on the store; pythonfmu numbers the variables from 0
+        # in the order they are registered (asserted in __init__)
+        for vr, var in enumerate(cls.VARIABLES):
+            if _stored(var):
+                taken = getattr(cls, var.name, None)
+                if taken is not None and not isinstance(taken, property):
+                    raise TypeError(f"{cls.__name__}: the variable {var.name!r} would hide the attribute of that name")
+                setattr(cls, var.name, _value_property(vr, var))
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(**kwargs)
@@ -46,6 +96,15 @@ class SpecSlave(Fmi2Slave):
         self._phase = "instantiated"
         self.start_time = 0.0
         first = len(self.vars)
+        if first != 0:
+            raise TypeError(f"{type(self).__name__}: {first} variables were registered before the spec's")
+        values = self.MODULES["dmservo_fmu_common.values"] if self.MODULES is not None else _pure_values
+        self._values = values.Values(
+            [_KINDS[v.type] if _stored(v) else _pure_values.NONE for v in self.VARIABLES],
+            [_open_range(v)[0] if v.type == "Real" and v.causality == "input" else math.nan for v in self.VARIABLES],
+            [_open_range(v)[1] if v.type == "Real" and v.causality == "input" else math.nan for v in self.VARIABLES])
+        # the native wrapper's C entry: gets, sets and (once the model is bound) steps without Python
+        self._fmi2_fast = self._values if self._values.capsule is not None else None
         for var in self.VARIABLES:
             if var.initial != "calculated":  # a calculated value is the subclass's to provide
                 setattr(self, var.name, var.start)
@@ -187,7 +246,15 @@ class SpecSlave(Fmi2Slave):
                 raise FmuInputError(f"{when} gave {name} = {value!r}: a non-finite result (the inputs or "
                                     "parameters are outside what the model can compute with)")
 
+    def _fmi2_fast_error(self, code: int, current_time: float, step_size: float) -> None:
+        """The native wrapper's call after the compiled step failed with ``code``: raise its message."""
+        self.step_error(code, current_time, step_size)
+        raise FmuInputError(f"the step from t = {current_time!r} s by {step_size!r} s failed (code {code})")
+
     # -- hooks for subclasses ---------------------------------------------------------------------
+    def step_error(self, code: int, current_time: float, step_size: float) -> None:
+        """Raise the error the model's step reported as ``code`` (its compiled step and its Python
+        ``step`` report the same codes)."""
     def check_parameters(self) -> list[str]:
         """Cross-parameter problems (each value alone is checked when it is set)."""
         return []

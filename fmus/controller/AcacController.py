@@ -20,14 +20,15 @@ require("AcacController", "pythonfmu")
 import math
 from typing import Any
 
-from dmservo_controller.law import RLS_GUARDS, AcacLaw, AcacParameters
+from dmservo_controller import law as _law_source
+from dmservo_controller.law import OUTPUT_NAMES, POSITION_DEN_MAX, RLS_GUARDS, TIME_RTOL, AcacParameters
+from dmservo_fmu_common.compiled import fmu_modules
 from dmservo_fmu_common.slave import FmuInputError, SpecSlave
 from dmservo_fmu_common.spec import Var, parameter, real
+from pythonfmu.enums import Fmi2Status
 
 #: |Ts/h - N| <= STEP_RTOL * Ts/h: the communication step h is accepted as Ts/N
 STEP_RTOL = 1e-9
-#: currentCommunicationPoint must match start + (samples + fraction)*Ts to this, relative to Ts
-TIME_RTOL = 1e-6
 
 _D = AcacParameters()
 
@@ -106,20 +107,37 @@ VARIABLES: tuple[Var, ...] = (
 )
 
 _PARAM_NAMES = AcacParameters.names()
+_VR = {v.name: vr for vr, v in enumerate(VARIABLES)}
+#: what the law's Sampler reads and writes (Sampler.bind)
+_INPUT_VRS = (_VR["theta_ref"], _VR["theta_m"])
+_OUTPUT_VRS = tuple(_VR[name] for name in OUTPUT_NAMES)
 
 
 class AcacController(SpecSlave):
     """All-coefficient adaptive controller (ACAC/FACAC), sampled at Ts, zero-order hold."""
 
     VARIABLES = VARIABLES
+    #: the law compiled ahead of time with the value store, or both as their sources
+    MODULES = fmu_modules("AcacController", ("dmservo_fmu_common.values", "dmservo_controller.law"))
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(**kwargs)
         self.author = "dmservo"
         self.description = "All-coefficient adaptive control (ACAC/FACAC) of a servo, sampled, zero-order hold"
-        self._law: AcacLaw | None = None
-        self._pos = (0, 1)  # position inside the current sample period, as num/den of Ts
-        self._fit = (None, None, 0)  # (Ts, h, N) of the last step size checked: steps repeat it
+        # the law's sample clock and its law (law.Sampler), made at initialisation and kept: the
+        # native wrapper steps on it; None before
+        self._sampler = None
+        if self.MODULES.warning:  # a host that would silently run slower must hear it
+            self.log(self.MODULES.warning, status=Fmi2Status.warning)
+
+    @property
+    def _law(self):
+        return None if self._sampler is None else self._sampler.law
+
+    def _new_sampler(self, law) -> None:
+        """The sample clock at the start of a sample period, on this slave's values."""
+        self._sampler = self.MODULES["dmservo_controller.law"].Sampler(law, float(self.Ts), float(self.start_time))
+        self._sampler.bind(self._values, _INPUT_VRS, _OUTPUT_VRS)
 
     # -- parameters -------------------------------------------------------------------------------
     def _parameters(self) -> AcacParameters:
@@ -133,8 +151,7 @@ class AcacController(SpecSlave):
             self._law.p = self._parameters()
 
     def initialize(self, start_time: float) -> None:
-        self._law = AcacLaw(self._parameters())
-        self._pos = (0, 1)
+        self._new_sampler(self.MODULES["dmservo_controller.law"].AcacLaw(self._parameters()))
         self.n_samples = 0
 
     # -- stepping ---------------------------------------------------------------------------------
@@ -152,50 +169,56 @@ class AcacController(SpecSlave):
         return n
 
     def step(self, current_time: float, step_size: float) -> bool:
-        law = self._law
-        ts, h, n = self._fit
-        if step_size != h or self.Ts != ts:
-            n = self._substeps(step_size)
-            self._fit = (self.Ts, step_size, n)
-        num, den = self._pos
+        sampler = self._sampler
+        if step_size != sampler.fit_h or self.Ts != sampler.fit_Ts:
+            sampler.fit(self.Ts, step_size, self._substeps(step_size))
+        # the law's step (Sampler.fmu_step), which the wrapper calls itself when it is compiled
+        code = sampler.fmu_step(current_time, step_size)
+        if code:
+            self.step_error(code, current_time, step_size)
+        return True
+
+    def step_error(self, code: int, current_time: float, step_size: float) -> None:
+        sampler = self._sampler
+        num, den = sampler.num, sampler.den
         periods = self.n_samples if num == 0 else self.n_samples - 1  # sample periods completed
-        expected = self.start_time + (periods + num / den) * self.Ts
-        if abs(current_time - expected) > TIME_RTOL * self.Ts + 1e-12 * abs(expected):
+        if code == _law_source.ERR_OFF_GRID:
             raise FmuInputError(
-                f"currentCommunicationPoint = {current_time!r} s: expected {expected!r} s "
+                f"currentCommunicationPoint = {current_time!r} s: expected {sampler.expected_time(self.n_samples)!r} s "
                 f"(startTime {self.start_time!r} s + {periods} sample periods Ts = {self.Ts!r} s + {num}/{den} Ts)"
             )
-        # new position num/den + 1/n, reduced
-        new_num, new_den = num * n + den, den * n
-        g = math.gcd(new_num, new_den)
-        new_num, new_den = new_num // g, new_den // g
-        if new_num > new_den:
+        if code == _law_source.ERR_CROSSES_SAMPLE:
             raise FmuInputError(
                 f"communication step [{current_time!r}, {current_time + step_size!r}] s crosses the sample "
                 f"instant at {self.start_time + (periods + 1) * self.Ts!r} s (at {num}/{den} of Ts = "
-                f"{self.Ts!r} s a step of Ts/{n} does not end on the sample instant)"
+                f"{self.Ts!r} s a step of Ts/{sampler.fit_n} does not end on the sample instant)"
             )
-        if num == 0:
-            u = law.sample(self.theta_ref, self.theta_m)
-            f1, f2, g0, g1 = law.rls.theta
-            self.u, self.e, self.u_gs, self.u_i, self.u_f = u, law.e, law.u_gs, law.u_i, law.u_f
-            self.f1_hat, self.f2_hat, self.g0_hat, self.g1_hat = f1, f2, g0, g1
-            self.saturated = law.saturated
-            self.n_samples += 1
-            if not math.isfinite(u):  # cannot happen with finite inputs and valid parameters
-                raise FmuInputError(f"u = {u!r} at sample {self.n_samples - 1}: the law produced a non-finite value")
-        self._pos = (0, 1) if new_num == new_den else (new_num, new_den)
-        return True
+        if code == _law_source.ERR_U_NOT_FINITE:  # cannot happen with finite inputs and valid parameters
+            raise FmuInputError(f"u = {self.u!r} at sample {self.n_samples - 1}: the law produced a non-finite value")
+        if code == _law_source.ERR_OUTPUT_NOT_FINITE:
+            self._check_outputs(f"the step from t = {current_time!r} s by {step_size!r} s")
+        if code == _law_source.ERR_POSITION:
+            raise FmuInputError(
+                f"communication step {step_size!r} s at {num}/{den} of Ts = {self.Ts!r} s: the steps within one sample "
+                f"period are fractions of Ts whose denominators exceed {POSITION_DEN_MAX} (use fewer, coarser step sizes)")
+        raise FmuInputError(f"the controller's step returned the unknown code {code}")
 
     # -- FMU state --------------------------------------------------------------------------------
     def save_internal(self) -> dict[str, Any]:
-        return {"pos": list(self._pos), "law": None if self._law is None else self._law.save()}
+        law = self._law
+        pos = [0, 1] if law is None else [self._sampler.num, self._sampler.den]
+        return {"pos": pos, "law": None if law is None else law.save()}
 
     def load_internal(self, internal: dict[str, Any]) -> None:
         num, den = (int(v) for v in internal["pos"])
-        self._pos = (num, den)
+        if not 0 <= num < den <= POSITION_DEN_MAX:
+            raise FmuInputError(f"not an FMU state of the controller: the position {num}/{den} in the sample period "
+                                f"is not a fraction 0 <= num < den <= {POSITION_DEN_MAX}")
         if internal["law"] is None:
-            self._law = None
-        else:
-            self._law = AcacLaw(self._parameters())
-            self._law.load(internal["law"])
+            self._sampler = None
+            self._values.detach()
+            return
+        law = self.MODULES["dmservo_controller.law"].AcacLaw(self._parameters())
+        law.load(internal["law"])
+        self._new_sampler(law)
+        self._sampler.num, self._sampler.den = num, den

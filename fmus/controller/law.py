@@ -27,13 +27,30 @@ measured values.
 
 Everything the law holds is plain floats, ints and bools (:meth:`AcacLaw.save` /
 :meth:`AcacLaw.load`), so an FMU state is JSON and restores bit-identically.  The hot path
-(:meth:`AcacLaw.sample`) is a few hundred float operations, no numpy.
+(:meth:`AcacLaw.sample`) is a few hundred float operations on scalars and flat arrays, written in
+the subset of Python that compiles to C: ``dmservo/aot.py`` compiles this very file ahead of time
+with Cython (the C types are in ``law.pxd``), for the controller FMU and for in-process use, and
+:mod:`dmservo_fmu_common.compiled` picks the compiled module or this source (the reference and
+the fallback).  Compiled, :class:`Sampler` is the FMU's ``fmi2DoStep``, called by the native
+wrapper without the interpreter.
 """
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, fields
 from typing import Any, Mapping
+
+try:  # True only in the module compiled from this file (law.pxd)
+    import cython
+except ImportError:  # plain Python without Cython: the reference
+    from types import SimpleNamespace
+
+    cython = SimpleNamespace(compiled=False)
+
+#: True in the compiled module; "python" or the build's record (dmservo/aot.py appends BACKEND)
+COMPILED = bool(cython.compiled)
+BACKEND = "aot" if COMPILED else "python"
+_INF = float("inf")
 
 #: the estimator's guard against covariance windup (``AcacParameters.rls_guard``): none (the
 #: paper's RLS as written), forgetting held off in updates without excitation (the default), or
@@ -184,18 +201,21 @@ class AcacParameters:
             raise ValueError("; ".join(problems))
 
 
-def project(theta: list[float], box, eta: float = 0.0, pole_max: float = math.inf) -> list[float]:
-    """Projection onto the admissible set: each estimate clipped to its box [lo, hi], then
+def floats(n):
+    """``n`` zeros: a C array (owned by the caller) in the compiled module, a list as Python."""
+    if cython.compiled:
+        return _new_doubles(n)
+    return [0.0] * n
+
+
+def project(theta, box, eta=0.0, pole_max=_INF):
+    """Projection onto the admissible set, a new list: each estimate clipped to its box [lo, hi], then
     |g1| <= pole_max*(g0 + eta) (the pole -g1/(g0 + eta) of the golden-section recursion (15)
-    inside the circle of radius pole_max), then the box again (the box wins a conflict)."""
-    out = [lo if v < lo else (hi if v > hi else v) for v, (lo, hi) in zip(theta, box)]
-    lim = pole_max * (out[G0] + eta)
-    g1 = out[G1]
-    if g1 > lim or g1 < -lim:
-        g1 = lim if g1 > 0.0 else -lim
-        lo, hi = box[G1]
-        out[G1] = lo if g1 < lo else (hi if g1 > hi else g1)
-    return out
+    inside the circle of radius pole_max), then the box again (the box wins a conflict).  What
+    :meth:`Rls.project` does to the estimates in place."""
+    rls = Rls(theta, [0.0] * (N_THETA * N_THETA), box, False)
+    rls.project(eta, pole_max)
+    return rls.theta
 
 
 class Rls:
@@ -216,53 +236,121 @@ class Rls:
     ``P`` is kept exactly symmetric (the upper triangle is computed and mirrored).  Should P ever
     lose positivity through rounding (d = lambda + phi^T P phi < lambda/2, or a non-finite
     value), it is reset to P(0) and the update skipped; ``n_resets`` counts that.
+
+    The estimates, P, P(0) and the box are flat arrays (``theta``, ``P``, ``P0``, ``box`` give
+    copies: a list, a list, a list and a tuple of (lo, hi) pairs).
     """
 
-    __slots__ = ("theta", "P", "P0", "box", "n_updates", "n_resets", "n_trace_limits", "n_unexcited",
-                 "last_error")
-
-    def __init__(self, theta0: list[float], P0: list[float], box) -> None:
-        self.box = tuple((float(lo), float(hi)) for lo, hi in box)
-        self.P0 = [float(v) for v in P0]
-        self.theta = project([float(v) for v in theta0], self.box)
-        self.P = list(self.P0)
+    def __init__(self, theta0, P0, box, projected=True):
+        box = tuple((float(lo), float(hi)) for lo, hi in box)
+        if len(theta0) != N_THETA or len(P0) != N_THETA * N_THETA or len(box) != N_THETA:
+            raise ValueError(f"Rls needs {N_THETA} estimates, {N_THETA * N_THETA} covariance entries and "
+                             f"{N_THETA} bounds, got {len(theta0)}, {len(P0)} and {len(box)}")
+        self._theta = floats(N_THETA)
+        self._P = floats(N_THETA * N_THETA)
+        self._P0 = floats(N_THETA * N_THETA)
+        self._box = floats(2 * N_THETA)
+        self._w = floats(N_THETA)
+        self._newP = floats(N_THETA * N_THETA)
+        for i in range(N_THETA):
+            self._theta[i] = float(theta0[i])
+            self._box[2 * i] = box[i][0]
+            self._box[2 * i + 1] = box[i][1]
+        for i in range(N_THETA * N_THETA):
+            self._P0[i] = float(P0[i])
+            self._P[i] = self._P0[i]
+        if projected:
+            self.project(0.0, _INF)
         self.n_updates = 0
         self.n_resets = 0
         self.n_trace_limits = 0
         self.n_unexcited = 0
         self.last_error = 0.0
 
-    def update(self, phi: list[float], y: float, lam: float, trace_max: float = math.inf,
-               eta: float = 0.0, pole_max: float = math.inf, dy_min: float = 0.0,
-               du_min: float = 0.0) -> None:
+    def __dealloc__(self):  # the compiled Rls only
+        _free(self._theta)
+        _free(self._P)
+        _free(self._P0)
+        _free(self._box)
+        _free(self._w)
+        _free(self._newP)
+
+    @property
+    def theta(self):
+        return [self._theta[i] for i in range(N_THETA)]
+
+    @property
+    def P(self):
+        return [self._P[i] for i in range(N_THETA * N_THETA)]
+
+    @property
+    def P0(self):
+        return [self._P0[i] for i in range(N_THETA * N_THETA)]
+
+    @property
+    def box(self):
+        return tuple((self._box[2 * i], self._box[2 * i + 1]) for i in range(N_THETA))
+
+    def estimate(self, i):
+        """theta[i] (F1, F2, G0, G1)."""
+        if not 0 <= i < N_THETA:
+            raise IndexError(f"estimate {i!r} is not in 0..{N_THETA - 1}")
+        return self._theta[i]
+
+    def project(self, eta, pole_max):
+        """The estimates onto the admissible set, in place (see :func:`project`)."""
+        th = self._theta
+        box = self._box
+        for i in range(N_THETA):
+            v = th[i]
+            lo = box[2 * i]
+            hi = box[2 * i + 1]
+            th[i] = lo if v < lo else (hi if v > hi else v)
+        lim = pole_max * (th[G0] + eta)
+        g1 = th[G1]
+        if g1 > lim or g1 < -lim:
+            g1 = lim if g1 > 0.0 else -lim
+            lo = box[2 * G1]
+            hi = box[2 * G1 + 1]
+            th[G1] = lo if g1 < lo else (hi if g1 > hi else g1)
+
+    def update(self, phi, y, lam, trace_max=_INF, eta=0.0, pole_max=_INF, dy_min=0.0, du_min=0.0):
         """One update with regressor phi = [y(k-1), y(k-2), u(k-1), u(k-2)] and measurement y:
         forgetting factor lam, trace bound trace_max, pole bound |g1| <= pole_max*(g0 + eta) in
         the projection, and the excitation guard dy_min (rad), du_min (V) (0: off)."""
-        P = self.P
-        th = self.theta
-        p0, p1, p2, p3 = phi
+        P = self._P
+        th = self._theta
+        w = self._w
+        p0 = phi[0]
+        p1 = phi[1]
+        p2 = phi[2]
+        p3 = phi[3]
         dy = p0 - p1
         du = p2 - p3
         if -dy_min < dy < dy_min and -du_min < du < du_min:
             lam = 1.0  # no new direction in the data: keep what is known, do not forget
             self.n_unexcited += 1
         # w = P phi
-        w = [P[4 * i] * p0 + P[4 * i + 1] * p1 + P[4 * i + 2] * p2 + P[4 * i + 3] * p3 for i in range(4)]
+        for i in range(N_THETA):
+            w[i] = P[4 * i] * p0 + P[4 * i + 1] * p1 + P[4 * i + 2] * p2 + P[4 * i + 3] * p3
         d = lam + (p0 * w[0] + p1 * w[1] + p2 * w[2] + p3 * w[3])
         eps = y - (th[0] * p0 + th[1] * p1 + th[2] * p2 + th[3] * p3)
         self.last_error = eps
         if not (math.isfinite(d) and d >= 0.5 * lam and math.isfinite(eps)):
-            self.P = list(self.P0)
+            for i in range(N_THETA * N_THETA):
+                P[i] = self._P0[i]
             self.n_resets += 1
             return
         # theta += K eps, K = w / d
         g = eps / d
-        self.theta = project([th[i] + w[i] * g for i in range(4)], self.box, eta, pole_max)
+        for i in range(N_THETA):
+            th[i] = th[i] + w[i] * g
+        self.project(eta, pole_max)
         inv_lam = 1.0 / lam
-        newP = [0.0] * 16
+        newP = self._newP
         trace = 0.0
-        for i in range(4):
-            for j in range(i, 4):
+        for i in range(N_THETA):
+            for j in range(i, N_THETA):
                 # P is symmetric: compute the upper triangle and mirror it
                 v = (P[4 * i + j] - w[i] * w[j] / d) * inv_lam
                 newP[4 * i + j] = v
@@ -270,21 +358,27 @@ class Rls:
             trace += newP[5 * i]
         if trace > trace_max:
             s = trace_max / trace
-            newP = [v * s for v in newP]
+            for i in range(N_THETA * N_THETA):
+                newP[i] = newP[i] * s
             self.n_trace_limits += 1
-        self.P = newP
+        for i in range(N_THETA * N_THETA):
+            P[i] = newP[i]
         self.n_updates += 1
 
-    def save(self) -> dict[str, Any]:
-        return {"theta": list(self.theta), "P": list(self.P), "n_updates": self.n_updates,
+    def save(self):
+        return {"theta": self.theta, "P": self.P, "n_updates": self.n_updates,
                 "n_resets": self.n_resets, "n_trace_limits": self.n_trace_limits,
                 "n_unexcited": self.n_unexcited, "last_error": self.last_error}
 
-    def load(self, s: dict[str, Any]) -> None:
-        self.theta = [float(v) for v in s["theta"]]
-        self.P = [float(v) for v in s["P"]]
-        if len(self.theta) != N_THETA or len(self.P) != N_THETA * N_THETA:
-            raise ValueError(f"RLS state needs 4 estimates and 16 covariance entries, got {len(self.theta)} and {len(self.P)}")
+    def load(self, s):
+        theta = [float(v) for v in s["theta"]]
+        P = [float(v) for v in s["P"]]
+        if len(theta) != N_THETA or len(P) != N_THETA * N_THETA:
+            raise ValueError(f"RLS state needs 4 estimates and 16 covariance entries, got {len(theta)} and {len(P)}")
+        for i in range(N_THETA):
+            self._theta[i] = theta[i]
+        for i in range(N_THETA * N_THETA):
+            self._P[i] = P[i]
         self.n_updates = int(s["n_updates"])
         self.n_resets = int(s["n_resets"])
         self.n_trace_limits = int(s["n_trace_limits"])
@@ -304,14 +398,44 @@ class AcacLaw:
     ``u_f``, ``v`` (the unsaturated sum), ``u`` and ``saturated``.
     """
 
-    def __init__(self, p: AcacParameters | None = None) -> None:
+    def __init__(self, p=None):
+        self._phi = floats(N_THETA)
         self.p = p if p is not None else AcacParameters()
-        self.p.check()
+        self._p.check()
         self.reset()
 
-    def reset(self) -> None:
+    def __dealloc__(self):  # the compiled law only
+        _free(self._phi)
+
+    @property
+    def p(self):
+        """The parameters (an :class:`AcacParameters`); setting them takes their values for the next
+        samples (the sample computes with these copies)."""
+        return self._p
+
+    @p.setter
+    def p(self, p):
+        self._p = p
+        self.eta = p.eta
+        self.k_i_plus = p.k_i_plus
+        self.k_i_minus = p.k_i_minus
+        self.c_i = p.c_i
+        self.k_f = p.k_f
+        self.feedforward = bool(p.feedforward)
+        self.ui_reset = bool(p.ui_reset)
+        self.ui_literal = bool(p.ui_literal)
+        self.gs_literal = bool(p.gs_literal)
+        self.lambda_rls = p.lambda_rls
+        self.u_max = p.u_max
+        self.rls_guard = int(p.rls_guard)
+        self.excitation_dy = p.excitation_dy
+        self.excitation_du = p.excitation_du
+        self.P_trace_max = p.P_trace_max
+        self.gs_pole_max = p.gs_pole_max
+
+    def reset(self):
         """Back to the state before the first sample."""
-        p = self.p
+        p = self._p
         self.rls = Rls(p.theta0(), p.P0(), p.box())
         self.k = 0
         self.y1 = self.y2 = self.u1 = self.u2 = self.e1 = self.ugs1 = self.ui1 = self.r1 = 0.0
@@ -319,51 +443,58 @@ class AcacLaw:
         self.saturated = False
 
     @property
-    def theta(self) -> list[float]:
+    def theta(self):
         """Current estimates [f1, f2, g0, g1] (a copy)."""
-        return list(self.rls.theta)
+        return self.rls.theta
 
-    def sample(self, theta_ref: float, theta_m: float) -> float:
+    def sample(self, theta_ref, theta_m):
         """Sample k: measure r(k) = theta_ref, y(k) = theta_m (rad); return u(k) (V)."""
-        p = self.p
         r = float(theta_ref)
         y = float(theta_m)
         if self.k == 0:
             self.y1 = self.y2 = y
             self.r1 = y
         elif self.k >= 2:
-            guard = p.rls_guard
+            phi = self._phi
+            phi[0] = self.y1
+            phi[1] = self.y2
+            phi[2] = self.u1
+            phi[3] = self.u2
+            guard = self.rls_guard
             if guard == RLS_GUARD_EXCITATION:
-                self.rls.update([self.y1, self.y2, self.u1, self.u2], y, p.lambda_rls, math.inf,
-                                p.eta, p.gs_pole_max, p.excitation_dy, p.excitation_du)
+                self.rls.update(phi, y, self.lambda_rls, _INF, self.eta, self.gs_pole_max, self.excitation_dy,
+                                self.excitation_du)
             else:
-                self.rls.update([self.y1, self.y2, self.u1, self.u2], y, p.lambda_rls,
-                                p.P_trace_max if guard == RLS_GUARD_TRACE else math.inf,
-                                p.eta, p.gs_pole_max)
-        f1, f2, g0, g1 = self.rls.theta
+                self.rls.update(phi, y, self.lambda_rls, self.P_trace_max if guard == RLS_GUARD_TRACE else _INF,
+                                self.eta, self.gs_pole_max, 0.0, 0.0)
+        th = self.rls._theta
+        f1 = th[F1]
+        f2 = th[F2]
+        g0 = th[G0]
+        g1 = th[G1]
 
         e = y - r
         dr = r - self.r1
         de = e - self.e1
         # golden-section control (15)
-        u_gs = -(L1 * f1 * e + L2 * f2 * self.e1 + g1 * self.ugs1) / (g0 + p.eta)
+        u_gs = -(L1 * f1 * e + L2 * f2 * self.e1 + g1 * self.ugs1) / (g0 + self.eta)
         # logical integral (16) with switching gain; the paper's reset rule in either reading:
         # literally no integral while r holds still, or the integral reset where r moves
-        if p.ui_reset and (dr == 0.0) == p.ui_literal:
+        if self.ui_reset and (dr == 0.0) == self.ui_literal:
             held = u_i = 0.0
             increment = 0.0
         else:
-            k_i = p.k_i_plus if e * de > 0.0 else p.k_i_minus
+            k_i = self.k_i_plus if e * de > 0.0 else self.k_i_minus
             increment = -k_i * e
-            held = p.c_i * self.ui1
+            held = self.c_i * self.ui1
             u_i = held + increment
         # feedforward (17)
-        u_f = p.k_f * dr if p.feedforward else 0.0
+        u_f = self.k_f * dr if self.feedforward else 0.0
         v = u_gs + u_i + u_f
         # saturation with anti-windup (conditional integration): while the sum is saturated,
         # the integral may not move deeper into that limit than max(held value, 0) -- it stops,
         # or unwinds towards 0 when it is on the other side; and |u_i| <= u_max always.
-        u_max = p.u_max
+        u_max = self.u_max
         if v > u_max and increment > 0.0:
             cap = held if held > 0.0 else 0.0
             if u_i > cap:
@@ -379,27 +510,37 @@ class AcacLaw:
         v = u_gs + u_i + u_f
         u = u_max if v > u_max else (-u_max if v < -u_max else v)
 
-        self.y2, self.y1 = self.y1, y
-        self.u2, self.u1 = self.u1, u
+        self.y2 = self.y1
+        self.y1 = y
+        self.u2 = self.u1
+        self.u1 = u
         # anti-windup of (15): the recursion remembers the part of u(k) that reached the plant
         # (equal to u_gs when nothing saturates); the literal reading winds up in saturation and
         # makes the first step samples go +u_max, -u_max, +u_max
-        ugs_fed = u_gs if p.gs_literal else u - u_i - u_f
-        self.e1, self.ugs1, self.ui1, self.r1 = e, ugs_fed, u_i, r
-        self.e, self.u_gs, self.u_i, self.u_f, self.v, self.u = e, u_gs, u_i, u_f, v, u
+        ugs_fed = u_gs if self.gs_literal else u - u_i - u_f
+        self.e1 = e
+        self.ugs1 = ugs_fed
+        self.ui1 = u_i
+        self.r1 = r
+        self.e = e
+        self.u_gs = u_gs
+        self.u_i = u_i
+        self.u_f = u_f
+        self.v = v
+        self.u = u
         self.saturated = v > u_max or v < -u_max
         self.k += 1
         return u
 
     # -- state ------------------------------------------------------------------------------
-    def save(self) -> dict[str, Any]:
+    def save(self):
         """Everything but the parameters, as fresh JSON-compatible values."""
         s = {name: getattr(self, name) for name in _HISTORY}
         s.update(k=self.k, rls=self.rls.save(), e=self.e, u_gs=self.u_gs, u_i=self.u_i,
                  u_f=self.u_f, v=self.v, u=self.u, saturated=self.saturated)
         return s
 
-    def load(self, s: dict[str, Any]) -> None:
+    def load(self, s):
         try:
             for name in _HISTORY + ("e", "u_gs", "u_i", "u_f", "v", "u"):
                 setattr(self, name, float(s[name]))
@@ -408,3 +549,163 @@ class AcacLaw:
             self.rls.load(s["rls"])
         except (KeyError, TypeError) as exc:
             raise ValueError(f"not a state of AcacLaw: {exc!r}") from None
+
+
+# ----------------------------------------------------------------------------------------------
+# The controller FMU's step
+# ----------------------------------------------------------------------------------------------
+#: Sampler.fmu_step's codes (AcacController words each as its message)
+OK, ERR_NEW_STEP_SIZE, ERR_OFF_GRID, ERR_CROSSES_SAMPLE, ERR_U_NOT_FINITE, ERR_OUTPUT_NOT_FINITE, ERR_POSITION = range(7)
+#: currentCommunicationPoint must match start + (samples + fraction)*Ts to this, relative to Ts
+TIME_RTOL = 1e-6
+#: the largest denominator of the position inside a sample period: beyond, den * N could overflow
+POSITION_DEN_MAX = 2 ** 31
+#: the controller's outputs, in the order Sampler.bind takes their value references (Reals, then
+#: saturated and n_samples)
+OUTPUT_NAMES = ("u", "e", "f1_hat", "f2_hat", "g0_hat", "g1_hat", "u_gs", "u_i", "u_f", "saturated", "n_samples")
+
+
+def gcd(a, b):
+    """The greatest common divisor of two integers >= 0 (Euclid)."""
+    while b:
+        a, b = b, a % b
+    return a
+
+
+class Sampler:
+    """The controller FMU's step on its values: the sample clock around an :class:`AcacLaw`.
+
+    The sample period ``Ts`` and the start time are fixed; a communication step is Ts/N for the
+    integer N of :meth:`fit` (checked by the FMU in Python, once per new step size); the position
+    inside the sample period is the exact fraction ``num``/``den`` of Ts, the sample count the
+    FMU's ``n_samples``: time is never accumulated in floats.  A step that starts on a sample
+    instant takes theta_ref and theta_m as the values hold them, computes u(k) and publishes it at
+    once, held until the next sample (zero-order hold).  Compiled, the native wrapper calls
+    :meth:`fmu_step` without the interpreter."""
+
+    def __init__(self, law, Ts, start_time):
+        self.law = law
+        self.Ts = Ts
+        self.start_time = start_time
+        self.num = 0
+        self.den = 1
+        self.fit_Ts = _INF
+        self.fit_h = _INF
+        self.fit_n = 0
+        self.vr_out = _new_int64s_or_list(len(OUTPUT_NAMES))
+        if not cython.compiled:
+            self.V = None
+            self.VI = None
+        self.vr_theta_ref = -1
+        self.vr_theta_m = -1
+
+    def __dealloc__(self):  # the compiled Sampler only
+        _free(self.vr_out)
+
+    def fit(self, Ts, h, n):
+        """Steps of ``h`` (s) are Ts/``n``: what the FMU checked for this Ts and step size."""
+        self.fit_Ts = Ts
+        self.fit_h = h
+        self.fit_n = n
+
+    def bind(self, values, inputs, outputs):
+        """Step on an FMU's values (``dmservo_fmu_common.values.Values``): read theta_ref and theta_m at
+        the value references ``inputs``, write the outputs of :data:`OUTPUT_NAMES` at ``outputs``."""
+        n_out = len(OUTPUT_NAMES)
+        if len(inputs) != 2 or len(outputs) != n_out:
+            raise ValueError(f"Sampler.bind: expected 2 inputs and {n_out} outputs, got {len(inputs)} and "
+                             f"{len(outputs)}")
+        for vr in (*inputs, *outputs[:n_out - 2]):
+            values.real_value(vr)  # IndexError unless it holds a Real
+        for vr in outputs[n_out - 2:]:
+            values.integer_value(vr)  # ... an Integer or a Boolean
+        self.vr_theta_ref = inputs[0]
+        self.vr_theta_m = inputs[1]
+        for i in range(n_out):
+            self.vr_out[i] = outputs[i]
+        if cython.compiled:
+            fast = cython.cast(cython.pointer(dmservo_fast),
+                               PyCapsule_GetPointer(values.capsule, DMSERVO_FAST_CAPSULE))
+            if fast.version != DMSERVO_FAST_VERSION:
+                raise ValueError(f"Sampler.bind: the values are of version {fast.version}, this law steps on "
+                                 f"version {DMSERVO_FAST_VERSION}")
+            self.V = fast.real
+            self.VI = fast.integer
+            fast.model = cython.cast(cython.p_void, self)
+            fast.do_step = _sampler_step
+        else:
+            self.V = values.real
+            self.VI = values.integer
+        values.model = self
+
+    def expected_time(self, n_samples):
+        """The communication point the position gives (s): start + (periods + num/den) Ts."""
+        periods = n_samples if self.num == 0 else n_samples - 1  # sample periods completed
+        return self.start_time + (periods + self.num / float(self.den)) * self.Ts
+
+    def fmu_step(self, t, h):
+        """The FMU's step from t by h (s): 0 or a code (ERR_...; ERR_NEW_STEP_SIZE: :meth:`fit` first)."""
+        if h != self.fit_h or self.Ts != self.fit_Ts:
+            return ERR_NEW_STEP_SIZE
+        V = self.V
+        VI = self.VI
+        out = self.vr_out
+        n_samples = VI[out[10]]
+        num = self.num
+        den = self.den
+        n = self.fit_n
+        expected = self.expected_time(n_samples)
+        if abs(t - expected) > TIME_RTOL * self.Ts + 1e-12 * abs(expected):
+            return ERR_OFF_GRID
+        if den > POSITION_DEN_MAX or n > POSITION_DEN_MAX:
+            return ERR_POSITION
+        # new position num/den + 1/n, reduced
+        new_num = num * n + den
+        new_den = den * n
+        g = gcd(new_num, new_den)
+        new_num = new_num // g
+        new_den = new_den // g
+        if new_num > new_den:
+            return ERR_CROSSES_SAMPLE
+        if num == 0:
+            u = self.law.sample(V[self.vr_theta_ref], V[self.vr_theta_m])
+            th = self.law.rls._theta
+            V[out[0]] = u
+            V[out[1]] = self.law.e
+            V[out[2]] = th[F1]
+            V[out[3]] = th[F2]
+            V[out[4]] = th[G0]
+            V[out[5]] = th[G1]
+            V[out[6]] = self.law.u_gs
+            V[out[7]] = self.law.u_i
+            V[out[8]] = self.law.u_f
+            VI[out[9]] = 1 if self.law.saturated else 0
+            VI[out[10]] = n_samples + 1
+            if not math.isfinite(u):  # cannot happen with finite inputs and valid parameters
+                return ERR_U_NOT_FINITE
+        if new_num == new_den:
+            self.num = 0
+            self.den = 1
+        else:
+            self.num = new_num
+            self.den = new_den
+        if num == 0:
+            for i in range(9):
+                if not math.isfinite(V[out[i]]):
+                    return ERR_OUTPUT_NOT_FINITE
+        return OK
+
+
+def _new_int64s_or_list(n):
+    if cython.compiled:
+        return _new_int64s(n)
+    return [0] * n
+
+
+def _sampler_step(model, t, h):
+    # the wrapper's fmi2DoStep (compiled only): what SpecSlave.do_step refuses, and a new step size
+    # (checked by the FMU), go to Python
+    if not (0.0 < h < _INF and -_INF < t < _INF):
+        return DMSERVO_DECLINED
+    code = cython.cast(Sampler, model).fmu_step(t, h)
+    return DMSERVO_DECLINED if code == ERR_NEW_STEP_SIZE else code

@@ -13,10 +13,11 @@ import math
 
 from pythonfmu.enums import Fmi2Status
 
+from dmservo_fmu_common.compiled import fmu_modules
 from dmservo_fmu_common.slave import FmuInputError, SpecSlave
 from dmservo_fmu_common.spec import Var, parameter, real
+from dmservo_plant import kernel as _kernel_source
 from dmservo_plant.integrator import DEFAULT_TOLERANCES, IntegrationError, PlantIntegrator, PlantSetup
-from dmservo_plant.kernel_loader import fallback_warning
 from dmservo_plant.model import I1, I2, N_STATES, STATE_NAMES, TH1, TH2, THM, W1, W2, WM, PlantParameters, StartState
 
 _D = PlantParameters()
@@ -94,10 +95,18 @@ if _FMU_PARAMETERS != set(_SETUP):
                       f"{sorted(_FMU_PARAMETERS ^ set(_SETUP))}")
 
 
+_VR = {v.name: vr for vr, v in enumerate(PLANT_VARIABLES)}
+#: what the kernel's Plant reads and writes (Plant.bind): u, T_d; the states in their order, tau_1, tau_2
+_INPUT_VRS = (_VR["u"], _VR["T_d"])
+_OUTPUT_VRS = tuple(_VR[name] for name in STATE_NAMES + ("tau_1", "tau_2"))
+
+
 class DualMotorPlant(SpecSlave):
     """Dual-motor driving servo with backlash, Stribeck friction and bias torque."""
 
     VARIABLES = PLANT_VARIABLES
+    #: the kernel compiled ahead of time with the value store, or both as their sources
+    MODULES = fmu_modules("DualMotorPlant", ("dmservo_fmu_common.values", "dmservo_plant.kernel"))
     description = "Dual-motor driving servo with backlash, Stribeck friction and bias torque"
     author = "dmservo"
     version = "0.1.0"
@@ -117,12 +126,18 @@ class DualMotorPlant(SpecSlave):
         self._me = False
         self._me_entry = [1.0] * self.N_EVENT_INDICATORS  # indicators where continuous time began
         self._me_switched: list[int] = []  # event functions switched in the current event
-        fallback = fallback_warning(type(self).__name__)
-        if fallback:  # a host that would silently wait for numba or run 35 times slower must hear it
-            self.log(fallback, status=Fmi2Status.warning)
+        if self.MODULES.warning:  # a host that would silently run 30 times slower must hear it
+            self.log(self.MODULES.warning, status=Fmi2Status.warning)
 
     def _setup(self) -> PlantSetup:
         return PlantSetup.from_variables({name: getattr(self, name) for name in _SETUP})
+
+    def _new_integrator(self, start_time: float = 0.0) -> PlantIntegrator:
+        """The integrator at the start state, its kernel's Plant bound to this slave's values: its
+        fmu_step is the FMU's step, in the wrapper's compiled call and in :meth:`step` alike."""
+        integ = self._setup().integrator(start_time, kernel=self.MODULES["dmservo_plant.kernel"])
+        integ.plant.bind(self._values, _INPUT_VRS, _OUTPUT_VRS)
+        return integ
 
     def _parameters(self) -> PlantParameters:
         return self._setup().parameters
@@ -131,7 +146,7 @@ class DualMotorPlant(SpecSlave):
         return self._parameters().problems()
 
     def initialize(self, start_time: float) -> None:
-        self._integrator = self._setup().integrator(start_time)
+        self._integrator = self._new_integrator(start_time)
         self._publish()
 
     def parameters_changed(self) -> None:
@@ -142,27 +157,30 @@ class DualMotorPlant(SpecSlave):
         self._integrator.p = p
 
     def step(self, current_time: float, step_size: float) -> bool:
+        # the kernel's step (Plant.fmu_step), which the wrapper calls itself when it is compiled
+        code = self._integrator.plant.fmu_step(current_time, step_size)
+        if code:
+            self.step_error(code, current_time, step_size)
+        return True
+
+    def step_error(self, code: int, current_time: float, step_size: float) -> None:
         integ = self._integrator
-        # The master's time and ours must agree: a skipped or repeated step is an error.
-        if abs(current_time - integ.t) > 1e-9 * max(1.0, abs(integ.t)):
+        if code == _kernel_source.ERR_NOT_CONTIGUOUS:
+            # The master's time and ours must agree: a skipped or repeated step is an error.
             raise FmuInputError(
                 f"currentCommunicationPoint = {current_time!r} but the plant is at t = {integ.t!r}: "
                 "steps must be contiguous"
             )
-        integ.advance(current_time + step_size, self.u, self.T_d)
-        self._publish()
-        return True
+        if code == _kernel_source.ERR_OUTPUT_NOT_FINITE:
+            self._check_outputs(f"the step from t = {current_time!r} s by {step_size!r} s")
+        # a failed advance leaves the time it started from
+        raise integ.error(code, integ.t, current_time + step_size)
 
     def _publish(self) -> None:
+        """The outputs from the integrator's state (Plant.publish, what the kernel's step ends with)."""
         integ = self._integrator
-        x = integ.x
-        if not all(map(math.isfinite, x)):
-            raise IntegrationError(f"the plant state is not finite at t = {integ.t}: {x}")
-        self.theta_1, self.omega_1 = x[TH1], x[W1]
-        self.theta_2, self.omega_2 = x[TH2], x[W2]
-        self.theta_m, self.omega_m = x[THM], x[WM]
-        self.i_1, self.i_2 = x[I1], x[I2]
-        self.tau_1, self.tau_2 = integ.contact_torques()
+        if integ.plant.publish() == _kernel_source.ERR_STATE_NOT_FINITE:
+            raise IntegrationError(f"the plant state is not finite at t = {integ.t}: {integ.x}")
 
     def _published(self) -> dict[str, float]:
         """The outputs the integrator's state gives (what :meth:`_publish` sets)."""
@@ -307,7 +325,7 @@ class DualMotorPlant(SpecSlave):
             self._integrator = None
             return
         if self._integrator is None:  # the state is loaded over the start state below
-            self._integrator = self._setup().integrator()
+            self._integrator = self._new_integrator()
         me = internal.get("me", {"entry": [1.0] * self.N_EVENT_INDICATORS, "switched": []})
         entry, switched = me.get("entry"), me.get("switched")
         if (not isinstance(entry, list) or len(entry) != self.N_EVENT_INDICATORS

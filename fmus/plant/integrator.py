@@ -11,22 +11,29 @@ extension by the Illinois method to ``event_tol`` in time, and the integration r
 event in the new mode.  The Dormand-Prince tableau is the standard one (Hairer, Norsett,
 Wanner, Solving ODE I, 2nd ed., II.5), the dense output the one of scipy's RK45.
 
-The stepping loop itself is :func:`dmservo_plant.kernel.advance`, compiled with numba when it
-is available (:mod:`dmservo_plant.kernel_loader`): this class holds the state in the kernel's
-containers and turns its status codes into :class:`IntegrationError`.
+The stepping loop itself is :func:`dmservo_plant.kernel.advance`, on the state of a
+:class:`dmservo_plant.kernel.Plant`: compiled ahead of time where the compiled module is valid
+(:mod:`dmservo_fmu_common.compiled`), else the source.  This class holds that state and turns the
+kernel's status codes into :class:`IntegrationError`.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass, field, fields
 from typing import Any, Mapping
 
-from .kernel_loader import Backend, backend as _backend
+from dmservo_fmu_common.compiled import load as _load
+
+from . import kernel as _source  # the layout and the limits, the same in the compiled module
 from .model import PlantParameters, StartState
 
-_K = _backend().kernel
-MAX_STEPS_PER_CALL = _K.MAX_STEPS_PER_CALL
-MAX_EVENTS_PER_CALL = _K.MAX_EVENTS_PER_CALL
-SAFETY, MIN_FACTOR, MAX_FACTOR = _K.SAFETY, _K.MIN_FACTOR, _K.MAX_FACTOR
+MAX_STEPS_PER_CALL = _source.MAX_STEPS_PER_CALL
+MAX_EVENTS_PER_CALL = _source.MAX_EVENTS_PER_CALL
+SAFETY, MIN_FACTOR, MAX_FACTOR = _source.SAFETY, _source.MIN_FACTOR, _source.MAX_FACTOR
+
+
+def default_kernel():
+    """The kernel module the integrators run by default: the compiled one when it is valid."""
+    return _load("dmservo_plant.kernel").module
 
 
 @dataclass(frozen=True)
@@ -88,35 +95,34 @@ def _state_problem(s, n_states: int, n_modes: int) -> str | None:
 class PlantIntegrator:
     """Integrates the plant state from ``t`` to a communication point with inputs held.
 
-    Its state (``t``, ``x``, ``modes``, ``h`` and the counters) is saved and restored as plain
-    floats and ints by :meth:`save`/:meth:`load` for the FMU state.  ``backend`` selects the
-    kernel (default: compiled when numba is available, see :func:`kernel_loader.backend`).
-    The tolerances default to :data:`DEFAULT_TOLERANCES`, the FMU's.  The initial mode depends
-    on the state only, not on the inputs.
+    Its state (``t``, ``x``, ``modes``, ``h`` and the counters) lives in a ``kernel.Plant`` and is
+    saved and restored as plain floats and ints by :meth:`save`/:meth:`load` for the FMU state.
+    ``kernel`` selects the kernel module (default :func:`default_kernel`: compiled when it can be used; the
+    tests pass the source, ``dmservo_plant.kernel``, to compare).  The tolerances default to
+    :data:`DEFAULT_TOLERANCES`, the FMU's.  The initial mode depends on the state only, not on the
+    inputs.
     """
 
     def __init__(self, p: PlantParameters, x0, t0: float, rtol: float = DEFAULT_TOLERANCES.rtol,
                  atol: float = DEFAULT_TOLERANCES.atol, h_max: float = DEFAULT_TOLERANCES.h_max,
-                 event_tol: float = DEFAULT_TOLERANCES.event_tol, backend: Backend | None = None):
-        b = self.backend = backend or _backend()
-        self._k = b.kernel
-        self._advance = b.kernel.advance
-        self.rtol = rtol
-        self.atol = atol
-        self.h_max = h_max
-        self.event_tol = event_tol
+                 event_tol: float = DEFAULT_TOLERANCES.event_tol, kernel=None):
+        K = self.kernel = kernel or default_kernel()
+        s = self._s = K.Plant()
+        s.rtol, s.atol, s.h_max, s.event_tol = float(rtol), float(atol), float(h_max), float(event_tol)
         self.p = p
-        x = b.vector(x0)
-        if len(x) != b.kernel.N_STATES:
-            raise ValueError(f"x0 must have {b.kernel.N_STATES} states, got {len(x)}")
-        self._x = x
-        self._modes = b.ivector([0, 0, 0, 0])
-        b.kernel.initial_modes(float(t0), self._x, 0, self._P, self._modes)
-        self._S = b.vector([t0, min(h_max, 1e-4), t0, 0.0])  # t, h, t and h of a failure
-        self._N = b.ivector([0, 0, 0])  # n_steps, n_rejected, n_events
-        self._W = b.zeros(b.kernel.WORK_SIZE)
-        self._dx = b.zeros(b.kernel.N_STATES)  # Model Exchange: derivatives and event indicators
-        self._g = b.zeros(4)
+        x = [float(v) for v in x0]
+        if len(x) != _source.N_STATES:
+            raise ValueError(f"x0 must have {_source.N_STATES} states, got {len(x)}")
+        self.x = x
+        t0 = float(t0)
+        for i, v in enumerate((t0, min(h_max, 1e-4), t0, 0.0)):  # t, h, t and h of a failure
+            s.set_scalar(i, v)
+        s.init_modes()
+
+    @property
+    def plant(self):
+        """The ``kernel.Plant`` holding the state (the FMU binds it to its values)."""
+        return self._s
 
     # -- state --------------------------------------------------------------------------------
     @property
@@ -126,52 +132,57 @@ class PlantIntegrator:
     @p.setter
     def p(self, p: PlantParameters) -> None:
         self._p = p
-        self._P = p.packed(self.backend)
+        self._s.set_parameters(p.packed())
+
+    rtol = property(lambda self: self._s.rtol)
+    atol = property(lambda self: self._s.atol)
+    h_max = property(lambda self: self._s.h_max)
+    event_tol = property(lambda self: self._s.event_tol)
 
     @property
     def t(self) -> float:
-        return float(self._S[0])
+        return self._s.scalar(0)
 
     @t.setter
     def t(self, value: float) -> None:
-        self._S[0] = float(value)
+        self._s.set_scalar(0, float(value))
 
     @property
     def h(self) -> float:
-        return float(self._S[1])
+        return self._s.scalar(1)
 
     @h.setter
     def h(self, value: float) -> None:
-        self._S[1] = float(value)
+        self._s.set_scalar(1, float(value))
 
     @property
     def x(self) -> list[float]:
         """The state, a fresh list (see ``model.py`` for the order)."""
-        return [float(v) for v in self._x]
+        s = self._s
+        return [s.state(i) for i in range(_source.N_STATES)]
 
     @x.setter
     def x(self, values) -> None:
         for i, v in enumerate(values):
-            self._x[i] = float(v)
+            self._s.set_state(i, float(v))
 
-    @property
-    def x_view(self):
-        """The state container itself, not a copy (for loops that read a few states per step):
-        read only; it changes with the next :meth:`advance`."""
-        return self._x
+    def state(self, i: int) -> float:
+        """One state, x[i] (for loops that read a few states per step)."""
+        return self._s.state(i)
 
     @property
     def modes(self) -> tuple[int, int, int, int]:
-        return tuple(int(m) for m in self._modes)
+        s = self._s
+        return (s.mode(0), s.mode(1), s.mode(2), s.mode(3))
 
     @modes.setter
     def modes(self, values) -> None:
         for j, m in enumerate(values):
-            self._modes[j] = int(m)
+            self._s.set_mode(j, int(m))
 
-    n_steps = property(lambda self: int(self._N[0]), lambda self, v: self._N.__setitem__(0, int(v)))
-    n_rejected = property(lambda self: int(self._N[1]), lambda self, v: self._N.__setitem__(1, int(v)))
-    n_events = property(lambda self: int(self._N[2]), lambda self, v: self._N.__setitem__(2, int(v)))
+    n_steps = property(lambda self: self._s.counter(0), lambda self, v: self._s.set_counter(0, int(v)))
+    n_rejected = property(lambda self: self._s.counter(1), lambda self, v: self._s.set_counter(1, int(v)))
+    n_events = property(lambda self: self._s.counter(2), lambda self, v: self._s.set_counter(2, int(v)))
 
     def save(self) -> dict:
         return {"t": self.t, "x": self.x, "modes": list(self.modes), "h": self.h,
@@ -180,7 +191,7 @@ class PlantIntegrator:
     def load(self, s: dict) -> None:
         """Inverse of :meth:`save`; a state that is not one (missing or non-finite values, a
         wrong number of states, h <= 0) is refused with ValueError before anything is changed."""
-        problem = _state_problem(s, self._k.N_STATES, len(self._modes))
+        problem = _state_problem(s, _source.N_STATES, 4)
         if problem:
             raise ValueError(f"not a state of the plant integrator: {problem}")
         self.t = s["t"]
@@ -202,41 +213,39 @@ class PlantIntegrator:
 
     def contact_torques(self) -> tuple[float, float]:
         """tau_1, tau_2 (N.m) at the current state."""
-        return self._k.contact_torques(self._S[0], self._x, 0, self._P, self._modes)
+        return tuple(self._s.torques())
 
     # -- Model Exchange: the host integrates, with the kernel functions advance() uses ---------
     def derivatives(self, u: float, T_d: float) -> list[float]:
         """dx/dt at (t, x) in the current modes with u (V) and T_d (N.m): ``kernel.rhs``."""
-        self._k.rhs(self._S[0], self._x, 0, self._dx, 0, float(u), float(T_d), self._P, self._modes)
-        return [float(v) for v in self._dx]
+        return self._s.derivatives(float(u), float(T_d))
 
     def event_indicators(self) -> list[float]:
         """The event functions of the current modes at (t, x): ``kernel.event_values`` (> 0 while
         the mode holds; the mode must switch where one reaches zero)."""
-        self._k.event_values(self._S[0], self._x, 0, self._P, self._modes, self._g, 0)
-        return [float(v) for v in self._g]
+        return self._s.event_indicators()
 
     def switch(self, which: int) -> None:
         """Switch the mode of event function ``which`` at (t, x): ``kernel.switch_mode`` (it may
         set a motor speed to exactly 0); counted in ``n_events`` as advance() counts its own."""
         if which not in (0, 1, 2, 3):
             raise ValueError(f"event index {which!r} is not one of 0..3")
-        self._k.switch_mode(self._S[0], self._x, 0, self._P, self._modes, int(which))
-        self._N[2] += 1
+        self._s.switch(int(which))
 
     # -- integration --------------------------------------------------------------------------
     def advance(self, t_end: float, u: float, T_d: float) -> None:
         """Integrate from ``self.t`` to ``t_end`` with u (V) and T_d (N.m) held constant."""
-        t_start = self._S[0]
-        status = self._advance(float(t_end), float(u), float(T_d), self._P, float(self.rtol),
-                               float(self.atol), float(self.h_max), float(self.event_tol),
-                               self._S, self._x, self._modes, self._N, self._W)
+        s = self._s
+        t_start = s.scalar(0)
+        status = s.advance_to(float(t_end), float(u), float(T_d))
         if status:
-            raise self._error(status, float(t_start), float(t_end))
+            raise self.error(status, t_start, float(t_end))
 
-    def _error(self, status: int, t_start: float, t_end: float) -> IntegrationError:
-        k = self._k
-        t_fail, h_fail = float(self._S[2]), float(self._S[3])
+    def error(self, status: int, t_start: float, t_end: float) -> IntegrationError:
+        """The IntegrationError of the kernel's status code ``status`` of an advance from t_start to
+        t_end (s), as the state after it holds the time and the step size of the failure."""
+        t_fail, h_fail = self._s.scalar(2), self._s.scalar(3)
+        k = _source
         if status == k.ERR_TOO_MANY_STEPS:
             return IntegrationError(f"more than {MAX_STEPS_PER_CALL} steps between t = {t_start} and {t_end}")
         if status == k.ERR_NOT_FINITE:
@@ -245,6 +254,8 @@ class PlantIntegrator:
             return IntegrationError(f"step size underflow at t = {t_fail}: the plant is too stiff for rtol = {self.rtol}")
         if status == k.ERR_TOO_MANY_EVENTS:
             return IntegrationError(f"more than {MAX_EVENTS_PER_CALL} mode switches near t = {t_fail} (chattering)")
+        if status == k.ERR_STATE_NOT_FINITE:
+            return IntegrationError(f"the plant state is not finite at t = {self.t}: {self.x}")
         return IntegrationError(f"the plant kernel returned the unknown status {status} at t = {t_fail}")
 
 
@@ -278,8 +289,8 @@ class PlantSetup:
                    StartState(**{k: v for k, v in values.items() if k in start}),
                    Tolerances(**{k: float(v) for k, v in values.items() if k in TOLERANCE_VARIABLES}))
 
-    def integrator(self, t0: float = 0.0, backend: Backend | None = None) -> PlantIntegrator:
+    def integrator(self, t0: float = 0.0, kernel=None) -> PlantIntegrator:
         """A :class:`PlantIntegrator` at the start state at time t0 (s)."""
         tol = self.tolerances
         return PlantIntegrator(self.parameters, self.start.state(self.parameters, t0), t0, rtol=tol.rtol,
-                               atol=tol.atol, h_max=tol.h_max, event_tol=tol.event_tol, backend=backend)
+                               atol=tol.atol, h_max=tol.h_max, event_tol=tol.event_tol, kernel=kernel)

@@ -1,22 +1,19 @@
-"""The plant's numerical kernel: the equations, the events and the Dormand-Prince integrator.
+"""The plant's numerical kernel: the equations, the events, the Dormand-Prince integrator and the FMU's step.
 
 This file is the ONE implementation of the plant's equations.  :mod:`dmservo_plant.model`
 documents the physics and wraps these functions for Python callers (the reference simulator,
-the tests), :mod:`dmservo_plant.integrator` drives :func:`advance` for the FMU.  Why each
-equation is written the way it is (damping only in contact, the stick model, the bias, the
-paper's typos) is explained in ``model.py`` and ``README.md``; the comments here only say what
-the code must keep for speed or for the compiler.
+the tests), :mod:`dmservo_plant.integrator` drives a :class:`Plant` for the FMU and the in-process
+loop.  Why each equation is written the way it is (damping only in contact, the stick model, the
+bias, the paper's typos) is explained in ``model.py`` and ``README.md``; the comments here only say
+what the code must keep for speed or for the compiler.
 
-Written in the subset of Python that numba compiles: scalar floats and ints, and flat
-1-d containers indexed with integers (float64 and int64 arrays when compiled; plain lists when
-run as Python, which index faster in CPython), no allocation in the hot path, no Python objects.
-Each function is decorated with :func:`jit`, which is numba's ``njit(cache=True)`` when numba
-imports and ``DMSERVO_NO_NUMBA`` is unset or ``0``, and the identity otherwise: the same source
-runs compiled or as plain Python (:mod:`dmservo_plant.kernel_loader` picks, and keeps the
-compiled code in a stable cache).  ``dmservo build`` also compiles this very file ahead of time
-with Cython (pure-Python mode: the C types are in ``kernel.pxd``, ``dmservo/kernel_aot.py``
-explains the build); in that module ``cython.compiled`` is true, ``jit`` is the identity and
-numba is never imported.
+Written in the subset of Python that compiles to C: scalar floats and ints, and flat 1-d
+containers indexed with integers (C arrays owned by a :class:`Plant` when compiled, plain lists
+as Python), no allocation in the hot path, no Python objects.  ``dmservo/aot.py`` compiles this
+very file ahead of time with Cython (pure-Python mode: the C types are in ``kernel.pxd``), for the
+plant FMU and for in-process use; :mod:`dmservo_fmu_common.compiled` picks the compiled module or
+this source, the reference and the fallback.  In the compiled module the functions run without
+the interpreter: the native wrapper calls :meth:`Plant.fmu_step` for ``fmi2DoStep``.
 
 Containers (SI units)
     P      parameters, ``len(PARAM_NAMES)`` floats in the order of :data:`PARAM_NAMES`
@@ -30,48 +27,19 @@ Containers (SI units)
 from __future__ import annotations
 
 import math
-import os
 
-# ----------------------------------------------------------------------------------------------
-# The jit shim
-# ----------------------------------------------------------------------------------------------
-#: The loader sets this module attribute to True before executing the module to get the plain
-#: Python kernel even when numba is installed (the tests compare both).
-FORCE_PYTHON = globals().get("FORCE_PYTHON", False)
-try:  # True only in the module Cython compiled from this file ahead of time (kernel.pxd)
+try:  # True only in the module compiled from this file (kernel.pxd)
     import cython
+except ImportError:  # plain Python without Cython: the reference
+    from types import SimpleNamespace
 
-    AOT = bool(cython.compiled)
-except ImportError:  # Cython is needed to build, not to run
-    AOT = False
+    cython = SimpleNamespace(compiled=False)
 
-
-def _numba():
-    if AOT or FORCE_PYTHON or os.environ.get("DMSERVO_NO_NUMBA", "0").strip() not in ("", "0"):
-        return None
-    try:
-        import numba
-    except Exception:  # not installed, or broken (e.g. an llvmlite mismatch): run as Python
-        return None
-    return numba
-
-
-_nb = _numba()
-COMPILED = AOT or _nb is not None
-#: "numba <version>", "python", or in the ahead-of-time module "aot" (the build appends its
-#: record: BACKEND = "aot (Cython <version>, ...)" and SOURCE_SHA256, see dmservo/kernel_aot.py)
-BACKEND = f"numba {_nb.__version__}" if _nb is not None else ("aot" if AOT else "python")
-
-
-def jit(func):
-    """numba's ``njit(cache=True)``, or ``njit()`` where no cache location can be written, or
-    the function itself without numba."""
-    if _nb is None:
-        return func
-    try:
-        return _nb.njit(cache=True, error_model="numpy")(func)
-    except RuntimeError:  # "cannot cache function ...: no locator available"
-        return _nb.njit(error_model="numpy")(func)
+#: True in the compiled module; "python" or the build's record (dmservo/aot.py appends
+#: BACKEND = "aot (Cython ..." and SOURCE_SHA256 to the compiled copy)
+COMPILED = bool(cython.compiled)
+BACKEND = "aot" if COMPILED else "python"
+_INF = float("inf")
 
 
 # ----------------------------------------------------------------------------------------------
@@ -106,47 +74,48 @@ WORK_SIZE = 92
 
 # advance() status codes
 OK, ERR_TOO_MANY_STEPS, ERR_NOT_FINITE, ERR_STEP_UNDERFLOW, ERR_TOO_MANY_EVENTS = range(5)
+# and those of the FMU's step (Plant.fmu_step), which the plant FMU turns into its messages
+ERR_NOT_CONTIGUOUS, ERR_STATE_NOT_FINITE, ERR_OUTPUT_NOT_FINITE = 5, 6, 7
+#: the FMU's outputs, in the order Plant.bind takes their value references: the states, then tau_1, tau_2
+N_OUTPUTS = 10
 MAX_STEPS_PER_CALL = 1_000_000
 MAX_EVENTS_PER_CALL = 10_000
 SAFETY, MIN_FACTOR, MAX_FACTOR = 0.9, 0.2, 5.0
 
 # Dormand-Prince 5(4) (Hairer, Norsett, Wanner, Solving ODE I, 2nd ed., II.5)
-A21 = 1 / 5
-A31, A32 = 3 / 40, 9 / 40
-A41, A42, A43 = 44 / 45, -56 / 15, 32 / 9
-A51, A52, A53, A54 = 19372 / 6561, -25360 / 2187, 64448 / 6561, -212 / 729
-A61, A62, A63, A64, A65 = 9017 / 3168, -355 / 33, 46732 / 5247, 49 / 176, -5103 / 18656
-B1, B3, B4, B5, B6 = 35 / 384, 500 / 1113, 125 / 192, -2187 / 6784, 11 / 84
-CC2, CC3, CC4, CC5 = 1 / 5, 3 / 10, 4 / 5, 8 / 9
-E1, E3, E4, E5, E6, E7 = 71 / 57600, -71 / 16695, 71 / 1920, -17253 / 339200, 22 / 525, -1 / 40
+A21 = 1.0 / 5
+A31, A32 = 3.0 / 40, 9.0 / 40
+A41, A42, A43 = 44.0 / 45, -56.0 / 15, 32.0 / 9
+A51, A52, A53, A54 = 19372.0 / 6561, -25360.0 / 2187, 64448.0 / 6561, -212.0 / 729
+A61, A62, A63, A64, A65 = 9017.0 / 3168, -355.0 / 33, 46732.0 / 5247, 49.0 / 176, -5103.0 / 18656
+B1, B3, B4, B5, B6 = 35.0 / 384, 500.0 / 1113, 125.0 / 192, -2187.0 / 6784, 11.0 / 84
+CC2, CC3, CC4, CC5 = 1.0 / 5, 3.0 / 10, 4.0 / 5, 8.0 / 9
+E1, E3, E4, E5, E6, E7 = 71.0 / 57600, -71.0 / 16695, 71.0 / 1920, -17253.0 / 339200, 22.0 / 525, -1.0 / 40
 # Continuous extension (scipy RK45's P matrix), flat: row s (stage k1..k7), column q (theta^(q+1)).
 DENSE = (
-    1.0, -8048581381 / 2820520608, 8663915743 / 2820520608, -12715105075 / 11282082432,
+    1.0, -8048581381.0 / 2820520608, 8663915743.0 / 2820520608, -12715105075.0 / 11282082432,
     0.0, 0.0, 0.0, 0.0,
-    0.0, 131558114200 / 32700410799, -68118460800 / 10900136933, 87487479700 / 32700410799,
-    0.0, -1754552775 / 470086768, 14199869525 / 1410260304, -10690763975 / 1880347072,
-    0.0, 127303824393 / 49829197408, -318862633887 / 49829197408, 701980252875 / 199316789632,
-    0.0, -282668133 / 205662961, 2019193451 / 616988883, -1453857185 / 822651844,
-    0.0, 40617522 / 29380423, -110615467 / 29380423, 69997945 / 29380423,
+    0.0, 131558114200.0 / 32700410799, -68118460800.0 / 10900136933, 87487479700.0 / 32700410799,
+    0.0, -1754552775.0 / 470086768, 14199869525.0 / 1410260304, -10690763975.0 / 1880347072,
+    0.0, 127303824393.0 / 49829197408, -318862633887.0 / 49829197408, 701980252875.0 / 199316789632,
+    0.0, -282668133.0 / 205662961, 2019193451.0 / 616988883, -1453857185.0 / 822651844,
+    0.0, 40617522.0 / 29380423, -110615467.0 / 29380423, 69997945.0 / 29380423,
 )
 
 
 # ----------------------------------------------------------------------------------------------
 # Elements (model.py explains each)
 # ----------------------------------------------------------------------------------------------
-@jit
 def stiffness(t, P):
     """k(t) = k_0 + k_a sin(k_w t), N.m/rad."""
     return P[P_K_0] + P[P_K_A] * math.sin(P[P_K_W] * t)
 
 
-@jit
 def damping(t, P):
     """c(t) = c_0 + c_a sin(c_w t), N.m.s/rad."""
     return P[P_C_0] + P[P_C_A] * math.sin(P[P_C_W] * t)
 
 
-@jit
 def contact_torque(z, z_dot, k, c, P, mode):
     """Gear contact torque through the backlash, N.m (exact dead zone in ``mode``, or eq. 9)."""
     alpha = P[P_ALPHA]
@@ -161,14 +130,12 @@ def contact_torque(z, z_dot, k, c, P, mode):
     return k * (z - 4.0 * alpha * th) + c * z_dot * (1.0 - 2.0 * r * alpha * (1.0 - th * th))
 
 
-@jit
 def stribeck_level(omega, P):
     """F_c + (F_s - F_c) exp(-(|omega|/omega_s)^delta), N.m."""
     F_c = P[P_F_C]
     return F_c + (P[P_F_S] - F_c) * math.exp(-((abs(omega) / P[P_OMEGA_S]) ** P[P_DELTA]))
 
 
-@jit
 def friction_torque(omega, P, slip):
     """Stribeck friction in slip mode ``slip`` (exact) or eq. (10) (smooth), N.m."""
     if P[P_FRICTION_MODEL] == EXACT:
@@ -176,13 +143,11 @@ def friction_torque(omega, P, slip):
     return stribeck_level(omega, P) * (2.0 / math.pi) * math.atan(P[P_K_B] * omega)
 
 
-@jit
 def bias_voltage(P):
     """R w / k_d: the voltage at which a motor at rest holds the bias torque w, V."""
     return P[P_R] * P[P_W] / P[P_K_D]
 
 
-@jit
 def drive_voltages(u, P):
     """(U_1, U_2) = u -+ the bias voltage, each clamped to +-U_max, V."""
     ub = bias_voltage(P)
@@ -190,7 +155,6 @@ def drive_voltages(u, P):
     return min(U_max, max(-U_max, u + ub)), min(U_max, max(-U_max, u - ub))
 
 
-@jit
 def contact_torques(t, x, xo, P, modes):
     """(tau_1, tau_2), N.m, at the state x[xo:xo+8]."""
     k = stiffness(t, P)
@@ -204,7 +168,6 @@ def contact_torques(t, x, xo, P, modes):
 # ----------------------------------------------------------------------------------------------
 # Right-hand side
 # ----------------------------------------------------------------------------------------------
-@jit
 def rhs(t, x, xo, out, oo, u, T_d, P, modes):
     """out[oo:oo+8] = dx/dt at the state x[xo:xo+8] in ``modes``, inputs u (V) and T_d (N.m).
 
@@ -276,7 +239,6 @@ def rhs(t, x, xo, out, oo, u, T_d, P, modes):
 # ----------------------------------------------------------------------------------------------
 # Events and mode switches
 # ----------------------------------------------------------------------------------------------
-@jit
 def contact_gaps(z, z_dot, k, c, alpha):
     """(g+, g-): forward contact iff g+ > 0, backward iff g- > 0, rad (see model.event_values)."""
     cz = c * z_dot / k
@@ -285,7 +247,6 @@ def contact_gaps(z, z_dot, k, c, alpha):
     return g_pos, g_neg
 
 
-@jit
 def event_values(t, x, xo, P, modes, g, go):
     """g[go:go+4] = the event functions of ``modes`` at the state x[xo:xo+8] (> 0: mode valid)."""
     g[go] = 1.0
@@ -323,7 +284,6 @@ def event_values(t, x, xo, P, modes, g, go):
                 g[go + 2 + j] = P[P_F_S] - abs(P[P_K_D] * x[xo + I1 + j] - tau)
 
 
-@jit
 def switch_mode(t, x, xo, P, modes, which):
     """Switch ``modes`` (and zero the speed of a motor that sticks or reverses) after event
     function ``which`` (0..3) reached zero at the state x[xo:xo+8], in place."""
@@ -350,7 +310,6 @@ def switch_mode(t, x, xo, P, modes, which):
             modes[S1 + j] = 1 if net > 0.0 else -1
 
 
-@jit
 def initial_modes(t, x, xo, P, modes):
     """modes = the mode consistent with the state x[xo:xo+8] at time t, in place."""
     k = stiffness(t, P)
@@ -372,7 +331,6 @@ def initial_modes(t, x, xo, P, modes):
 # ----------------------------------------------------------------------------------------------
 # Dormand-Prince 5(4) with located events
 # ----------------------------------------------------------------------------------------------
-@jit
 def dopri_step(t, x, h, u, T_d, P, modes, rtol, atol, W):
     """One Dormand-Prince step of size h from (t, x), k1 in W's stage 1.
 
@@ -435,7 +393,6 @@ def dopri_step(t, x, h, u, T_d, P, modes, rtol, atol, W):
     return math.sqrt(acc / 8)
 
 
-@jit
 def dense(x, h, theta, W):
     """W[W_XD:W_XD+8] = the state at t + theta*h on the last step's continuous extension."""
     c0 = 0.0
@@ -461,7 +418,6 @@ def dense(x, h, theta, W):
                                   + c5 * W[W_K + 40 + i] + c6 * W[W_K + 48 + i])
 
 
-@jit
 def locate(t, x, h, P, modes, event_tol, W):
     """Earliest zero on [t, t+h] of the event functions negative at the step's end.
 
@@ -531,8 +487,7 @@ def locate(t, x, h, P, modes, event_tol, W):
     return t + best_theta * h, best_j
 
 
-@jit
-def advance(t_end, u, T_d, P, rtol, atol, h_max, event_tol, S, x, modes, N, W):
+def advance(t_end, u, T_d, P, rtol, atol, h_max, event_tol, S, x, modes, N, W, xc, mc):
     """Integrate from S[0] to t_end with u (V) and T_d (N.m) held; returns a status code.
 
     Steps are chosen by the error estimate; a step that would pass t_end is shortened to end
@@ -540,12 +495,15 @@ def advance(t_end, u, T_d, P, rtol, atol, h_max, event_tol, S, x, modes, N, W):
     Events are detected at the end of each accepted step, located, the mode is switched and
     the integration restarts there.  On success x, modes, S[0:2] and the counters N are
     updated; on failure x, modes and S[0:2] are left as they were, S[2] holds the time and
-    S[3] the step size of the failure.
+    S[3] the step size of the failure.  ``xc`` (8 floats) and ``mc`` (4 ints) are its scratch:
+    the state and the modes while it integrates.
     """
     t = S[0]
     h = min(S[1], h_max)
-    xc = x.copy()
-    mc = modes.copy()
+    for i in range(8):
+        xc[i] = x[i]
+    for j in range(4):
+        mc[j] = modes[j]
     rhs(t, xc, 0, W, W_K, u, T_d, P, mc)
     event_values(t, xc, 0, P, mc, W, W_GO)
     steps = 0
@@ -606,3 +564,210 @@ def advance(t_end, u, T_d, P, rtol, atol, h_max, event_tol, S, x, modes, N, W):
     N[0] += steps
     N[2] += events
     return OK
+
+
+# ----------------------------------------------------------------------------------------------
+# The plant's state, and the FMU's step on it
+# ----------------------------------------------------------------------------------------------
+def floats(n):
+    """``n`` zeros: a C array (owned by the caller) in the compiled module, a list as Python."""
+    if cython.compiled:
+        return _new_doubles(n)
+    return [0.0] * n
+
+
+def ints(n):
+    if cython.compiled:
+        return _new_int64s(n)
+    return [0] * n
+
+
+class Plant:
+    """The integrator's state in the kernel's containers (``P``, ``x``, ``modes``, ``S``, ``N``)
+    and its scratch, with the tolerances; :meth:`advance_to` integrates.  Bound to an FMU's
+    values (:meth:`bind`), :meth:`fmu_step` is the FMU's ``fmi2DoStep``: the compiled module
+    publishes it to the native wrapper, which calls it without the interpreter.
+
+    The containers are not visible from Python (C arrays when compiled): their items are read and
+    written through the accessors, which check the index."""
+
+    def __init__(self):
+        self.P = floats(N_PARAMS)
+        self.x = floats(N_STATES)
+        self.modes = ints(4)
+        self.S = floats(4)
+        self.N = ints(3)
+        self.W = floats(WORK_SIZE)
+        self.xc = floats(N_STATES)
+        self.mc = ints(4)
+        self.dx = floats(N_STATES)
+        self.g = floats(4)
+        self.vr_out = ints(N_OUTPUTS)
+        if not cython.compiled:
+            self.V = None
+        self.vr_u = -1
+        self.vr_T_d = -1
+        self.rtol = 1e-8
+        self.atol = 1e-10
+        self.h_max = 0.01
+        self.event_tol = 1e-12
+
+    def __dealloc__(self):  # the compiled Plant only
+        _free(self.P)
+        _free(self.x)
+        _free(self.modes)
+        _free(self.S)
+        _free(self.N)
+        _free(self.W)
+        _free(self.xc)
+        _free(self.mc)
+        _free(self.dx)
+        _free(self.g)
+        _free(self.vr_out)
+
+    # -- the containers' items ------------------------------------------------------------------
+    def parameter(self, i):
+        _index(i, N_PARAMS)
+        return self.P[i]
+
+    def set_parameters(self, values):
+        """P = ``values`` (:data:`N_PARAMS` floats in the order of :data:`PARAM_NAMES`)."""
+        if len(values) != N_PARAMS:
+            raise ValueError(f"expected {N_PARAMS} parameters, got {len(values)}")
+        for i in range(N_PARAMS):
+            self.P[i] = float(values[i])
+
+    def state(self, i):
+        _index(i, N_STATES)
+        return self.x[i]
+
+    def set_state(self, i, value):
+        _index(i, N_STATES)
+        self.x[i] = float(value)
+
+    def mode(self, j):
+        _index(j, 4)
+        return self.modes[j]
+
+    def set_mode(self, j, value):
+        _index(j, 4)
+        self.modes[j] = int(value)
+
+    def scalar(self, i):
+        """S[i]: t, h, the time and the step size of a failure."""
+        _index(i, 4)
+        return self.S[i]
+
+    def set_scalar(self, i, value):
+        _index(i, 4)
+        self.S[i] = float(value)
+
+    def counter(self, i):
+        """N[i]: steps, rejected steps, events."""
+        _index(i, 3)
+        return self.N[i]
+
+    def set_counter(self, i, value):
+        _index(i, 3)
+        self.N[i] = int(value)
+
+    # -- what the kernel computes at the state ----------------------------------------------------
+    def advance_to(self, t_end, u, T_d):
+        """:func:`advance` from S[0] to ``t_end`` with u (V) and T_d (N.m) held; its status code."""
+        return advance(t_end, u, T_d, self.P, self.rtol, self.atol, self.h_max, self.event_tol, self.S, self.x,
+                       self.modes, self.N, self.W, self.xc, self.mc)
+
+    def init_modes(self):
+        """modes = those consistent with the state at S[0] (:func:`initial_modes`)."""
+        initial_modes(self.S[0], self.x, 0, self.P, self.modes)
+
+    def torques(self):
+        """(tau_1, tau_2), N.m, at the state."""
+        return contact_torques(self.S[0], self.x, 0, self.P, self.modes)
+
+    def derivatives(self, u, T_d):
+        """dx/dt at (S[0], x) in the modes, a list (:func:`rhs`)."""
+        rhs(self.S[0], self.x, 0, self.dx, 0, u, T_d, self.P, self.modes)
+        return [self.dx[i] for i in range(N_STATES)]
+
+    def event_indicators(self):
+        """The event functions of the modes at (S[0], x), a list (:func:`event_values`)."""
+        event_values(self.S[0], self.x, 0, self.P, self.modes, self.g, 0)
+        return [self.g[j] for j in range(4)]
+
+    def switch(self, which):
+        """:func:`switch_mode` of event function ``which`` at (S[0], x), counted in N[2]."""
+        _index(which, 4)
+        switch_mode(self.S[0], self.x, 0, self.P, self.modes, which)
+        self.N[2] += 1
+
+    # -- the FMU ----------------------------------------------------------------------------------
+    def bind(self, values, inputs, outputs):
+        """Step on an FMU's values (``dmservo_fmu_common.values.Values``): read u and T_d at the value
+        references ``inputs``, write the states and tau_1, tau_2 at ``outputs`` (:data:`N_OUTPUTS`
+        value references, the states in their order first)."""
+        if len(inputs) != 2 or len(outputs) != N_OUTPUTS:
+            raise ValueError(f"Plant.bind: expected 2 inputs and {N_OUTPUTS} outputs, got {len(inputs)} and "
+                             f"{len(outputs)}")
+        for vr in (*inputs, *outputs):
+            values.real_value(vr)  # IndexError unless it holds a Real
+        self.vr_u = inputs[0]
+        self.vr_T_d = inputs[1]
+        for i in range(N_OUTPUTS):
+            self.vr_out[i] = outputs[i]
+        if cython.compiled:
+            fast = cython.cast(cython.pointer(dmservo_fast),
+                               PyCapsule_GetPointer(values.capsule, DMSERVO_FAST_CAPSULE))
+            if fast.version != DMSERVO_FAST_VERSION:
+                raise ValueError(f"Plant.bind: the values are of version {fast.version}, this kernel steps on "
+                                 f"version {DMSERVO_FAST_VERSION}")
+            self.V = fast.real
+            fast.model = cython.cast(cython.p_void, self)
+            fast.do_step = _plant_step
+        else:
+            self.V = values.real
+        values.model = self
+
+    def publish(self):
+        """The outputs from the state (the states, then tau_1, tau_2) into the bound values: 0, or
+        ERR_STATE_NOT_FINITE (nothing written) or ERR_OUTPUT_NOT_FINITE (written)."""
+        x = self.x
+        for i in range(N_STATES):
+            if not math.isfinite(x[i]):
+                return ERR_STATE_NOT_FINITE
+        V = self.V
+        out = self.vr_out
+        for i in range(N_STATES):
+            V[out[i]] = x[i]
+        tau1, tau2 = contact_torques(self.S[0], x, 0, self.P, self.modes)
+        V[out[8]] = tau1
+        V[out[9]] = tau2
+        if not (math.isfinite(tau1) and math.isfinite(tau2)):
+            return ERR_OUTPUT_NOT_FINITE
+        return OK
+
+    def fmu_step(self, t, h):
+        """The FMU's step from t by h (s), with u and T_d as the bound values hold them: the
+        contiguity check, :func:`advance` and :meth:`publish`; 0 or an ERR_ code (the plant FMU
+        says what it means: ``DualMotorPlant._step_error``)."""
+        S = self.S
+        if abs(t - S[0]) > 1e-9 * max(1.0, abs(S[0])):  # a skipped or repeated step
+            return ERR_NOT_CONTIGUOUS
+        V = self.V
+        status = advance(t + h, V[self.vr_u], V[self.vr_T_d], self.P, self.rtol, self.atol, self.h_max,
+                         self.event_tol, S, self.x, self.modes, self.N, self.W, self.xc, self.mc)
+        if status != OK:
+            return status
+        return self.publish()
+
+
+def _index(i, n):
+    if not 0 <= i < n:
+        raise IndexError(f"index {i!r} is not in 0..{n - 1}")
+
+
+def _plant_step(model, t, h):
+    # the wrapper's fmi2DoStep (compiled only): what SpecSlave.do_step refuses goes to Python
+    if not (0.0 < h < _INF and -_INF < t < _INF):
+        return DMSERVO_DECLINED
+    return cython.cast(Plant, model).fmu_step(t, h)

@@ -26,22 +26,18 @@ events (:func:`event_values`, :func:`switch_mode`).  Within a mode the right-han
 smooth, so the integrators keep their order and their error estimates stay honest.
 
 Where the arithmetic is.  The equations are written once, in :mod:`dmservo_plant.kernel`, in
-the subset of Python that numba compiles (flat float arrays, parameters packed in the order of
-``kernel.PARAM_NAMES``); it runs compiled when numba is available and as plain Python otherwise
-(:mod:`dmservo_plant.kernel_loader`).  This module is the documented physics and the Python
-face of that kernel: every function below explains a modelling decision and calls the kernel
-to compute it.  The FMU's integrator (:mod:`dmservo_plant.integrator`) calls the kernel's
-compiled stepper directly.
+the subset of Python that compiles to C (flat float arrays, parameters packed in the order of
+``kernel.PARAM_NAMES``).  This module is the documented physics and the Python face of that
+kernel: every function below explains a modelling decision and calls the kernel's source to
+compute it (the reference simulator and the tests run these).  The FMU's integrator
+(:mod:`dmservo_plant.integrator`) steps the kernel compiled ahead of time.
 """
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, fields
 
-from .kernel_loader import backend as _backend
-
-_B = _backend()
-_K = _B.kernel
+from . import kernel as _K  # the source: these functions are the reference, called from Python
 
 TH1, W1, TH2, W2, THM, WM, I1, I2 = range(8)
 STATE_NAMES = ("theta_1", "omega_1", "theta_2", "omega_2", "theta_m", "omega_m", "i_1", "i_2")
@@ -93,9 +89,9 @@ class PlantParameters:
     def names(cls) -> tuple[str, ...]:
         return tuple(f.name for f in fields(cls))
 
-    def packed(self, backend=None):
+    def packed(self) -> list[float]:
         """The parameters as the kernel's container (``kernel.PARAM_NAMES`` order, floats)."""
-        return (backend or _B).vector([getattr(self, name) for name in _K.PARAM_NAMES])
+        return [float(getattr(self, name)) for name in _K.PARAM_NAMES]
 
     def stiffness(self, t: float) -> float:
         """k(t) = k_0 + k_a sin(k_w t), N.m/rad."""
@@ -135,8 +131,12 @@ if PlantParameters.names() != _K.PARAM_NAMES:  # the kernel reads P by position
                       f"{PlantParameters.names()} != {_K.PARAM_NAMES}")
 
 
-def _x(x):
-    return _B.as_vector(x)
+def _x(x) -> list[float]:
+    return [float(v) for v in x]
+
+
+def _modes(modes) -> list[int]:
+    return [int(m) for m in modes]
 
 
 # ----------------------------------------------------------------------------------------------
@@ -203,16 +203,15 @@ def make_rhs(p: PlantParameters, modes, u: float, T_d: float):
     :class:`PlantParameters`) and tau_f from :func:`friction_torque`; a motor in stick mode
     (exact friction, slip 0) has dtheta_i/dt = domega_i/dt = 0.
 
-    The parameters, mode and inputs are packed once; f returns a fresh sequence of 8 floats
-    (a numpy array with the compiled kernel, a list without).
+    The parameters, mode and inputs are packed once; f returns a fresh list of 8 floats.
     """
     P = p.packed()
-    m = _B.ivector(modes)
+    m = _modes(modes)
     u, T_d = float(u), float(T_d)
-    rhs, zeros = _K.rhs, _B.zeros
+    rhs = _K.rhs
 
     def f(t, x):
-        out = zeros(8)
+        out = [0.0] * 8
         rhs(float(t), _x(x), 0, out, 0, u, T_d, P, m)
         return out
 
@@ -226,17 +225,17 @@ def derivatives(t: float, x, u: float, T_d: float, p: PlantParameters, modes) ->
 
 def contact_torques(t: float, x, p: PlantParameters, modes) -> tuple[float, float]:
     """tau_1, tau_2 (N.m) at state x."""
-    return _K.contact_torques(float(t), _x(x), 0, p.packed(), _B.ivector(modes))
+    return _K.contact_torques(float(t), _x(x), 0, p.packed(), _modes(modes))
 
 
 def make_event_values(p: PlantParameters, modes):
     """g(t, x) -> :func:`event_values` in mode ``modes``, with the parameters packed once."""
     P = p.packed()
-    m = _B.ivector(modes)
-    event_values_, zeros = _K.event_values, _B.zeros
+    m = _modes(modes)
+    event_values_ = _K.event_values
 
     def g(t, x):
-        out = zeros(4)
+        out = [0.0] * 4
         event_values_(float(t), _x(x), 0, P, m, out, 0)
         return [float(v) for v in out]
 
@@ -271,8 +270,8 @@ def switch_mode(t: float, x, p: PlantParameters, modes, which: int):
     """
     if which not in (0, 1, 2, 3):
         raise ValueError(f"event index {which} is not one of 0..3")
-    m = _B.ivector(modes)
-    xs = _B.vector(x)
+    m = _modes(modes)
+    xs = _x(x)
     _K.switch_mode(float(t), xs, 0, p.packed(), m, int(which))
     return tuple(int(v) for v in m), [float(v) for v in xs]
 
@@ -284,7 +283,7 @@ def initial_modes(t: float, x, p: PlantParameters):
     positive; a moving motor slips in its direction of motion, a motor at rest sticks unless
     the torque on it exceeds F_s.
     """
-    m = _B.ivector([0, 0, 0, 0])
+    m = [0, 0, 0, 0]
     _K.initial_modes(float(t), _x(x), 0, p.packed(), m)
     return tuple(int(v) for v in m)
 

@@ -11,9 +11,11 @@ from dmservo_fmu_common.requirements import require
 
 require("ServoScenario", "pythonfmu")
 
+from dmservo_fmu_common.compiled import fmu_modules
 from dmservo_fmu_common.slave import FmuInputError, SpecSlave
 from dmservo_fmu_common.spec import Var, parameter, real
-from dmservo_scenario.signals import REFERENCE_KINDS, ScenarioParameters, disturbance, reference
+from dmservo_scenario.signals import REFERENCE_KINDS, ScenarioParameters
+from pythonfmu.enums import Fmi2Status
 
 _D = ScenarioParameters()
 _ANGLE = dict(min=-1e6, max=1e6)
@@ -49,6 +51,9 @@ if _FMU_PARAMETERS != set(_PARAMETER_NAMES):
                       f"{sorted(_FMU_PARAMETERS ^ set(_PARAMETER_NAMES))}")
 
 
+_VR = {v.name: vr for vr, v in enumerate(SCENARIO_VARIABLES)}
+
+
 class ServoScenario(SpecSlave):
     """Reference angle and load disturbance of the paper's scenarios."""
 
@@ -56,10 +61,17 @@ class ServoScenario(SpecSlave):
     description = "Reference (step or sum of sines) and load disturbance step of the paper's scenarios"
     author = "dmservo"
     version = "0.1.0"
+    #: the signals compiled ahead of time with the value store, or both as their sources
+    MODULES = fmu_modules("ServoScenario", ("dmservo_fmu_common.values", "dmservo_scenario.signals"))
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
-        self._p = _D
+        # the signals of the parameters, publishing into this slave's values (the native wrapper
+        # steps on them when they are compiled)
+        self._signals = self.MODULES["dmservo_scenario.signals"].Signals(_D)
+        self._signals.bind(self._values, (_VR["theta_ref"], _VR["T_d"]))
+        if self.MODULES.warning:  # a host that would silently run slower must hear it
+            self.log(self.MODULES.warning, status=Fmi2Status.warning)
 
     def _parameters(self) -> ScenarioParameters:
         return ScenarioParameters.from_variables({name: getattr(self, name) for name in _PARAMETER_NAMES})
@@ -68,25 +80,26 @@ class ServoScenario(SpecSlave):
         return self._parameters().problems()
 
     def initialize(self, start_time: float) -> None:
-        self._p = self._parameters()
-        self._publish(start_time)
+        self._signals.set_parameters(self._parameters())
+        self._signals.publish(start_time)  # a non-finite output is refused by the initialisation's check
 
     def parameters_changed(self) -> None:
         p = self._parameters()
         problems = p.problems()
         if problems:
             raise FmuInputError("; ".join(problems))
-        self._p = p
+        self._signals.set_parameters(p)
 
     def step(self, current_time: float, step_size: float) -> bool:
-        self._publish(current_time + step_size)
+        # the signals' step (Signals.fmu_step), which the wrapper calls itself when it is compiled
+        if self._signals.fmu_step(current_time, step_size):
+            self.step_error(1, current_time, step_size)
         return True
 
-    def _publish(self, t: float) -> None:
-        self.theta_ref = reference(t, self._p)
-        self.T_d = disturbance(t, self._p)
+    def step_error(self, code: int, current_time: float, step_size: float) -> None:
+        self._check_outputs(f"the step from t = {current_time!r} s by {step_size!r} s")
 
     # The outputs depend on the time and the parameters only: the registered variables are the
     # whole state; after a restored state the parameters are re-read.
     def load_internal(self, internal: dict) -> None:
-        self._p = self._parameters()
+        self._signals.set_parameters(self._parameters())

@@ -15,12 +15,31 @@ Step times are compared with a tolerance of :data:`TIME_TOL` (relative to 1 s, a
 a master that accumulates its time in floating point (fmpy's SSP runner adds the step size
 10 000 times to reach 10 s) arrives a few ulps before 5.0, and must still see the step at the
 same communication point as a master that counts steps in integers.
+
+The signals are computed by :class:`Signals` on scalars, in the subset of Python that compiles to
+C: ``dmservo/aot.py`` compiles this very file ahead of time with Cython (the C types are in
+``signals.pxd``), for the scenario FMU and for in-process use, and
+:mod:`dmservo_fmu_common.compiled` picks the compiled module or this source (the reference and the
+fallback).  Compiled, :meth:`Signals.fmu_step` is the FMU's ``fmi2DoStep``, called by the native
+wrapper without the interpreter.
 """
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, fields, replace
 from typing import Any, Mapping
+
+try:  # True only in the module compiled from this file (signals.pxd)
+    import cython
+except ImportError:  # plain Python without Cython: the reference
+    from types import SimpleNamespace
+
+    cython = SimpleNamespace(compiled=False)
+
+#: True in the compiled module; "python" or the build's record (dmservo/aot.py appends BACKEND)
+COMPILED = bool(cython.compiled)
+BACKEND = "aot" if COMPILED else "python"
+_INF = float("inf")
 
 #: reference kinds (the FMU's ``reference`` parameter)
 STEP = 0
@@ -107,17 +126,124 @@ class ScenarioParameters:
 
 def reference(t: float, p: ScenarioParameters) -> float:
     """Reference angle theta_ref(t) in rad."""
-    if p.reference == STEP:
-        if p.step_rate > 0.0:  # the smoothed (rate-limited) step: a ramp to the same height
-            travel = p.step_rate * max(0.0, t - p.step_time)
-            return p.theta_0 + math.copysign(min(abs(p.step_amplitude), travel), p.step_amplitude)
-        return p.theta_0 + (p.step_amplitude if reached(t, p.step_time) else 0.0)
-    value = p.theta_0
-    for s in p.sines:
-        value += s.amplitude * math.sin(s.omega * t + s.phase)
-    return value
+    return Signals(p).reference(t)
 
 
 def disturbance(t: float, p: ScenarioParameters) -> float:
     """Load disturbance torque T_d(t) in N.m (positive opposes positive motion)."""
-    return p.disturbance if reached(t, p.disturbance_time) else 0.0
+    return Signals(p).disturbance(t)
+
+
+#: Signals.fmu_step's codes
+OK, ERR_OUTPUT_NOT_FINITE = 0, 1
+
+
+def floats(n):
+    """``n`` zeros: a C array (owned by the caller) in the compiled module, a list as Python."""
+    if cython.compiled:
+        return _new_doubles(n)
+    return [0.0] * n
+
+
+class Signals:
+    """theta_ref(t) and T_d(t) of a :class:`ScenarioParameters`, held as scalars; bound to the
+    scenario FMU's values (:meth:`bind`), :meth:`fmu_step` is its ``fmi2DoStep``."""
+
+    def __init__(self, p):
+        self.n_sines = 0
+        self.amplitude = floats(0)
+        self.omega = floats(0)
+        self.phase = floats(0)
+        if not cython.compiled:
+            self.V = None
+        self.vr_theta_ref = -1
+        self.vr_T_d = -1
+        self.set_parameters(p)
+
+    def __dealloc__(self):  # the compiled Signals only
+        _free(self.amplitude)
+        _free(self.omega)
+        _free(self.phase)
+
+    def set_parameters(self, p):
+        """Take the values of ``p`` (a :class:`ScenarioParameters`) for the next times asked."""
+        self.kind = int(p.reference)
+        self.theta_0 = p.theta_0
+        self.step_amplitude = p.step_amplitude
+        self.step_time = p.step_time
+        self.step_rate = p.step_rate
+        self.level = p.disturbance
+        self.disturbance_time = p.disturbance_time
+        n = len(p.sines)
+        if n != self.n_sines:
+            amplitude, omega, phase = floats(n), floats(n), floats(n)
+            if cython.compiled:
+                _free(self.amplitude)
+                _free(self.omega)
+                _free(self.phase)
+            self.amplitude, self.omega, self.phase = amplitude, omega, phase
+            self.n_sines = n
+        for j in range(n):
+            s = p.sines[j]
+            self.amplitude[j] = s.amplitude
+            self.omega[j] = s.omega
+            self.phase[j] = s.phase
+
+    def reference(self, t):
+        """Reference angle theta_ref(t) in rad."""
+        if self.kind == STEP:
+            if self.step_rate > 0.0:  # the smoothed (rate-limited) step: a ramp to the same height
+                travel = self.step_rate * max(0.0, t - self.step_time)
+                return self.theta_0 + math.copysign(min(abs(self.step_amplitude), travel), self.step_amplitude)
+            return self.theta_0 + (self.step_amplitude if reached(t, self.step_time) else 0.0)
+        value = self.theta_0
+        for j in range(self.n_sines):
+            value += self.amplitude[j] * math.sin(self.omega[j] * t + self.phase[j])
+        return value
+
+    def disturbance(self, t):
+        """Load disturbance torque T_d(t) in N.m (positive opposes positive motion)."""
+        return self.level if reached(t, self.disturbance_time) else 0.0
+
+    def bind(self, values, outputs):
+        """Publish into an FMU's values (``dmservo_fmu_common.values.Values``): theta_ref and T_d at the
+        value references ``outputs``."""
+        if len(outputs) != 2:
+            raise ValueError(f"Signals.bind: expected 2 outputs, got {len(outputs)}")
+        for vr in outputs:
+            values.real_value(vr)  # IndexError unless it holds a Real
+        self.vr_theta_ref = outputs[0]
+        self.vr_T_d = outputs[1]
+        if cython.compiled:
+            fast = cython.cast(cython.pointer(dmservo_fast),
+                               PyCapsule_GetPointer(values.capsule, DMSERVO_FAST_CAPSULE))
+            if fast.version != DMSERVO_FAST_VERSION:
+                raise ValueError(f"Signals.bind: the values are of version {fast.version}, these signals step on "
+                                 f"version {DMSERVO_FAST_VERSION}")
+            self.V = fast.real
+            fast.model = cython.cast(cython.p_void, self)
+            fast.do_step = _signals_step
+        else:
+            self.V = values.real
+        values.model = self
+
+    def publish(self, t):
+        """theta_ref(t), T_d(t) into the bound values: 0, or ERR_OUTPUT_NOT_FINITE (written)."""
+        r = self.reference(t)
+        d = self.disturbance(t)
+        self.V[self.vr_theta_ref] = r
+        self.V[self.vr_T_d] = d
+        if not (math.isfinite(r) and math.isfinite(d)):
+            return ERR_OUTPUT_NOT_FINITE
+        return OK
+
+    def fmu_step(self, t, h):
+        """The FMU's step from t by h (s): the outputs at t + h."""
+        return self.publish(t + h)
+
+
+def _signals_step(model, t, h):
+    # the wrapper's fmi2DoStep (compiled only): what SpecSlave.do_step refuses goes to Python
+    if not (0.0 < h < _INF and -_INF < t < _INF):
+        return DMSERVO_DECLINED
+    return cython.cast(Signals, model).fmu_step(t, h)
