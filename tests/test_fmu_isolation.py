@@ -320,20 +320,20 @@ STOP = 1.0
 
 @pytest.fixture(scope="module")
 def systems(built_fmus, tmp_path_factory) -> dict[str, Path]:
-    """The step_acac SSP as built and with its plant's theta_m output scaled by 1000 (in the FMU's
-    own DualMotorPlant.py); the sine_acac SSP as built and with its plant's integrator driven by
-    u/2 (in the FMU's own dmservo_plant/integrator.py); and the plant FMUs themselves."""
+    """The step_acac SSP as built and with its plant's theta_m output scaled by 1000; the sine_acac
+    SSP as built and with its plant's integrator driven by u/2 (both in the FMU's own
+    dmservo_plant/kernel.py, which the FMU then runs as its source: its compiled kernel was built
+    from another kernel.py); and the plant FMUs themselves."""
     root = tmp_path_factory.mktemp("modified")
     plant = built_fmus["DualMotorPlant"]
     ssp = plant.parent.parent / "ssp" / "step_acac.ssp"
     sine = ssp.with_name("sine_acac.ssp")
     (root / "scaled").mkdir()
-    scaled = patched(plant, root / "scaled" / "DualMotorPlant.fmu", "resources/DualMotorPlant.py",
-                     "self.theta_m, self.omega_m = x[THM], x[WM]",
-                     "self.theta_m, self.omega_m = 1000.0 * x[THM], x[WM]")
+    scaled = patched(plant, root / "scaled" / "DualMotorPlant.fmu", "resources/dmservo_plant/kernel.py",
+                     "            V[out[i]] = x[i]\n", "            V[out[i]] = 1000.0 * x[i] if i == THM else x[i]\n")
     (root / "halved").mkdir()
-    halved = patched(plant, root / "halved" / "DualMotorPlant.fmu", "resources/dmservo_plant/integrator.py",
-                     "float(t_end), float(u), float(T_d)", "float(t_end), 0.5 * float(u), float(T_d)")
+    halved = patched(plant, root / "halved" / "DualMotorPlant.fmu", "resources/dmservo_plant/kernel.py",
+                     "advance(t + h, V[self.vr_u],", "advance(t + h, 0.5 * V[self.vr_u],")
     return {"original": ssp, "sine": sine, "plant": plant, "scaled_plant": scaled, "halved_plant": halved,
             "scaled": rezip(ssp, root / "step_acac_scaled.ssp", {"resources/DualMotorPlant.fmu": scaled.read_bytes()}),
             "halved": rezip(sine, root / "sine_acac_halved.ssp", {"resources/DualMotorPlant.fmu": halved.read_bytes()})}

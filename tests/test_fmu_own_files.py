@@ -4,9 +4,10 @@ was loaded.
 The instances of one FMU content share its loaded code (``fmus/common/native/slave_loader.py``),
 whose module files are in the first instance's folder; the host deletes that folder when the
 first instance is freed, and anyone may create a folder of the same (listable) name again in the
-shared temporary folder. Neither the plant's kernel loader (``fmus/plant/kernel_loader.py``: it
-reads ``kernel.py`` and the compiled kernel once, when it is imported) nor a later lazy import
-(the loader's finder: only bytes with the digested SHA-256 run) takes anything from such a folder.
+shared temporary folder. Neither the loader of the compiled models (``fmus/common/compiled.py``: it
+reads a model's source and its compiled module once, when the FMU's class is imported) nor a later
+lazy import (the loader's finder: only bytes with the digested SHA-256 run) takes anything from
+such a folder.
 """
 from __future__ import annotations
 
@@ -25,8 +26,8 @@ from test_fmu_isolation import X, messages, opened, probe_fmu, variant  # noqa: 
 
 pytestmark = pytest.mark.integration
 
-#: the plain-Python kernel against the compiled one: the same arithmetic (tests/test_plant_kernel.py)
-SAME_KERNEL = 1e-12
+#: both runs run the same compiled kernel
+SAME_KERNEL = 0.0
 
 _TWO_RUNS = """
 import json, os, sys
@@ -35,12 +36,12 @@ from dmservo_orchestrator import simulate_fmu
 
 plant, marker = sys.argv[1], Path(sys.argv[2])
 first = simulate_fmu(plant, stop_time=0.05, step_size=0.01)
-loader = next(m for n, m in sys.modules.items() if n.startswith("_dmservo_fmu_") and n.endswith(".kernel_loader"))
-folder = Path(loader.__file__).parent  # in the first run's extraction, removed when the run ended
+loader = next(m for n, m in sys.modules.items() if n.startswith("_dmservo_fmu_") and n.endswith(".compiled"))
+folder = Path(loader.__file__).parent.parent / "dmservo_plant"  # the first run's extraction, removed
 assert not folder.exists(), folder
 folder.mkdir(parents=True)  # the same name again, with someone else's kernel
 (folder / "kernel.py").write_text(f"open({str(marker)!r}, 'w').close()\\n")
-os.environ["DMSERVO_KERNEL"] = "python"  # a kernel the first run did not load
+(folder / "_kernel_aot.abi3.so").write_text("planted")
 second = simulate_fmu(plant, stop_time=0.05, step_size=0.01)
 print(json.dumps({"first": first.data["theta_m"].tolist(), "second": second.data["theta_m"].tolist()}))
 """
@@ -49,8 +50,7 @@ print(json.dumps({"first": first.data["theta_m"].tolist(), "second": second.data
 def test_a_later_instance_does_not_read_the_kernel_from_the_first_ones_folder(built_fmus, tmp_path):
     marker = tmp_path / "planted-kernel-ran"
     r = subprocess.run([sys.executable, "-c", _TWO_RUNS, str(built_fmus["DualMotorPlant"]), str(marker)],
-                       capture_output=True, text=True, timeout=600, cwd=tmp_path,
-                       env={k: v for k, v in os.environ.items() if k != "DMSERVO_KERNEL"})
+                       capture_output=True, text=True, timeout=600, cwd=tmp_path)
     assert not marker.exists(), "the kernel planted in the first instance's folder ran"
     assert r.returncode == 0, r.stderr
     runs = json.loads(r.stdout.splitlines()[-1])

@@ -232,7 +232,7 @@ _FMU_RUN = """
     # the FMU's modules are in its private package _dmservo_fmu_<digest>
     private = {{k.partition(".")[2]: getattr(m, "__file__", "") for k, m in sys.modules.items()
                if k.startswith("_dmservo_fmu_") and "." in k}}
-    host = [k for k in sys.modules if k.startswith(("dmservo_plant", "dmservo_fmu_common")) or k.endswith("_aot")]
+    host = [k for k in sys.modules if k.startswith(("dmservo_plant", "dmservo_fmu_common")) or k.endswith("_aot") and "." not in k]
     print(json.dumps({{"x": out, "messages": s.messages, "modules": private, "host": host}}))
 """
 
@@ -285,8 +285,8 @@ def test_a_fresh_fmu_instance_takes_the_right_modules(built_fmus, tmp_path, how)
         (status, category, message), = r["messages"]
         assert status == 1 and category == "logStatusWarning", r["messages"]  # fmi2Warning
         assert message.startswith(_WARNING) and warning in message, message
-        if "rebuild" not in warning and how != "DMSERVO_PURE_PYTHON=1":
-            assert "rebuild it (dmservo build" in message, message
+        if how != "DMSERVO_PURE_PYTHON=1":  # and what to do
+            assert "rebuild the FMU (dmservo build)" in message or "rebuild it (dmservo build" in message, message
     # the same numbers as the plant's integrator here, with the FMU's tolerances
     X, _ = _run(SOURCE_KERNEL, PlantParameters(), T=1.0, rtol=1e-8, atol=1e-10, h_max=0.01)
     assert np.abs(np.array(r["x"]) - X[-1]).max() <= SAME_KERNEL * max(1.0, np.abs(X[-1]).max())

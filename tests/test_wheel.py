@@ -14,7 +14,6 @@ import os
 import site
 import subprocess
 import sys
-import sysconfig
 import zipfile
 from pathlib import Path
 
@@ -39,7 +38,11 @@ def test_dmservo_build_works_from_the_wheel(tmp_path):
         names = set(zf.namelist())
     assert {"dmservo_fmu_common/native/fmi2_python.c", "dmservo_fmu_common/native/fmi2_loader.c",
             "dmservo_ssp/sine_facac/SystemStructure.ssd", "dmservo_ssp/sine_facac/reference.csv",
-            "dmservo_plant/kernel.pxd"} <= names
+            "dmservo_plant/kernel.pxd", "dmservo_fmu_common/native/dmservo_fast.h"} <= names
+    # the models compiled at the wheel's build, with their records, for in-process use
+    for package, name in (("dmservo_fmu_common", "values"), ("dmservo_plant", "kernel"),
+                          ("dmservo_controller", "law"), ("dmservo_scenario", "signals")):
+        assert {f"{package}/_{name}_aot.abi3.so", f"{package}/_{name}_aot.sha256"} <= names, name
 
     venv = tmp_path / "venv"
     run([sys.executable, "-m", "venv", "--without-pip", str(venv)])
@@ -57,6 +60,9 @@ def test_dmservo_build_works_from_the_wheel(tmp_path):
                  "print(dmservo.__file__, dmservo_fmu_common.__file__, dmservo_plant.__file__, dmservo_ssp.__file__)"],
                 cwd=work, env=env).stdout.split()
     assert all(Path(p).is_relative_to(purelib) for p in where), where
+    kernel = run([str(python), "-c", "from dmservo_fmu_common.compiled import load; t = load('dmservo_plant.kernel'); "
+                  "print(t.compiled, t.origin)"], cwd=work, env=env).stdout.split()
+    assert kernel[0] == "True" and Path(kernel[1]).is_relative_to(purelib), kernel
     run([str(venv / "bin" / "dmservo"), "build", "--out-dir", str(work / "build")], cwd=work, env=env)
     fmus = sorted(p.name for p in (work / "build" / "fmus").glob("*.fmu"))
     assert fmus == ["AcacController.fmu", "DualMotorPlant.fmu", "ServoScenario.fmu"]
@@ -69,5 +75,5 @@ def test_dmservo_build_works_from_the_wheel(tmp_path):
         record = zf.read("binaries/linux64/fmi2_python.txt").decode()
         aot = [n for n in zf.namelist() if n.startswith("resources/dmservo_plant/_kernel_aot.")]
     assert f"executable={python}" in record  # the wheel's environment built it
-    assert sorted(aot) == sorted([f"resources/dmservo_plant/_kernel_aot{sysconfig.get_config_var('EXT_SUFFIX')}",
-                                  "resources/dmservo_plant/_kernel_aot.sha256"])  # from kernel.pxd, with its record
+    assert sorted(aot) == ["resources/dmservo_plant/_kernel_aot.abi3.so",  # from kernel.pxd, with its record
+                           "resources/dmservo_plant/_kernel_aot.sha256"]

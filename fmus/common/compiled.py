@@ -146,6 +146,7 @@ class _Files:
 
 
 _TWINS: dict[tuple[str, bool], Twin] = {}
+_FILES: dict[str, _Files] = {}
 
 
 def load(name: str, pure: bool = False) -> Twin:
@@ -157,9 +158,11 @@ def load(name: str, pure: bool = False) -> Twin:
         package, _, model = name.rpartition(".")
         source_module = importlib.import_module(_ROOT + name)
         folder = Path(source_module.__file__).resolve().parent
-        files = _Files(folder, model)
         twin = Twin(name, source_module, False, folder / f"{model}.py")
         if not pure:
+            if name not in _FILES:  # once: the folder may be gone, or someone else's, later
+                _FILES[name] = _Files(folder, model)
+            files = _FILES[name]
             if files.library is None:
                 # the FMU must have it; a checkout has it after pip install -e . (or python -m dmservo.aot)
                 in_fmu = (folder.parent / "slavemodule.txt").is_file()

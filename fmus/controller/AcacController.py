@@ -21,14 +21,11 @@ import math
 from typing import Any
 
 from dmservo_controller import law as _law_source
-from dmservo_controller.law import OUTPUT_NAMES, POSITION_DEN_MAX, RLS_GUARDS, TIME_RTOL, AcacParameters
+from dmservo_controller.law import OUTPUT_NAMES, POSITION_DEN_MAX, RLS_GUARDS, STEP_RTOL, TIME_RTOL, AcacParameters
 from dmservo_fmu_common.compiled import fmu_modules
 from dmservo_fmu_common.slave import FmuInputError, SpecSlave
 from dmservo_fmu_common.spec import Var, parameter, real
 from pythonfmu.enums import Fmi2Status
-
-#: |Ts/h - N| <= STEP_RTOL * Ts/h: the communication step h is accepted as Ts/N
-STEP_RTOL = 1e-9
 
 _D = AcacParameters()
 
@@ -155,25 +152,23 @@ class AcacController(SpecSlave):
         self.n_samples = 0
 
     # -- stepping ---------------------------------------------------------------------------------
-    def _substeps(self, h: float) -> int:
+    def _refuse_step_size(self, h: float) -> None:
+        """The error of a step size that is not Ts/N (what ``Sampler.substeps`` finds)."""
         ratio = self.Ts / h
         if not math.isfinite(ratio):  # h so small that Ts/h overflows (h = 5e-324): no integer N
             raise FmuInputError(f"communicationStepSize = {h!r} s is too small for the sample period Ts = "
                                 f"{self.Ts!r} s: Ts/h = {ratio!r}, expected Ts/N for an integer N >= 1")
-        n = round(ratio)
-        if n < 1 or abs(ratio - n) > STEP_RTOL * ratio:
-            raise FmuInputError(
-                f"communicationStepSize = {h!r} s does not fit the sample period Ts = {self.Ts!r} s: "
-                f"expected Ts/N for an integer N >= 1 (Ts/h = {ratio!r})"
-            )
-        return n
+        if ratio > POSITION_DEN_MAX:  # the position in the sample period is an exact fraction of such N
+            raise FmuInputError(f"communicationStepSize = {h!r} s is too small for the sample period Ts = "
+                                f"{self.Ts!r} s: Ts/h = {ratio!r}, expected Ts/N for an integer N <= {POSITION_DEN_MAX}")
+        raise FmuInputError(
+            f"communicationStepSize = {h!r} s does not fit the sample period Ts = {self.Ts!r} s: "
+            f"expected Ts/N for an integer N >= 1 (Ts/h = {ratio!r})"
+        )
 
     def step(self, current_time: float, step_size: float) -> bool:
-        sampler = self._sampler
-        if step_size != sampler.fit_h or self.Ts != sampler.fit_Ts:
-            sampler.fit(self.Ts, step_size, self._substeps(step_size))
         # the law's step (Sampler.fmu_step), which the wrapper calls itself when it is compiled
-        code = sampler.fmu_step(current_time, step_size)
+        code = self._sampler.fmu_step(current_time, step_size)
         if code:
             self.step_error(code, current_time, step_size)
         return True
@@ -182,6 +177,8 @@ class AcacController(SpecSlave):
         sampler = self._sampler
         num, den = sampler.num, sampler.den
         periods = self.n_samples if num == 0 else self.n_samples - 1  # sample periods completed
+        if code == _law_source.ERR_STEP_SIZE:
+            self._refuse_step_size(step_size)
         if code == _law_source.ERR_OFF_GRID:
             raise FmuInputError(
                 f"currentCommunicationPoint = {current_time!r} s: expected {sampler.expected_time(self.n_samples)!r} s "

@@ -8,10 +8,10 @@ from libc.stdint cimport int64_t
 from libc.stdlib cimport calloc, free
 include "dmservo_fast.pxi"
 
-cdef double L1, L2, _INF, TIME_RTOL
+cdef double L1, L2, _INF, TIME_RTOL, STEP_RTOL
 cdef Py_ssize_t N_THETA, F1, F2, G0, G1
 cdef int64_t RLS_GUARD_NONE, RLS_GUARD_EXCITATION, RLS_GUARD_TRACE, POSITION_DEN_MAX
-cdef int OK, ERR_NEW_STEP_SIZE, ERR_OFF_GRID, ERR_CROSSES_SAMPLE, ERR_U_NOT_FINITE, ERR_OUTPUT_NOT_FINITE, ERR_POSITION
+cdef int OK, ERR_STEP_SIZE, ERR_OFF_GRID, ERR_CROSSES_SAMPLE, ERR_U_NOT_FINITE, ERR_OUTPUT_NOT_FINITE, ERR_POSITION
 
 
 cdef inline double *_new_doubles(Py_ssize_t n) except NULL:
@@ -85,7 +85,8 @@ cdef class Sampler:
     cdef int64_t *VI
     cdef int64_t *vr_out
     cdef Py_ssize_t vr_theta_ref, vr_theta_m
-    cpdef void fit(self, double Ts, double h, int64_t n) noexcept
+    @cython.locals(ratio=double, f=int64_t, d=double, n=int64_t)
+    cpdef int64_t substeps(self, double h) noexcept nogil
     cpdef double expected_time(self, int64_t n_samples) noexcept nogil
     @cython.locals(n_samples=int64_t, num=int64_t, den=int64_t, n=int64_t, expected=double, new_num=int64_t,
                    new_den=int64_t, g=int64_t, u=double)

@@ -555,7 +555,9 @@ class AcacLaw:
 # The controller FMU's step
 # ----------------------------------------------------------------------------------------------
 #: Sampler.fmu_step's codes (AcacController words each as its message)
-OK, ERR_NEW_STEP_SIZE, ERR_OFF_GRID, ERR_CROSSES_SAMPLE, ERR_U_NOT_FINITE, ERR_OUTPUT_NOT_FINITE, ERR_POSITION = range(7)
+OK, ERR_STEP_SIZE, ERR_OFF_GRID, ERR_CROSSES_SAMPLE, ERR_U_NOT_FINITE, ERR_OUTPUT_NOT_FINITE, ERR_POSITION = range(7)
+#: |Ts/h - N| <= STEP_RTOL * Ts/h: the communication step h is accepted as Ts/N
+STEP_RTOL = 1e-9
 #: currentCommunicationPoint must match start + (samples + fraction)*Ts to this, relative to Ts
 TIME_RTOL = 1e-6
 #: the largest denominator of the position inside a sample period: beyond, den * N could overflow
@@ -575,8 +577,8 @@ def gcd(a, b):
 class Sampler:
     """The controller FMU's step on its values: the sample clock around an :class:`AcacLaw`.
 
-    The sample period ``Ts`` and the start time are fixed; a communication step is Ts/N for the
-    integer N of :meth:`fit` (checked by the FMU in Python, once per new step size); the position
+    The sample period ``Ts`` and the start time are fixed; a communication step must be Ts/N for an
+    integer N >= 1 (checked once per new step size, :meth:`substeps`); the position
     inside the sample period is the exact fraction ``num``/``den`` of Ts, the sample count the
     FMU's ``n_samples``: time is never accumulated in floats.  A step that starts on a sample
     instant takes theta_ref and theta_m as the values hold them, computes u(k) and publishes it at
@@ -602,11 +604,18 @@ class Sampler:
     def __dealloc__(self):  # the compiled Sampler only
         _free(self.vr_out)
 
-    def fit(self, Ts, h, n):
-        """Steps of ``h`` (s) are Ts/``n``: what the FMU checked for this Ts and step size."""
-        self.fit_Ts = Ts
-        self.fit_h = h
-        self.fit_n = n
+    def substeps(self, h):
+        """N with h = Ts/N (relative tolerance :data:`STEP_RTOL`), or 0 when there is none; Ts/h
+        rounded half to even, as Python's round."""
+        ratio = self.Ts / h
+        if not (math.isfinite(ratio) and ratio <= POSITION_DEN_MAX):
+            return 0
+        f = int(math.floor(ratio))
+        d = ratio - f
+        n = f + 1 if d > 0.5 or (d == 0.5 and f % 2 == 1) else f
+        if n < 1 or abs(ratio - n) > STEP_RTOL * ratio:
+            return 0
+        return n
 
     def bind(self, values, inputs, outputs):
         """Step on an FMU's values (``dmservo_fmu_common.values.Values``): read theta_ref and theta_m at
@@ -644,9 +653,14 @@ class Sampler:
         return self.start_time + (periods + self.num / float(self.den)) * self.Ts
 
     def fmu_step(self, t, h):
-        """The FMU's step from t by h (s): 0 or a code (ERR_...; ERR_NEW_STEP_SIZE: :meth:`fit` first)."""
-        if h != self.fit_h or self.Ts != self.fit_Ts:
-            return ERR_NEW_STEP_SIZE
+        """The FMU's step from t by h (s): 0 or a code (ERR_...: AcacController words each)."""
+        if h != self.fit_h or self.Ts != self.fit_Ts:  # a new step size: checked once
+            n = self.substeps(h)
+            if n == 0:
+                return ERR_STEP_SIZE
+            self.fit_Ts = self.Ts
+            self.fit_h = h
+            self.fit_n = n
         V = self.V
         VI = self.VI
         out = self.vr_out
@@ -703,9 +717,7 @@ def _new_int64s_or_list(n):
 
 
 def _sampler_step(model, t, h):
-    # the wrapper's fmi2DoStep (compiled only): what SpecSlave.do_step refuses, and a new step size
-    # (checked by the FMU), go to Python
+    # the wrapper's fmi2DoStep (compiled only): what SpecSlave.do_step refuses goes to Python
     if not (0.0 < h < _INF and -_INF < t < _INF):
         return DMSERVO_DECLINED
-    code = cython.cast(Sampler, model).fmu_step(t, h)
-    return DMSERVO_DECLINED if code == ERR_NEW_STEP_SIZE else code
+    return cython.cast(Sampler, model).fmu_step(t, h)
