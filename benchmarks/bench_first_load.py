@@ -3,15 +3,12 @@
 Issue 13 asks that a tool instantiating the plant not wait for a compiler: in a fresh process with
 an empty cache, instantiating the plant FMU through fmpy should cost at most twice as much as
 instantiating the scenario FMU (which has no kernel). Each run is a new Python process with its
-own empty ``DMSERVO_CACHE_DIR`` and ``NUMBA_CACHE_DIR``; it imports fmpy, extracts the FMU, then
-times ``FMU2Slave.instantiate()`` (the wrapper starts the slave: imports the FMU's modules, the
-plant's kernel loader loads its kernel) and, apart, everything up to the end of the first 10 ms
-step (setup, initialization, one ``doStep``: numba compiles or loads the kernel at its first
-call, so this is what a tool waits for before its first result). The plant is timed as built (the
-kernel compiled ahead of time that ``dmservo build`` ships in it), and with each other kernel
-forced by ``DMSERVO_KERNEL``: numba with an empty cache, numba with a warm cache (a second
-instantiation in a fresh process after one that filled the cache), plain Python. Medians of
-``--repeats`` runs, interleaved.
+own empty ``DMSERVO_CACHE_DIR``; it imports fmpy, extracts the FMU, then times
+``FMU2Slave.instantiate()`` (the wrapper starts the slave: imports the FMU's modules, loads its
+compiled models) and, apart, everything up to the end of the first 10 ms step (setup,
+initialization, one ``doStep``: what a tool waits for before its first result). The plant is timed
+as built (its models compiled ahead of time by ``dmservo build``), and with its models as their
+Python sources (``DMSERVO_PURE_PYTHON=1``). Medians of ``--repeats`` runs, interleaved.
 
 Run:  python benchmarks/bench_first_load.py [--repeats 3] [--build-dir build]
 (the FMUs are built into a temporary folder from the current sources unless --build-dir has them)
@@ -48,18 +45,16 @@ slave.enterInitializationMode()
 slave.exitInitializationMode()
 slave.doStep(0.0, 0.01)
 t2 = time.perf_counter()
-loaders = [m for k, m in sys.modules.items() if k.startswith("_dmservo_fmu_") and k.endswith(".kernel_loader")]
-kernel = loaders[0].backend().kind if loaders else "-"
+compiled = sorted(k.rpartition(".")[2] for k in sys.modules if k.startswith("_dmservo_fmu_") and k.endswith("_aot"))
 slave.terminate()
 slave.freeInstance()
-print(json.dumps({"seconds": t1 - t0, "first_step": t2 - t0, "kernel": kernel,
-                  "numba": "numba" in sys.modules and sys.modules["numba"] is not None}))
+print(json.dumps({"seconds": t1 - t0, "first_step": t2 - t0, "kernel": ", ".join(compiled) or "sources"}))
 """
 
 
 def one_run(fmu: Path, cache: Path, env_extra: dict[str, str]) -> dict:
-    env = {k: v for k, v in os.environ.items() if k not in ("DMSERVO_NO_NUMBA", "DMSERVO_KERNEL")}
-    env.update(DMSERVO_CACHE_DIR=str(cache), NUMBA_CACHE_DIR=str(cache / "numba"), **env_extra)
+    env = {k: v for k, v in os.environ.items() if k != "DMSERVO_PURE_PYTHON"}
+    env.update(DMSERVO_CACHE_DIR=str(cache), **env_extra)
     with tempfile.TemporaryDirectory(prefix="dmservo_first_load_") as unzip:
         r = subprocess.run([sys.executable, "-c", CHILD, str(fmu), unzip], capture_output=True, text=True,
                            env=env, timeout=600)
@@ -84,13 +79,10 @@ def main(argv: list[str] | None = None) -> int:
         cases = {
             "scenario FMU, empty cache": (scenario, {}, False),
             "plant FMU as built, empty cache": (plant, {}, False),
-            "plant FMU, DMSERVO_KERNEL=numba, empty cache": (plant, {"DMSERVO_KERNEL": "numba"}, False),
-            "plant FMU, DMSERVO_KERNEL=numba, warm cache": (plant, {"DMSERVO_KERNEL": "numba"}, True),
-            "plant FMU, DMSERVO_KERNEL=python": (plant, {"DMSERVO_KERNEL": "python"}, False),
+            "plant FMU, DMSERVO_PURE_PYTHON=1": (plant, {"DMSERVO_PURE_PYTHON": "1"}, False),
         }
         times: dict[str, list[float]] = {name: [] for name in cases}
         first: dict[str, list[float]] = {name: [] for name in cases}
-        numba_used: dict[str, bool] = {}
         kernel: dict[str, str] = {}
         print(f"Machine: {machine()}")
         print(f"load average at the start: {load_average()}")
@@ -103,19 +95,17 @@ def main(argv: list[str] | None = None) -> int:
                     r = one_run(fmu, cache, env)
                 times[name].append(r["seconds"])
                 first[name].append(r["first_step"])
-                numba_used[name] = r["numba"]
                 kernel[name] = r["kernel"]
         print(f"load average at the end: {load_average()}\n")
         base = statistics.median(times["scenario FMU, empty cache"])
         base_first = statistics.median(first["scenario FMU, empty cache"])
-        print("| fresh process, fmpy | kernel | instantiate, median s (runs) | x scenario | to the end of the first "
-              "step, median s (runs) | x scenario | numba imported |")
-        print("|---|---|---|---|---|---|---|")
+        print("| fresh process, fmpy | compiled modules | instantiate, median s (runs) | x scenario | to the end of "
+              "the first step, median s (runs) | x scenario |")
+        print("|---|---|---|---|---|---|")
         for name in cases:
             med, med_first = statistics.median(times[name]), statistics.median(first[name])
             print(f"| {name} | {kernel[name]} | {med:.3f} ({', '.join(f'{t:.3f}' for t in times[name])}) | {med / base:.1f} | "
-                  f"{med_first:.3f} ({', '.join(f'{t:.3f}' for t in first[name])}) | {med_first / base_first:.1f} | "
-                  f"{'yes' if numba_used[name] else 'no'} |")
+                  f"{med_first:.3f} ({', '.join(f'{t:.3f}' for t in first[name])}) | {med_first / base_first:.1f} |")
         ratio = statistics.median(times["plant FMU as built, empty cache"]) / base
         ratio_first = statistics.median(first["plant FMU as built, empty cache"]) / base_first
         print(f"\nplant / scenario, empty cache: instantiate {ratio:.1f}, to the first step {ratio_first:.1f} "

@@ -11,10 +11,10 @@ one warm-up round; medians.  CPU is the children's user + system time.
   on the same outputs (all but the Booleans, which it keeps no time series of), kept in memory (no file:
   an advantage to it);
 * fmpy's ``simulate_ssp`` (1 ms, the SSD's parameter set), its result in memory (the same);
-* start-up: ``python -c pass``, ``python -c "import numba"``, ``dmservo simulate`` of one step
-  (everything but the steps and the rows), also with ``DMSERVO_NO_NUMBA=1`` (the plant's kernel
-  as Python: what start costs without numba; only the one-step run, since the kernel as Python
-  is about 30x slower a step).
+* start-up: ``python -c pass``, ``dmservo simulate`` of one step (everything but the steps and
+  the rows), also with ``DMSERVO_PURE_PYTHON=1`` (the FMUs' models as their Python sources: what
+  start costs without the compiled modules; only the one-step run, since the sources are about
+  30x slower a step).
 
 Then, in this process, the write share: the time spent inside the result writer (its ``start``,
 every ``record``, ``finish``: gathering, formatting, writing, the atomic rename) as a share of the
@@ -49,7 +49,6 @@ OVER_LIBCOSIM = 2.0
 OVER_FMPY = 4.0
 WRITE_SHARE = 0.20
 DOC = REPO / "docs" / "benchmarks.md"
-IMPORT_NUMBA = "python -c 'import numba'"
 BEGIN, END = "<!-- bench_simulate.py begin -->", "<!-- bench_simulate.py end -->"
 
 
@@ -89,7 +88,7 @@ def processes(build_dir: Path, tmp: Path) -> dict[str, tuple[list[str], dict | N
     copy = bench_system.osp_copy(ssp, tmp / "libcosim.ssp", base_step=STEP)
     py, me = sys.executable, str(Path(__file__).resolve())
     dm = [py, "-m", "dmservo.cli", "simulate", str(ssp), "-q"]
-    no_numba = dict(os.environ, DMSERVO_NO_NUMBA="1")
+    pure = dict(os.environ, DMSERVO_PURE_PYTHON="1")
     return {
         "dmservo simulate, Gauss-Seidel, CSV": (dm + ["--stop-time", repr(STOP), "--output-file", str(tmp / "gs.csv")], None),
         "dmservo simulate --algorithm jacobi, CSV": (dm + ["--stop-time", repr(STOP), "--algorithm", "jacobi",
@@ -97,10 +96,9 @@ def processes(build_dir: Path, tmp: Path) -> dict[str, tuple[list[str], dict | N
         "libcosim (numWorkerThreads=0), in memory": ([py, me, "--child", "libcosim", str(copy)], None),
         "fmpy simulate_ssp, in memory": ([py, me, "--child", "fmpy", str(ssp)], None),
         "python -c pass": ([py, "-c", "pass"], None),
-        IMPORT_NUMBA: ([py, "-c", "import numba"], None),
         "dmservo simulate, one step": (dm + ["--stop-time", repr(STEP), "--output-file", str(tmp / "one.csv")], None),
-        "dmservo simulate, one step, DMSERVO_NO_NUMBA=1": (dm + ["--stop-time", repr(STEP), "--output-file",
-                                                                 str(tmp / "one_nn.csv")], no_numba),
+        "dmservo simulate, one step, DMSERVO_PURE_PYTHON=1": (dm + ["--stop-time", repr(STEP), "--output-file",
+                                                                    str(tmp / "one_pure.csv")], pure),
     }
 
 
@@ -236,10 +234,9 @@ def tables(m: dict, repeats: int) -> list[str]:
             f"| writing results <= {WRITE_SHARE:.0%} of a run with every step recorded | CSV {share['CSV']:.1%}, "
             f"Parquet {share['Parquet']:.1%} (row by row through csv.writer, as before: "
             f"{share['CSV row by row (csv.writer, before issue 14)']:.1%}) | {verdict(share['CSV'] <= WRITE_SHARE)} |",
-            f"| (start) a one-step `dmservo simulate` process, against `python -c pass` and `import numba` "
-            f"| {start:.3f} s; python {wall['python -c pass']:.3f} s, import numba "
-            f"{wall[IMPORT_NUMBA]:.3f} s, one step without numba "
-            f"{wall['dmservo simulate, one step, DMSERVO_NO_NUMBA=1']:.3f} s | |"]
+            f"| (start) a one-step `dmservo simulate` process, against `python -c pass` "
+            f"| {start:.3f} s; python {wall['python -c pass']:.3f} s, one step with the models as their sources "
+            f"{wall['dmservo simulate, one step, DMSERVO_PURE_PYTHON=1']:.3f} s | |"]
     return out
 
 

@@ -4,7 +4,7 @@ per run next to a bare in-process co-simulation.
     python benchmarks/bench_sweep.py [--samples 40] [--system sine_facac] [--stop-time 10] [--repeats 3]
 
 Each study varies plant.w and plant.J_m (every run succeeds); the workers are warmed up first
-(imports, numba's cached kernel, the SSP unpacked into the per-process cache), and the cluster's
+(imports, the compiled models, the SSP unpacked into the per-process cache), and the cluster's
 start-up is reported apart: the rates are those of a long study.  Measured:
 
 * bare: :func:`dmservo.sweep.run_sample` called in this process on the cached SSP (what one

@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Callable
 
 REPO = Path(__file__).resolve().parents[1]
-PACKAGES = ("fmpy", "pythonfmu", "libcosimpy", "numba", "numpy", "scipy")
+PACKAGES = ("fmpy", "pythonfmu", "libcosimpy", "Cython", "numpy", "scipy")
 
 
 def cpu_model() -> str:

@@ -21,7 +21,7 @@ rest of that file is left as it is).
 The FMUs and SSPs are built from the current sources into a temporary folder first (``--build-dir``
 reuses a build).  Every time is a median of ``--repeats`` runs (at least 5 unless ``--quick``);
 comparisons run interleaved in this one process.  ``--quick``: 3 repeats, a 10-minute memory
-run, no numba start-up measurement (for trying things, not for the record).
+run, no start-up measurement of the plant (for trying things, not for the record).
 """
 from __future__ import annotations
 
@@ -97,8 +97,9 @@ def targets(system: dict, memory: dict, kernel_rows: list[str]) -> list[str]:
                    f"Gauss-Seidel {ours_gs:.3f} s; fmpy {fm:.3f} s, libcosim {lc:.3f} s "
                    f"| {yes(max(ours, ours_gs) <= min(fm, lc))} |")
     ratios = {}
-    for line in kernel_rows:  # the FMU runs the kernel compiled ahead of time (numba where none is shipped)
-        for row in ("aot, Cython (PlantIntegrator.advance)", "numba (PlantIntegrator.advance)"):
+    for line in kernel_rows:  # the FMU runs the kernel compiled ahead of time
+        for row in ("the plant FMU: fmi2SetReal + fmi2DoStep + fmi2GetReal from a C loop",
+                    "compiled (PlantIntegrator.advance)"):
             if line.startswith(f"| {row} |"):
                 ratios[row] = float(line.split("|")[3])
     if ratios:
@@ -176,13 +177,14 @@ def _suite(args, build_dir: Path) -> list[str]:
     out += bench_memory.table(memory) + [""]
 
     print("4/5 plant kernel ...", file=sys.stderr)
-    kernel = bench_plant_kernel.report(repeats, compile_time=not args.quick)
+    kernel = bench_plant_kernel.report(repeats, compile_time=not args.quick, build_dir=build_dir)
     out += ["### 5. The plant's integration against compiled code", "",
             "`benchmarks/bench_plant_kernel.py`: the plant's integrator (adaptive Dormand-Prince 5(4) with located "
             "contact and stick events, rtol 1e-8, atol 1e-10, h_max 10 ms) on the scenario of table 1, 1000 "
-            "communication steps of 10 ms, as pure Python, compiled by numba (the in-process kernel), compiled ahead "
-            "of time by Cython (the kernel the plant FMU ships, `dmservo/kernel_aot.py`), and as a C port of the same "
-            "method (`benchmarks/plant_kernel.c`, gcc -O3), at equal accuracy.", ""]
+            "communication steps of 10 ms, as its pure-Python source, compiled ahead of time by Cython (the module "
+            "the plant FMU ships and the in-process callers run, `dmservo/aot.py`), in the plant FMU stepped from C "
+            "(`benchmarks/fmu_loop.c`), and as a C port of the same method (`benchmarks/plant_kernel.c`, gcc -O3: "
+            "the anchor of this table, kept for it), at equal accuracy.", ""]
     out += kernel + [""]
 
     print("5/5 targets", file=sys.stderr)
@@ -215,7 +217,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=5, help="runs per figure (median); at least 5 for the record")
     ap.add_argument("--write", action="store_true", help=f"write the tables into {DOC.relative_to(REPO)}")
-    ap.add_argument("--quick", action="store_true", help="3 repeats, a 10-minute memory run, no numba start-up times")
+    ap.add_argument("--quick", action="store_true", help="3 repeats, a 10-minute memory run, no start-up times")
     ap.add_argument("--build-dir", type=Path, help="use these built FMUs and SSPs (default: build into a temporary folder)")
     ap.add_argument("--libcosim-thread-pool", action="store_true",
                     help="also run libcosim with its default thread pool (slow: about 20x, docs/other-tools.md)")

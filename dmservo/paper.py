@@ -33,8 +33,8 @@ from .fileio import jsonable, write_atomic
 from .metrics import GEAR_SIGNALS, largest_error, rise_interval, start_saturation_end, system_metrics
 from .verdict import DIGITS, verdict as _verdict
 
-#: in-process versus co-simulation, rad: the same code on the same grid, so only rounding differs
-#: (the FMU's plant kernel is compiled by Cython, the in-process one by numba)
+#: in-process versus co-simulation, rad: the same code on the same grid (the same compiled modules,
+#: dmservo/aot.py), so at most rounding could differ
 FMU_LAYER_TOLERANCE = 1e-9
 #: where the loop amplifies rounding, the tolerance is what it does to a perturbation of this size
 #: of theta_m(0) (rad, a few hundred ulps near 0), times SENSITIVITY_FACTOR
@@ -1057,8 +1057,8 @@ def report(out_dir: Path, metrics, claim_rows, summaries, fmu_check, robust, qui
     lines += ["## The FMU layer adds nothing", "",
               "The same closed loops, run in-process from the pure plant, controller and scenario modules "
               "(`dmservo/closed_loop.py`, same parameters, same grid, same order), against the co-simulation "
-              "of the FMUs. Only rounding differs (the FMU's plant kernel is compiled by Cython, the in-process one "
-              f"by numba). Tolerance {FMU_LAYER_TOLERANCE:g} rad, or, where the loop amplifies rounding, "
+              "of the FMUs. At most rounding could differ (both run the same models compiled ahead of time, "
+              f"`dmservo/aot.py`). Tolerance {FMU_LAYER_TOLERANCE:g} rad, or, where the loop amplifies rounding, "
               f"{SENSITIVITY_FACTOR:g} times what the in-process loop itself makes of a {SENSITIVITY_PERTURBATION:g} "
               "rad change of θm(0) (its sensitivity, measured here).", "",
               "| system | max abs θm difference (rad) | sensitivity to a "

@@ -114,21 +114,20 @@ def test_no_python_found_is_one_message_with_what_was_searched_and_what_to_insta
     assert r.returncode == 5, r.stderr  # fmi2Instantiate returned NULL
     assert "no usable Python 3.11 was found. Searched:" in r.stderr, r.stderr
     assert f"DMSERVO_LIBPYTHON: {missing}: no such file" in r.stderr, r.stderr
-    assert "apt-get install libpython3.11" in r.stderr and "pip install numpy pythonfmu==0.7.0" in r.stderr
+    assert "apt-get install libpython3.11" in r.stderr and "the FMU brings every package it needs" in r.stderr
 
 
-def test_a_python_without_the_packages_is_named_with_the_command_to_run(host, cases, tmp_path):
-    # a virtual environment of this Python with nothing installed: the loader starts it (DMSERVO_PYTHON)
+def test_a_python_with_nothing_installed_runs_the_plant(host, cases, tmp_path):
+    # a virtual environment of this Python with nothing installed, started by the loader (DMSERVO_PYTHON):
+    # pythonfmu is shipped in the FMU's resources/, and the models need no package (no numpy)
     venv = tmp_path / "bare"
     subprocess.run([sys.executable, "-m", "venv", "--without-pip", str(venv)], check=True, timeout=120)
     python = venv / "bin" / "python"
     fmu_dir, _ = cases["DualMotorPlant"]
-    r = run_host(host, fmu_dir, "DualMotorPlant", 0.01, 1, np.zeros((1, 2)), [0, 1], [2],
+    r = run_host(host, fmu_dir, "DualMotorPlant", 0.01, 10, np.full((10, 2), 5.0), [0, 1], [2],
                  bare_environment(DMSERVO_PYTHON=str(python)))
-    assert r.returncode == 5, r.stderr
-    # (pythonfmu itself is shipped in the FMU's resources/ by pythonfmu's builder: only numpy lacks)
-    expected = (f"the FMU DualMotorPlant needs the Python package numpy, missing from the Python that runs it: "
-                f"{python} (Python {sys.version.split()[0]}, prefix {venv}). Install with: "
-                f"{python} -m pip install 'numpy>=1.24'")
-    assert expected in r.stderr, r.stderr  # on stderr and in the fmi2Error log message
-    assert f"ModuleNotFoundError: {expected}" in r.stderr, r.stderr
+    assert r.returncode == 0, r.stderr
+    rows = np.loadtxt(r.stdout.splitlines())
+    assert rows.shape == (11, 2) and np.all(np.isfinite(rows)) and rows[-1, 1] != 0.0, r.stdout
+
+

@@ -289,7 +289,7 @@ def run_sample(task: dict[str, Any]) -> dict[str, Any]:
 
 
 def warm_up(digests: Sequence[str]) -> float:
-    """Unpack the SSPs and run each system for one base step (imports, numba's kernel): s taken."""
+    """Unpack the SSPs and run each system for one base step (imports, the compiled models): s taken."""
     from dmservo_orchestrator import simulate
 
     t0 = time.perf_counter()

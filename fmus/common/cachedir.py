@@ -1,9 +1,9 @@
 """Private folders for what dmservo caches on disk, trusted before anything is loaded from them.
 
-Two caches hold code that is later run: the plant kernel's stable copy and numba's compiled
-functions beside it (``dmservo_plant.kernel_loader``; numba's ``.nbi``/``.nbc`` files are
-pickles) and the master's C helper (``dmservo_orchestrator.accel``, a shared library).  Anyone
-who can write into such a folder can make this user run their code.  The candidates, first
+Caches hold code that is later run: the private copies the compiled models are loaded from
+(``dmservo_fmu_common.compiled``), the models ``dmservo build`` compiled ahead of time and puts
+into the FMUs (``dmservo/aot.py``) and the master's C helper (``dmservo_orchestrator.accel``),
+all shared libraries.  Anyone who can write into such a folder can make this user run their code.  The candidates, first
 choice first (:func:`cache_roots`):
 
 1. ``$DMSERVO_CACHE_DIR``,
@@ -31,11 +31,11 @@ What is refused for trust (another owner, writable by others, a link) is logged 
 (``dmservo_fmu_common.cachedir``); a folder that merely cannot be created (no write permission)
 at debug level, and the next candidate is tried.  When none is usable, :func:`cache_folder`
 returns None and its caller says at warning level what it does instead.  The callers also check
-what they load: the kernel is compiled from the bytes of its verified source (never from a
-``.pyc`` found beside it), the C helper only if its SHA-256 matches the one recorded when it was
-compiled.
+what they load: a compiled model is loaded only from a private copy of bytes whose SHA-256 its
+build recorded (never a file found in the folder), the build's compiled models and the C helper
+only if their SHA-256 matches the one recorded when they were compiled.
 
-This module ships inside the FMUs (``dmservo_plant`` uses it) and is imported by the master too:
+This module ships inside the FMUs (``dmservo_fmu_common.compiled`` uses it) and is imported by the master too:
 standard library only.
 """
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """What the Python running an FMU must have, checked first by each FMU script (standard library only).
 
-Without a package the import of the FMU's code would fail with a bare "No module named 'numpy'",
+Without a package the import of the FMU's code would fail with a bare "No module named 'pythonfmu'",
 which importers bury in their debug output (libcosimpy logs it at debug level, then says "check if
 path is correct"). This names the FMU, the interpreter that lacks the package and the command that
 installs it there, in the exception the wrapper logs at fmi2Error and once on stderr, which every
@@ -13,7 +13,7 @@ import shlex
 import sys
 
 #: the pip requirement of each module an FMU imports (pyproject.toml's pins)
-PIP_REQUIREMENT = {"pythonfmu": "pythonfmu==0.7.0", "numpy": "numpy>=1.24"}
+PIP_REQUIREMENT = {"pythonfmu": "pythonfmu==0.7.0"}
 
 
 def missing_message(fmu: str, missing: list[str]) -> str:

@@ -7,7 +7,7 @@ from __future__ import annotations
 # first, before anything imports them: a missing package is named with the command that installs it
 from dmservo_fmu_common.requirements import require
 
-require("DualMotorPlant", "pythonfmu", "numpy")
+require("DualMotorPlant", "pythonfmu")
 
 import math
 

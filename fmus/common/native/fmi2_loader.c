@@ -508,8 +508,8 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
                               why,
                               "\nInstall Python " DMSERVO_PY_VERSION " with its shared library (Debian: apt-get "
                               "install libpython" DMSERVO_PY_VERSION "; a source or pyenv build: configure "
-                              "--enable-shared) and the FMU's packages (python" DMSERVO_PY_VERSION " -m pip "
-                              "install numpy pythonfmu==0.7.0), or set DMSERVO_PYTHON to such a python "
+                              "--enable-shared; the FMU brings every package it needs), or set DMSERVO_PYTHON "
+                              "to such a python "
                               "executable (DMSERVO_LIBPYTHON to its libpython if it lives elsewhere).");
         else
             functions->logger(functions->componentEnvironment, name, fmi2Error, "logStatusError",
