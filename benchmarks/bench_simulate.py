@@ -14,7 +14,7 @@ one warm-up round; medians.  CPU is the children's user + system time.
 * start-up: ``python -c pass``, ``dmservo simulate`` of one step (everything but the steps and
   the rows), also with ``DMSERVO_PURE_PYTHON=1`` (the FMUs' models as their Python sources: what
   start costs without the compiled modules; only the one-step run, since the sources are about
-  30x slower a step).
+  35x slower a step).
 
 Then, in this process, the write share: the time spent inside the result writer (its ``start``,
 every ``record``, ``finish``: gathering, formatting, writing, the atomic rename) as a share of the

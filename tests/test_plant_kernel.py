@@ -246,7 +246,7 @@ _TRUNCATED = """for f in plant.glob("_kernel_aot.abi3.so"):
 _NO_AOT = """(plant / "_kernel_aot.abi3.so").unlink()"""
 _NO_RECORD = """(plant / "_kernel_aot.sha256").unlink()"""
 _NO_VALUES = """(common / "_values_aot.abi3.so").unlink()"""
-_WARNING = "DualMotorPlant: its model runs as plain Python, about 30 times slower than compiled, and every FMI call "
+_WARNING = "DualMotorPlant: its model runs as plain Python, about 35 times slower than compiled, and every FMI call "
 #: how -> (environment, tamper with the extracted FMU, compiled expected, what the warning says or None)
 FMU_CASES = {
     "as built": ({}, "", True, None),

@@ -40,8 +40,8 @@ SUFFIX = ".abi3.so"
 #: the private package of the FMU this module runs in ("" in a checkout): _dmservo_fmu_<digest>.
 _ROOT = __package__.rpartition(".")[0] + "." if __package__ and "." in __package__ else ""
 #: the pure source's slowdown against the compiled module, per 10 ms step of the plant
-#: (docs/plant-kernel.md: 430 against 13 us)
-PYTHON_SLOWDOWN = 30
+#: (docs/plant-kernel.md: 514 against 15 us through PlantIntegrator)
+PYTHON_SLOWDOWN = 35
 
 
 def pure_python_forced() -> bool:

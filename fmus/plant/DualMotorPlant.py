@@ -126,7 +126,7 @@ class DualMotorPlant(SpecSlave):
         self._me = False
         self._me_entry = [1.0] * self.N_EVENT_INDICATORS  # indicators where continuous time began
         self._me_switched: list[int] = []  # event functions switched in the current event
-        if self.MODULES.warning:  # a host that would silently run 30 times slower must hear it
+        if self.MODULES.warning:  # a host that would silently run 35 times slower must hear it
             self.log(self.MODULES.warning, status=Fmi2Status.warning)
 
     def _setup(self) -> PlantSetup:
