@@ -201,16 +201,20 @@ def test_a_copy_of_the_package_takes_its_compiled_module_only_when_it_is_valid(t
     elif how == "missing":
         library.unlink()
     r = _subprocess(_COPY_RUN.format(where=str(where)), {}, where)
-    assert r["package"].startswith(str(where)) and r["stderr"] == ""
+    assert r["package"].startswith(str(where))
     expected = {"as built": None, "another source": "was built from another source",
                 "truncated": "is not the library the build recorded in _kernel_aot.sha256",
                 "no record": "has no readable record of its SHA-256 (_kernel_aot.sha256)",
                 "missing": "_kernel_aot.abi3.so is missing beside kernel.py: compile it (pip install -e ."}[how]
     if expected is None:
         assert r["compiled"] and r["origin"] == str(library) and r["problem"] is None
+        assert r["stderr"] == ""
     else:
         assert not r["compiled"] and r["origin"] == str(plant / "kernel.py")
         assert expected in r["problem"], r["problem"]
+        # in-process, said once at warning level: what runs, how much slower, why
+        assert r["stderr"] == (f"dmservo_plant.kernel runs as its Python source, about 35 times slower than compiled: "
+                               f"{r['problem']}\n"), r["stderr"]
 
 
 _FMU_RUN = """

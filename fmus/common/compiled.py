@@ -11,6 +11,7 @@ otherwise the source itself runs, the reference, and :attr:`Twin.problem` says w
 :func:`fmu_modules` decides for an FMU's modules together (compiled all, or none) and words the
 warning the FMU logs at fmi2Warning.
 
+In-process a fallback is logged at warning level (``dmservo_fmu_common.compiled``).
 ``DMSERVO_PURE_PYTHON=1`` runs every model as its pure-Python source, in the FMUs and in-process:
 the one switch of the FMUs' code path (``README.md``, "Switches").
 
@@ -27,6 +28,7 @@ import hashlib
 import importlib
 import importlib.machinery
 import importlib.util
+import logging
 import os
 import sys
 import tempfile
@@ -42,6 +44,7 @@ _ROOT = __package__.rpartition(".")[0] + "." if __package__ and "." in __package
 #: the pure source's slowdown against the compiled module, per 10 ms step of the plant
 #: (docs/plant-kernel.md: 514 against 15 us through PlantIntegrator)
 PYTHON_SLOWDOWN = 35
+LOG = logging.getLogger("dmservo_fmu_common.compiled")
 
 
 def pure_python_forced() -> bool:
@@ -187,6 +190,9 @@ def load(name: str, pure: bool = False) -> Twin:
                     twin = Twin(name, source_module, False, twin.origin,
                                 f"{problem}: rebuild it (dmservo build for an FMU, pip install -e . in a checkout)")
         _TWINS[key] = twin
+        if twin.problem and not _ROOT:  # in-process; an FMU says it at fmi2Warning (fmu_modules)
+            LOG.warning("%s runs as its Python source, about %d times slower than compiled: %s", name,
+                        PYTHON_SLOWDOWN, twin.problem)
     return _TWINS[key]
 
 
