@@ -33,23 +33,36 @@ the sampled controller's ``u(k)`` is such a value.
 A component that ends the simulation (fmi2DoStep's Discard with fmi2Terminated:
 :class:`~dmservo_orchestrator.errors.SimulationEnded`) ends the run after the step it came in
 (:meth:`Stepper._end` says where).  A single FMU's grid may also hold its input change times and
-a shorter last step (:class:`TimeGrid`).  This module is the one place of these semantics.
+a shorter last step (:class:`TimeGrid`).  This module is the one place of these semantics: its
+Python loops are the reference, and ``steploop.c`` (:meth:`Stepper.run`'s compiled loop, for
+FMI 2.0 binaries) repeats them step for step without a Python call per step.
 """
 from __future__ import annotations
 
 import functools
+import logging
 import math
 import time
 from dataclasses import dataclass
 from typing import Callable, Mapping, Sequence
 
-from .errors import SimulationEnded
+from .errors import WORST_SUCCESS, SimulationEnded
 
+LOG = logging.getLogger("dmservo_orchestrator")
 NS_PER_S = 1_000_000_000
 JACOBI = "jacobi"
 GAUSS_SEIDEL = "gauss-seidel"
 ALGORITHMS = (GAUSS_SEIDEL, JACOBI)
 
+
+#: the loops that :meth:`Stepper.run` can take: the compiled one where it can, or the Python one
+LOOPS = ("compiled", "python")
+#: base steps per call of the compiled loop, and rows per block it hands to the observers: the
+#: rhythm of the progress bar and of the result writers (Ctrl-C is seen before every step)
+CHUNK_STEPS = 4096
+CHUNK_ROWS = 4096
+#: times (ns) the compiled loop computes in 64-bit integers: far beyond any run, below overflow
+_COMPILED_NS = 2 ** 62
 
 #: the largest time point, in ns: a signed 64-bit count, as libcosim's time (about 292 years).
 #: Beyond it a float time is no longer an integer count (1e300 s is inf ns) and no run could end.
@@ -400,6 +413,16 @@ class RunEnd:
                 f"(fmi2DoStep returned Discard with fmi2Terminated true){at}")
 
 
+@dataclass(frozen=True)
+class RowBlocks:
+    """Where the compiled loop's rows go: ``recorded`` lists the (slot index, output position) of
+    each column; ``write(block)`` takes a float64 array of rows (time, then each column's value as
+    a double: an Integer exactly, a Boolean as 0/1)."""
+
+    recorded: Sequence[tuple[int, int]]
+    write: Callable
+
+
 class StepTimes:
     """Seconds spent in each component's FMI calls during the steps (``Master(timing=True)``).
 
@@ -509,12 +532,113 @@ class Stepper:
             get_outputs = _timed(get_outputs, times.get_outputs, slot.name, times)
         return set_inputs, do_step, get_outputs
 
-    def run(self, every: int, record: Callable[[float], None], times: StepTimes | None = None) -> None:
-        """Take every step of the grid; ``record(t)`` after each ``every``-th regular step and the last."""
+    def run(self, every: int, record: Callable[[float], None], times: StepTimes | None = None,
+            rows: RowBlocks | None = None, loop: str | None = None) -> str:
+        """Take every step of the grid; ``record(t)`` after each ``every``-th regular step and the
+        last.  With ``rows``, the compiled loop takes the steps where it can (every component an
+        FMI 2.0 binary it can call, no String among the values exchanged or recorded), writing its
+        rows a block at a time to ``rows.write``; ``loop`` "python" (or the environment's
+        ``DMSERVO_MASTER_LOOP=python``) takes the Python loop, "compiled" requires the compiled one
+        (ValueError saying why it cannot).  Returns the loop that ran: "compiled" or "python"."""
+        from . import compiled
+
+        if loop is not None and loop not in LOOPS:
+            raise ValueError(f"loop {loop!r}: expected one of {', '.join(LOOPS)}")
+        if loop is None:
+            loop = "python" if compiled.python_loop_asked() else None
+        if rows is not None and loop != "python":
+            fast, why = self._compiled_loop(every, rows, times)
+            if fast is not None:
+                self._run_compiled(fast, record, rows, times)
+                return "compiled"
+            if loop == "compiled":
+                raise ValueError(f"the compiled loop cannot run this system: {why}")
+            LOG.debug("the Python loop: %s", why)
+        elif loop == "compiled":
+            raise ValueError("the compiled loop needs its rows as blocks (RowBlocks)")
         if self.algorithm == JACOBI:
             self._run_jacobi(every, record, times)
         else:
             self._run_gauss_seidel(every, record, times)
+        return "python"
+
+    def _compiled_loop(self, every: int, rows: RowBlocks, times: StepTimes | None):
+        """(a ``_steploop.Loop`` over the slots as they are after initialization, None) or (None,
+        why the compiled loop cannot take them)."""
+        from . import compiled
+
+        module = compiled.load()
+        if module is None:
+            return None, "it could not be compiled (see the warning above)"
+        grid, slots = self.grid, self.slots
+        if max(abs(grid.start_ns), abs(grid.end_ns) + max(s.factor for s in slots) * grid.step_ns) >= _COMPILED_NS:
+            return None, f"times beyond {_COMPILED_NS} ns"
+        specs = []
+        for s in slots:
+            make = getattr(s.component, "compiled_slot", None)
+            spec = make(s.in_names, s.out_names, s.through) if make is not None else None
+            if spec is None:
+                return None, (f"component {s.name!r} is not an FMI 2.0 binary it can call with these values "
+                              "(an input table, a String, a do_step of its own)")
+            specs.append(spec)
+        # Values cross as doubles: exact for an fmi2Integer or fmi2Boolean.  A Real into an Integer
+        # or Boolean input never gets here: initialization sets every input once, through the
+        # adapter, which refuses it (Fatal).
+        index = {id(s): i for i, s in enumerate(slots)}
+        loop = module.Loop(
+            module.JACOBI if self.algorithm == JACOBI else module.GAUSS_SEIDEL,
+            [(spec["instance"], spec["do_step"], spec["release_gil"], s.factor, spec["sets"], spec["gets"],
+              spec["throughs"], len(s.in_names), list(s.in_sources), list(s.held), spec["kinds"], list(s.outputs),
+              list(s.in_values), spec["on_failure"]) for s, spec in zip(slots, specs)],
+            list(self.order),
+            [(k, index[id(dst)], pin, index[id(src)], pos) for k, dst, pin, src, pos in self.transfers],
+            grid.segments(every), grid.start_ns, grid.step_ns, grid.n_steps, list(rows.recorded),
+            times is not None, WORST_SUCCESS, SimulationEnded)
+        return loop, None
+
+    def _run_compiled(self, loop, record, rows: RowBlocks, times: StepTimes | None) -> None:
+        """Run the compiled ``loop`` to its end, handing its rows to ``rows.write`` a block at a
+        time; afterwards the slots hold its outputs, and a component's end is :meth:`_end`'s as in
+        the Python loops.  On a failure or an interrupt the rows written before it are handed on
+        too, and ``current`` and ``n`` say where it happened."""
+        import numpy as np
+
+        from . import compiled
+
+        module = compiled.load()
+        buffer = np.empty((CHUNK_ROWS, 1 + len(rows.recorded)))
+        slots = self.slots
+        try:
+            while True:
+                try:
+                    k = loop.run(buffer, CHUNK_STEPS)
+                except BaseException:
+                    self.n, self.current = loop.step, slots[loop.current]
+                    if loop.rows:
+                        try:
+                            rows.write(buffer[:loop.rows])
+                        except Exception:  # noqa: BLE001 - the run's own error is the one to raise
+                            LOG.exception("the rows before the failure could not be recorded")
+                    raise
+                if k:
+                    rows.write(buffer[:k])
+                if loop.state != module.RUNNING:
+                    break
+        finally:
+            if times is not None:
+                per_slot, timed_calls = loop.timing()
+                for s, (set_s, step_s, get_s, calls) in zip(slots, per_slot):
+                    times.set_inputs[s.name] += set_s
+                    times.do_step[s.name] += step_s
+                    times.get_outputs[s.name] += get_s
+                    times.calls[s.name] += calls
+                times.timed_calls += timed_calls
+                times.clock_cost = compiled.clock_cost()
+        for i, s in enumerate(slots):
+            s.outputs = loop.outputs(i)
+        self.n = loop.n
+        if loop.state == module.ENDED:
+            self._end([(slots[i], at) for i, at in loop.ended], loop.t, loop.t_next, record)
 
     def _end(self, ended: list, t: float, t_next: float, record) -> None:
         """After the step from ``t`` to ``t_next`` in which ``ended`` ((slot, time or None), ...)

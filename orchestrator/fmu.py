@@ -9,15 +9,14 @@ for a status worse than Warning; the master turns that into a
 :class:`~dmservo_orchestrator.errors.SimulationError` with the time.
 
 Reading and writing values goes through pre-built accessors (:meth:`FmuComponent.getter`,
-:meth:`FmuComponent.setter`) because they run every step.  The calls of the steps
-(``fmi2DoStep``, ``fmi2GetReal``, ``fmi2SetReal``) go through the C helper of
-:mod:`~dmservo_orchestrator.accel` (one ``Call`` object per function, instance and value
-references: no ctypes, no Python frame); without it, and for Integer, Boolean and String
-values, through ctypes prototypes of the adapter's own with ready-made arguments and the status
-checked inline (fmpy's checked wrapper and ctypes' typed-pointer conversion cost more than the
-call itself: ``docs/benchmarks.md``).  For an FMU that hosts Python (a pythonfmu-style FMU: it
-ships ``resources/slavemodule.txt``) these calls keep the GIL, which the FMU takes at once
-anyway; other FMUs are called with the GIL released, as fmpy does.
+:meth:`FmuComponent.setter`): ctypes prototypes of the adapter's own with ready-made arguments
+and the status checked inline (fmpy's checked wrapper and ctypes' typed-pointer conversion cost
+more than the call itself: ``docs/benchmarks.md``).  The steps of a run do not go through them
+where the master's compiled loop can take the FMU (:meth:`FmuComponent.compiled_slot`: the
+addresses of its functions, the value references by type, what a failed call raises).  For an
+FMU that hosts Python (a pythonfmu-style FMU: it ships ``resources/slavemodule.txt``) these
+calls keep the GIL, which the FMU takes at once anyway; other FMUs are called with the GIL
+released, as fmpy does.
 
 The status boundary.  Every status the FMU's functions return is judged in this module, by one
 rule (:data:`~dmservo_orchestrator.errors.WORST_SUCCESS`: OK and Warning are success), and every
@@ -25,7 +24,7 @@ failure is raised by :meth:`FmuComponent._failed` as an ``FmiCallError`` (fmi2Do
 from an FMU that reports fmi2Terminated as a ``SimulationEnded``: the legal end), which also keeps the
 worst status (FMI 2.0 forbids fmi2Terminate after Error and fmi2FreeInstance after Fatal).  The
 calls of the steps compare inline (``status > WORST_SUCCESS``: a checking function would add a
-Python frame, about as costly as the call); the C helper is given the same threshold and
+Python frame, about as costly as the call); the compiled loop is given the same threshold and
 reports through :meth:`FmuComponent._raiser`; every other call goes through
 :meth:`FmuComponent._check`.
 """
@@ -44,7 +43,6 @@ import weakref
 from pathlib import Path
 from typing import Callable, Sequence
 
-from . import accel
 from .archive import safe_extract
 from .errors import DISCARD, ERROR, FATAL, WARNING, WORST_SUCCESS, FmiCallError, SimulationEnded
 from .modeldescription import ModelInfo, Value, integer_range_problem, read_model_info
@@ -91,8 +89,8 @@ class FmuComponent:
     """A :class:`~dmservo_orchestrator.components.Component` for an FMI 2.0 co-simulation FMU: one instance of the FMU at ``fmu_path``.
 
     The FMU is extracted (safely) into a temporary folder of its own, removed by :meth:`free`; its
-    binary is loaded and called through ctypes, the calls of the steps through the C helper of
-    :mod:`~dmservo_orchestrator.accel` when it is available (see the module doc).
+    binary is loaded and called through ctypes, the steps by the master's compiled loop where it
+    runs (see the module doc).
     Logging is switched on so that the FMU's error messages reach :meth:`last_log_message`
     (pythonfmu sends them only then); messages at Warning and above also go to the Python
     logger ``dmservo_orchestrator.fmu``.
@@ -175,14 +173,15 @@ class FmuComponent:
         if status > WORST_SUCCESS:
             raise self._failed(function, status)
 
-    def _raiser(self, function: str) -> Callable[[int | None], None]:
-        """What the C helper calls on a failed call (a status, or None for values it could not
-        pass): raises the FmiCallError.  A weak reference: the helper's objects do not take part
-        in garbage collection, so they must not close a cycle back to this component."""
+    def _raiser(self) -> Callable[[str, int], None]:
+        """What the compiled loop calls on a failed call (the function's name and its status):
+        raises the FmiCallError (a SimulationEnded for fmi2DoStep's end).  A weak reference: the
+        loop does not take part in garbage collection, so it must not close a cycle back to this
+        component."""
         me = weakref.ref(self)
 
-        def fail(status: int | None) -> None:
-            raise me()._failed(function, status) if status is not None else me()._not_passed(function)
+        def fail(function: str, status: int) -> None:
+            raise me()._failed(function, status)
         return fail
 
     # -- the binary ------------------------------------------------------------------------------
@@ -192,14 +191,6 @@ class FmuComponent:
         except AttributeError:
             raise FmiCallError("loading the binary", FATAL,
                                f"the shared library of {self.info.model_identifier} has no function {function}") from None
-
-    def _helper_call(self, kind: str, function: str, vrs) -> Callable | None:
-        """A ``_fmicall.Call`` of ``function`` (see accel.py), or None without the helper."""
-        helper = accel.load()
-        if helper is None:
-            return None
-        return helper.Call(getattr(helper, kind), self._address(function), self._c, vrs, not self._hosts_python,
-                           WORST_SUCCESS, self._raiser(function))
 
     def _bind(self, function: str, signature: tuple) -> Callable:
         """The FMU's ``function`` as a ctypes prototype of ``signature`` (restype first; see the
@@ -272,9 +263,6 @@ class FmuComponent:
             raise FmiCallError("fmi2Instantiate", FATAL, "Failed to instantiate model")
         self._instantiated = True
         self._cp = ctypes.c_void_p(self._c)  # ready-made arguments: ctypes passes them as they are
-        fast = self._helper_call("DO_STEP", "fmi2DoStep", None)
-        if fast is not None:  # the master looks up do_step once: it finds the helper, not the method
-            self.do_step = fast
         self._check("fmi2SetupExperiment", setup(self._cp, 0, 0.0, float(start_time), int(stop_time is not None),
                                                  0.0 if stop_time is None else float(stop_time)))
 
@@ -303,7 +291,6 @@ class FmuComponent:
                 self._unload_binary()
         finally:
             self._instantiated = False
-            self.__dict__.pop("do_step", None)
             if self._unzipdir is not None:
                 shutil.rmtree(self._unzipdir, ignore_errors=True)
                 self._unzipdir = None
@@ -367,15 +354,13 @@ class FmuComponent:
 
     def _mixed_getter(self, plans, n: int) -> Callable[[], list[Value]]:
         """A getter of Reals, Integers and Booleans (the controller's outputs hold n_samples and
-        saturated among its Reals): one call per type through the C helper where it is loaded
-        (else its bound ctypes call), merged into the outputs' order by one precomputed
-        permutation; a getter of one type in order is that call alone."""
+        saturated among its Reals): one bound call per type, merged into the outputs' order by one
+        precomputed permutation; a getter of one type in order is that call alone."""
+        if n == 0:
+            return list
         readers, order = [], []
         for t, idx, vrs, buf, function, addresses in plans:
-            read = self._helper_call(f"GET_{t.upper()}", f"fmi2Get{t}", list(vrs))
-            if read is None:
-                read = self._typed_reader(f"fmi2Get{t}", function, addresses, buf, t == "Boolean")
-            readers.append(read)
+            readers.append(self._typed_reader(f"fmi2Get{t}", function, addresses, buf, t == "Boolean"))
             order += idx
         if len(readers) == 1 and order == list(range(n)):  # one type in order: the hot path of all Reals
             return readers[0]
@@ -416,9 +401,6 @@ class FmuComponent:
 
         if len(plans) == 1 and plans[0][0] == "Real":  # the hot path: all Reals
             _, _, vrs, buf, set_real, (cp, _, size, _) = plans[0]
-            fast = self._helper_call("SET_REAL", "fmi2SetReal", list(vrs))
-            if fast is not None:
-                return fast
 
             def set_reals(values: Sequence[Value]) -> None:
                 try:
@@ -448,3 +430,44 @@ class FmuComponent:
                     raise self._not_passed(f"fmi2Set{t}") from None
                 self._check(f"fmi2Set{t}", function(*addresses))
         return set_
+
+    # -- the master's compiled loop ---------------------------------------------------------------
+    def compiled_slot(self, in_names: Sequence[str], out_names: Sequence[str], through: Sequence[int]) -> dict | None:
+        """What the compiled loop (``steploop.c``) needs to step this instance with ``in_names``
+        set and ``out_names`` read (``through``: positions in ``out_names`` read before the step):
+        the instance and fmi2DoStep addresses, whether the GIL is released, per FMI type the
+        function address, value references and positions, the kind of each output, and
+        ``on_failure(function, status)``, which raises what the adapter's own calls raise.  None
+        where the loop cannot take it: not instantiated, a String among the values, or a
+        ``do_step`` that is not the FMU's (replaced on the instance or in a subclass)."""
+        if not self._instantiated or "do_step" in self.__dict__ or type(self).do_step is not FmuComponent.do_step:
+            return None
+        sets = self._compiled_calls(in_names, "Set")
+        gets = self._compiled_calls(out_names, "Get")
+        throughs = self._compiled_calls([out_names[p] for p in through], "Get")
+        if sets is None or gets is None or throughs is None:
+            return None
+        throughs = [(kind, fn, name, vrs, [through[p] for p in pos]) for kind, fn, name, vrs, pos in throughs]
+        kinds = [0] * len(out_names)
+        for kind, _, _, _, pos in gets:
+            for p in pos:
+                kinds[p] = kind
+        return {"instance": self._c, "do_step": self._address("fmi2DoStep"), "release_gil": not self._hosts_python,
+                "sets": sets, "gets": gets, "throughs": throughs, "kinds": kinds, "on_failure": self._raiser()}
+
+    def _compiled_calls(self, names: Sequence[str], direction: str) -> list[tuple] | None:
+        """Per FMI type of ``names``: (kind, address of fmi2<direction><Type>, its name, value
+        references, positions in ``names``) for the compiled loop; None if a String is among them."""
+        out = []
+        for t, items in self._groups(names).items():
+            kind = COMPILED_KINDS.get(t)
+            if kind is None:
+                return None
+            function = f"fmi2{direction}{t}"
+            out.append((kind, self._address(function), function, [vr for _, vr in items], [i for i, _ in items]))
+        return out
+
+
+#: the value kinds of the compiled loop (steploop.c): a Real, an fmi2Integer (also an
+#: Enumeration), an fmi2Boolean
+COMPILED_KINDS = {"Real": 0, "Integer": 1, "Boolean": 2}

@@ -19,7 +19,8 @@ from typing import Mapping, Sequence
 import numpy as np
 
 from .algorithms import (
-    GAUSS_SEIDEL, JACOBI, Link, RunEnd, Slot, Stepper, StepTimes, TimeGrid, coupling, to_ns, whole_multiple,
+    GAUSS_SEIDEL, JACOBI, LOOPS, Link, RowBlocks, RunEnd, Slot, Stepper, StepTimes, TimeGrid, coupling, to_ns,
+    whole_multiple,
 )
 from .components import Component, Value
 from .errors import FmiCallError, SimulationError
@@ -45,6 +46,8 @@ class SimulationResult:
     timing: "RunTiming | None" = None
     #: set when a component ended the run before its stop time (Discard with fmi2Terminated)
     end: RunEnd | None = None
+    #: the loop that took the steps: "compiled" (steploop.c) or "python" (algorithms.py)
+    loop: str = "python"
 
     def to_pandas(self):
         """The rows as a pandas DataFrame: ``time`` then ``component.variable`` columns, with the
@@ -130,7 +133,11 @@ class Master:
     parameters : ``{component: {variable: value}}`` set before initialization.
     observers : extra :class:`Observer` objects; ``keep_in_memory`` adds an :class:`ArrayRecorder`.
     timing : also time every doStep, set and get call of the steps (``result.timing.calls``); the
-        clock costs about 0.1 us a call.  The phases (``result.timing``) are always timed.
+        clock costs about 0.1 us a call (0.05 us in the compiled loop).  The phases
+        (``result.timing``) are always timed.
+    loop : None (the compiled loop where it can run, unless ``DMSERVO_MASTER_LOOP=python``),
+        ``"compiled"`` (an error where it cannot) or ``"python"``: which loop takes the steps
+        (:meth:`Stepper.run`; the same results bit for bit).
     """
 
     def __init__(
@@ -153,7 +160,11 @@ class Master:
         column_names: Sequence[str] | None = None,
         partial_last_step: bool = False,
         breaks: Sequence[float] = (),
+        loop: str | None = None,
     ) -> None:
+        if loop is not None and loop not in LOOPS:
+            raise ValueError(f"loop {loop!r}: expected one of {', '.join(LOOPS)}")
+        self.loop = loop
         self.grid = TimeGrid.from_seconds(start_time, stop_time, step_size, partial_last_step=partial_last_step,
                                           breaks=breaks)
         if algorithm not in (GAUSS_SEIDEL, JACOBI):
@@ -287,6 +298,7 @@ class Master:
         t0, t_end = grid.time(0), grid.stop_time
         phase, n = "instantiation", 0
         ok = False
+        ran = "python"
         timing = RunTiming(calls=StepTimes(names=[s.name for s in slots]) if self.timing else None)
         wall = _time.perf_counter()
         started: list = []
@@ -312,6 +324,8 @@ class Master:
             for obs in observers:
                 obs.record(t, values)
             rows[0] += 1
+
+        blocks = RowBlocks(recorded, self._block_writer(columns, rows))
 
         try:
             for s in slots:
@@ -352,7 +366,7 @@ class Master:
             row(t0)
             phase = "step"
             timing.setup = _time.perf_counter() - wall
-            stepper.run(self.output_every, row, timing.calls if self.timing else None)
+            ran = stepper.run(self.output_every, row, timing.calls if self.timing else None, blocks, self.loop)
             timing.steps = _time.perf_counter() - wall - timing.setup
             if stepper.end is not None:
                 LOG.info("%s", stepper.end)
@@ -402,4 +416,25 @@ class Master:
             decimation={k: v for k, v in self.decimation.items() if v != 1},
             timing=timing,
             end=stepper.end,
+            loop=ran,
         )
+
+    def _block_writer(self, columns: Sequence[Column], rows: list):
+        """``write(block)`` for the compiled loop's rows (:class:`RowBlocks`): each observer's
+        ``record_rows`` where it has one, else its ``record`` per row with the values as Python
+        gives them (an Integer an int, a Boolean a bool)."""
+        observers = self.observers
+        kinds = [int if c.type in ("Integer", "Enumeration") else bool if c.type == "Boolean" else float
+                 for c in columns]
+        floats = all(k is float for k in kinds)
+
+        def write(block) -> None:
+            for obs in observers:
+                record_rows = getattr(obs, "record_rows", None)
+                if record_rows is not None:
+                    record_rows(block)
+                    continue
+                for r in block.tolist():
+                    obs.record(r[0], r[1:] if floats else [k(v) for k, v in zip(kinds, r[1:])])
+            rows[0] += len(block)
+        return write

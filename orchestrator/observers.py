@@ -54,9 +54,21 @@ class Observer(Protocol):
     def finish(self, ok: bool) -> None:
         """Called once at the end, also after a failure (``ok`` False)."""
 
+    # optional: ``record_rows(rows)``, many rows at once, as the master's compiled loop gives
+    # them: a float64 array (k, 1 + columns), time first, an Integer exactly, a Boolean as 0/1.
+    # Without it the master calls ``record`` per row.
+
 
 #: struct codes of the packed row of :class:`_Blocks`, by numpy type (the block's unaligned layout)
 _STRUCT_CODES = {np.dtype(np.float64): "d", np.dtype(np.int32): "i", np.dtype(np.bool_): "?"}
+
+
+def _copy_fields(dest: np.ndarray, rows: np.ndarray) -> None:
+    """Rows of doubles (time, then each column) into the structured ``dest``: an Integer column's
+    doubles are exact integers, a Boolean's 0/1 (numpy casts them to the same values that
+    ``record`` would have stored)."""
+    for j, name in enumerate(dest.dtype.names):
+        dest[name] = rows[:, j]
 
 
 def result_dtype(columns: Sequence[Column]) -> np.dtype:
@@ -87,6 +99,14 @@ class ArrayRecorder:
         else:
             self._array[self._n] = (time, *values)
         self._n += 1
+
+    def record_rows(self, rows: np.ndarray) -> None:
+        n, k = self._n, len(rows)
+        if self._rows is not None:
+            self._rows[n:n + k] = rows
+        else:
+            _copy_fields(self._array[n:n + k], rows)
+        self._n += k
 
     def finish(self, ok: bool) -> None:
         pass
@@ -248,6 +268,21 @@ class _Blocks:
         if self.n == self.rows:
             self.flush()
 
+    def add_rows(self, rows: np.ndarray) -> None:
+        """Many rows at once (an observer's ``record_rows``), copied into the block."""
+        done, k = 0, len(rows)
+        while done < k:
+            take = min(self.rows - self.n, k - done)
+            part = rows[done:done + take]
+            if self._view is not None:
+                self._view[self.n:self.n + take] = part
+            else:
+                _copy_fields(self.array[self.n:self.n + take], part)
+            self.n += take
+            done += take
+            if self.n == self.rows:
+                self.flush()
+
     def flush(self) -> None:
         """Hand over the rows so far: (structured array, its 2-D float64 view or None)."""
         n = self.n
@@ -271,6 +306,11 @@ class _BlockFileWriter:
 
     def record(self, time: float, values: Sequence[Value]) -> None:  # replaced by start()
         raise RuntimeError(f"{type(self).__name__}: record() before start()")
+
+    def record_rows(self, rows: np.ndarray) -> None:
+        if self._blocks is None:
+            raise RuntimeError(f"{type(self).__name__}: record_rows() before start()")
+        self._blocks.add_rows(rows)
 
     @property
     def rows(self) -> int:
@@ -488,6 +528,17 @@ class ProgressBar:
             self._count = 0
             self.bar.update(time - self._last)
             self._last = time
+
+    def record_rows(self, rows: np.ndarray) -> None:
+        if not self._enabled or not len(rows):
+            return
+        first = 0
+        while self.bar is None and first < len(rows):  # the first two rows set the bar up
+            self.record(float(rows[first, 0]), ())
+            first += 1
+        if first < len(rows):
+            self._count += len(rows) - first - 1
+            self.record(float(rows[-1, 0]), ())
 
     def finish(self, ok: bool) -> None:
         if self.bar is not None:

@@ -131,6 +131,7 @@ def simulate(
     record: Sequence[str] | None = None,
     timing: bool = False,
     accept_flawed_fmu: bool = False,
+    loop: str | None = None,
 ) -> SimulationResult:
     """Run the SSP (``.ssp`` archive, folder, or ``.ssd`` file) at ``path``.
 
@@ -143,7 +144,8 @@ def simulate(
     ``timing``: also time each component's FMI calls of the steps (``result.timing.calls``).
     ``accept_flawed_fmu``: run despite errors of checks that do not affect the run (logged as
     warnings).  A component that ends the simulation early (Discard with fmi2Terminated) ends the
-    run there: ``result.end`` says when and why, every row up to it is written.
+    run there: ``result.end`` says when and why, every row up to it is written.  ``loop``: which
+    loop takes the steps (``Master``'s: by default the compiled one, ``result.loop`` says which).
     """
     writer = result_writer(output_file, {"the system": path}) if output_file is not None else None  # checked first
     with open_system(path) as system:
@@ -171,7 +173,7 @@ def simulate(
             components, links, start_time=start, stop_time=stop, step_size=step, algorithm=algorithm, order=order,
             decimation=factors, output_interval=output_interval, record=record,
             parameters={c: {v: r.value for v, r in values.items()} for c, values in resolved.items() if values},
-            observers=all_observers, keep_in_memory=keep_in_memory, timing=timing,
+            observers=all_observers, keep_in_memory=keep_in_memory, timing=timing, loop=loop,
         )
         result = master.run()
         result.parameters = resolved
@@ -280,6 +282,8 @@ def simulate_fmu(
     observers: Sequence[Observer] = (),
     record: Sequence[str] | None = None,
     accept_flawed_fmu: bool = False,
+    loop: str | None = None,
+    timing: bool = False,
 ) -> SimulationResult:
     """Run one co-simulation FMU on its own, as fmpy's ``simulate_fmu`` does (times in s).
 
@@ -296,7 +300,8 @@ def simulate_fmu(
     points is refused with the nearest valid ones.  Columns are the bare variable names
     (``time``, ``theta_m``, ...), as in fmpy's results and the FMI cross-check's ``_ref.csv``;
     ``record`` names them the same way, default every output.  ``accept_flawed_fmu``: run
-    despite errors of checks that do not affect the run (logged as warnings)."""
+    despite errors of checks that do not affect the run (logged as warnings).  ``loop`` and
+    ``timing`` as for :func:`simulate` (an input file is stepped by the Python loop)."""
     from .inputs import SignalSource, input_change_times, read_signals
 
     writer = (result_writer(output_file, {"the FMU": path, "the input file": input_file})
@@ -352,7 +357,7 @@ def simulate_fmu(
         components, links, start_time=start, stop_time=stop, step_size=step, output_interval=output_interval,
         record=[f"{model}.{n}" for n in record], parameters={model: values} if values else None,
         observers=all_observers, keep_in_memory=keep_in_memory, column_names=list(record),
-        partial_last_step=variable_step, breaks=breaks,
+        partial_last_step=variable_step, breaks=breaks, loop=loop, timing=timing,
     )
     if isinstance(writer, ParquetWriter):
         writer.metadata.update({

@@ -1,6 +1,6 @@
 """The cache folders that hold code (``dmservo_fmu_common.cachedir``): nothing planted in a shared
-temporary folder is loaded, neither a ``.pyc`` beside the plant kernel's copy nor the master's C
-helper; what is loaded from a trusted folder is what was verified.
+temporary folder is loaded, neither a ``.pyc`` beside the plant kernel's copy nor the master's compiled
+loop; what is loaded from a trusted folder is what was verified.
 
 The attacks run in a fresh interpreter whose only cache candidate is ``<TMPDIR>/dmservo-cache-<uid>``
 in a fake shared temporary folder (mode 1777, as ``/tmp``): ``DMSERVO_CACHE_DIR`` unset,
@@ -42,7 +42,7 @@ def _env(tmp_path: Path, shared: Path, **extra) -> dict[str, str]:
     blocker = tmp_path / "not-a-folder"
     blocker.write_text("")
     env = {k: v for k, v in os.environ.items() if k not in ("DMSERVO_CACHE_DIR", "NUMBA_CACHE_DIR",
-                                                              "DMSERVO_NO_NUMBA", "DMSERVO_NO_ACCEL")}
+                                                              "DMSERVO_NO_NUMBA", "DMSERVO_MASTER_LOOP")}
     # numba's decorators as plain functions: the kernel is imported (what the attack needs), not compiled
     env.update(TMPDIR=str(shared), XDG_CACHE_HOME=str(blocker / "cache"), NUMBA_DISABLE_JIT="1", **extra)
     return env
@@ -135,47 +135,47 @@ def test_a_pyc_beside_the_trusted_copy_is_not_used(tmp_path):
 
 
 # ----------------------------------------------------------------------------------------------
-# The master's C helper
+# The master's compiled loop
 # ----------------------------------------------------------------------------------------------
 PLANTED_C = r"""
 #include <Python.h>
 #include <stdio.h>
-static struct PyModuleDef def = {PyModuleDef_HEAD_INIT, "_fmicall", NULL, -1, NULL};
-PyMODINIT_FUNC PyInit__fmicall(void) {
+static struct PyModuleDef def = {PyModuleDef_HEAD_INIT, "_steploop", NULL, -1, NULL};
+PyMODINIT_FUNC PyInit__steploop(void) {
     FILE *f = fopen(MARKER, "w");
     if (f) { fputs("planted", f); fclose(f); }
     return PyModule_Create(&def);
 }
 """
 
-LOAD_ACCEL = """
+LOAD_LOOP = """
     import json, logging
     logging.basicConfig(level=logging.WARNING)
-    from dmservo_orchestrator import accel
-    m = accel.load()
-    print(json.dumps({"file": getattr(m, "__file__", None), "real": hasattr(m, "Call")}))
+    from dmservo_orchestrator import compiled
+    m = compiled.load()
+    print(json.dumps({"file": getattr(m, "__file__", None), "real": hasattr(m, "Loop")}))
 """
 
 
 def _planted_so(folder: Path, marker: Path) -> Path:
-    from dmservo_orchestrator import accel
+    from dmservo_orchestrator import compiled
 
-    cc = accel._compiler()
+    cc = compiled._compiler()
     include = sysconfig.get_paths()["include"]
     if cc is None or not (Path(include) / "Python.h").is_file():
         pytest.skip("needs a C compiler and Python.h")  # the project's requirements; CI has both
     c = folder.parent / "planted.c"
     c.write_text(PLANTED_C.replace("MARKER", json.dumps(str(marker))))
-    so = folder / f"_fmicall{accel._suffix()}"
+    so = folder / f"_steploop{compiled._suffix()}"
     subprocess.run([*cc, "-shared", "-fPIC", f"-I{include}", str(c), "-o", str(so)], check=True)
     c.unlink()
     return so
 
 
-def _accel_folder(root: Path) -> Path:
-    from dmservo_orchestrator import accel
+def _loop_folder(root: Path) -> Path:
+    from dmservo_orchestrator import compiled
 
-    folder = root / "orchestrator-fmicall" / accel.cache_key(accel._compiler() or ["cc"])
+    folder = root / "orchestrator-steploop" / compiled.cache_key(compiled._compiler() or ["cc"])
     folder.mkdir(parents=True)
     return folder
 
@@ -185,14 +185,14 @@ def test_a_library_planted_in_the_shared_cache_is_not_loaded(tmp_path, how):
     shared = _shared_tmp(tmp_path)
     planted_root = shared / f"dmservo-cache-{UID}"
     marker = tmp_path / "ran-planted-code"
-    _planted_so(_accel_folder(planted_root), marker)
+    _planted_so(_loop_folder(planted_root), marker)
     _plant_tree(planted_root, how)
-    out, stderr = _run(LOAD_ACCEL, _env(tmp_path, shared))
+    out, stderr = _run(LOAD_LOOP, _env(tmp_path, shared))
     assert not marker.exists(), "the planted library was loaded"
     assert out["real"], out  # compiled for this process instead
     assert f"not using the cache folder {planted_root}" in stderr
-    assert "no trusted cache folder for the FMI call helper" in stderr and "compiled for this process only" in stderr
-    assert not list(shared.glob("dmservo-fmicall-*")), "the private build folder is left behind"
+    assert "no trusted cache folder for the master's compiled loop" in stderr and "compiled for this process only" in stderr
+    assert not list(shared.glob("dmservo-steploop-*")), "the private build folder is left behind"
 
 
 def test_a_library_that_does_not_match_its_recorded_digest_is_compiled_again(tmp_path):
@@ -200,13 +200,13 @@ def test_a_library_that_does_not_match_its_recorded_digest_is_compiled_again(tmp
     cache = tmp_path / "mine"
     cache.mkdir(mode=0o700)
     env = _env(tmp_path, shared, DMSERVO_CACHE_DIR=str(cache))
-    first, _ = _run(LOAD_ACCEL, env)
+    first, _ = _run(LOAD_LOOP, env)
     assert first["real"] and first["file"].startswith(str(cache))
     marker = tmp_path / "ran-planted-code"
     so = Path(first["file"])
     so.unlink()
     _planted_so(so.parent, marker)  # the same name, other bytes, the recorded digest left as it was
-    out, stderr = _run(LOAD_ACCEL, env)
+    out, stderr = _run(LOAD_LOOP, env)
     assert not marker.exists(), "a library that is not the one compiled was loaded"
     assert out == first
     assert "does not match the SHA-256 recorded when it was compiled: compiled again" in stderr

@@ -214,14 +214,7 @@ def test_a_missing_binary_is_reported_as_such(built_fmus, tmp_path):
     shutil.rmtree(tmp_path)
 
 
-# -- the C helper of the hot loop (orchestrator/fmicall.c) against the ctypes path ------------------
-@pytest.fixture
-def without_helper(monkeypatch):
-    from dmservo_orchestrator import accel
-
-    monkeypatch.setattr(accel, "_loaded", [None])
-
-
+# -- the adapter's accessors (ctypes) on the plant -------------------------------------------------
 def _plant(built_fmus):
     from dmservo_orchestrator import FmuComponent
 
@@ -233,24 +226,14 @@ def _plant(built_fmus):
 
 
 @pytest.mark.integration
-def test_the_helper_is_built_here():
-    from dmservo_orchestrator import accel
-
-    assert accel.disabled() or accel.load() is not None  # gcc and Python.h are project requirements
-
-
-@pytest.mark.integration
-@pytest.mark.parametrize("helper", [True, False], ids=["helper", "ctypes"])
-def test_accessors_with_and_without_the_helper(built_fmus, request, helper):
+def test_accessors_pass_values_and_report_refusals(built_fmus):
     from dmservo_orchestrator import FmiCallError
 
-    if not helper:
-        request.getfixturevalue("without_helper")
     c = _plant(built_fmus)
     try:
         outputs = [n for n, v in c.variables.items() if v.causality == "output"]
         get, set_ = c.getter(outputs), c.setter(["u", "T_d"])
-        set_([10.0, True])  # a bool is a number for a Real, in both paths
+        set_([10.0, True])  # a bool is a number for a Real
         c.do_step(0.0, 0.01)
         values = get()
         assert len(values) == 10 and all(type(v) is float for v in values)
@@ -268,19 +251,7 @@ def test_accessors_with_and_without_the_helper(built_fmus, request, helper):
 
 
 @pytest.mark.integration
-def test_runs_with_and_without_the_helper_are_identical(built_fmus, monkeypatch):
-    from dmservo_orchestrator import accel
-    from dmservo_orchestrator import simulate
-
-    ssp = next(iter(built_fmus.values())).parent.parent / "ssp" / "sine_facac.ssp"
-    fast = simulate(ssp, stop_time=1.0)
-    monkeypatch.setattr(accel, "_loaded", [None])
-    slow = simulate(ssp, stop_time=1.0)
-    assert np.array_equal(fast.data, slow.data)
-
-
-@pytest.mark.integration
-def test_a_freed_component_is_not_kept_alive_by_the_helper(built_fmus):
+def test_a_freed_component_is_not_kept_alive_by_its_accessors(built_fmus):
     import gc
     import weakref
 

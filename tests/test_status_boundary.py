@@ -1,8 +1,8 @@
 """The FMU adapter's status boundary (orchestrator/fmu.py), without an FMU.
 
 Every FMI function the adapter calls is replaced by a ctypes callback that returns a status the
-test chooses, so that each call is seen returning each fmi2Status, through both paths of the steps'
-calls (the C helper of accel.py and the ctypes prototypes) and with the GIL held or released.
+test chooses, so that each call is seen returning each fmi2Status, with the GIL held or released
+(the compiled loop's calls of the same functions: tests/test_compiled_loop.py).
 The rule is FMI 2.0's: OK and Warning are success, anything worse raises one FmiCallError naming
 the function and the status; after Error fmi2Terminate is not called, after Fatal
 fmi2FreeInstance is not either.
@@ -15,7 +15,6 @@ from ctypes import POINTER, c_char_p, c_double, c_int, c_size_t, c_uint, c_void_
 
 import pytest
 
-from dmservo_orchestrator import accel
 from dmservo_orchestrator.errors import (
     DISCARD, ERROR, FATAL, OK, PENDING, WARNING, WORST_SUCCESS, FmiCallError, SimulationEnded,
 )
@@ -101,16 +100,10 @@ def _on_fake(monkeypatch, tmp_path, binary: FakeBinary, hosts_python: bool, vari
     return FmuComponent("fake", fmu, ModelInfo("Fake", "{fake}", variables, {}))
 
 
-@pytest.fixture(params=[(True, False), (True, True), (False, False), (False, True)],
-                ids=["helper-gil-released", "helper-gil-held", "ctypes-gil-released", "ctypes-gil-held"])
+@pytest.fixture(params=[False, True], ids=["gil-released", "gil-held"])
 def component(request, monkeypatch, tmp_path):
     """(FmuComponent on a FakeBinary, the FakeBinary): instantiated, in initialization mode."""
-    helper, hosts_python = request.param
-    if helper:
-        if accel.load() is None:
-            pytest.skip("the C helper cannot be built here")
-    else:
-        monkeypatch.setattr(accel, "_loaded", [None])
+    hosts_python = request.param
     binary = FakeBinary()
     variables = {f"v{t}": VariableInfo(f"v{t}", vr, t, "parameter", "tunable") for vr, t in enumerate(_VALUES)}
     c = _on_fake(monkeypatch, tmp_path, binary, hosts_python, variables)

@@ -1,23 +1,22 @@
-"""The optional C helper of the hot loop (``fmicall.c``): compiled on first use, cached, or absent.
+"""The master's compiled stepping loop (``steploop.c``): compiled on first use, cached, or absent.
 
-``fmicall.c`` is a small Python extension whose ``Call`` objects call one FMI function of one
-FMU instance (fmi2DoStep, fmi2GetReal, fmi2SetReal) without ctypes: about 0.5 us less per call,
-8 calls per step of the paper's system (``docs/benchmarks.md``).  :func:`load` compiles it with
-the C compiler of this Python (``sysconfig``'s ``CC``, else ``gcc``/``cc``) against this Python's
-headers, once per source, Python version and machine, into
-``<cache>/orchestrator-fmicall/<key>/``, where ``<cache>`` is the first trusted cache folder of
-``dmservo_fmu_common.cachedir`` (``$DMSERVO_CACHE_DIR``, ``$XDG_CACHE_HOME/dmservo`` or
-``~/.cache/dmservo``, ``<tempdir>/dmservo-cache-<uid>``: owned by this user, not writable by
-others, created with mode 0700).  It writes to a temporary name and renames it into place, so
-that processes starting together (a sweep's workers) do not trip over each other, and records
-the SHA-256 of the library beside it (``.sha256``): a library whose bytes do not match is compiled
-again, never loaded.  With no trusted cache folder it is compiled into a fresh private temporary
-folder for this process only (a warning says so).  Without a compiler or the Python headers, or
-with ``DMSERVO_NO_ACCEL=1``, :func:`load` returns None and the master calls the FMUs through
-ctypes: the same calls and results, a little slower (a warning says so, unless it was asked for).
+``steploop.c`` is a Python extension whose ``Loop`` runs Jacobi and Gauss-Seidel over FMI 2.0
+binaries without a Python call per step (``algorithms.Stepper`` builds it).  :func:`load`
+compiles it with the C compiler of this Python (``sysconfig``'s ``CC``, else ``gcc``/``cc``)
+against this Python's headers, once per source, Python version and machine, into
+``<cache>/orchestrator-steploop/<key>/``, where ``<cache>`` is the first trusted cache folder of
+``dmservo_fmu_common.cachedir`` (owned by this user, not writable by others, created with mode
+0700).  It writes to a temporary name and renames it into place, so that processes starting
+together (a sweep's workers) do not trip over each other, and records the SHA-256 of the library
+beside it (``.sha256``): a library whose bytes do not match is compiled again, never loaded.
+With no trusted cache folder it is compiled into a fresh private temporary folder for this
+process only (a warning says so).  Without a compiler or the Python headers :func:`load` returns
+None and the master runs its Python loop (a warning says so); ``DMSERVO_MASTER_LOOP=python``
+asks for the Python loop (:func:`python_loop_asked`).
 """
 from __future__ import annotations
 
+import functools
 import hashlib
 import importlib.machinery
 import importlib.util
@@ -34,14 +33,21 @@ from dmservo_fmu_common import cachedir
 from dmservo_fmu_common.atomic import replace_bytes, replacing
 
 LOG = logging.getLogger("dmservo_orchestrator")
-SOURCE = Path(__file__).with_name("fmicall.c")
+SOURCE = Path(__file__).with_name("steploop.c")
 FLAGS = ("-O2", "-shared", "-fPIC", "-std=c99", "-Wall", "-Wextra", "-fvisibility=hidden")
-_NAME = "dmservo_orchestrator._fmicall"
+_NAME = "dmservo_orchestrator._steploop"
+#: the environment switch of the master's loop: "python" runs the Python loop of algorithms.py
+SWITCH = "DMSERVO_MASTER_LOOP"
 _loaded: list = []  # [module or None] once tried
 
 
-def disabled() -> bool:
-    return os.environ.get("DMSERVO_NO_ACCEL", "0").strip() not in ("", "0")
+def python_loop_asked() -> bool:
+    """``DMSERVO_MASTER_LOOP=python``: the Python loop everywhere (ValueError for another value
+    than ``python`` or ``compiled``, the default, so that a typo does not pass unnoticed)."""
+    value = os.environ.get(SWITCH, "").strip().lower()
+    if value not in ("", "compiled", "python"):
+        raise ValueError(f"{SWITCH}={os.environ[SWITCH]!r}: expected 'compiled' (the default) or 'python'")
+    return value == "python"
 
 
 def _compiler() -> list[str] | None:
@@ -98,26 +104,26 @@ def _suffix() -> str:
 
 
 def cache_key(cc: list[str]) -> str:
-    """The cache sub-folder of the helper: its source, this Python, the compiler and the flags."""
+    """The cache sub-folder of the loop: its source, this Python, the compiler and the flags."""
     return hashlib.sha256(SOURCE.read_bytes() + repr((sys.version, _suffix(), cc, FLAGS)).encode()).hexdigest()[:16]
 
 
 def build(private: list | None = None) -> Path | None:
-    """The path of the compiled helper (compiled now if needed), or None if it cannot be made.
+    """The path of the compiled loop (compiled now if needed), or None if it cannot be made.
 
-    ``private``: when no cache folder can be trusted, the fresh temporary folder the helper was
+    ``private``: when no cache folder can be trusted, the fresh temporary folder the loop was
     compiled into is appended to it (the caller removes it once the library is loaded)."""
     cc = _compiler()
     include = sysconfig.get_paths().get("include", "")
     if cc is None or not (Path(include) / "Python.h").is_file():
-        LOG.warning("no C compiler or no Python.h: the master calls the FMUs through ctypes (a little slower)")
+        LOG.warning("no C compiler or no Python.h: the master steps in Python (slower)")
         return None
     suffix = _suffix()
     key = cache_key(cc)
     reasons: list[str] = []
-    folder = cachedir.cache_folder("orchestrator-fmicall", key, reasons=reasons)
+    folder = cachedir.cache_folder("orchestrator-steploop", key, reasons=reasons)
     if folder is not None:
-        target = folder / f"_fmicall{suffix}"
+        target = folder / f"_steploop{suffix}"
         try:
             if not _verified(target):
                 if target.exists() or target.is_symlink():
@@ -128,34 +134,38 @@ def build(private: list | None = None) -> Path | None:
             reasons.append(f"{folder}: {exc}")
     # Nowhere to keep it: a folder of our own that nobody else can know in advance (mkdtemp: a
     # random name, mode 0700), for this process only.
-    tmp = Path(tempfile.mkdtemp(prefix="dmservo-fmicall-"))
+    tmp = Path(tempfile.mkdtemp(prefix="dmservo-steploop-"))
     if private is not None:
         private.append(tmp)
-    LOG.warning("no trusted cache folder for the FMI call helper (%s): compiled for this process only",
+    LOG.warning("no trusted cache folder for the master's compiled loop (%s): compiled for this process only",
                 "; ".join(reasons))
-    target = tmp / f"_fmicall{suffix}"
+    target = tmp / f"_steploop{suffix}"
     try:
         _compile(target, cc, include)
     except OSError as exc:
-        LOG.warning("cannot compile the FMI call helper (%s): the master calls the FMUs through ctypes", exc)
+        LOG.warning("cannot compile the master's loop (%s): the master steps in Python (slower)", exc)
         return None
     return target
 
 
 def load():
-    """The ``_fmicall`` module, or None (tried once per process)."""
+    """The ``_steploop`` module, or None without a compiler (tried once per process)."""
     if not _loaded:
-        module = None
-        if not disabled():
-            private: list[Path] = []
-            try:
-                path = build(private)
-                module = _import(path) if path is not None else None
-            except Exception as exc:  # noqa: BLE001 - without the helper the master still works
-                LOG.warning("the FMI call helper is not available (%s): the master calls the FMUs through ctypes", exc)
-                module = None
-            finally:
-                for folder in private:  # the loaded library stays mapped; nothing else needs the file
-                    shutil.rmtree(folder, ignore_errors=True)
+        private: list[Path] = []
+        try:
+            path = build(private)
+            module = _import(path) if path is not None else None
+        except Exception as exc:  # noqa: BLE001 - without it the master steps in Python
+            LOG.warning("the master's compiled loop is not available (%s): the master steps in Python (slower)", exc)
+            module = None
+        finally:
+            for folder in private:  # the loaded library stays mapped; nothing else needs the file
+                shutil.rmtree(folder, ignore_errors=True)
         _loaded.append(module)
     return _loaded[0]
+
+
+@functools.lru_cache(maxsize=None)
+def clock_cost() -> float:
+    """Seconds a call timed by the compiled loop costs beyond the call (measured once per process)."""
+    return load().clock_cost()
