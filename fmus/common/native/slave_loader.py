@@ -23,8 +23,9 @@ How (see ``fmus/common/README.md``, "Each FMU runs its own code"):
   package: every private module runs with its own ``__builtins__`` whose ``__import__`` maps
   those names (CPython's import statement calls the ``__import__`` of the frame's builtins).
   Every other import (``math``, ``numpy``) is the host's, as before.
-* One finder on ``sys.meta_path`` serves the private prefixes, and only them.  It compiles each
-  module from its source (never from a ``__pycache__`` it did not digest) and looks the files up
+* One finder on ``sys.meta_path`` serves the private prefixes, and only them.  It runs each
+  module from its digested source (never from a ``__pycache__`` it did not digest): compiled once
+  and kept as bytecode in the user's trusted cache (:class:`_Bytecode`), and looks the files up
   in the most recent resources folder that still exists, so that a deleted first extraction does
   not break a later lazy import; and it runs only bytes that are those digested (the SHA-256 of
   each file is kept): a folder of an earlier instance, deleted by its host and re-created under
@@ -34,15 +35,18 @@ How (see ``fmus/common/README.md``, "Each FMU runs its own code"):
   imports nothing again.  Different content never shares.
 * Nothing touches ``sys.path``.
 """
+import _imp
 import builtins
 import hashlib
 import importlib
 import importlib.machinery
 import importlib.util
+import marshal
 import os
 import stat
 import sys
 import threading
+import types
 
 PREFIX = "_dmservo_fmu_"
 #: the wrapper runs this source as the module _dmservo_fmu_loader_<hash of this source>
@@ -243,6 +247,10 @@ class _Package:
         """The bytes of ``path`` (a file under one of the resources folders) if they are those
         digested when the FMU was loaded, else the same file's bytes from another live resources
         folder that has them; ImportError when none has."""
+        return self.verified_source(path)[0]
+
+    def verified_source(self, path):
+        """(:meth:`verified_bytes` of ``path``, their SHA-256 in hex)."""
         rel = self.relative(path)
         expected = self.files.get(rel) if rel is not None else None
         if expected is None:
@@ -256,14 +264,129 @@ class _Package:
             except OSError:
                 continue
             if hashlib.sha256(data).hexdigest() == expected:
-                return data
+                return data, expected
             tried.append(candidate)
         raise ImportError(f"{rel} of {self.label} differs from the file digested when the FMU was loaded "
                           f"({', '.join(tried) or 'no resources folder holds it any more'}): not run")
 
 
+class _Bytecode:
+    """The bytecode of the FMUs' modules, kept in the user's trusted cache so that a process does
+    not compile them again: ``<cache>/fmu-bytecode/<magic>-<optimize>/<source SHA-256>``, where
+    ``<cache>`` is the folder that the FMU's own ``dmservo_fmu_common.cachedir`` trusts (owned by
+    this user, not writable by others; an FMU without that module compiles every start).
+
+    An entry is ``_MARK``, the interpreter's magic number, the SHA-256 of the source and of the
+    marshalled code, then that code; it is run only if it is a regular file of this user that no
+    one else can write, every one of these matches, and it unmarshals to a code object.  Anything
+    else (truncated, of another source or interpreter, planted) is compiled again from the
+    verified source and the entry replaced, written whole or not at all (the FMU's
+    ``dmservo_fmu_common.atomic``); nothing is written when Python is told not to write bytecode
+    (``PYTHONDONTWRITEBYTECODE``, ``-B``).  The code's file names are set to the module's own
+    path.  The cache's own helper (``dmservo_fmu_common/__init__.py`` and ``cachedir.py``, imported
+    to find the folder) is compiled from its source every start."""
+
+    _MARK = b"dmservo fmu bytecode\0"
+    _LIMIT = 64 << 20
+
+    def __init__(self):
+        self._folders = {}  # package name -> cache folder or None
+        self._resolving = set()
+        self._pending = []  # entries to write once the package's atomic module can be imported
+
+    def folder(self, package):
+        """The cache folder for ``package``'s modules, or None (none trusted, or being found: the
+        cache's own helper module, imported to find it, is compiled from its source)."""
+        if package.name in self._folders:
+            return self._folders[package.name]
+        if package.name in self._resolving or "dmservo_fmu_common" not in package.top_level:
+            return None
+        self._resolving.add(package.name)
+        folder = None
+        try:
+            cachedir = importlib.import_module(f"{package.name}.dmservo_fmu_common.cachedir")
+            tag = f"{importlib.util.MAGIC_NUMBER.hex()}-{sys.flags.optimize}"
+            folder = cachedir.cache_folder("fmu-bytecode", tag)
+        except Exception:  # noqa: BLE001 - without a cache the modules are compiled, as before
+            folder = None
+        finally:
+            self._resolving.discard(package.name)
+        self._folders[package.name] = folder
+        return folder
+
+    def code(self, package, source, digest, path):
+        """The code of ``source`` (bytes whose SHA-256 is ``digest``, hex), for the file ``path``."""
+        folder = self.folder(package)
+        entry = os.path.join(str(folder), digest) if folder is not None else None
+        code = self._read(entry, digest) if entry is not None else None
+        if code is None:
+            code = compile(source, path, "exec", dont_inherit=True)
+            if entry is not None and not sys.dont_write_bytecode:
+                self._pending.append((package, entry, digest, code))
+                self.flush()
+        else:
+            _imp._fix_co_filename(code, path)
+        return code
+
+    def _header(self, digest, payload):
+        return self._MARK + importlib.util.MAGIC_NUMBER + bytes.fromhex(digest) + hashlib.sha256(payload).digest()
+
+    def _read(self, entry, digest):
+        try:
+            fd = os.open(entry, os.O_RDONLY | getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_CLOEXEC", 0))
+        except OSError:
+            return None
+        try:
+            st = os.fstat(fd)
+            uid = os.getuid() if hasattr(os, "getuid") else None
+            if (not stat.S_ISREG(st.st_mode) or (uid is not None and st.st_uid != uid)
+                    or st.st_mode & (stat.S_IWGRP | stat.S_IWOTH) or st.st_size > self._LIMIT):
+                return None
+            with os.fdopen(fd, "rb", closefd=False) as f:
+                data = f.read(self._LIMIT + 1)
+        except OSError:
+            return None
+        finally:
+            os.close(fd)
+        size = len(self._MARK) + 4 + 32 + 32
+        payload = data[size:]
+        if len(data) <= size or data[:size] != self._header(digest, payload):
+            return None
+        try:
+            code = marshal.loads(payload)
+        except (ValueError, EOFError, TypeError):
+            return None
+        return code if isinstance(code, types.CodeType) else None
+
+    def flush(self, importing=False):
+        """Write the entries compiled so far whose package's ``dmservo_fmu_common.atomic`` is
+        imported (``importing``: import it first; not while it is being imported itself)."""
+        kept = []
+        for package, entry, digest, code in self._pending:
+            name = f"{package.name}.dmservo_fmu_common.atomic"
+            replace_bytes = getattr(sys.modules.get(name), "replace_bytes", None)
+            if replace_bytes is None and importing:
+                try:
+                    replace_bytes = importlib.import_module(name).replace_bytes
+                except Exception:  # noqa: BLE001 - without it nothing is written: compiled next time too
+                    continue
+            if replace_bytes is None:
+                kept.append((package, entry, digest, code))
+                continue
+            try:
+                payload = marshal.dumps(code)
+                replace_bytes(entry, self._header(digest, payload) + payload)
+            except Exception:  # noqa: BLE001 - a cache that cannot be written: compiled next time too
+                pass
+        self._pending = kept
+
+
+_BYTECODE = _Bytecode()
+
+
 class _SourceLoader(importlib.machinery.SourceFileLoader):
-    """Runs a private module with its package's builtins, compiled from the source itself."""
+    """Runs a private module with its package's builtins, from the source itself (its bytecode
+    kept in the trusted cache by :class:`_Bytecode`)."""
 
     def __init__(self, fullname, path, package):
         super().__init__(fullname, path)
@@ -276,7 +399,8 @@ class _SourceLoader(importlib.machinery.SourceFileLoader):
     def get_code(self, fullname):
         # not SourceLoader.get_code: that one would run a __pycache__/*.pyc whose header merely
         # matches the source's mtime and size (the FMU archives all carry the same 1980 stamp)
-        return self.source_to_code(self._package.verified_bytes(self.path), self.path)
+        source, digest = self._package.verified_source(self.path)
+        return _BYTECODE.code(self._package, source, digest, self.path)
 
     def set_data(self, path, data, *, _mode=0o666):
         pass  # no bytecode written into the FMU's folder
@@ -415,4 +539,5 @@ def load(resources, module_name, guid, label=None):
         package = _package_for(resources, label)
         _ensure_finder()
         module = importlib.import_module(f"{package.name}.{module_name}")
+        _BYTECODE.flush(importing=True)
     return getattr(module, module_name)
