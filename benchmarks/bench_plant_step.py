@@ -7,7 +7,10 @@ separate and re-engage twice a second; 5 N.m load step at 5 s), the FMU's defaul
 * pure integrator -- ``PlantIntegrator.advance`` in this process, no FMI;
 * FMU, fmpy -- fmpy's ``FMU2Slave``: setReal(u, T_d) + doStep + getReal(theta_m) per step;
 * FMU, this master's adapter -- ``FmuComponent``: its setter, do_step and a getter of all ten
-  outputs (what the master does every step).
+  outputs (what the master does every step);
+* FMU, doStep alone -- the same steps, the clock read around each ``fmi2DoStep`` only (its cost,
+  about 0.1 us a step, left in): what the plant's doStep costs, to set against the C loop of
+  ``bench_plant_kernel.py``.
 
 Each is the median of ``--repeats`` runs, interleaved; accuracy is max |theta_m - reference| at
 the 10 ms instants, the reference being ``dmservo_plant.reference.simulate`` (scipy DOP853,
@@ -37,6 +40,7 @@ from dmservo_plant.model import THM, PlantParameters, preloaded_state  # noqa: E
 T = 10.0
 HOLD = 0.01  # the input is held over 10 ms intervals
 STEPS = (0.001, 0.01)
+DO_STEP_ALONE = "FMU, doStep alone (the clock around each fmi2DoStep)"
 
 
 def inputs(h):
@@ -93,7 +97,7 @@ def run_fmpy(fmu, h):
     return el, _at_hold_instants(theta, h)
 
 
-def run_adapter(fmu, h):
+def run_adapter(fmu, h, do_step_only=False):
     from dmservo_orchestrator import FmuComponent
 
     c = FmuComponent("plant", fmu)
@@ -106,12 +110,23 @@ def run_adapter(fmu, h):
     u, td = inputs(h)
     theta = [0.0] * len(u)
     n = len(u)
-    t0 = time.perf_counter()
-    for k in range(n):
-        set_inputs([u[k], td[k]])
-        c.do_step(k * h, h)
-        theta[k] = get_outputs()[i_theta]
-    el = (time.perf_counter() - t0) / n
+    clock, do_step = time.perf_counter, c.do_step
+    t0 = clock()
+    if do_step_only:
+        spent = 0.0
+        for k in range(n):
+            set_inputs([u[k], td[k]])
+            a = clock()
+            do_step(k * h, h)
+            spent += clock() - a
+            theta[k] = get_outputs()[i_theta]
+        el = spent / n
+    else:
+        for k in range(n):
+            set_inputs([u[k], td[k]])
+            do_step(k * h, h)
+            theta[k] = get_outputs()[i_theta]
+        el = (clock() - t0) / n
     c.terminate()
     c.free()
     return el, _at_hold_instants(theta, h)
@@ -134,6 +149,7 @@ def measure(fmu: Path | None, repeats: int) -> dict:
         if fmu is not None and fmu.exists():
             candidates["FMU, fmpy FMU2Slave (set + doStep + get theta_m)"] = lambda: run_fmpy(fmu, h)
             candidates["FMU, this master's FmuComponent (set + do_step + get 10 outputs)"] = lambda: run_adapter(fmu, h)
+            candidates[DO_STEP_ALONE] = lambda: run_adapter(fmu, h, do_step_only=True)
         for fn in candidates.values():
             fn()  # warm-up
         runs = {name: [] for name in candidates}

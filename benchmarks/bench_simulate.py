@@ -1,4 +1,4 @@
-"""``dmservo simulate`` as a user runs it (issue 14): whole processes from the shell, side by side.
+"""``dmservo simulate`` as a user runs it: whole processes from the shell, side by side.
 
 The 60 s ``sine_facac`` at the SSP's 1 ms base step (60 000 steps), every output recorded; each
 candidate is one fresh process (interpreter start, imports, unpacking, instantiation, the run,
@@ -11,10 +11,14 @@ one warm-up round; medians.  CPU is the children's user + system time.
   on the same outputs (all but the Booleans, which it keeps no time series of), kept in memory (no file:
   an advantage to it);
 * fmpy's ``simulate_ssp`` (1 ms, the SSD's parameter set), its result in memory (the same);
-* start-up: ``python -c pass``, ``python -c "import numba"``, ``dmservo simulate`` of one step
-  (everything but the steps and the rows), also with ``DMSERVO_NO_NUMBA=1`` (the plant's kernel
-  as Python: what start costs without numba; only the one-step run, since the kernel as Python
-  is about 30x slower a step).
+* start-up: ``python -c pass``, ``python -c "import numpy"`` (what the plant's and the master's
+  arrays cost before anything else), ``dmservo simulate`` of one step of the plant FMU alone
+  (``--stop-time 0.01 --step-size 0.01``) and of the SSP (everything but the steps and the rows),
+  with the caches warm (the master's compiled loop, the FMUs' bytecode, the plant's kernel) and
+  on an empty cache (a fresh ``DMSERVO_CACHE_DIR`` each run: everything compiled and copied once).
+
+Every process runs with Python's own bytecode cache as a user has it (``PYTHONDONTWRITEBYTECODE``
+taken out of the environment, the ``__pycache__`` folders filled by the warm-up round).
 
 Then, in this process, the write share: the time spent inside the result writer (its ``start``,
 every ``record``, ``finish``: gathering, formatting, writing, the atomic rename) as a share of the
@@ -43,13 +47,19 @@ from benchlib import REPO, build, load_average, machine  # noqa: E402
 SYSTEM = "sine_facac"
 STOP = 60.0
 STEP = 0.001
-#: the targets of issue 14
-REAL_TIME_FACTOR = 60.0
-OVER_LIBCOSIM = 2.0
-OVER_FMPY = 4.0
+#: the targets: 60 s at 1 ms from the shell, the ratios to libcosim and fmpy in the same run, the
+#: share of the writer, a one-step process
+REAL_TIME_FACTOR = 80.0
+OVER_LIBCOSIM = 4.0
+OVER_FMPY = 10.0
 WRITE_SHARE = 0.20
+ONE_STEP = 0.25
 DOC = REPO / "docs" / "benchmarks.md"
-IMPORT_NUMBA = "python -c 'import numba'"
+IMPORT_NUMPY = "python -c 'import numpy'"
+ONE_STEP_FMU = "dmservo simulate DualMotorPlant.fmu, one step"
+ONE_STEP_FMU_EMPTY = "dmservo simulate DualMotorPlant.fmu, one step, empty cache"
+ONE_STEP_SSP = "dmservo simulate SSP, one step"
+ONE_STEP_SSP_EMPTY = "dmservo simulate SSP, one step, empty cache"
 BEGIN, END = "<!-- bench_simulate.py begin -->", "<!-- bench_simulate.py end -->"
 
 
@@ -70,8 +80,29 @@ def child(kind: str, ssp: str) -> None:
         raise SystemExit(f"{kind}: {len(run.time)} rows, expected {int(STOP / STEP)}")
 
 
-def timed_process(cmd: list[str], env: dict | None = None) -> tuple[float, float]:
-    """(wall s, CPU s) of one process."""
+def user_env(**extra) -> dict:
+    """This environment as a user's: Python writes its bytecode cache (``__pycache__``)."""
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
+    env.update(extra)
+    return env
+
+
+class EmptyCache:
+    """An environment whose ``DMSERVO_CACHE_DIR`` is a new empty folder each time it is used."""
+
+    def __init__(self, root: Path) -> None:
+        self.root, self.n = root, 0
+
+    def __call__(self) -> dict:
+        self.n += 1
+        folder = self.root / f"empty-cache-{self.n}"
+        folder.mkdir(mode=0o700)
+        return user_env(DMSERVO_CACHE_DIR=str(folder))
+
+
+def timed_process(cmd: list[str], env=None) -> tuple[float, float]:
+    """(wall s, CPU s) of one process; ``env`` a dict, or a function giving one for this run."""
+    env = env() if callable(env) else env if env is not None else user_env()
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     r = subprocess.run(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
@@ -86,10 +117,14 @@ def processes(build_dir: Path, tmp: Path) -> dict[str, tuple[list[str], dict | N
     import bench_system
 
     ssp = build_dir / "ssp" / f"{SYSTEM}.ssp"
+    plant = build_dir / "fmus" / "DualMotorPlant.fmu"
     copy = bench_system.osp_copy(ssp, tmp / "libcosim.ssp", base_step=STEP)
     py, me = sys.executable, str(Path(__file__).resolve())
     dm = [py, "-m", "dmservo.cli", "simulate", str(ssp), "-q"]
-    no_numba = dict(os.environ, DMSERVO_NO_NUMBA="1")
+    one_fmu = [py, "-m", "dmservo.cli", "simulate", str(plant), "--stop-time", "0.01", "--step-size", "0.01", "-q",
+               "--output-file", str(tmp / "one_fmu.csv")]
+    one_ssp = dm + ["--stop-time", repr(STEP), "--output-file", str(tmp / "one.csv")]
+    empty = EmptyCache(tmp)
     return {
         "dmservo simulate, Gauss-Seidel, CSV": (dm + ["--stop-time", repr(STOP), "--output-file", str(tmp / "gs.csv")], None),
         "dmservo simulate --algorithm jacobi, CSV": (dm + ["--stop-time", repr(STOP), "--algorithm", "jacobi",
@@ -97,10 +132,11 @@ def processes(build_dir: Path, tmp: Path) -> dict[str, tuple[list[str], dict | N
         "libcosim (numWorkerThreads=0), in memory": ([py, me, "--child", "libcosim", str(copy)], None),
         "fmpy simulate_ssp, in memory": ([py, me, "--child", "fmpy", str(ssp)], None),
         "python -c pass": ([py, "-c", "pass"], None),
-        IMPORT_NUMBA: ([py, "-c", "import numba"], None),
-        "dmservo simulate, one step": (dm + ["--stop-time", repr(STEP), "--output-file", str(tmp / "one.csv")], None),
-        "dmservo simulate, one step, DMSERVO_NO_NUMBA=1": (dm + ["--stop-time", repr(STEP), "--output-file",
-                                                                 str(tmp / "one_nn.csv")], no_numba),
+        IMPORT_NUMPY: ([py, "-c", "import numpy"], None),
+        ONE_STEP_FMU: (one_fmu, None),
+        ONE_STEP_FMU_EMPTY: (one_fmu, empty),
+        ONE_STEP_SSP: (one_ssp, None),
+        ONE_STEP_SSP_EMPTY: (one_ssp, empty),
     }
 
 
@@ -114,11 +150,18 @@ class TimedWriter:
         t = time.perf_counter()
         self.writer.start(columns, n_rows)
         self._record = self.writer.record
+        if hasattr(self.writer, "record_rows"):
+            self.record_rows = self._record_rows  # the compiled loop's blocks, as the writer takes them
         self.seconds += time.perf_counter() - t
 
     def record(self, time_, values) -> None:
         t = time.perf_counter()
         self._record(time_, values)
+        self.seconds += time.perf_counter() - t
+
+    def _record_rows(self, rows) -> None:
+        t = time.perf_counter()
+        self.writer.record_rows(rows)
         self.seconds += time.perf_counter() - t
 
     def finish(self, ok) -> None:
@@ -127,8 +170,11 @@ class TimedWriter:
         self.seconds += time.perf_counter() - t
 
 
+ROW_BY_ROW = "CSV row by row (csv.writer, the writer before the block writer)"
+
+
 class RowByRowCsvWriter:
-    """The CSV writer before issue 14, for comparison: ``csv.writer``, one ``writerow`` a row
+    """The CSV writer before the block writer, for comparison: ``csv.writer``, one ``writerow`` a row
     (``repr`` of every float, Booleans as 0/1; the same bytes as today's ``CsvWriter``), streamed to
     ``path``."""
 
@@ -167,19 +213,20 @@ def write_share(build_dir: Path, tmp: Path, repeats: int) -> dict[str, list[tupl
 
     ssp = build_dir / "ssp" / f"{SYSTEM}.ssp"
     simulate(ssp, stop_time=1.0, keep_in_memory=False)  # warm-up
-    out = {"CSV": [], "Parquet": [], "CSV row by row (csv.writer, before issue 14)": []}
+    out = {"CSV": [], "Parquet": [], ROW_BY_ROW: []}
     per_row = clock_cost()
     rows = int(round(STOP / STEP)) + 1
     for _ in range(repeats):
         for fmt, cls, name in (("CSV", CsvWriter, "share.csv"), ("Parquet", ParquetWriter, "share.parquet"),
-                               ("CSV row by row (csv.writer, before issue 14)", RowByRowCsvWriter, "old.csv")):
+                               (ROW_BY_ROW, RowByRowCsvWriter, "old.csv")):
             w = TimedWriter(cls(tmp / name))
             t0 = time.perf_counter()
             simulate(ssp, stop_time=STOP, keep_in_memory=False, observers=[w])
             whole = time.perf_counter() - t0
-            # take out what the wrapper itself costs per row (measured above)
-            spent = max(w.seconds - rows * per_row, 0.0)
-            out[fmt].append((spent, whole - rows * per_row))
+            # take out what the wrapper itself costs per row (measured above), where it is called per row
+            wrapped = 0 if hasattr(w, "record_rows") else rows
+            spent = max(w.seconds - wrapped * per_row, 0.0)
+            out[fmt].append((spent, whole - wrapped * per_row))
         if (tmp / "old.csv").read_bytes() != (tmp / "share.csv").read_bytes():
             raise RuntimeError("the CSV differs from csv.writer's")
     return out
@@ -190,8 +237,8 @@ def measure(build_dir: Path, repeats: int) -> dict:
         tmp = Path(tmp)
         cands = processes(build_dir, tmp)
         samples = {name: [] for name in cands}
-        for name, (cmd, env) in cands.items():  # warm-up: caches, page cache
-            timed_process(cmd, env)
+        for name, (cmd, env) in cands.items():  # warm-up: caches, page cache, __pycache__
+            timed_process(cmd, env if not isinstance(env, EmptyCache) else None)
         for _ in range(repeats):
             for name, (cmd, env) in cands.items():
                 samples[name].append(timed_process(cmd, env))
@@ -224,22 +271,24 @@ def tables(m: dict, repeats: int) -> list[str]:
         s, w = med(a for a, _ in runs), med(b for _, b in runs)
         share[fmt] = med(a / b for a, b in runs)
         out.append(f"| {fmt} | {s:.3f} | {w:.3f} | {share[fmt]:.1%} |")
-    start = wall["dmservo simulate, one step"]
-    out += ["", "| target (issue 14) | measured | verdict |", "|---|---|---|",
+    one = wall[ONE_STEP_FMU]
+    out += ["", "| target | measured | verdict |", "|---|---|---|",
             f"| {STOP:g} s `{SYSTEM}`, 1 ms, all outputs to CSV, process start included, >= {REAL_TIME_FACTOR:g}x "
-            f"real time | {ours:.3f} s, {STOP / ours:.0f}x | {verdict(STOP / ours >= REAL_TIME_FACTOR)} |",
+            f"real time | {ours:.3f} s, {STOP / ours:.0f}x (Jacobi {jac:.3f} s, {STOP / jac:.0f}x) "
+            f"| {verdict(STOP / ours >= REAL_TIME_FACTOR)} |",
             f"| >= {OVER_LIBCOSIM:g}x faster than libcosim (numWorkerThreads=0), same SSP, 1 ms | Gauss-Seidel "
             f"{lc / ours:.2f}x, Jacobi {lc / jac:.2f}x ({lc:.3f} s / {ours:.3f} s, {jac:.3f} s) "
             f"| {verdict(lc / ours >= OVER_LIBCOSIM)} |",
             f"| >= {OVER_FMPY:g}x faster than fmpy's simulate_ssp, same SSP, 1 ms | Gauss-Seidel {fm / ours:.2f}x, "
             f"Jacobi {fm / jac:.2f}x ({fm:.3f} s) | {verdict(fm / ours >= OVER_FMPY)} |",
             f"| writing results <= {WRITE_SHARE:.0%} of a run with every step recorded | CSV {share['CSV']:.1%}, "
-            f"Parquet {share['Parquet']:.1%} (row by row through csv.writer, as before: "
-            f"{share['CSV row by row (csv.writer, before issue 14)']:.1%}) | {verdict(share['CSV'] <= WRITE_SHARE)} |",
-            f"| (start) a one-step `dmservo simulate` process, against `python -c pass` and `import numba` "
-            f"| {start:.3f} s; python {wall['python -c pass']:.3f} s, import numba "
-            f"{wall[IMPORT_NUMBA]:.3f} s, one step without numba "
-            f"{wall['dmservo simulate, one step, DMSERVO_NO_NUMBA=1']:.3f} s | |"]
+            f"Parquet {share['Parquet']:.1%} (row by row through csv.writer: {share[ROW_BY_ROW]:.1%}) "
+            f"| {verdict(share['CSV'] <= WRITE_SHARE)} |",
+            f"| a one-step `dmservo simulate` process <= {ONE_STEP:g} s (`dmservo simulate "
+            f"build/fmus/DualMotorPlant.fmu --stop-time 0.01 --step-size 0.01`, warm caches) | {one:.3f} s; "
+            f"the SSP {wall[ONE_STEP_SSP]:.3f} s; on an empty cache {wall[ONE_STEP_FMU_EMPTY]:.3f} s and "
+            f"{wall[ONE_STEP_SSP_EMPTY]:.3f} s; python {wall['python -c pass']:.3f} s, import numpy "
+            f"{wall[IMPORT_NUMPY]:.3f} s | {verdict(one <= ONE_STEP)} |"]
     return out
 
 
@@ -256,7 +305,7 @@ def write(lines: list[str], doc: Path = DOC) -> None:
         head, rest = text.split(BEGIN, 1)
         text = head + block + rest.split(END, 1)[1]
     else:
-        text = text.rstrip("\n") + "\n\n## `dmservo simulate` from the shell (issue 14)\n\n" + block + "\n"
+        text = text.rstrip("\n") + "\n\n## `dmservo simulate` from the shell\n\n" + block + "\n"
     write_atomic(doc, text)
 
 

@@ -5,7 +5,9 @@ project's native FMI wrapper), each timed as one whole call (unpack, instantiate
 step, record every output connector at every step, free):
 
 * this master (``dmservo_orchestrator.simulate``): Gauss-Seidel (the default) and Jacobi, at the
-  SSP's base step of 1 ms and at 10 ms (= the controller's sample period Ts);
+  SSP's base step of 1 ms and at 10 ms (= the controller's sample period Ts), its steps taken by
+  its compiled loop; at 1 ms also by its Python loop (``loop="python"``), what the compiled one
+  is measured against;
 * fmpy's ``fmpy.ssp.simulation.simulate_ssp`` (Jacobi), given the SSD's parameter set (it ignores
   the SSD's bindings) and the step;
 * libcosim (libcosimpy ``CosimExecution.from_ssp_file``, Jacobi) on a copy of the SSP whose
@@ -43,6 +45,7 @@ from benchlib import Sample, build, fmt, interleaved, load_average, machine  # n
 SYSTEM = "sine_facac"
 STOP = 10.0
 T_FROM = 1.0  # the tracking error is taken after the first second (RLS start-up)
+PYTHON_LOOP = "this master, its Python loop"
 
 
 # -- the candidates -----------------------------------------------------------------------------
@@ -95,10 +98,10 @@ class Run:
         return float(e[self.time > T_FROM].max())
 
 
-def run_master(ssp: Path, algorithm: str, step: float, timing: bool = False):
+def run_master(ssp: Path, algorithm: str, step: float, timing: bool = False, loop: str | None = None):
     from dmservo_orchestrator import simulate
 
-    r = simulate(ssp, algorithm=algorithm, step_size=step, stop_time=STOP, timing=timing)
+    r = simulate(ssp, algorithm=algorithm, step_size=step, stop_time=STOP, timing=timing, loop=loop)
     d = r.data
     return Run(d["time"], d["plant.theta_m"], d["scenario.theta_ref"], r.timing.steps), r
 
@@ -202,6 +205,9 @@ def measure(build_dir: Path, repeats: int, thread_pool: bool = False, steps=(0.0
         add(gs, "Gauss-Seidel", step, lambda s=step: run_master(ssp, "gauss-seidel", s)[0],
             None if step == steps[0] else f"this master, Gauss-Seidel, h = {steps[0] * 1e3:g} ms")
         add(jac, "Jacobi", step, lambda s=step: run_master(ssp, "jacobi", s)[0])
+        if step == steps[0]:
+            add(f"{PYTHON_LOOP}, Gauss-Seidel, h = {ms}", "Gauss-Seidel", step,
+                lambda s=step: run_master(ssp, "gauss-seidel", s, loop="python")[0], gs)
         add(f"fmpy simulate_ssp, h = {ms}", "Jacobi", step, lambda s=step: run_fmpy(ssp, s, pset), jac)
         copy = osp_copy(ssp, tmp / f"libcosim_{step:g}.ssp", base_step=step)
         add(f"libcosim, numWorkerThreads=0, h = {ms}", "Jacobi", step,

@@ -16,17 +16,20 @@ rest of that file is left as it is).
 6. the targets of issue 8, each with its measured number;
 7. ``dmservo simulate`` as whole processes from the shell (the 60 s ``sine_facac``) against
    libcosim and fmpy's ``simulate_ssp`` processes, start-up, and the share of a run spent writing
-   results: the targets of issue 14 (``bench_simulate.py``).
+   results (``bench_simulate.py``);
+8. ``dmservo sweep`` of the 400 runs of ``docs/sweep.md``: runs per second per worker;
+9. the compiled-speed targets, each from the tables above, with what the time is spent on.
 
 The FMUs and SSPs are built from the current sources into a temporary folder first (``--build-dir``
 reuses a build).  Every time is a median of ``--repeats`` runs (at least 5 unless ``--quick``);
 comparisons run interleaved in this one process.  ``--quick``: 3 repeats, a 10-minute memory
-run, no numba start-up measurement (for trying things, not for the record).
+run, no compile-time measurements, a sweep of 80 runs (for trying things, not for the record).
 """
 from __future__ import annotations
 
 import argparse
 import json
+import re
 import statistics
 import subprocess
 import sys
@@ -50,6 +53,21 @@ BEGIN, END = "<!-- run.py begin -->", "<!-- run.py end -->"
 REAL_TIME_FACTOR = 50.0
 OUTSIDE_DO_STEP = 0.20
 KERNEL_RATIO = 3.0
+#: the compiled-speed targets: the 10 s sine_facac at 1 ms through the FMUs (whole call, steps per
+#: base step, against the in-process loop), the sweep's runs per second per worker against the
+#: study of docs/sweep.md before the compiled loop (400 runs in 133.8 s on 2 workers), the plant
+#: FMU's doStep at 10 ms against the C loop of table 5
+WHOLE_CALL = 0.067
+STEP_US = 4.0
+OVER_IN_PROCESS = 2.0
+SWEEP_BEFORE = 400 / 133.8 / 2
+SWEEP_GAIN = 4.0
+PLANT_OVER_C = 1.5
+#: the study of docs/sweep.md, "ACAC against FACAC on 200 perturbed plants"
+SWEEP_ARGS = ("--system", "sine_acac", "--system", "sine_facac", "--seed", "2026",
+              "--vary", "plant.J_m=normal:0.028:0.004", "--vary", "plant.k_0=uniform:400:700",
+              "--vary", "plant.alpha=uniform:0.25:0.75", "--vary", "plant.F_c=uniform:0.5:1.5",
+              "--vary", "plant.w=uniform:3.5:8")
 
 
 def yes(ok: bool) -> str:
@@ -114,6 +132,66 @@ def targets(system: dict, memory: dict, kernel_rows: list[str]) -> list[str]:
     if plant10:
         out.append(f"| plant issue: one FMU step at h = 10 ms well under 1 ms | {plant10[0][2]:.1f} us | "
                    f"{yes(plant10[0][2] < 100.0)} |")
+    return out
+
+
+def run_sweep(build_dir: Path, samples: int, workers: int = 2) -> dict:
+    """``dmservo sweep`` of the study of docs/sweep.md as a process; what it prints of its rate."""
+    with tempfile.TemporaryDirectory(prefix="dmservo_bench_sweep_") as tmp:
+        cmd = [sys.executable, "-m", "dmservo.cli", "sweep", *SWEEP_ARGS, "--samples", str(samples),
+               "--workers", str(workers), "--build-dir", str(build_dir), "--no-plot", "--no-progress",
+               "--output-file", str(Path(tmp) / "sweep.parquet")]
+        t0 = time.perf_counter()
+        r = subprocess.run(cmd, capture_output=True, text=True)
+        wall = time.perf_counter() - t0
+    if r.returncode != 0:
+        raise RuntimeError(f"dmservo sweep failed: {r.stderr[-2000:]}")
+    found = re.search(r"ran (\d+) runs in ([\d.]+) s on (\d+) workers", r.stdout)
+    if not found:
+        raise RuntimeError(f"dmservo sweep printed no rate: {r.stdout[-2000:]}")
+    runs, seconds, n = int(found[1]), float(found[2]), int(found[3])
+    return {"runs": runs, "seconds": seconds, "workers": n, "wall": wall,
+            "per_worker": runs / seconds / n, "command": "dmservo sweep " + " ".join(
+                [*SWEEP_ARGS, "--samples", str(samples), "--workers", str(workers), "--no-plot", "--no-progress"])}
+
+
+def compiled_targets(system: dict, plant: dict, kernel_rows: list[str], shell: dict, sweep: dict) -> list[str]:
+    """The compiled-speed targets, each with its figure from the tables above."""
+    rows = system["rows"]
+    by = {r.name: r for r in rows}
+    n = int(round(bench_system.STOP / 0.001))
+    gs = by["this master, Gauss-Seidel, h = 1 ms"].sample
+    pure = next(r for r in rows if r.name.startswith("in-process") and r.step == 0.001).sample
+    python_loop = by.get(f"{bench_system.PYTHON_LOOP}, Gauss-Seidel, h = 1 ms")
+    steps = statistics.median(run.steps for run in gs.results)
+    breakdown = system["breakdown"][("gauss-seidel", 0.001)]
+    do_step = {c: statistics.median(r.timing.calls.do_step[c] for r in breakdown) / n * 1e6
+               for c in breakdown[0].timing.calls.do_step}
+    out = ["| target | measured | verdict |", "|---|---|---|",
+           f"| 10 s `sine_facac` at 1 ms through the FMUs, whole call, >= {10 / WHOLE_CALL:.0f}x real time "
+           f"(<= {WHOLE_CALL * 1e3:.0f} ms) | {gs.median * 1e3:.0f} ms, {10 / gs.median:.0f}x"
+           + (f" (its Python loop: {python_loop.sample.median * 1e3:.0f} ms)" if python_loop else "")
+           + f" | {yes(gs.median <= WHOLE_CALL)} |",
+           f"| the same, steps phase <= {STEP_US:g} us per base step | {steps / n * 1e6:.1f} us (doStep: "
+           + ", ".join(f"{c} {v:.2f}" for c, v in do_step.items()) + f" us) | {yes(steps / n * 1e6 <= STEP_US)} |",
+           f"| the same within {OVER_IN_PROCESS:g}x of the in-process loop (`closed_loop.run`) | whole call "
+           f"{gs.median / pure.median:.2f}x ({gs.median:.3f} s / {pure.median:.3f} s), steps phase "
+           f"{steps / pure.median:.2f}x | {yes(gs.median / pure.median <= OVER_IN_PROCESS)} |"]
+    out += [line for line in shell if line.startswith("| ") and "**" in line and not line.startswith("| writing")]
+    out.append(f"| `dmservo sweep` of {sweep['runs']} runs of 10 s: runs per second per worker >= {SWEEP_GAIN:g}x "
+               f"before ({SWEEP_BEFORE:.2f}: docs/sweep.md, 400 runs in 133.8 s on 2 workers) | "
+               f"{sweep['per_worker']:.2f} ({sweep['runs']} runs in {sweep['seconds']:.1f} s on {sweep['workers']} "
+               f"workers), {sweep['per_worker'] / SWEEP_BEFORE:.2f}x | "
+               f"{yes(sweep['per_worker'] >= SWEEP_GAIN * SWEEP_BEFORE)} |")
+    alone = [r for r in plant["rows"] if r[0] == 0.01 and r[1] == bench_plant_step.DO_STEP_ALONE]
+    c_loop = [float(line.split("|")[2]) for line in kernel_rows if line.startswith("| C (gcc -O3), loop in C |")]
+    if alone and c_loop:
+        ratio = alone[0][2] / c_loop[0]
+        out.append(f"| the plant FMU's doStep at 10 ms within {PLANT_OVER_C:g}x of the C loop of table 5 | "
+                   f"{alone[0][2]:.1f} us / {c_loop[0]:.1f} us = {ratio:.2f}x | {yes(ratio <= PLANT_OVER_C)} |")
+    else:
+        out.append(f"| the plant FMU's doStep at 10 ms within {PLANT_OVER_C:g}x of the C loop of table 5 | "
+                   "not measured (no C loop row in table 5) | |")
     return out
 
 
@@ -190,9 +268,20 @@ def _suite(args, build_dir: Path) -> list[str]:
     out += targets(system, memory, kernel) + [""]
 
     print("7 dmservo simulate processes ...", file=sys.stderr)
-    out += ["### 7. `dmservo simulate` from the shell: the targets of issue 14", "",
-            "`benchmarks/bench_simulate.py`:", ""]
-    out += bench_simulate.tables(bench_simulate.measure(build_dir, repeats), repeats) + [""]
+    out += ["### 7. `dmservo simulate` from the shell", "", "`benchmarks/bench_simulate.py`:", ""]
+    shell = bench_simulate.tables(bench_simulate.measure(build_dir, repeats), repeats)
+    out += shell + [""]
+
+    print("8 dmservo sweep ...", file=sys.stderr)
+    sweep = run_sweep(build_dir, 40 if args.quick else 200)
+    out += ["### 8. `dmservo sweep`", "",
+            f"`{sweep['command']}` (the study of `docs/sweep.md`, as a process, on this build): "
+            f"{sweep['runs']} runs in {sweep['seconds']:.1f} s on {sweep['workers']} workers as it prints them "
+            f"({sweep['wall']:.1f} s for the whole command, cluster start-up included): "
+            f"{sweep['runs'] / sweep['seconds']:.2f} runs/s, {sweep['per_worker']:.2f} per worker.", ""]
+
+    out += ["### 9. The compiled-speed targets", ""]
+    out += compiled_targets(system, plant, kernel, shell, sweep) + [""]
     out.append(f"The suite took {time.perf_counter() - t0:.0f} s.")
     out += ["", END]
     load1 = load_average()
