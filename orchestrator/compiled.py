@@ -23,7 +23,6 @@ import importlib.util
 import logging
 import os
 import shutil
-import subprocess
 import sys
 import sysconfig
 import tempfile
@@ -68,6 +67,8 @@ def _compile(target: Path, cc: list[str], include: str) -> None:
     """Compile into ``target`` and record its SHA-256 in ``target.sha256``, each renamed into place
     (the library first: until its record follows, :func:`_verified` refuses it, and it is
     compiled again rather than loaded)."""
+    import subprocess
+
     with replacing(target) as partial:  # the compiler writes the temporary file
         r = subprocess.run([*cc, *FLAGS, f"-I{include}", str(SOURCE), "-o", str(partial)], capture_output=True,
                            text=True)

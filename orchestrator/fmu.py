@@ -2,9 +2,10 @@
 of one FMI 2.0 co-simulation FMU instance.
 
 It extracts the FMU (safely) into a temporary folder of its own, loads its binary with ctypes as
-fmpy's ``FMU2Slave`` does (fmpy provides the FMI types and the logger proxy; the variables come
-from :mod:`~dmservo_orchestrator.modeldescription`), and calls it: instantiate, set and get
-values, do_step, terminate, free.  It raises :class:`~dmservo_orchestrator.errors.FmiCallError`
+fmpy's ``FMU2Slave`` does (with FMI 2.0's callback types declared here, as fmpy declares them, so
+that a run need not import fmpy; the variables come from
+:mod:`~dmservo_orchestrator.modeldescription`), and calls it: instantiate, set and get values,
+do_step, terminate, free.  It raises :class:`~dmservo_orchestrator.errors.FmiCallError`
 for a status worse than Warning; the master turns that into a
 :class:`~dmservo_orchestrator.errors.SimulationError` with the time.
 
@@ -32,17 +33,20 @@ from __future__ import annotations
 
 import collections
 import ctypes
+import functools
 import itertools
 import logging
 import math
 import operator
 import os
 import shutil
+import sys
 import tempfile
 import weakref
 from pathlib import Path
 from typing import Callable, Sequence
 
+from . import compiled
 from .archive import safe_extract
 from .errors import DISCARD, ERROR, FATAL, WARNING, WORST_SUCCESS, FmiCallError, SimulationEnded
 from .modeldescription import ModelInfo, Value, integer_range_problem, read_model_info
@@ -50,12 +54,50 @@ from .modeldescription import ModelInfo, Value, integer_range_problem, read_mode
 LOG = logging.getLogger("dmservo_orchestrator.fmu")
 
 
-# fmpy's logger proxy (it formats the printf-style messages) keeps ONE Python logger for the whole
-# process: the last one registered.  So there is one logger, and each instance's
+# One logger for the process (the compiled loop's C function, which formats the printf-style
+# messages, or fmpy's proxy, which keeps the last Python logger registered): each instance's
 # componentEnvironment is a key that routes its messages back to its adapter.
 _INSTANCES: "weakref.WeakValueDictionary[int, FmuComponent]" = weakref.WeakValueDictionary()
 _KEYS = itertools.count(1)
-_DISPATCH = None
+_DISPATCH: list = []  # [(the fmi2CallbackLogger, whether it formats the messages itself)]
+
+# FMI 2.0's callback types (fmi2FunctionTypes.h) as fmpy.fmi2 declares them: declared here, since
+# importing fmpy (numpy, attrs, its simulation module) costs the start of a run 30-40 ms
+_LOGGER_TYPE = ctypes.CFUNCTYPE(None, ctypes.c_void_p, ctypes.c_char_p, ctypes.c_int, ctypes.c_char_p,
+                                ctypes.c_char_p)
+_ALLOCATE_TYPE = ctypes.CFUNCTYPE(ctypes.c_void_p, ctypes.c_size_t, ctypes.c_size_t)
+_FREE_TYPE = ctypes.CFUNCTYPE(None, ctypes.c_void_p)
+_STEP_FINISHED_TYPE = ctypes.CFUNCTYPE(None, ctypes.c_void_p, ctypes.c_int)
+_CO_SIMULATION = 1  # fmi2Type
+
+
+class _CallbackFunctions(ctypes.Structure):
+    _fields_ = [("logger", _LOGGER_TYPE), ("allocateMemory", _ALLOCATE_TYPE), ("freeMemory", _FREE_TYPE),
+                ("stepFinished", _STEP_FINISHED_TYPE), ("componentEnvironment", ctypes.c_void_p)]
+
+
+@functools.lru_cache(maxsize=None)
+def _platform() -> tuple[str, str]:
+    """(the folder of ``binaries/``, the library suffix) of FMI 2.0 on this machine, as fmpy names
+    them."""
+    for prefix, system, suffix in (("win", "win", ".dll"), ("linux", "linux", ".so"), ("darwin", "darwin", ".dylib")):
+        if sys.platform.startswith(prefix):
+            return system + ("64" if sys.maxsize > 2 ** 32 else "32"), suffix
+    raise FmiCallError("loading the binary", FATAL, f"no FMI 2.0 platform for {sys.platform}")
+
+
+@functools.lru_cache(maxsize=None)
+def _c_library():
+    """(calloc, free, dlclose) of this process's C library, for the FMUs' memory callbacks and
+    for unloading; fmpy's on Windows."""
+    if sys.platform.startswith("win"):
+        import fmpy
+
+        return fmpy.calloc, fmpy.free, fmpy.freeLibrary
+    libc = ctypes.CDLL(None)
+    dlclose = libc.dlclose
+    dlclose.argtypes = [ctypes.c_void_p]
+    return ctypes.cast(libc.calloc, _ALLOCATE_TYPE), ctypes.cast(libc.free, _FREE_TYPE), dlclose
 
 
 def _dispatch(env, instance_name, status, category, message) -> None:
@@ -67,13 +109,17 @@ def _dispatch(env, instance_name, status, category, message) -> None:
                     (message or b"").decode("utf-8", "replace"))
 
 
-def _logger():
-    global _DISPATCH
-    if _DISPATCH is None:
-        from fmpy.fmi2 import fmi2CallbackLoggerTYPE
-
-        _DISPATCH = fmi2CallbackLoggerTYPE(_dispatch)
-    return _DISPATCH
+def _logger() -> tuple:
+    """(the fmi2CallbackLogger of every instance, whether it formats the messages): the compiled
+    loop's C function where it is built, else a ctypes callback that fmpy's proxy formats for."""
+    if not _DISPATCH:
+        module = compiled.load()
+        if module is not None:
+            module.set_logger(_dispatch)
+            _DISPATCH.append((_LOGGER_TYPE(module.logger_address()), True))
+        else:
+            _DISPATCH.append((_LOGGER_TYPE(_dispatch), False))
+    return _DISPATCH[0]
 
 
 # The hot-path calls.  fmi2DoStep is typed (ctypes converts the two floats); the value accessors
@@ -206,9 +252,8 @@ class FmuComponent:
         """Load ``binaries/<platform>/<modelIdentifier><ext>`` as fmpy's FMU2Slave does (from its
         own folder, where some libraries find their dependencies), without FMU2Slave's
         introspection of every FMI function on each instance (about 1.5 ms)."""
-        import fmpy
-
-        path = self._unzipdir / "binaries" / fmpy.platform / (self.info.model_identifier + fmpy.sharedLibraryExtension)
+        platform, suffix = _platform()
+        path = self._unzipdir / "binaries" / platform / (self.info.model_identifier + suffix)
         if not path.is_file():
             raise FmiCallError("loading the binary", FATAL, f"Cannot find shared library {path}.")
         cwd = os.getcwd()
@@ -222,42 +267,35 @@ class FmuComponent:
         self._hosts_python = (self._unzipdir / "resources" / "slavemodule.txt").is_file()
 
     def _unload_binary(self) -> None:
-        import fmpy
-
-        fmpy.freeLibrary(self._dll._handle)  # as fmpy's freeInstance does
+        _c_library()[2](self._dll._handle)  # as fmpy's freeInstance does
 
     # -- life cycle --------------------------------------------------------------------------------
     def instantiate(self, start_time: float, stop_time: float | None) -> None:
-        from fmpy.fmi2 import (
-            fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE, fmi2CallbackFunctions, fmi2CoSimulation,
-        )
-        from fmpy.fmi1 import calloc, free
-
         self._unzipdir = Path(tempfile.mkdtemp(prefix=f"dmservo_fmu_{self.name}_"))
         safe_extract(self.fmu_path, self._unzipdir)
         self._load_binary()
         c_int, c_void_p, c_double, c_char_p = ctypes.c_int, ctypes.c_void_p, ctypes.c_double, ctypes.c_char_p
         fmi2_instantiate = self._bind("fmi2Instantiate", (c_void_p, c_char_p, c_int, c_char_p, c_char_p,
-                                                          ctypes.POINTER(fmi2CallbackFunctions), c_int, c_int))
+                                                          ctypes.POINTER(_CallbackFunctions), c_int, c_int))
         self._free_instance = self._bind("fmi2FreeInstance", (None, c_void_p))
         setup = self._bind("fmi2SetupExperiment", (c_int, c_void_p, c_int, c_double, c_double, c_int, c_double))
         self._mode_calls = {name: self._bind(name, (c_int, c_void_p)) for name in (
             "fmi2EnterInitializationMode", "fmi2ExitInitializationMode", "fmi2Terminate")}
         self._do_step = self._bind("fmi2DoStep", _SIG_DO_STEP)
-        callbacks = fmi2CallbackFunctions()
-        callbacks.logger = _logger()
+        callbacks = _CallbackFunctions()
+        callbacks.logger, formats = _logger()
         callbacks.componentEnvironment = self._key
-        callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
-        callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
-        try:
-            from fmpy.logging import addLoggerProxy  # formats the printf-style varargs for us
+        callbacks.allocateMemory, callbacks.freeMemory, _ = _c_library()
+        if not formats:
+            try:
+                from fmpy.logging import addLoggerProxy  # formats the printf-style varargs for us
 
-            addLoggerProxy(ctypes.byref(callbacks))
-        except Exception:  # noqa: BLE001 - without the proxy messages are unformatted, not lost
-            pass
+                addLoggerProxy(ctypes.byref(callbacks))
+            except Exception:  # noqa: BLE001 - without the proxy messages are unformatted, not lost
+                pass
         self._callbacks = callbacks  # keep the ctypes callbacks alive as long as the instance
         resources = Path(self._unzipdir, "resources").as_uri()  # as fmpy passes it
-        self._c = fmi2_instantiate(self.name.encode("utf-8"), fmi2CoSimulation, self.info.guid.encode("utf-8"),
+        self._c = fmi2_instantiate(self.name.encode("utf-8"), _CO_SIMULATION, self.info.guid.encode("utf-8"),
                                    resources.encode("utf-8"), ctypes.byref(callbacks), 0, 1)
         if not self._c:
             raise FmiCallError("fmi2Instantiate", FATAL, "Failed to instantiate model")
@@ -315,8 +353,7 @@ class FmuComponent:
         """Per FMI type of ``names`` (``direction`` "Get" or "Set"): (type, positions in
         ``names``, value references, buffer, bound function, its ready-made arguments); Strings
         have no buffer nor arguments (their calls convert each time)."""
-        from fmpy.fmi2 import fmi2Boolean, fmi2Integer, fmi2Real, fmi2ValueReference
-
+        fmi2Real, fmi2Integer, fmi2Boolean, fmi2ValueReference = ctypes.c_double, ctypes.c_int, ctypes.c_int, ctypes.c_uint
         c = self._c
         plans = []
         for t, items in self._groups(names).items():

@@ -6,14 +6,21 @@ name, value reference, type, causality, variability, start, unit, initial and bo
 FMI 2.0 standard's words.  The description is read with a bound
 (:func:`model_description_bytes`) before fmpy's parser sees it, and parsed once per content.
 The checks (``checks.py``), the parameter resolution (``parameters.py``), the recorders and the
-FMU adapter (``fmu.py``) all work on these records; nothing here loads a binary.
+FMU adapter (``fmu.py``) all work on these records; nothing here loads a binary.  What a parse
+gives is also kept on disk, in the user's trusted cache (:func:`stored`), so that a new process
+reading the same description imports neither fmpy nor lxml.
 """
 from __future__ import annotations
 
 import collections
 import dataclasses
+import functools
 import hashlib
+import importlib.util
 import io
+import json
+import os
+import stat
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -137,10 +144,109 @@ def _copy(info: ModelInfo) -> ModelInfo:
     return dataclasses.replace(info, variables=dict(info.variables), units={k: dict(v) for k, v in info.units.items()})
 
 
+# -- what a parse gave, kept in the trusted cache ------------------------------------------------
+_STORED_LIMIT = 64 << 20
+
+
+@functools.lru_cache(maxsize=None)
+def _stored_folder() -> Path | None:
+    from dmservo_fmu_common import cachedir
+
+    return cachedir.cache_folder("fmu-descriptions")
+
+
+@functools.lru_cache(maxsize=None)
+def fmpy_folder() -> Path:
+    """fmpy's package folder (its schemas), found without importing fmpy: that import costs a
+    run's start 30-40 ms (numpy, attrs, its simulation module)."""
+    spec = importlib.util.find_spec("fmpy")
+    if spec is None or spec.origin is None:
+        raise ImportError("fmpy is not installed: pip install fmpy")
+    return Path(spec.origin).parent
+
+
+@functools.lru_cache(maxsize=None)
+def _readers_digest() -> bytes:
+    """The code a stored parse depends on: fmpy's version (its package's ``__init__.py``) and the
+    two modules that read with it."""
+    h = hashlib.sha256(b"dmservo stored descriptions\0")
+    for path in (fmpy_folder() / "__init__.py", __file__, Path(__file__).with_name("validation.py")):
+        h.update(Path(path).read_bytes())
+    return h.digest()
+
+
+def _stored_path(kind: str, raw: bytes) -> Path | None:
+    folder = _stored_folder()
+    if folder is None:
+        return None
+    return folder / f"{hashlib.sha256(_readers_digest() + raw).hexdigest()}.{kind}.json"
+
+
+def stored(kind: str, raw: bytes):
+    """What was stored for the description ``raw`` under ``kind`` by :func:`store` (a parse by
+    this code and this fmpy), or None: nothing stored, no trusted cache, or an entry that is not
+    a regular file of this user that no one else can write, or is not JSON."""
+    path = _stored_path(kind, raw)
+    if path is None:
+        return None
+    try:
+        fd = os.open(path, os.O_RDONLY | getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_CLOEXEC", 0))
+    except OSError:
+        return None
+    try:
+        st = os.fstat(fd)
+        uid = os.getuid() if hasattr(os, "getuid") else None
+        if (not stat.S_ISREG(st.st_mode) or (uid is not None and st.st_uid != uid)
+                or st.st_mode & (stat.S_IWGRP | stat.S_IWOTH) or st.st_size > _STORED_LIMIT):
+            return None
+        with os.fdopen(fd, "rb", closefd=False) as f:
+            return json.loads(f.read())
+    except (OSError, ValueError):
+        return None
+    finally:
+        os.close(fd)
+
+
+def store(kind: str, raw: bytes, value) -> None:
+    """Keep ``value`` (JSON) for the description ``raw`` under ``kind``, written whole or not at
+    all; nothing when there is no trusted cache or it cannot be written."""
+    from dmservo_fmu_common.atomic import replace_bytes
+
+    path = _stored_path(kind, raw)
+    if path is not None:
+        try:
+            replace_bytes(path, json.dumps(value).encode())
+        except (OSError, TypeError, ValueError):
+            pass
+
+
+def _info_as_json(info: ModelInfo) -> dict:
+    return {"model_identifier": info.model_identifier, "guid": info.guid, "units": info.units,
+            "can_get_set_state": info.can_get_set_state, "can_handle_variable_step": info.can_handle_variable_step,
+            "default_experiment": list(info.default_experiment),
+            "variables": [[getattr(v, f.name) for f in dataclasses.fields(VariableInfo)]
+                          for v in info.variables.values()]}
+
+
+def _info_of_json(d: dict) -> ModelInfo | None:
+    try:
+        variables = {}
+        for fields in d["variables"]:
+            v = VariableInfo(*fields)
+            if v.depends_on is not None:
+                v = dataclasses.replace(v, depends_on=tuple(v.depends_on))
+            variables[v.name] = v
+        return ModelInfo(d["model_identifier"], d["guid"], variables, d["units"], bool(d["can_get_set_state"]),
+                         bool(d["can_handle_variable_step"]), tuple(d["default_experiment"]))
+    except (KeyError, TypeError, ValueError):
+        return None
+
+
 def read_model_info(fmu_path: Path | str) -> ModelInfo:
     """The model description of an FMU (file or extracted folder); raises ValueError if unusable.
 
-    A description read before (the same bytes) is not parsed again.  Only the bounded bytes of
+    A description read before (the same bytes) is not parsed again, in this process or, through
+    the trusted cache (:func:`stored`), in another.  Only the bounded bytes of
     :func:`model_description_bytes` reach fmpy's parser (wrapped in a one-entry zip in memory:
     fmpy takes a file object as an FMU), never the FMU itself, which fmpy would read unbounded."""
     raw = model_description_bytes(fmu_path)
@@ -148,7 +254,11 @@ def read_model_info(fmu_path: Path | str) -> ModelInfo:
     if key in _INFOS:
         _INFOS.move_to_end(key)
         return _copy(_INFOS[key])
-    info = _parse_model_info(Path(fmu_path).name, raw)
+    kept = stored("info", raw)
+    info = _info_of_json(kept) if isinstance(kept, dict) else None
+    if info is None:
+        info = _parse_model_info(Path(fmu_path).name, raw)
+        store("info", raw, _info_as_json(info))
     _INFOS[key] = _copy(info)
     while len(_INFOS) > _INFOS_KEPT:
         _INFOS.popitem(last=False)

@@ -25,12 +25,18 @@
  * calls of an FMU that does not host Python and, whatever the FMUs, every 64 steps so that
  * other threads run.
  *
+ * It also holds the FMUs' logger (logger_address(), set_logger(dispatch)): fmi2CallbackLogger is
+ * variadic, which ctypes cannot take, so this C function formats the message (vsnprintf) and
+ * passes it on to dispatch(env, instance_name, status, category, message), with the GIL.
+ *
  * Build (compiled.py):  cc -O2 -shared -fPIC -I<python include> steploop.c -o _steploop<ext suffix>
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
 
 #include <math.h>
+#include <stdarg.h>
+#include <stdio.h>
 #include <stddef.h>
 #include <stdint.h>
 #include <stdlib.h>
@@ -775,6 +781,53 @@ error:
     return NULL;
 }
 
+/* -- the FMUs' logger ---------------------------------------------------------------------------- */
+
+static PyObject *log_dispatch; /* set_logger(dispatch); kept for the life of the process */
+
+static void logger(void *env, const char *instance, int status, const char *category, const char *message, ...) {
+    char small[1024], *text = small;
+    int n = 0;
+    if (message) {
+        va_list ap;
+        va_start(ap, message);
+        n = vsnprintf(small, sizeof small, message, ap);
+        va_end(ap);
+        if (n >= (int)sizeof small && (text = malloc((size_t)n + 1)) != NULL) {
+            va_start(ap, message);
+            vsnprintf(text, (size_t)n + 1, message, ap);
+            va_end(ap);
+        } else if (n >= (int)sizeof small) {
+            text = small; /* no memory for the whole message: its start */
+        }
+    }
+    if (n < 0) text = (char *)message; /* a format vsnprintf refuses: the text as it is */
+    PyGILState_STATE gil = PyGILState_Ensure();
+    if (log_dispatch) {
+        PyObject *r = PyObject_CallFunction(log_dispatch, "nyiyy", (Py_ssize_t)env, instance, status, category,
+                                            message ? text : NULL);
+        if (r) Py_DECREF(r);
+        else PyErr_WriteUnraisable(log_dispatch);
+    }
+    PyGILState_Release(gil);
+    if (text != small && text != message) free(text);
+}
+
+static PyObject *py_set_logger(PyObject *self, PyObject *dispatch) {
+    (void)self;
+    if (!PyCallable_Check(dispatch)) {
+        PyErr_SetString(PyExc_TypeError, "set_logger: dispatch must be callable");
+        return NULL;
+    }
+    Py_XSETREF(log_dispatch, Py_NewRef(dispatch));
+    Py_RETURN_NONE;
+}
+
+static PyObject *py_logger_address(PyObject *self, PyObject *Py_UNUSED(ignored)) {
+    (void)self;
+    return PyLong_FromVoidPtr((void *)logger);
+}
+
 static PyObject *py_ns_to_s(PyObject *self, PyObject *arg) {
     (void)self;
     long long ns = PyLong_AsLongLong(arg);
@@ -839,6 +892,8 @@ static PyTypeObject LoopType = {
 static PyMethodDef module_methods[] = {
     {"ns_to_s", py_ns_to_s, METH_O, "ns / 10**9 as Python's true division rounds it (for the tests)"},
     {"clock_cost", py_clock_cost, METH_NOARGS, "s a timed call costs beyond the call"},
+    {"set_logger", py_set_logger, METH_O, "set_logger(dispatch): where the FMUs' formatted log messages go"},
+    {"logger_address", py_logger_address, METH_NOARGS, "the address of the fmi2CallbackLogger (see steploop.c)"},
     {NULL, NULL, 0, NULL},
 };
 

@@ -17,8 +17,6 @@ from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
 
-from lxml import etree
-
 from .archive import read_bounded
 from . import errors
 from .errors import ArchiveError, Problem, warning
@@ -123,9 +121,11 @@ class SystemStructure:
 
 @lru_cache(maxsize=None)
 def _schema(name: str) -> etree.XMLSchema:
-    import fmpy.ssp
+    from lxml import etree
 
-    return etree.XMLSchema(file=str(Path(fmpy.ssp.__file__).parent / "schema" / name))
+    from .modeldescription import fmpy_folder
+
+    return etree.XMLSchema(file=str(fmpy_folder() / "ssp" / "schema" / name))
 
 
 def schema_problems(tree: etree._ElementTree, xsd: str, where: str) -> list[Problem]:
@@ -139,6 +139,8 @@ def schema_problems(tree: etree._ElementTree, xsd: str, where: str) -> list[Prob
 def parse_xml(path: Path, where: str) -> tuple[etree._ElementTree | None, list[Problem]]:
     """The parsed file, read with a bound (:data:`~dmservo_orchestrator.archive.MAX_XML_BYTES`:
     lxml needs several times a file's size), or None and why not."""
+    from lxml import etree
+
     if not path.is_file():
         return None, [error(where, f"file {path.name} is missing")]
     try:
@@ -196,6 +198,8 @@ def _osp_annotations(element: etree._Element) -> list[etree._Element]:
 
 
 def _parameter_set(node: etree._Element, where_file: str, prefix: str, problems: list[Problem]) -> ParameterSetSpec:
+    from lxml import etree
+
     values = []
     for p in node.findall("ssv:Parameters/ssv:Parameter", NS):
         where = f"{where_file}:{p.sourceline}"
@@ -271,6 +275,8 @@ def _bindings(comp: etree._Element, folder: Path, ssd_name: str, problems: list[
 
 
 def _connectors(elem: etree._Element, where_file: str, problems: list[Problem]) -> dict[str, ConnectorSpec]:
+    from lxml import etree
+
     out: dict[str, ConnectorSpec] = {}
     for c in elem.findall("ssd:Connectors/ssd:Connector", NS):
         where = f"{where_file}:{c.sourceline}"

@@ -108,21 +108,21 @@ def refuse_or_warn(source: str, problems: list[Problem], accept_flawed_fmu: bool
 
 # -- fmpy's findings, sorted into the table ------------------------------------------------------
 _FMPY_CHECKS = (
-    (re.compile(r"^(ERROR|WARNING|FATAL) \(line \d+, column \d+\)"), "fmi.schema"),
-    (re.compile(r"contains a backslash"), "archive"),
-    (re.compile(r"dependencies|ModelStructure|referenced by the continuous state derivative"), "fmi.model-structure"),
-    (re.compile(r"unit .* is not defined"), "fmi.units"),
-    (re.compile(r"illegal (carriage return|line feed|tab) character|is not a legal variable name"), "fmi.variable-names"),
-    (re.compile(r"independent variable must be defined"), "fmi.independent"),
-    (re.compile(r"is not unique|same value reference|has no start value|combination causality|initial=\"calculated\" "
-                r"but provides a start value|causality=\"independent\" but provides|is of type"), "fmi.variables"),
+    (r"^(ERROR|WARNING|FATAL) \(line \d+, column \d+\)", "fmi.schema"),
+    (r"contains a backslash", "archive"),
+    (r"dependencies|ModelStructure|referenced by the continuous state derivative", "fmi.model-structure"),
+    (r"unit .* is not defined", "fmi.units"),
+    (r"illegal (carriage return|line feed|tab) character|is not a legal variable name", "fmi.variable-names"),
+    (r"independent variable must be defined", "fmi.independent"),
+    (r"is not unique|same value reference|has no start value|combination causality|initial=\"calculated\" "
+     r"but provides a start value|causality=\"independent\" but provides|is of type", "fmi.variables"),
 )
 
 
 def fmpy_check(message: str) -> str:
     """The code of the check that fmpy's validation ``message`` reports."""
-    for pattern, code in _FMPY_CHECKS:
-        if pattern.search(message):
+    for pattern, code in _FMPY_CHECKS:  # re caches the compiled patterns: none compiled on a clean run
+        if re.search(pattern, message):
             return code
     return "fmi.other"
 
@@ -133,7 +133,7 @@ def fmpy_check(message: str) -> str:
 # \' , a double quote, and tab, line feed, form feed and carriage return themselves.
 _BNAME = r"(?:[_a-zA-Z][_a-zA-Z0-9]*|'(?:\\'|[_a-zA-Z0-9!#$%&()*+,\-./:;<>=?@\[\]^{}|~ \\\"\t\n\f\r])+')"
 _IDENTIFIER = rf"{_BNAME}(?:\[[0-9]+(?:,[0-9]+)*\])?(?:\.{_BNAME}(?:\[[0-9]+(?:,[0-9]+)*\])?)*"
-_STRUCTURED = re.compile(rf"(?:{_IDENTIFIER}|der\({_IDENTIFIER}(?:,[0-9]+)?\))")
+_STRUCTURED = rf"(?:{_IDENTIFIER}|der\({_IDENTIFIER}(?:,[0-9]+)?\))"
 
 
 def name_problems(md) -> list[str]:
@@ -145,7 +145,7 @@ def name_problems(md) -> list[str]:
                 if char in v.name:
                     found.append(f'Variable "{v.name}" (line {v.sourceline}) contains an illegal {what} character '
                                  f'(U+{ord(char):04X}).')
-        elif not _STRUCTURED.fullmatch(v.name):
+        elif not re.fullmatch(_STRUCTURED, v.name):
             found.append(f'"{v.name}" (line {v.sourceline}) is not a legal variable name for naming convention '
                          '"structured".')
     return found
@@ -160,14 +160,18 @@ def fmi_problems(path: Path | str, where: str) -> list[Problem]:
     what ``fmpy.validation.validate_fmu`` finds, on the bounded description, the names checked by
     :func:`name_problems`), each finding a Problem of its check.  Call it only once the archive
     checks and the bounded read passed (``fmu_problems``)."""
-    from fmpy import read_model_description
-    from fmpy.model_description import ValidationError
-
-    from .modeldescription import model_description_bytes
+    from .modeldescription import model_description_bytes, store, stored
 
     raw = model_description_bytes(path)
     key = hashlib.sha256(raw).digest()
     if key not in _FOUND:
+        kept = stored("fmpy", raw)  # another process's validation of the same description
+        if isinstance(kept, list) and all(isinstance(m, str) for m in kept):
+            _FOUND[key] = tuple(kept)
+    if key not in _FOUND:
+        from fmpy import read_model_description
+        from fmpy.model_description import ValidationError
+
         buffer = io.BytesIO()
         with zipfile.ZipFile(buffer, "w", zipfile.ZIP_STORED) as zf:
             zf.writestr("modelDescription.xml", raw)
@@ -183,6 +187,8 @@ def fmi_problems(path: Path | str, where: str) -> list[Problem]:
         except Exception as exc:  # noqa: BLE001 - fmpy raises bare Exceptions for unreadable descriptions
             found = (f"cannot be validated: {exc}",)
         _FOUND[key] = found
+        if not found or not found[0].startswith("cannot be validated"):  # not what lxml or fmpy lacked here
+            store("fmpy", raw, list(found))
         while len(_FOUND) > 64:
             _FOUND.popitem(last=False)
     _FOUND.move_to_end(key)
