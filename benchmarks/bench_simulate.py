@@ -63,8 +63,47 @@ ONE_STEP_SSP_EMPTY = "dmservo simulate SSP, one step, empty cache"
 BEGIN, END = "<!-- bench_simulate.py begin -->", "<!-- bench_simulate.py end -->"
 
 
+def phases(fmu: str) -> None:
+    """The body of the process that times the phases of a one-step run of ``fmu`` (``--child
+    phases FMU``): prints JSON {phase: s}."""
+    import json
+
+    t = [("start", time.perf_counter())]
+    import numpy  # noqa: F401
+
+    t.append(("import numpy", time.perf_counter()))
+    from dmservo import cli
+    import dmservo_orchestrator.system as system
+    from dmservo_orchestrator import fmu as adapter
+
+    t.append(("import dmservo and its master", time.perf_counter()))
+    checks, instantiate = system.fmu_problems, adapter.FmuComponent.instantiate
+
+    def timed_checks(*a, **k):
+        t.append(("argument parsing, output checks", time.perf_counter()))
+        out = checks(*a, **k)
+        t.append(("validation (the description, fmpy's findings)", time.perf_counter()))
+        return out
+
+    def timed_instantiate(self, *a):
+        t.append(("reading the description, the master's set-up", time.perf_counter()))
+        out = instantiate(self, *a)
+        t.append(("instantiation (extraction, the FMU's binary and Python code)", time.perf_counter()))
+        return out
+    system.fmu_problems, adapter.FmuComponent.instantiate = timed_checks, timed_instantiate
+    try:
+        cli.main(["simulate", fmu, "--stop-time", "0.01", "--step-size", "0.01", "-q",
+                  "--output-file", os.devnull])
+    except SystemExit:
+        pass
+    t.append(("initialization, the step, the result, freeing", time.perf_counter()))
+    print(json.dumps({name: b - a for (_, a), (name, b) in zip(t[:-1], t[1:])}))
+
+
 def child(kind: str, ssp: str) -> None:
     """The body of the libcosim and fmpy processes (``--child KIND SSP``)."""
+    if kind == "phases":
+        return phases(ssp)
     import bench_system
 
     bench_system.STOP = STOP
@@ -232,6 +271,19 @@ def write_share(build_dir: Path, tmp: Path, repeats: int) -> dict[str, list[tupl
     return out
 
 
+def one_step_phases(build_dir: Path, repeats: int) -> dict[str, float]:
+    """{phase: median s} of the one-step run of the plant FMU, each run a fresh process (warm caches)."""
+    import json
+
+    cmd = [sys.executable, str(Path(__file__).resolve()), "--child", "phases",
+           str(build_dir / "fmus" / "DualMotorPlant.fmu")]
+    runs = []
+    for _ in range(repeats):
+        r = subprocess.run(cmd, env=user_env(), capture_output=True, text=True, check=True)
+        runs.append(json.loads(r.stdout.strip().splitlines()[-1]))
+    return {name: med(run[name] for run in runs) for name in runs[0]}
+
+
 def measure(build_dir: Path, repeats: int) -> dict:
     with tempfile.TemporaryDirectory(prefix="dmservo_bench_simulate_") as tmp:
         tmp = Path(tmp)
@@ -243,7 +295,8 @@ def measure(build_dir: Path, repeats: int) -> dict:
             for name, (cmd, env) in cands.items():
                 samples[name].append(timed_process(cmd, env))
         shares = write_share(build_dir, tmp, repeats)
-    return {"processes": samples, "shares": shares}
+        one_step = one_step_phases(build_dir, repeats)
+    return {"processes": samples, "shares": shares, "one_step": one_step}
 
 
 def med(values) -> float:
@@ -271,6 +324,11 @@ def tables(m: dict, repeats: int) -> list[str]:
         s, w = med(a for a, _ in runs), med(b for _, b in runs)
         share[fmt] = med(a / b for a, b in runs)
         out.append(f"| {fmt} | {s:.3f} | {w:.3f} | {share[fmt]:.1%} |")
+    out += ["", "Where a one-step run of the plant FMU alone spends its time (`--child phases`: the same command "
+            "in a fresh process, the clock read between its phases; medians of "
+            f"{repeats}; the interpreter's own start, about `python -c pass`, comes before):", "",
+            "| phase | ms |", "|---|---|"]
+    out += [f"| {name} | {s * 1e3:.1f} |" for name, s in m["one_step"].items()]
     one = wall[ONE_STEP_FMU]
     out += ["", "| target | measured | verdict |", "|---|---|---|",
             f"| {STOP:g} s `{SYSTEM}`, 1 ms, all outputs to CSV, process start included, >= {REAL_TIME_FACTOR:g}x "

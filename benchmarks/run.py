@@ -195,6 +195,32 @@ def compiled_targets(system: dict, plant: dict, kernel_rows: list[str], shell: d
     return out
 
 
+def profile(build_dir: Path, top: int = 12) -> list[str]:
+    """Where the 10 s ``sine_facac`` at 1 ms spends its time, by function (cProfile, one run after a
+    warm-up): the functions of most own time, with their share of the profiled run.  The profiler
+    slows Python functions more than C, so the shares of the FMUs' Python code are upper bounds."""
+    import cProfile
+    import pstats
+
+    from dmservo_orchestrator import simulate
+
+    ssp = build_dir / "ssp" / f"{bench_system.SYSTEM}.ssp"
+    simulate(ssp, stop_time=bench_system.STOP)
+    profiler = cProfile.Profile()
+    profiler.enable()
+    simulate(ssp, stop_time=bench_system.STOP)
+    profiler.disable()
+    stats = pstats.Stats(profiler)
+    total = stats.total_tt
+    rows = sorted(stats.stats.items(), key=lambda kv: -kv[1][2])[:top]
+    out = ["| function (file:line) | calls | own s | share of the profiled run |", "|---|---|---|---|"]
+    for (file, line, name), (_, calls, own, _, _) in rows:
+        where = f"{Path(file).parent.name}/{Path(file).name}:{line}" if file != "~" else "built-in"
+        out.append(f"| `{name}` ({where}) | {calls} | {own:.3f} | {own / total:.0%} |")
+    out.append(f"| (all, profiled) | | {total:.3f} | 100% |")
+    return out
+
+
 def run_memory(build_dir: Path, stop_time: float) -> dict:
     r = subprocess.run([sys.executable, str(HERE / "bench_memory.py"), "--build-dir", str(build_dir),
                         "--stop-time", str(stop_time), "--json"], capture_output=True, text=True, check=True)
@@ -282,6 +308,9 @@ def _suite(args, build_dir: Path) -> list[str]:
 
     out += ["### 9. The compiled-speed targets", ""]
     out += compiled_targets(system, plant, kernel, shell, sweep) + [""]
+    out += ["Where the 10 s `sine_facac` at 1 ms spends its time, by function (`cProfile`, one run after a warm-up; "
+            "the profiler slows Python code more than C, so the shares of Python functions are upper bounds):", ""]
+    out += profile(build_dir) + [""]
     out.append(f"The suite took {time.perf_counter() - t0:.0f} s.")
     out += ["", END]
     load1 = load_average()
