@@ -571,7 +571,8 @@ class Stepper:
         if module is None:
             return None, "it could not be compiled (see the warning above)"
         grid, slots = self.grid, self.slots
-        if max(abs(grid.start_ns), abs(grid.end_ns) + max(s.factor for s in slots) * grid.step_ns) >= _COMPILED_NS:
+        largest = max((s.factor for s in slots), default=1)
+        if max(abs(grid.start_ns), abs(grid.end_ns) + largest * grid.step_ns) >= _COMPILED_NS:
             return None, f"times beyond {_COMPILED_NS} ns"
         specs = []
         for s in slots:

@@ -69,6 +69,7 @@ _ALLOCATE_TYPE = ctypes.CFUNCTYPE(ctypes.c_void_p, ctypes.c_size_t, ctypes.c_siz
 _FREE_TYPE = ctypes.CFUNCTYPE(None, ctypes.c_void_p)
 _STEP_FINISHED_TYPE = ctypes.CFUNCTYPE(None, ctypes.c_void_p, ctypes.c_int)
 _CO_SIMULATION = 1  # fmi2Type
+_VALUE_TYPES = {"Real": ctypes.c_double, "Integer": ctypes.c_int, "Boolean": ctypes.c_int}  # fmi2Real, ...
 
 
 class _CallbackFunctions(ctypes.Structure):
@@ -353,13 +354,12 @@ class FmuComponent:
         """Per FMI type of ``names`` (``direction`` "Get" or "Set"): (type, positions in
         ``names``, value references, buffer, bound function, its ready-made arguments); Strings
         have no buffer nor arguments (their calls convert each time)."""
-        fmi2Real, fmi2Integer, fmi2Boolean, fmi2ValueReference = ctypes.c_double, ctypes.c_int, ctypes.c_int, ctypes.c_uint
         c = self._c
         plans = []
         for t, items in self._groups(names).items():
             idx = [i for i, _ in items]
-            vrs = (fmi2ValueReference * len(items))(*[vr for _, vr in items])
-            ctype = {"Real": fmi2Real, "Integer": fmi2Integer, "Boolean": fmi2Boolean}.get(t)
+            vrs = (ctypes.c_uint * len(items))(*[vr for _, vr in items])  # fmi2ValueReference
+            ctype = _VALUE_TYPES.get(t)
             if ctype is None:
                 plans.append((t, idx, vrs, None, self._string_function(f"fmi2{direction}String"), None))
                 continue
