@@ -21,7 +21,8 @@ STATUS_NAMES = ("OK", "Warning", "Discard", "Error", "Fatal", "Pending")
 OK, WARNING, DISCARD, ERROR, FATAL, PENDING = range(6)
 #: the worst status with which an FMI call has done its work (FMI 2.0: Warning is a success with
 #: a message); a call returning more is a failure, an :class:`FmiCallError`.  The adapter of
-#: ``fmu.py`` holds the only comparisons with it (its status boundary), the C helper gets it from there.
+#: ``fmu.py`` holds the only comparisons with it (its status boundary); the compiled loop gets
+#: it from there.
 WORST_SUCCESS = WARNING
 
 

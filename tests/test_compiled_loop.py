@@ -380,3 +380,30 @@ def test_a_system_of_foreign_style_fmus_is_stepped_alike_by_both_loops(foreign, 
     assert (a.loop, b.loop) == ("compiled", "python")
     assert np.array_equal(a.data, b.data) and a.end == b.end and a.end.component == "counter"
     assert a.order == b.order
+
+
+def test_the_progress_bar_follows_the_compiled_loop(tmp_path, monkeypatch):
+    import io
+
+    from dmservo_orchestrator.observers import ProgressBar
+
+    class Terminal(io.StringIO):
+        def isatty(self) -> bool:
+            return True
+
+    class Watched(ProgressBar):
+        shown: list = []
+
+        def record_rows(self, rows):
+            super().record_rows(rows)
+            self.shown.append(round(self.bar.n, 9) if self.bar is not None else None)
+    monkeypatch.setattr(algorithms, "CHUNK_STEPS", 200)  # blocks of rows, as a long run has them
+    terminal = Terminal()
+    log: list = []
+    components = [CallbackFmu(b, tmp_path) for b in _system(log)]
+    result = Master(components, LINKS, stop_time=2.0, step_size=0.001, loop="compiled",
+                    observers=[Watched(terminal, delay=0.0)]).run()
+    assert result.loop == "compiled"
+    assert "simulated" in terminal.getvalue() and "2.000 s" in terminal.getvalue()
+    # the bar moved block after block (about 500 updates a run: at each block's last row), to the end
+    assert Watched.shown == [round(0.2 * k, 9) for k in range(1, 11)]
