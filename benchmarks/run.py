@@ -333,7 +333,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=5, help="runs per figure (median); at least 5 for the record")
     ap.add_argument("--write", action="store_true", help=f"write the tables into {DOC.relative_to(REPO)}")
-    ap.add_argument("--quick", action="store_true", help="3 repeats, a 10-minute memory run, no numba start-up times")
+    ap.add_argument("--quick", action="store_true", help="3 repeats, a 10-minute memory run, no compile times, 80 sweep runs")
     ap.add_argument("--build-dir", type=Path, help="use these built FMUs and SSPs (default: build into a temporary folder)")
     ap.add_argument("--libcosim-thread-pool", action="store_true",
                     help="also run libcosim with its default thread pool (slow: about 20x, docs/other-tools.md)")
