@@ -2,22 +2,22 @@
 of one FMI 2.0 co-simulation FMU instance.
 
 It extracts the FMU (safely) into a temporary folder of its own, loads its binary with ctypes as
-fmpy's ``FMU2Slave`` does (fmpy provides the FMI types and the logger proxy; the variables come
-from :mod:`~dmservo_orchestrator.modeldescription`), and calls it: instantiate, set and get
-values, do_step, terminate, free.  It raises :class:`~dmservo_orchestrator.errors.FmiCallError`
+fmpy's ``FMU2Slave`` does (with FMI 2.0's callback types declared here, as fmpy declares them, so
+that a run need not import fmpy; the variables come from
+:mod:`~dmservo_orchestrator.modeldescription`), and calls it: instantiate, set and get values,
+do_step, terminate, free.  It raises :class:`~dmservo_orchestrator.errors.FmiCallError`
 for a status worse than Warning; the master turns that into a
 :class:`~dmservo_orchestrator.errors.SimulationError` with the time.
 
 Reading and writing values goes through pre-built accessors (:meth:`FmuComponent.getter`,
-:meth:`FmuComponent.setter`) because they run every step.  The calls of the steps
-(``fmi2DoStep``, ``fmi2GetReal``, ``fmi2SetReal``) go through the C helper of
-:mod:`~dmservo_orchestrator.accel` (one ``Call`` object per function, instance and value
-references: no ctypes, no Python frame); without it, and for Integer, Boolean and String
-values, through ctypes prototypes of the adapter's own with ready-made arguments and the status
-checked inline (fmpy's checked wrapper and ctypes' typed-pointer conversion cost more than the
-call itself: ``docs/benchmarks.md``).  For an FMU that hosts Python (a pythonfmu-style FMU: it
-ships ``resources/slavemodule.txt``) these calls keep the GIL, which the FMU takes at once
-anyway; other FMUs are called with the GIL released, as fmpy does.
+:meth:`FmuComponent.setter`): ctypes prototypes of the adapter's own with ready-made arguments
+and the status checked inline (fmpy's checked wrapper and ctypes' typed-pointer conversion cost
+more than the call itself: ``docs/benchmarks.md``).  The steps of a run do not go through them
+where the master's compiled loop can take the FMU (:meth:`FmuComponent.compiled_slot`: the
+addresses of its functions, the value references by type, what a failed call raises).  For an
+FMU that hosts Python (a pythonfmu-style FMU: it ships ``resources/slavemodule.txt``) these
+calls keep the GIL, which the FMU takes at once anyway; other FMUs are called with the GIL
+released, as fmpy does.
 
 The status boundary.  Every status the FMU's functions return is judged in this module, by one
 rule (:data:`~dmservo_orchestrator.errors.WORST_SUCCESS`: OK and Warning are success), and every
@@ -25,7 +25,7 @@ failure is raised by :meth:`FmuComponent._failed` as an ``FmiCallError`` (fmi2Do
 from an FMU that reports fmi2Terminated as a ``SimulationEnded``: the legal end), which also keeps the
 worst status (FMI 2.0 forbids fmi2Terminate after Error and fmi2FreeInstance after Fatal).  The
 calls of the steps compare inline (``status > WORST_SUCCESS``: a checking function would add a
-Python frame, about as costly as the call); the C helper is given the same threshold and
+Python frame, about as costly as the call); the compiled loop is given the same threshold and
 reports through :meth:`FmuComponent._raiser`; every other call goes through
 :meth:`FmuComponent._check`.
 """
@@ -33,18 +33,20 @@ from __future__ import annotations
 
 import collections
 import ctypes
+import functools
 import itertools
 import logging
 import math
 import operator
 import os
 import shutil
+import sys
 import tempfile
 import weakref
 from pathlib import Path
 from typing import Callable, Sequence
 
-from . import accel
+from . import compiled
 from .archive import safe_extract
 from .errors import DISCARD, ERROR, FATAL, WARNING, WORST_SUCCESS, FmiCallError, SimulationEnded
 from .modeldescription import ModelInfo, Value, integer_range_problem, read_model_info
@@ -52,12 +54,51 @@ from .modeldescription import ModelInfo, Value, integer_range_problem, read_mode
 LOG = logging.getLogger("dmservo_orchestrator.fmu")
 
 
-# fmpy's logger proxy (it formats the printf-style messages) keeps ONE Python logger for the whole
-# process: the last one registered.  So there is one logger, and each instance's
+# One logger for the process (the compiled loop's C function, which formats the printf-style
+# messages, or fmpy's proxy, which keeps the last Python logger registered): each instance's
 # componentEnvironment is a key that routes its messages back to its adapter.
 _INSTANCES: "weakref.WeakValueDictionary[int, FmuComponent]" = weakref.WeakValueDictionary()
 _KEYS = itertools.count(1)
-_DISPATCH = None
+_DISPATCH: list = []  # [(the fmi2CallbackLogger, whether it formats the messages itself)]
+
+# FMI 2.0's callback types (fmi2FunctionTypes.h) as fmpy.fmi2 declares them: declared here, since
+# importing fmpy (numpy, attrs, its simulation module) costs the start of a run 30-40 ms
+_LOGGER_TYPE = ctypes.CFUNCTYPE(None, ctypes.c_void_p, ctypes.c_char_p, ctypes.c_int, ctypes.c_char_p,
+                                ctypes.c_char_p)
+_ALLOCATE_TYPE = ctypes.CFUNCTYPE(ctypes.c_void_p, ctypes.c_size_t, ctypes.c_size_t)
+_FREE_TYPE = ctypes.CFUNCTYPE(None, ctypes.c_void_p)
+_STEP_FINISHED_TYPE = ctypes.CFUNCTYPE(None, ctypes.c_void_p, ctypes.c_int)
+_CO_SIMULATION = 1  # fmi2Type
+_VALUE_TYPES = {"Real": ctypes.c_double, "Integer": ctypes.c_int, "Boolean": ctypes.c_int}  # fmi2Real, ...
+
+
+class _CallbackFunctions(ctypes.Structure):
+    _fields_ = [("logger", _LOGGER_TYPE), ("allocateMemory", _ALLOCATE_TYPE), ("freeMemory", _FREE_TYPE),
+                ("stepFinished", _STEP_FINISHED_TYPE), ("componentEnvironment", ctypes.c_void_p)]
+
+
+@functools.lru_cache(maxsize=None)
+def _platform() -> tuple[str, str]:
+    """(the folder of ``binaries/``, the library suffix) of FMI 2.0 on this machine, as fmpy names
+    them."""
+    for prefix, system, suffix in (("win", "win", ".dll"), ("linux", "linux", ".so"), ("darwin", "darwin", ".dylib")):
+        if sys.platform.startswith(prefix):
+            return system + ("64" if sys.maxsize > 2 ** 32 else "32"), suffix
+    raise FmiCallError("loading the binary", FATAL, f"no FMI 2.0 platform for {sys.platform}")
+
+
+@functools.lru_cache(maxsize=None)
+def _c_library():
+    """(calloc, free, dlclose) of this process's C library, for the FMUs' memory callbacks and
+    for unloading; fmpy's on Windows."""
+    if sys.platform.startswith("win"):
+        import fmpy
+
+        return fmpy.calloc, fmpy.free, fmpy.freeLibrary
+    libc = ctypes.CDLL(None)
+    dlclose = libc.dlclose
+    dlclose.argtypes = [ctypes.c_void_p]
+    return ctypes.cast(libc.calloc, _ALLOCATE_TYPE), ctypes.cast(libc.free, _FREE_TYPE), dlclose
 
 
 def _dispatch(env, instance_name, status, category, message) -> None:
@@ -69,13 +110,17 @@ def _dispatch(env, instance_name, status, category, message) -> None:
                     (message or b"").decode("utf-8", "replace"))
 
 
-def _logger():
-    global _DISPATCH
-    if _DISPATCH is None:
-        from fmpy.fmi2 import fmi2CallbackLoggerTYPE
-
-        _DISPATCH = fmi2CallbackLoggerTYPE(_dispatch)
-    return _DISPATCH
+def _logger() -> tuple:
+    """(the fmi2CallbackLogger of every instance, whether it formats the messages): the compiled
+    loop's C function where it is built, else a ctypes callback that fmpy's proxy formats for."""
+    if not _DISPATCH:
+        module = compiled.load()
+        if module is not None:
+            module.set_logger(_dispatch)
+            _DISPATCH.append((_LOGGER_TYPE(module.logger_address()), True))
+        else:
+            _DISPATCH.append((_LOGGER_TYPE(_dispatch), False))
+    return _DISPATCH[0]
 
 
 # The hot-path calls.  fmi2DoStep is typed (ctypes converts the two floats); the value accessors
@@ -91,8 +136,8 @@ class FmuComponent:
     """A :class:`~dmservo_orchestrator.components.Component` for an FMI 2.0 co-simulation FMU: one instance of the FMU at ``fmu_path``.
 
     The FMU is extracted (safely) into a temporary folder of its own, removed by :meth:`free`; its
-    binary is loaded and called through ctypes, the calls of the steps through the C helper of
-    :mod:`~dmservo_orchestrator.accel` when it is available (see the module doc).
+    binary is loaded and called through ctypes, the steps by the master's compiled loop where it
+    runs (see the module doc).
     Logging is switched on so that the FMU's error messages reach :meth:`last_log_message`
     (pythonfmu sends them only then); messages at Warning and above also go to the Python
     logger ``dmservo_orchestrator.fmu``.
@@ -175,14 +220,15 @@ class FmuComponent:
         if status > WORST_SUCCESS:
             raise self._failed(function, status)
 
-    def _raiser(self, function: str) -> Callable[[int | None], None]:
-        """What the C helper calls on a failed call (a status, or None for values it could not
-        pass): raises the FmiCallError.  A weak reference: the helper's objects do not take part
-        in garbage collection, so they must not close a cycle back to this component."""
+    def _raiser(self) -> Callable[[str, int], None]:
+        """What the compiled loop calls on a failed call (the function's name and its status):
+        raises the FmiCallError (a SimulationEnded for fmi2DoStep's end).  A weak reference: the
+        loop does not take part in garbage collection, so it must not close a cycle back to this
+        component."""
         me = weakref.ref(self)
 
-        def fail(status: int | None) -> None:
-            raise me()._failed(function, status) if status is not None else me()._not_passed(function)
+        def fail(function: str, status: int) -> None:
+            raise me()._failed(function, status)
         return fail
 
     # -- the binary ------------------------------------------------------------------------------
@@ -192,14 +238,6 @@ class FmuComponent:
         except AttributeError:
             raise FmiCallError("loading the binary", FATAL,
                                f"the shared library of {self.info.model_identifier} has no function {function}") from None
-
-    def _helper_call(self, kind: str, function: str, vrs) -> Callable | None:
-        """A ``_fmicall.Call`` of ``function`` (see accel.py), or None without the helper."""
-        helper = accel.load()
-        if helper is None:
-            return None
-        return helper.Call(getattr(helper, kind), self._address(function), self._c, vrs, not self._hosts_python,
-                           WORST_SUCCESS, self._raiser(function))
 
     def _bind(self, function: str, signature: tuple) -> Callable:
         """The FMU's ``function`` as a ctypes prototype of ``signature`` (restype first; see the
@@ -215,9 +253,8 @@ class FmuComponent:
         """Load ``binaries/<platform>/<modelIdentifier><ext>`` as fmpy's FMU2Slave does (from its
         own folder, where some libraries find their dependencies), without FMU2Slave's
         introspection of every FMI function on each instance (about 1.5 ms)."""
-        import fmpy
-
-        path = self._unzipdir / "binaries" / fmpy.platform / (self.info.model_identifier + fmpy.sharedLibraryExtension)
+        platform, suffix = _platform()
+        path = self._unzipdir / "binaries" / platform / (self.info.model_identifier + suffix)
         if not path.is_file():
             raise FmiCallError("loading the binary", FATAL, f"Cannot find shared library {path}.")
         cwd = os.getcwd()
@@ -231,50 +268,40 @@ class FmuComponent:
         self._hosts_python = (self._unzipdir / "resources" / "slavemodule.txt").is_file()
 
     def _unload_binary(self) -> None:
-        import fmpy
-
-        fmpy.freeLibrary(self._dll._handle)  # as fmpy's freeInstance does
+        _c_library()[2](self._dll._handle)  # as fmpy's freeInstance does
 
     # -- life cycle --------------------------------------------------------------------------------
     def instantiate(self, start_time: float, stop_time: float | None) -> None:
-        from fmpy.fmi2 import (
-            fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE, fmi2CallbackFunctions, fmi2CoSimulation,
-        )
-        from fmpy.fmi1 import calloc, free
-
         self._unzipdir = Path(tempfile.mkdtemp(prefix=f"dmservo_fmu_{self.name}_"))
         safe_extract(self.fmu_path, self._unzipdir)
         self._load_binary()
         c_int, c_void_p, c_double, c_char_p = ctypes.c_int, ctypes.c_void_p, ctypes.c_double, ctypes.c_char_p
         fmi2_instantiate = self._bind("fmi2Instantiate", (c_void_p, c_char_p, c_int, c_char_p, c_char_p,
-                                                          ctypes.POINTER(fmi2CallbackFunctions), c_int, c_int))
+                                                          ctypes.POINTER(_CallbackFunctions), c_int, c_int))
         self._free_instance = self._bind("fmi2FreeInstance", (None, c_void_p))
         setup = self._bind("fmi2SetupExperiment", (c_int, c_void_p, c_int, c_double, c_double, c_int, c_double))
         self._mode_calls = {name: self._bind(name, (c_int, c_void_p)) for name in (
             "fmi2EnterInitializationMode", "fmi2ExitInitializationMode", "fmi2Terminate")}
         self._do_step = self._bind("fmi2DoStep", _SIG_DO_STEP)
-        callbacks = fmi2CallbackFunctions()
-        callbacks.logger = _logger()
+        callbacks = _CallbackFunctions()
+        callbacks.logger, formats = _logger()
         callbacks.componentEnvironment = self._key
-        callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
-        callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
-        try:
-            from fmpy.logging import addLoggerProxy  # formats the printf-style varargs for us
+        callbacks.allocateMemory, callbacks.freeMemory, _ = _c_library()
+        if not formats:
+            try:
+                from fmpy.logging import addLoggerProxy  # formats the printf-style varargs for us
 
-            addLoggerProxy(ctypes.byref(callbacks))
-        except Exception:  # noqa: BLE001 - without the proxy messages are unformatted, not lost
-            pass
+                addLoggerProxy(ctypes.byref(callbacks))
+            except Exception:  # noqa: BLE001 - without the proxy messages are unformatted, not lost
+                pass
         self._callbacks = callbacks  # keep the ctypes callbacks alive as long as the instance
         resources = Path(self._unzipdir, "resources").as_uri()  # as fmpy passes it
-        self._c = fmi2_instantiate(self.name.encode("utf-8"), fmi2CoSimulation, self.info.guid.encode("utf-8"),
+        self._c = fmi2_instantiate(self.name.encode("utf-8"), _CO_SIMULATION, self.info.guid.encode("utf-8"),
                                    resources.encode("utf-8"), ctypes.byref(callbacks), 0, 1)
         if not self._c:
             raise FmiCallError("fmi2Instantiate", FATAL, "Failed to instantiate model")
         self._instantiated = True
         self._cp = ctypes.c_void_p(self._c)  # ready-made arguments: ctypes passes them as they are
-        fast = self._helper_call("DO_STEP", "fmi2DoStep", None)
-        if fast is not None:  # the master looks up do_step once: it finds the helper, not the method
-            self.do_step = fast
         self._check("fmi2SetupExperiment", setup(self._cp, 0, 0.0, float(start_time), int(stop_time is not None),
                                                  0.0 if stop_time is None else float(stop_time)))
 
@@ -303,7 +330,6 @@ class FmuComponent:
                 self._unload_binary()
         finally:
             self._instantiated = False
-            self.__dict__.pop("do_step", None)
             if self._unzipdir is not None:
                 shutil.rmtree(self._unzipdir, ignore_errors=True)
                 self._unzipdir = None
@@ -328,14 +354,12 @@ class FmuComponent:
         """Per FMI type of ``names`` (``direction`` "Get" or "Set"): (type, positions in
         ``names``, value references, buffer, bound function, its ready-made arguments); Strings
         have no buffer nor arguments (their calls convert each time)."""
-        from fmpy.fmi2 import fmi2Boolean, fmi2Integer, fmi2Real, fmi2ValueReference
-
         c = self._c
         plans = []
         for t, items in self._groups(names).items():
             idx = [i for i, _ in items]
-            vrs = (fmi2ValueReference * len(items))(*[vr for _, vr in items])
-            ctype = {"Real": fmi2Real, "Integer": fmi2Integer, "Boolean": fmi2Boolean}.get(t)
+            vrs = (ctypes.c_uint * len(items))(*[vr for _, vr in items])  # fmi2ValueReference
+            ctype = _VALUE_TYPES.get(t)
             if ctype is None:
                 plans.append((t, idx, vrs, None, self._string_function(f"fmi2{direction}String"), None))
                 continue
@@ -367,15 +391,13 @@ class FmuComponent:
 
     def _mixed_getter(self, plans, n: int) -> Callable[[], list[Value]]:
         """A getter of Reals, Integers and Booleans (the controller's outputs hold n_samples and
-        saturated among its Reals): one call per type through the C helper where it is loaded
-        (else its bound ctypes call), merged into the outputs' order by one precomputed
-        permutation; a getter of one type in order is that call alone."""
+        saturated among its Reals): one bound call per type, merged into the outputs' order by one
+        precomputed permutation; a getter of one type in order is that call alone."""
+        if n == 0:
+            return list
         readers, order = [], []
         for t, idx, vrs, buf, function, addresses in plans:
-            read = self._helper_call(f"GET_{t.upper()}", f"fmi2Get{t}", list(vrs))
-            if read is None:
-                read = self._typed_reader(f"fmi2Get{t}", function, addresses, buf, t == "Boolean")
-            readers.append(read)
+            readers.append(self._typed_reader(f"fmi2Get{t}", function, addresses, buf, t == "Boolean"))
             order += idx
         if len(readers) == 1 and order == list(range(n)):  # one type in order: the hot path of all Reals
             return readers[0]
@@ -416,9 +438,6 @@ class FmuComponent:
 
         if len(plans) == 1 and plans[0][0] == "Real":  # the hot path: all Reals
             _, _, vrs, buf, set_real, (cp, _, size, _) = plans[0]
-            fast = self._helper_call("SET_REAL", "fmi2SetReal", list(vrs))
-            if fast is not None:
-                return fast
 
             def set_reals(values: Sequence[Value]) -> None:
                 try:
@@ -448,3 +467,44 @@ class FmuComponent:
                     raise self._not_passed(f"fmi2Set{t}") from None
                 self._check(f"fmi2Set{t}", function(*addresses))
         return set_
+
+    # -- the master's compiled loop ---------------------------------------------------------------
+    def compiled_slot(self, in_names: Sequence[str], out_names: Sequence[str], through: Sequence[int]) -> dict | None:
+        """What the compiled loop (``steploop.c``) needs to step this instance with ``in_names``
+        set and ``out_names`` read (``through``: positions in ``out_names`` read before the step):
+        the instance and fmi2DoStep addresses, whether the GIL is released, per FMI type the
+        function address, value references and positions, the kind of each output, and
+        ``on_failure(function, status)``, which raises what the adapter's own calls raise.  None
+        where the loop cannot take it: not instantiated, a String among the values, or a
+        ``do_step`` that is not the FMU's (replaced on the instance or in a subclass)."""
+        if not self._instantiated or "do_step" in self.__dict__ or type(self).do_step is not FmuComponent.do_step:
+            return None
+        sets = self._compiled_calls(in_names, "Set")
+        gets = self._compiled_calls(out_names, "Get")
+        throughs = self._compiled_calls([out_names[p] for p in through], "Get")
+        if sets is None or gets is None or throughs is None:
+            return None
+        throughs = [(kind, fn, name, vrs, [through[p] for p in pos]) for kind, fn, name, vrs, pos in throughs]
+        kinds = [0] * len(out_names)
+        for kind, _, _, _, pos in gets:
+            for p in pos:
+                kinds[p] = kind
+        return {"instance": self._c, "do_step": self._address("fmi2DoStep"), "release_gil": not self._hosts_python,
+                "sets": sets, "gets": gets, "throughs": throughs, "kinds": kinds, "on_failure": self._raiser()}
+
+    def _compiled_calls(self, names: Sequence[str], direction: str) -> list[tuple] | None:
+        """Per FMI type of ``names``: (kind, address of fmi2<direction><Type>, its name, value
+        references, positions in ``names``) for the compiled loop; None if a String is among them."""
+        out = []
+        for t, items in self._groups(names).items():
+            kind = COMPILED_KINDS.get(t)
+            if kind is None:
+                return None
+            function = f"fmi2{direction}{t}"
+            out.append((kind, self._address(function), function, [vr for _, vr in items], [i for i, _ in items]))
+        return out
+
+
+#: the value kinds of the compiled loop (steploop.c): a Real, an fmi2Integer (also an
+#: Enumeration), an fmi2Boolean
+COMPILED_KINDS = {"Real": 0, "Integer": 1, "Boolean": 2}
