@@ -64,7 +64,7 @@ def run_pure(h):
     t0 = time.perf_counter()
     for k in range(len(u)):
         integ.advance((k + 1) * h, u[k], td[k])
-        theta[k] = integ._x[THM]
+        theta[k] = integ.state(THM)
     el = (time.perf_counter() - t0) / len(u)
     return el, _at_hold_instants(theta, h)
 

@@ -2,8 +2,8 @@
 
 Caches hold code that is later run: the private copies the compiled models are loaded from
 (``dmservo_fmu_common.compiled``), the models ``dmservo build`` compiled ahead of time and puts
-into the FMUs (``dmservo/aot.py``) and the master's C helper (``dmservo_orchestrator.accel``),
-all shared libraries.  Anyone who can write into such a folder can make this user run their code.  The candidates, first
+into the FMUs (``dmservo/aot.py``) and the master's compiled stepping loop
+(``dmservo_orchestrator.compiled``), all shared libraries.  Anyone who can write into such a folder can make this user run their code.  The candidates, first
 choice first (:func:`cache_roots`):
 
 1. ``$DMSERVO_CACHE_DIR``,
@@ -32,8 +32,8 @@ What is refused for trust (another owner, writable by others, a link) is logged 
 at debug level, and the next candidate is tried.  When none is usable, :func:`cache_folder`
 returns None and its caller says at warning level what it does instead.  The callers also check
 what they load: a compiled model is loaded only from a private copy of bytes whose SHA-256 its
-build recorded (never a file found in the folder), the build's compiled models and the C helper
-only if their SHA-256 matches the one recorded when they were compiled.
+build recorded (never a file found in the folder), the build's compiled models and the master's
+compiled loop only if their SHA-256 matches the one recorded when they were compiled.
 
 This module ships inside the FMUs (``dmservo_fmu_common.compiled`` uses it) and is imported by the master too:
 standard library only.
