@@ -49,8 +49,11 @@ print(json.dumps({"first": first.data["theta_m"].tolist(), "second": second.data
 
 def test_a_later_instance_does_not_read_the_kernel_from_the_first_ones_folder(built_fmus, tmp_path):
     marker = tmp_path / "planted-kernel-ran"
+    scratch = tmp_path / "tmp"  # the extractions and the planted folder stay in this test's folder
+    scratch.mkdir()
     r = subprocess.run([sys.executable, "-c", _TWO_RUNS, str(built_fmus["DualMotorPlant"]), str(marker)],
-                       capture_output=True, text=True, timeout=600, cwd=tmp_path)
+                       capture_output=True, text=True, timeout=600, cwd=tmp_path,
+                       env={**os.environ, "TMPDIR": str(scratch)})
     assert not marker.exists(), "the kernel planted in the first instance's folder ran"
     assert r.returncode == 0, r.stderr
     runs = json.loads(r.stdout.splitlines()[-1])
