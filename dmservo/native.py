@@ -52,8 +52,9 @@ SLAVE_LOADER_SOURCE = NATIVE_DIR / "slave_loader.py"
 FLAGS = ("-O2", "-shared", "-fPIC", "-std=c99", "-Wall", "-Wextra", "-Werror", "-fvisibility=hidden",
          "-Wl,-Bsymbolic")
 PY_VERSION = f"{sys.version_info.major}.{sys.version_info.minor}"
-LOADER_FLAGS = ("-O2", "-shared", "-fPIC", "-std=c99", "-Wall", "-Wextra", "-Werror", "-fvisibility=hidden",
-                f'-DDMSERVO_PY_VERSION="{PY_VERSION}"')
+#: no Python version is compiled into either library: the wrapper uses the stable ABI of CPython 3.9
+#: (``Py_LIMITED_API`` in the C file) and the loader takes any libpython from 3.9 on
+LOADER_FLAGS = ("-O2", "-shared", "-fPIC", "-std=c99", "-Wall", "-Wextra", "-Werror", "-fvisibility=hidden")
 LOADER_LIBS = ("-ldl", "-pthread")
 _FMI2_HEADERS = ("fmi2Functions.h", "fmi2FunctionTypes.h", "fmi2TypesPlatform.h")
 

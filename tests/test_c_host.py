@@ -112,9 +112,9 @@ def test_no_python_found_is_one_message_with_what_was_searched_and_what_to_insta
     r = run_host(host, fmu_dir, "ServoScenario", 0.01, 1, None, [], [],
                  bare_environment(DMSERVO_LIBPYTHON=str(missing)))
     assert r.returncode == 5, r.stderr  # fmi2Instantiate returned NULL
-    assert "no usable Python 3.11 was found. Searched:" in r.stderr, r.stderr
+    assert "no usable Python (CPython 3.9 or newer, with its shared library) was found. Searched:" in r.stderr, r.stderr
     assert f"DMSERVO_LIBPYTHON: {missing}: no such file" in r.stderr, r.stderr
-    assert "apt-get install libpython3.11" in r.stderr and "the FMU brings every package it needs" in r.stderr
+    assert "apt-get install libpython3.X for the python3.X installed" in r.stderr and "the FMU brings every package it needs" in r.stderr
 
 
 def test_a_python_with_nothing_installed_runs_the_plant(host, cases, tmp_path):

@@ -140,9 +140,9 @@ def test_a_library_that_is_no_libpython_keeps_the_search_list(host, cases, tmp_p
     fmu_dir, _ = cases["ServoScenario"]
     r = _scenario_run(host, fmu_dir, bare_environment(DMSERVO_LIBPYTHON=libm))
     assert r.returncode == 5, r.stderr
-    assert "no usable Python 3.11 was found. Searched:" in r.stderr, r.stderr
+    assert "no usable Python (CPython 3.9 or newer, with its shared library) was found. Searched:" in r.stderr, r.stderr
     assert f"DMSERVO_LIBPYTHON: {libm} is not a libpython (it has no Py_GetVersion)" in r.stderr, r.stderr
-    assert "apt-get install libpython3.11" in r.stderr
+    assert "apt-get install libpython3.X for the python3.X installed" in r.stderr
 
 
 def test_a_wrapper_that_does_not_load_is_named_not_taken_for_a_missing_python(host, cases, tmp_path):

@@ -9,19 +9,24 @@
  * the first fmi2Instantiate it loads libpython with RTLD_GLOBAL when the process has none, and
  * only then the wrapper, whose Python symbols then resolve.
  *
+ * Which Python: any CPython 3.9 or newer with the GIL. The wrapper and the compiled models use only
+ * the stable ABI of 3.9 (abi3), so no version is compiled in here; a Python host's interpreter is
+ * checked (Py_GetVersion) and an older one refused with both versions named.
+ *
  * Where libpython comes from (the first that loads wins; fmus/common/README.md):
- *   0. the process already has Python (a Python host, or libpython preloaded): it is used (a
- *      preloaded libpython that is the build's, see 3, starts as the build's python);
+ *   0. the process already has Python (a Python host, or libpython preloaded): it is used if it is
+ *      3.9 or newer (a preloaded libpython that is the build's, see 3, starts as the build's python);
  *   1. DMSERVO_LIBPYTHON=<path of libpython3.X.so>, with DMSERVO_PYTHON=<python executable>
  *      naming the interpreter to start as (its venv's packages), if set;
- *   2. DMSERVO_PYTHON=<python3.X executable>: the libpython of its installation;
+ *   2. DMSERVO_PYTHON=<python executable>: the libpython of its installation;
  *   3. the Python the FMU was built with, recorded by dmservo build in fmi2_python.txt next to
- *      this library (executable, libpython, prefix);
- *   4. python3.X on PATH, then /usr/local/bin, /usr/bin: the libpython of its installation;
- *   5. libpython3.X.so.1.0 in /usr/local/lib, /usr/lib/x86_64-linux-gnu, /usr/lib64, /usr/lib.
- * An override (1, 2) that does not load is an error, not a reason to try the others. When
- * nothing loads, fmi2Instantiate logs every place searched and what to install, and returns NULL.
- * A library is made global only once it is a libpython of that version (Py_GetVersion).
+ *      this library (version, executable, libpython, prefix);
+ *   4. python3.X (X >= 9) on PATH, then in /usr/local/bin, /usr/bin: the libpython of its installation;
+ *   5. libpython3.X.so.1.0 (X >= 9) in /usr/local/lib, /usr/lib/x86_64-linux-gnu, /usr/lib64, /usr/lib.
+ * In 4 and 5 the build's version (the record's version=) comes first, then the newest, then the
+ * order of the places. An override (1, 2) that does not load is an error, not a reason to try the
+ * others. When nothing loads, fmi2Instantiate logs every place searched and what to install, and
+ * returns NULL. A library is made global only once it is a libpython of 3.9 or newer (Py_GetVersion).
  *
  * Trust (3-5; the overrides are the user's own choice): the record travels with the FMU to other
  * machines, where its paths may not exist, or may have been created by someone else; and whatever
@@ -41,15 +46,15 @@
  * more wrapper per load.
  *
  * Which interpreter starts: the wrapper starts Python as if it were the chosen executable
- * (PyConfig.executable), so a virtual environment's python brings its site-packages exactly as
+ * (Py_SetProgramName), so a virtual environment's python brings its site-packages exactly as
  * when it runs a script; PYTHONHOME and PYTHONPATH, when set, still apply as usual.
  *
- * Build (done by dmservo.native.compile_loader; X.Y is the Python the wrapper was built for):
+ * Build (done by dmservo.native.compile_loader):
  *     gcc -O2 -shared -fPIC -std=c99 -Wall -Wextra -Werror -fvisibility=hidden \
- *         -DDMSERVO_PY_VERSION='"X.Y"' -DDMSERVO_WRAPPER_ID='"<id>"' -I<fmpy>/c-code fmi2_loader.c \
- *         -o fmi2_loader.so -ldl -pthread
+ *         -DDMSERVO_WRAPPER_ID='"<id>"' -I<fmpy>/c-code fmi2_loader.c -o fmi2_loader.so -ldl -pthread
  */
 #define _GNU_SOURCE /* dladdr, realpath */
+#include <dirent.h>
 #include <dlfcn.h>
 #include <errno.h>
 #include <limits.h>
@@ -65,14 +70,13 @@
 
 #include "fmi2Functions.h"
 
-#ifndef DMSERVO_PY_VERSION
-#error "compile with -DDMSERVO_PY_VERSION='\"3.11\"' (the Python the wrapper was built for)"
-#endif
 #ifndef DMSERVO_WRAPPER_ID
 #error "compile with -DDMSERVO_WRAPPER_ID='\"<id>\"' (dmservo/native.py: the wrapper's identity)"
 #endif
-#define LIBPYTHON "libpython" DMSERVO_PY_VERSION ".so.1.0"
-#define PYTHON_EXE "python" DMSERVO_PY_VERSION
+/* the oldest CPython whose stable ABI the wrapper and the compiled models are built for (3.9) */
+#define MIN_MINOR 9
+#define MIN_VERSION "3.9"
+#define WANTED "CPython " MIN_VERSION " or newer"
 #define WRAPPER_FILE "fmi2_python.so"
 #define RECORD_FILE "fmi2_python.txt"
 
@@ -101,7 +105,10 @@ static int no_python;         /* the last attempt failed because no usable Pytho
 
 typedef struct {
     char executable[PATH_MAX], libpython[PATH_MAX], prefix[PATH_MAX];
+    int minor; /* the record's version=3.<minor>, else 0 */
 } Python;
+static char loaded_version[64]; /* the Py_GetVersion of the libpython loaded here, for the log */
+static char loaded_from[PATH_MAX + 96]; /* "loaded Python <version> from <libpython> (<how found>)" */
 
 static void add(char *buf, size_t n, const char *fmt, ...) __attribute__((format(printf, 3, 4)));
 static void add(char *buf, size_t n, const char *fmt, ...) {
@@ -195,18 +202,55 @@ static void refuse(const char *what, const char *why) {
     add(notes, sizeof notes, "%snot using %s: %s", notes[0] ? "; " : "", what, why);
 }
 
-/* The libpython of the installation the executable exe belongs to: <prefix>/lib[/<multiarch>|64]. */
+/* N of the name "<head>3.N<tail>" with N >= MIN_MINOR (python3.12, libpython3.12.so.1.0), else -1:
+ * a free-threaded build (python3.13t) or anything else does not match. */
+static int minor_of(const char *name, const char *head, const char *tail) {
+    size_t h = strlen(head);
+    const char *p;
+    long n;
+    char *end;
+    if (strncmp(name, head, h) || strncmp(name + h, "3.", 2)) return -1;
+    p = name + h + 2;
+    if (*p < '0' || *p > '9') return -1;
+    n = strtol(p, &end, 10);
+    return (strcmp(end, tail) == 0 && n >= MIN_MINOR && n < 1000) ? (int)n : -1;
+}
+
+/* The newest libpython3.N.so.1.0 (N >= MIN_MINOR, or exactly `want` if > 0) in folder, into out. */
+static int newest_libpython(const char *folder, int want, char *out) {
+    DIR *d = opendir(folder);
+    struct dirent *e;
+    int best = -1;
+    if (!d) return 0;
+    while ((e = readdir(d))) {
+        int n = minor_of(e->d_name, "libpython", ".so.1.0");
+        if (n > best && (want <= 0 || n == want)) {
+            char p[PATH_MAX];
+            if (snprintf(p, sizeof p, "%s/%s", folder, e->d_name) < (int)sizeof p && is_file(p)) {
+                best = n;
+                set(out, p);
+            }
+        }
+    }
+    closedir(d);
+    return best >= 0;
+}
+
+/* The libpython of the installation the executable exe belongs to: <prefix>/lib[/<multiarch>|64],
+ * of the version its name says (python3.N, links resolved), else the newest there. */
 static int libpython_of(const char *exe, Python *py) {
     static const char *const LIBDIRS[] = {"lib", "lib/x86_64-linux-gnu", "lib64"};
-    char real[PATH_MAX], *slash;
+    char real[PATH_MAX], folder[PATH_MAX], *slash;
+    int want;
     size_t i;
     if (!realpath(exe, real) || !(slash = strrchr(real, '/'))) return 0;
+    want = minor_of(slash + 1, "python", "");
     *slash = '\0';                                      /* <prefix>/bin */
     if (!(slash = strrchr(real, '/'))) return 0;
     *slash = '\0';                                      /* <prefix> */
     for (i = 0; i < sizeof LIBDIRS / sizeof *LIBDIRS; i++) {
-        if (snprintf(py->libpython, PATH_MAX, "%s/%s/%s", real, LIBDIRS[i], LIBPYTHON) >= PATH_MAX) continue;
-        if (is_file(py->libpython)) {
+        if (snprintf(folder, sizeof folder, "%s/%s", real, LIBDIRS[i]) >= (int)sizeof folder) continue;
+        if (newest_libpython(folder, want, py->libpython)) {
             set(py->executable, exe);
             set(py->prefix, real);
             return 1;
@@ -216,6 +260,21 @@ static int libpython_of(const char *exe, Python *py) {
     return 0;
 }
 
+/* Why the version string v (Py_GetVersion) cannot run the FMU, into buf, or NULL: older than 3.9, or
+ * a free-threaded build (its objects do not have the layout of the stable ABI the binaries use). */
+static const char *version_problem(const char *v, char *buf, size_t n) {
+    int major = 0, minor = 0;
+    if (sscanf(v, "%d.%d", &major, &minor) != 2 || major != 3 || minor < MIN_MINOR) {
+        snprintf(buf, n, "Python %.20s, not " WANTED, v);
+        return buf;
+    }
+    if (strstr(v, "free-threading")) {
+        snprintf(buf, n, "Python %.20s, a free-threaded build: the FMU's binaries need a CPython with the GIL", v);
+        return buf;
+    }
+    return NULL;
+}
+
 /* dlopen(libpython) locally, checked to be a libpython of this version (a library that is not
  * would otherwise lend its symbols to every later library), then made global; notes the outcome
  * in `failure`. */
@@ -223,7 +282,7 @@ static int open_python(const Python *py, const char *what) {
     void *h, *global;
     const char *(*version)(void);
     const char *v;
-    size_t want = strlen(DMSERVO_PY_VERSION);
+    char why[160];
     if (!is_file(py->libpython)) {
         add(failure, sizeof failure, "\n  %s: %s: no such file", what, py->libpython);
         return 0;
@@ -239,11 +298,13 @@ static int open_python(const Python *py, const char *what) {
         return 0;
     }
     v = version(); /* a static string, safe before Python starts */
-    if (strncmp(v, DMSERVO_PY_VERSION, want) != 0 || v[want] != '.') {
-        add(failure, sizeof failure, "\n  %s: %s is Python %.20s, not %s", what, py->libpython, v, DMSERVO_PY_VERSION);
+    if (version_problem(v, why, sizeof why)) {
+        add(failure, sizeof failure, "\n  %s: %s is %s", what, py->libpython, why);
         dlclose(h);
         return 0;
     }
+    snprintf(loaded_version, sizeof loaded_version, "%.*s", (int)strcspn(v, " "), v);
+    snprintf(loaded_from, sizeof loaded_from, "loaded Python %s from %s (%s)", loaded_version, py->libpython, what);
     global = dlopen(py->libpython, RTLD_NOW | RTLD_GLOBAL | RTLD_NODELETE | RTLD_NOLOAD);
     dlclose(h);
     if (!global) {
@@ -284,9 +345,53 @@ static int read_record(const char *folder, Python *py) {
         if (!strcmp(line, "executable")) set(py->executable, eq);
         else if (!strcmp(line, "libpython")) set(py->libpython, eq);
         else if (!strcmp(line, "prefix")) set(py->prefix, eq);
+        else if (!strcmp(line, "version")) py->minor = minor_of(eq, "", "") > 0 ? minor_of(eq, "", "") : 0;
     }
     fclose(f);
     return 1;
+}
+
+/* Candidates of the search's steps 4 and 5: the files python3.N (or libpython3.N.so.1.0) in the
+ * folders, in the order they are tried: the build's version first, then the newest, then the
+ * folders' order. */
+#define MAX_CANDIDATES 64
+typedef struct {
+    int minor, order;
+    char path[PATH_MAX];
+} Candidate;
+
+static int candidate_order(const void *a_, const void *b_, void *build_) {
+    const Candidate *a = a_, *b = b_;
+    int build = *(const int *)build_;
+    if ((a->minor == build) != (b->minor == build)) return a->minor == build ? -1 : 1;
+    if (a->minor != b->minor) return b->minor - a->minor;
+    return a->order - b->order;
+}
+
+/* Sorts with candidate_order (an insertion sort: a few dozen at most; qsort_r is not C99). */
+static void sort_candidates(Candidate *c, size_t n, int build) {
+    size_t i, j;
+    for (i = 1; i < n; i++) {
+        Candidate t = c[i];
+        for (j = i; j > 0 && candidate_order(&c[j - 1], &t, &build) > 0; j--) c[j] = c[j - 1];
+        c[j] = t;
+    }
+}
+
+static size_t collect(const char *folder, const char *head, const char *tail, Candidate *out, size_t n) {
+    DIR *d = opendir(*folder ? folder : ".");
+    struct dirent *e;
+    if (!d) return n;
+    while ((e = readdir(d)) && n < MAX_CANDIDATES) {
+        int minor = minor_of(e->d_name, head, tail);
+        if (minor < 0 || snprintf(out[n].path, PATH_MAX, "%s/%s", *folder ? folder : ".", e->d_name) >= PATH_MAX)
+            continue;
+        out[n].minor = minor;
+        out[n].order = (int)n;
+        n++;
+    }
+    closedir(d);
+    return n;
 }
 
 /* The search of the file comment; fills py->executable/prefix (may stay empty) on success. */
@@ -294,8 +399,9 @@ static int find_python(const char *folder, Python *py) {
     static const char *const FIXED_BIN[] = {"/usr/local/bin", "/usr/bin"};
     static const char *const FIXED_LIB[] = {"/usr/local/lib", "/usr/lib/x86_64-linux-gnu", "/usr/lib64", "/usr/lib"};
     const char *lib = getenv("DMSERVO_LIBPYTHON"), *exe = getenv("DMSERVO_PYTHON"), *path = getenv("PATH");
-    char candidate[PATH_MAX];
-    size_t i;
+    static Candidate found[MAX_CANDIDATES]; /* under load_lock */
+    size_t i, n = 0;
+    int build = 0;
     memset(py, 0, sizeof *py);
     if (lib && *lib) {
         set(py->libpython, lib);
@@ -305,7 +411,8 @@ static int find_python(const char *folder, Python *py) {
     add(failure, sizeof failure, "\n  DMSERVO_LIBPYTHON: not set");
     if (exe && *exe) {
         if (!libpython_of(exe, py)) {
-            add(failure, sizeof failure, "\n  DMSERVO_PYTHON=%s: no %s in its installation's lib folder", exe, LIBPYTHON);
+            add(failure, sizeof failure, "\n  DMSERVO_PYTHON=%s: no libpython3.X.so.1.0 (X >= %d) in its installation's "
+                "lib folder", exe, MIN_MINOR);
             return 0;
         }
         return open_python(py, "DMSERVO_PYTHON");
@@ -313,6 +420,7 @@ static int find_python(const char *folder, Python *py) {
     add(failure, sizeof failure, "\n  DMSERVO_PYTHON: not set");
     if (read_record(folder, py)) {
         char why[PATH_MAX + 128], what[PATH_MAX + 64];
+        build = py->minor;
         snprintf(what, sizeof what, "the Python the FMU was built with (%s)", py->executable[0] ? py->executable : py->libpython);
         if (candidate_problem(py, why, sizeof why)) {
             refuse(what, why);
@@ -325,36 +433,37 @@ static int find_python(const char *folder, Python *py) {
     /* python3.X on PATH, then the usual bin folders */
     {
         char *dirs = strdup(path ? path : ""), *save = NULL, *d;
-        int found = 0;
-        for (d = dirs ? strtok_r(dirs, ":", &save) : NULL; d && !found; d = strtok_r(NULL, ":", &save)) {
+        for (d = dirs ? strtok_r(dirs, ":", &save) : NULL; d; d = strtok_r(NULL, ":", &save))
+            n = collect(d, "python", "", found, n);
+        free(dirs);
+        for (i = 0; i < sizeof FIXED_BIN / sizeof *FIXED_BIN; i++) n = collect(FIXED_BIN[i], "python", "", found, n);
+        sort_candidates(found, n, build);
+        for (i = 0; i < n; i++) {
             char why[PATH_MAX + 128], abs[PATH_MAX];
-            snprintf(candidate, sizeof candidate, "%s/%s", *d ? d : ".", PYTHON_EXE);
-            if (access(candidate, X_OK) != 0 || !libpython_of(candidate, py)) continue;
+            const char *candidate = found[i].path;
+            memset(py, 0, sizeof *py);
+            if (access(candidate, X_OK) != 0 || !libpython_of(candidate, py)) continue; /* a pyenv shim: a script */
             /* a relative PATH entry is judged where it leads from here */
             if (candidate[0] != '/' && realpath(candidate, abs)) set(py->executable, abs);
             if (candidate_problem(py, why, sizeof why)) refuse(candidate, why);
-            else found = open_python(py, "python" DMSERVO_PY_VERSION " on PATH");
+            else if (open_python(py, candidate)) return 1;
         }
-        free(dirs);
-        if (found) return 1;
-        add(failure, sizeof failure, "\n  %s on PATH: none with a %s in its installation", PYTHON_EXE, LIBPYTHON);
+        add(failure, sizeof failure, "\n  python3.X (X >= %d) on PATH, in %s, %s: none with a libpython3.X.so.1.0 in its "
+            "installation", MIN_MINOR, FIXED_BIN[0], FIXED_BIN[1]);
     }
-    for (i = 0; i < sizeof FIXED_BIN / sizeof *FIXED_BIN; i++) {
+    for (n = 0, i = 0; i < sizeof FIXED_LIB / sizeof *FIXED_LIB; i++) n = collect(FIXED_LIB[i], "libpython", ".so.1.0", found, n);
+    sort_candidates(found, n, build);
+    for (i = 0; i < n; i++) {
         char why[PATH_MAX + 128];
-        snprintf(candidate, sizeof candidate, "%s/%s", FIXED_BIN[i], PYTHON_EXE);
-        if (access(candidate, X_OK) != 0 || !libpython_of(candidate, py)) continue;
-        if (candidate_problem(py, why, sizeof why)) refuse(candidate, why);
-        else if (open_python(py, candidate)) return 1;
-    }
-    add(failure, sizeof failure, "\n  %s, %s: no %s with a %s", FIXED_BIN[0], FIXED_BIN[1], PYTHON_EXE, LIBPYTHON);
-    memset(py, 0, sizeof *py);
-    for (i = 0; i < sizeof FIXED_LIB / sizeof *FIXED_LIB; i++) {
-        char why[PATH_MAX + 128];
-        snprintf(py->libpython, PATH_MAX, "%s/%s", FIXED_LIB[i], LIBPYTHON);
-        if (is_file(py->libpython) && candidate_problem(py, why, sizeof why)) refuse(py->libpython, why);
+        memset(py, 0, sizeof *py);
+        set(py->libpython, found[i].path);
+        if (!is_file(py->libpython)) continue;
+        if (candidate_problem(py, why, sizeof why)) refuse(py->libpython, why);
         else if (open_python(py, "a usual place")) return 1;
     }
-    py->libpython[0] = '\0';
+    add(failure, sizeof failure, "\n  %s, %s, %s, %s: no libpython3.X.so.1.0 (X >= %d)%s", FIXED_LIB[0], FIXED_LIB[1],
+        FIXED_LIB[2], FIXED_LIB[3], MIN_MINOR, n ? " that loads" : "");
+    memset(py, 0, sizeof *py);
     return 0;
 }
 
@@ -403,6 +512,19 @@ static void *loaded_wrapper(void) {
     return h;
 }
 
+/* The process already has a libpython (a Python host, or one preloaded): is it one the FMU runs in?
+ * If not, `failure` says which it is and which the FMU needs. */
+static int python_in_process_fits(void) {
+    const char *(*version)(void);
+    char why[160];
+    *(void **)&version = dlsym(RTLD_DEFAULT, "Py_GetVersion");
+    if (!version) return 1; /* Py_IsInitialized without Py_GetVersion: no libpython; the wrapper will say */
+    if (!version_problem(version(), why, sizeof why)) return 1;
+    snprintf(failure, sizeof failure, "this FMU runs its model in the Python of the importing process, which is %s "
+             "(the FMU's binaries use the stable ABI of CPython 3.9): run it from a Python 3.9 or newer", why);
+    return 0;
+}
+
 /* Loads Python if needed, then the wrapper; 1 on success, else 0 with `failure` filled (and
  * `no_python` set when no usable Python was found). */
 static int load(void) {
@@ -414,6 +536,7 @@ static int load(void) {
     void (*start_as)(const char *, const char *);
     failure[0] = '\0';
     notes[0] = '\0';
+    loaded_version[0] = '\0';
     no_python = 0;
     if (!own_folder(folder)) {
         snprintf(failure, sizeof failure, "cannot tell the folder of the FMU's binary (dladdr failed)");
@@ -427,6 +550,8 @@ static int load(void) {
             return 0;
         }
         started_here = 1;
+    } else if (!python_in_process_fits()) {
+        return 0;
     } else if (!is_initialized()) {
         /* libpython preloaded into a C host: if it is the one the FMU was built with, start as
          * that build's python (its venv's packages) instead of a bare interpreter */
@@ -489,12 +614,13 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
                               fmi2String fmuResourceLocation, const fmi2CallbackFunctions *functions,
                               fmi2Boolean visible, fmi2Boolean loggingOn) {
     int ok, first = 0, searched;
-    char skipped[sizeof notes], why[sizeof failure];
+    char skipped[sizeof notes], why[sizeof failure], started[PATH_MAX + 128];
     const char *name = instanceName ? instanceName : "";
     int logs = functions && functions->logger;
     pthread_mutex_lock(&load_lock);
     if (!(ok = loaded)) ok = loaded = first = load();
     snprintf(skipped, sizeof skipped, "%s", first ? notes : "");
+    snprintf(started, sizeof started, "%s", first && loaded_version[0] ? loaded_from : "");
     snprintf(why, sizeof why, "%s", ok ? "" : failure);
     searched = no_python;
     pthread_mutex_unlock(&load_lock);
@@ -502,20 +628,22 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
         if (!logs) return NULL;
         if (searched)
             functions->logger(functions->componentEnvironment, name, fmi2Error, "logStatusError",
-                              "%s%s%s", "fmi2Instantiate: this FMU runs its model in Python " DMSERVO_PY_VERSION
-                              " inside the importing process, and no usable Python " DMSERVO_PY_VERSION
-                              " was found. Searched:",
+                              "%s%s%s", "fmi2Instantiate: this FMU runs its model in Python inside the importing "
+                              "process, and no usable Python (" WANTED ", with its shared library) was found. "
+                              "Searched:",
                               why,
-                              "\nInstall Python " DMSERVO_PY_VERSION " with its shared library (Debian: apt-get "
-                              "install libpython" DMSERVO_PY_VERSION "; a source or pyenv build: configure "
-                              "--enable-shared; the FMU brings every package it needs), or set DMSERVO_PYTHON "
-                              "to such a python "
-                              "executable (DMSERVO_LIBPYTHON to its libpython if it lives elsewhere).");
+                              "\nInstall a Python " MIN_VERSION " or newer with its shared library (Debian: apt-get "
+                              "install libpython3.X for the python3.X installed, e.g. libpython3.11; a source or pyenv "
+                              "build: configure --enable-shared; the FMU brings every package it needs), or set "
+                              "DMSERVO_PYTHON to such a python executable (DMSERVO_LIBPYTHON to its libpython if it "
+                              "lives elsewhere).");
         else
             functions->logger(functions->componentEnvironment, name, fmi2Error, "logStatusError",
                               "fmi2Instantiate: %s", why);
         return NULL;
     }
+    if (started[0] && logs && loggingOn) /* which Python a C host now runs */
+        functions->logger(functions->componentEnvironment, name, fmi2OK, "logAll", "fmi2Instantiate: %s", started);
     if (skipped[0] && logs) /* a candidate refused for trust: the host hears why another was used */
         functions->logger(functions->componentEnvironment, name, fmi2Warning, "logStatusWarning",
                           "fmi2Instantiate: %s", skipped);

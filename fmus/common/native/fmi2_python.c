@@ -18,11 +18,23 @@
  * to start as (dmservo_fmi2_python_start_as). Loaded directly by a C host, it needs libpython made
  * global first (LD_PRELOAD, or dlopen with RTLD_GLOBAL); fmi2Instantiate then starts Python itself.
  *
+ * The stable ABI: only the limited API of CPython 3.9 is used (Py_LIMITED_API below; abi3), so the
+ * one binary, compiled against the headers of whichever CPython >= 3.9 runs the build, runs in any
+ * CPython from 3.9 on; the loader refuses an older one with the versions named. What the limited
+ * API lacks is written out here (new_ref, SETREF, seq_size/seq_item, utf8_copy, type_name); two
+ * deprecated start-up functions are looked up at run time (ensure_python). tests/test_stable_abi.py
+ * audits the imported symbols.
+ *
  * Build (done by dmservo.native.compile_wrapper):
  *     gcc -O2 -shared -fPIC -std=c99 -Wall -Wextra -Werror -fvisibility=hidden \
  *         -DDMSERVO_WRAPPER_ID='"<id>"' -I<python include> -I<fmpy>/c-code fmi2_python.c -o fmi2_python.so
  */
+#define Py_LIMITED_API 0x03090000 /* the stable ABI of CPython 3.9 and later */
 #include <Python.h> /* first: it sets the feature-test macros */
+
+#include <dlfcn.h>
+#include <unistd.h>
+#include <wchar.h>
 
 #include <ctype.h>
 #include <errno.h>
@@ -121,6 +133,50 @@ static const char *const SET_FN[] = {"fmi2SetReal", "fmi2SetInteger", "fmi2SetBo
 static const char *const GET_FN[] = {"fmi2GetReal", "fmi2GetInteger", "fmi2GetBoolean", "fmi2GetString"};
 
 /* ---------------------------------------------------------------------------------------------
+ * what the limited API of CPython 3.9 does not have (Py_NewRef is 3.10's, the macros that read an
+ * object's fields are not in it)
+ * ------------------------------------------------------------------------------------------- */
+static PyObject *new_ref(PyObject *o) {
+    Py_INCREF(o);
+    return o;
+}
+#define SETREF(dst, src)                                                                         \
+    do {                                                                                         \
+        PyObject *old_ = (PyObject *)(dst);                                                      \
+        (dst) = (src);                                                                           \
+        Py_XDECREF(old_);                                                                        \
+    } while (0)
+
+/* the length and the (borrowed) items of what PySequence_Fast returns: a list or a tuple */
+static Py_ssize_t seq_size(PyObject *s) { return PyList_Check(s) ? PyList_Size(s) : PyTuple_Size(s); }
+static PyObject *seq_item(PyObject *s, Py_ssize_t i) { return PyList_Check(s) ? PyList_GetItem(s, i) : PyTuple_GetItem(s, i); }
+
+/* The UTF-8 text of the str s as a malloc'd string, or NULL; never leaves an exception. */
+static char *utf8_copy(PyObject *s) {
+    PyObject *b = (s && PyUnicode_Check(s)) ? PyUnicode_AsUTF8String(s) : NULL;
+    char *out = NULL, *data;
+    Py_ssize_t n;
+    if (b && PyBytes_AsStringAndSize(b, &data, &n) == 0 && (out = malloc((size_t)n + 1))) {
+        memcpy(out, data, (size_t)n);
+        out[n] = '\0';
+    }
+    Py_XDECREF(b);
+    PyErr_Clear();
+    return out;
+}
+
+/* type(o).__name__ (new reference; the type itself if it has none), for messages: the limited
+ * API's type objects are opaque (no tp_name) */
+static PyObject *type_name(PyObject *o) {
+    PyObject *name = PyObject_GetAttrString((PyObject *)Py_TYPE(o), "__name__");
+    if (!name) {
+        PyErr_Clear();
+        name = new_ref((PyObject *)Py_TYPE(o));
+    }
+    return name;
+}
+
+/* ---------------------------------------------------------------------------------------------
  * logging
  * ------------------------------------------------------------------------------------------- */
 static const char *category_of(int status) {
@@ -149,13 +205,12 @@ static void log_fmt(Instance *c, int status, const char *fmt, ...) {
     emit(c, status, category_of(status), buf);
 }
 
-static const char *utf8(PyObject *s, const char *fallback) {
-    const char *u = (s && PyUnicode_Check(s)) ? PyUnicode_AsUTF8(s) : NULL;
-    if (!u) {
-        PyErr_Clear();
-        return fallback;
-    }
-    return u;
+/* emit() with the text of the str msg (or fallback), under the category of the str cat (or of status) */
+static void emit_str(Instance *c, int status, PyObject *cat, PyObject *msg, const char *fallback) {
+    char *category = utf8_copy(cat), *text = utf8_copy(msg);
+    emit(c, status, category ? category : category_of(status), text ? text : fallback);
+    free(category);
+    free(text);
 }
 
 static PyObject *attr_str(PyObject *o, const char *name) { /* str(o.name) or NULL, never an error */
@@ -175,13 +230,13 @@ static int drain(Instance *c) {
     if (!c->obj) return 0;
     queue = PyObject_GetAttr(c->obj, c->names[N_LOG_QUEUE]);
     if (!queue || !PyList_Check(queue)) goto out;
-    n = PyList_GET_SIZE(queue);
+    n = PyList_Size(queue);
     if (n == 0) goto out;
     /* take the messages out first: the logger may run Python code */
     items = PyList_GetSlice(queue, 0, n);
     if (!items || PyList_SetSlice(queue, 0, n, NULL) < 0) goto out;
     for (i = 0; i < n; i++) {
-        PyObject *m = PyList_GET_ITEM(items, i);
+        PyObject *m = PyList_GetItem(items, i);
         PyObject *st = PyObject_GetAttrString(m, "status");
         long status = st ? PyLong_AsLong(st) : -1;
         PyObject *cat, *msg;
@@ -193,7 +248,7 @@ static int drain(Instance *c) {
         cat = attr_str(m, "category");
         msg = attr_str(m, "msg");
         if (status >= fmi2Warning) serious++;
-        emit(c, (int)status, utf8(cat, category_of((int)status)), utf8(msg, "(log message without text)"));
+        emit_str(c, (int)status, cat, msg, "(log message without text)");
         Py_XDECREF(cat);
         Py_XDECREF(msg);
     }
@@ -215,7 +270,7 @@ out:
 static fmi2Status py_error(Instance *c, const char *prefix) {
     PyObject *exc, *name = NULL, *str = NULL, *text = NULL, *tb = NULL;
     int interrupted;
-#if PY_VERSION_HEX >= 0x030C0000
+#if Py_LIMITED_API >= 0x030C0000
     exc = PyErr_GetRaisedException();
 #else
     PyObject *type, *trace;
@@ -246,8 +301,8 @@ static fmi2Status py_error(Instance *c, const char *prefix) {
     Py_XDECREF(str);
     Py_XDECREF(exc);
     drain(c);
-    emit(c, fmi2Error, "logStatusError", utf8(text, "Python error (the exception could not be formatted)"));
-    if (tb) emit(c, fmi2OK, "logAll", utf8(tb, ""));
+    emit_str(c, fmi2Error, NULL, text, "Python error (the exception could not be formatted)");
+    if (tb) emit_str(c, fmi2OK, NULL, tb, "");
     Py_XDECREF(text);
     Py_XDECREF(tb);
     if (interrupted) PyErr_SetInterrupt();
@@ -371,28 +426,87 @@ __attribute__((visibility("default"))) void dmservo_fmi2_python_start_as(const c
     pthread_mutex_unlock(&py_init_lock);
 }
 
+/* The two start-up settings of the stable ABI, looked up at run time: Py_SetProgramName and
+ * Py_SetPythonHome are deprecated since 3.11 (PyConfig, which replaces them, is not in the limited
+ * API) and may leave the headers, but every libpython of the stable ABI exports them
+ * (Misc/stable_abi.toml: added 3.2). NULL when the running libpython has none. */
+typedef void set_wide_fn(const wchar_t *);
+static set_wide_fn *start_setting(const char *name) {
+    set_wide_fn *f;
+    *(void **)&f = dlsym(RTLD_DEFAULT, name);
+    return f;
+}
+
+/* Why this libpython cannot run the FMU (older than 3.9, the oldest stable ABI the wrapper and the
+ * compiled models are built for; or free-threaded, which has another object layout), or NULL. The
+ * loader checks the same before it loads the wrapper; this covers a host that loads the wrapper
+ * itself. */
+static const char *python_version_problem(char *buf, size_t n) {
+    const char *v = Py_GetVersion();
+    int major = 0, minor = 0;
+    if (sscanf(v, "%d.%d", &major, &minor) != 2 || major != 3 || minor < 9) {
+        snprintf(buf, n, "the process's Python is %.20s: the FMU needs CPython 3.9 or newer", v);
+        return buf;
+    }
+    if (strstr(v, "free-threading")) {
+        snprintf(buf, n, "the process's Python %.20s is a free-threaded build, whose objects the stable ABI "
+                 "(abi3) of the FMU's binaries does not fit: use a CPython 3.9 or newer with the GIL", v);
+        return buf;
+    }
+    return NULL;
+}
+
+/* Why Python would not start with the PYTHONHOME set (no standard library there: Py_InitializeEx,
+ * the stable ABI's start, would end the host process with a fatal error), or NULL. */
+static const char *home_problem(char *buf, size_t n) {
+    const char *env = getenv("PYTHONHOME");
+    char stdlib[PATH_MAX];
+    size_t len;
+    int major = 0, minor = 0;
+    if (!env || !*env || sscanf(Py_GetVersion(), "%d.%d", &major, &minor) != 2) return NULL;
+    len = strcspn(env, ":"); /* PYTHONHOME=prefix[:exec_prefix] */
+    snprintf(stdlib, sizeof stdlib, "%.*s/lib/python%d.%d/encodings/__init__.py", (int)(len < 3000 ? len : 3000), env,
+             major, minor);
+    if (access(stdlib, R_OK) == 0) return NULL;
+    snprintf(buf, n, "Python %d.%d cannot start with PYTHONHOME=%.100s: its standard library is not there (no %.100s)",
+             major, minor, env, stdlib);
+    return buf;
+}
+
 /* Starts Python in a C host (libpython loaded by the loader or preloaded) and drops the GIL; in a
- * Python host there is nothing to do. The configuration reads the environment (PYTHONHOME,
- * PYTHONPATH) as python does; signal handlers stay the host's. Returns 0, logged, on failure. */
+ * Python host there is nothing to do. Py_InitializeEx(0): the stable ABI's start, which reads the
+ * environment (PYTHONHOME, PYTHONPATH) as python does and leaves the signal handlers the host's.
+ * As the executable to start as, Py_SetProgramName with its absolute path: Python derives
+ * sys.executable, its prefix and, for a venv, pyvenv.cfg and its site-packages from it as when that
+ * python runs a script; as home (no executable, PYTHONHOME unset), Py_SetPythonHome. Returns 0,
+ * logged, on failure. */
 static int ensure_python(Instance *c) {
+    static wchar_t *program, *home; /* Python keeps the pointers: never freed */
+    char why[512];
     int ok = 1;
+    if (python_version_problem(why, sizeof why)) {
+        log_fmt(c, fmi2Error, "fmi2Instantiate: %s", why);
+        return 0;
+    }
     pthread_mutex_lock(&py_init_lock);
     if (!Py_IsInitialized()) {
-        PyConfig config;
-        PyStatus st;
-        PyConfig_InitPythonConfig(&config);
-        config.install_signal_handlers = 0;
-        st = py_executable[0] ? PyConfig_SetBytesString(&config, &config.executable, py_executable)
-             : (py_home[0] && !getenv("PYTHONHOME")) ? PyConfig_SetBytesString(&config, &config.home, py_home)
-                                                     : PyStatus_Ok();
-        if (!PyStatus_Exception(st)) st = Py_InitializeFromConfig(&config);
-        PyConfig_Clear(&config);
-        if (PyStatus_Exception(st)) {
-            log_fmt(c, fmi2Error, "fmi2Instantiate: Python could not start (executable %s, home %s): %s%s%s",
-                    py_executable[0] ? py_executable : "(default)", py_home[0] ? py_home : "(default)",
-                    st.func ? st.func : "", st.func ? ": " : "", st.err_msg ? st.err_msg : "exit requested");
+        const char *setting = py_executable[0] ? "Py_SetProgramName" : (py_home[0] && !getenv("PYTHONHOME")) ? "Py_SetPythonHome" : NULL;
+        const char *value = py_executable[0] ? py_executable : py_home;
+        set_wide_fn *set = setting ? start_setting(setting) : NULL;
+        wchar_t **slot = py_executable[0] ? &program : &home;
+        if (home_problem(why, sizeof why)) {
+            log_fmt(c, fmi2Error, "fmi2Instantiate: %s", why);
+            ok = 0;
+        } else if (setting && !set) {
+            log_fmt(c, fmi2Error, "fmi2Instantiate: Python %.20s has no %s, needed to start it as %s", Py_GetVersion(),
+                    setting, value);
+            ok = 0;
+        } else if (setting && !*slot && !(*slot = Py_DecodeLocale(value, NULL))) {
+            log_fmt(c, fmi2Error, "fmi2Instantiate: cannot decode the path %s to start Python with", value);
             ok = 0;
         } else {
+            if (set) set(*slot);
+            Py_InitializeEx(0);
             PyEval_SaveThread();
         }
     }
@@ -404,8 +518,8 @@ static int ensure_python(Instance *c) {
  * and kept in sys.modules under SLAVE_LOADER_NAME, so that every FMU loaded with this wrapper
  * version, from any copy of the library, shares it. New reference or NULL. GIL held. */
 static PyObject *slave_loader(void) {
-    PyObject *modules = PyImport_GetModuleDict(), *m, *code, *d, *r, *key, *kept;
-    if ((m = PyDict_GetItemString(modules, SLAVE_LOADER_NAME))) return Py_NewRef(m);
+    PyObject *modules = PyImport_GetModuleDict(), *m, *code, *d, *r, *kept = NULL;
+    if ((m = PyDict_GetItemString(modules, SLAVE_LOADER_NAME))) return new_ref(m);
     if (!(code = Py_CompileString(SLAVE_LOADER_SOURCE, "<fmi2_python.c: slave_loader.py>", Py_file_input)))
         return NULL;
     if (!(m = PyModule_New(SLAVE_LOADER_NAME))) {
@@ -421,11 +535,13 @@ static PyObject *slave_loader(void) {
     }
     Py_DECREF(r);
     /* another thread may have made one meanwhile (the code releases the GIL while it imports):
-     * the first one stays, this one is dropped (it has not touched anything yet) */
-    key = PyUnicode_FromString(SLAVE_LOADER_NAME);
-    kept = key ? PyDict_SetDefault(modules, key, m) : NULL; /* borrowed */
-    Py_XINCREF(kept);
-    Py_XDECREF(key);
+     * the first one stays, this one is dropped (it has not touched anything yet); nothing below
+     * runs Python code, so the GIL is held from the look-up to the insertion */
+    if ((kept = PyDict_GetItemString(modules, SLAVE_LOADER_NAME))) { /* borrowed */
+        Py_INCREF(kept);
+    } else if (PyDict_SetItemString(modules, SLAVE_LOADER_NAME, m) == 0) {
+        kept = new_ref(m);
+    }
     Py_DECREF(m);
     return kept;
 }
@@ -511,28 +627,28 @@ static void fetch_fast_paths(Instance *c) {
     drop_fast_paths(c);
     for (t = 0; t < 3; t++) {
         a = PyObject_GetAttrString(c->obj, TABLE[t]);
-        if (a && PyTuple_Check(a) && (n = PyTuple_GET_SIZE(a)) > 0 && (c->attr[t] = calloc((size_t)n, sizeof(PyObject *)))) {
+        if (a && PyTuple_Check(a) && (n = PyTuple_Size(a)) > 0 && (c->attr[t] = calloc((size_t)n, sizeof(PyObject *)))) {
             c->n_attr[t] = n;
             for (i = 0; i < n; i++)
-                if (PyUnicode_Check(e = PyTuple_GET_ITEM(a, i))) c->attr[t][i] = Py_NewRef(e);
+                if (PyUnicode_Check(e = PyTuple_GetItem(a, i))) c->attr[t][i] = new_ref(e);
         }
         Py_XDECREF(a);
         PyErr_Clear();
     }
     a = PyObject_GetAttrString(c->obj, "_fmi2_real_inputs");
-    if (a && PyTuple_Check(a) && (n = PyTuple_GET_SIZE(a)) > 0 && (c->real_in = calloc((size_t)n, sizeof(FastInput)))) {
+    if (a && PyTuple_Check(a) && (n = PyTuple_Size(a)) > 0 && (c->real_in = calloc((size_t)n, sizeof(FastInput)))) {
         c->n_real_in = n;
         for (i = 0; i < n; i++) {
             double lo, hi;
-            e = PyTuple_GET_ITEM(a, i);
-            if (!PyTuple_Check(e) || PyTuple_GET_SIZE(e) != 3 || !PyUnicode_Check(PyTuple_GET_ITEM(e, 0))) continue;
-            lo = PyFloat_AsDouble(PyTuple_GET_ITEM(e, 1));
-            hi = PyFloat_AsDouble(PyTuple_GET_ITEM(e, 2));
+            e = PyTuple_GetItem(a, i);
+            if (!PyTuple_Check(e) || PyTuple_Size(e) != 3 || !PyUnicode_Check(PyTuple_GetItem(e, 0))) continue;
+            lo = PyFloat_AsDouble(PyTuple_GetItem(e, 1));
+            hi = PyFloat_AsDouble(PyTuple_GetItem(e, 2));
             if (PyErr_Occurred()) {
                 PyErr_Clear();
                 continue;
             }
-            c->real_in[i].name = Py_NewRef(PyTuple_GET_ITEM(e, 0));
+            c->real_in[i].name = new_ref(PyTuple_GetItem(e, 0));
             c->real_in[i].lo = lo;
             c->real_in[i].hi = hi;
         }
@@ -646,8 +762,8 @@ fmi2Status fmi2SetupExperiment(fmi2Component c_, fmi2Boolean toleranceDefined, f
     fmi2Status s;
     if (!allowed(c, "fmi2SetupExperiment", S_INSTANTIATED)) return fmi2Error;
     g = PyGILState_Ensure();
-    stop = stopTimeDefined ? PyFloat_FromDouble(stopTime) : Py_NewRef(Py_None);
-    tol = toleranceDefined ? PyFloat_FromDouble(tolerance) : Py_NewRef(Py_None);
+    stop = stopTimeDefined ? PyFloat_FromDouble(stopTime) : new_ref(Py_None);
+    tol = toleranceDefined ? PyFloat_FromDouble(tolerance) : new_ref(Py_None);
     if (stop && tol) r = PyObject_CallMethod(c->obj, "setup_experiment", "dOO", startTime, stop, tol);
     Py_XDECREF(stop);
     Py_XDECREF(tol);
@@ -742,11 +858,10 @@ fmi2Status fmi2DoStep(fmi2Component c_, fmi2Real currentCommunicationPoint, fmi2
     }
     g = PyGILState_Ensure();
     {
-        PyObject *args[3] = {c->obj, PyFloat_FromDouble(currentCommunicationPoint),
-                             PyFloat_FromDouble(communicationStepSize)};
-        r = (args[1] && args[2]) ? PyObject_VectorcallMethod(c->names[N_DO_STEP], args, 3, NULL) : NULL;
-        Py_XDECREF(args[1]);
-        Py_XDECREF(args[2]);
+        PyObject *t = PyFloat_FromDouble(currentCommunicationPoint), *h = PyFloat_FromDouble(communicationStepSize);
+        r = (t && h) ? PyObject_CallMethodObjArgs(c->obj, c->names[N_DO_STEP], t, h, NULL) : NULL;
+        Py_XDECREF(t);
+        Py_XDECREF(h);
     }
     if (r == Py_None) {
         Py_CLEAR(r);
@@ -776,7 +891,7 @@ static PyObject *vr_list(const fmi2ValueReference vr[], size_t nvr) {
     size_t i;
     for (i = 0; list && i < nvr; i++) {
         if (!(item = PyLong_FromUnsignedLong(vr[i]))) Py_CLEAR(list);
-        else PyList_SET_ITEM(list, (Py_ssize_t)i, item);
+        else PyList_SetItem(list, (Py_ssize_t)i, item);
     }
     return list;
 }
@@ -798,12 +913,9 @@ static fmi2Status set_python(Instance *c, VType t, const fmi2ValueReference vr[]
         }
         }
         if (!item) Py_CLEAR(values);
-        else PyList_SET_ITEM(values, (Py_ssize_t)i, item);
+        else PyList_SetItem(values, (Py_ssize_t)i, item);
     }
-    if (vrs && values) {
-        PyObject *args[3] = {c->obj, vrs, values};
-        r = PyObject_VectorcallMethod(SET_NAME(c, t), args, 3, NULL);
-    }
+    if (vrs && values) r = PyObject_CallMethodObjArgs(c->obj, SET_NAME(c, t), vrs, values, NULL);
     Py_XDECREF(vrs);
     Py_XDECREF(values);
     return done(c, r); /* a rejected value leaves the FMI state as it was */
@@ -911,12 +1023,26 @@ static int convert(VType t, PyObject *item, void *out, size_t i) {
         return 1;
     }
     default: {
-        const char *s = PyUnicode_Check(item) ? PyUnicode_AsUTF8(item) : NULL;
+        const char *s = PyBytes_Check(item) ? PyBytes_AsString(item) : NULL; /* see utf8_tuple */
         if (!s) return 0;
-        ((fmi2String *)out)[i] = s; /* valid while c->strings keeps the str alive */
+        ((fmi2String *)out)[i] = s; /* valid while c->strings keeps the bytes alive */
         return 1;
     }
     }
+}
+
+/* get_string's list as a tuple of the UTF-8 bytes of each str (any other item as it is, for
+ * convert to refuse), or NULL with an exception */
+static PyObject *utf8_tuple(PyObject *list) {
+    Py_ssize_t i, n = PyList_Size(list);
+    PyObject *out = PyTuple_New(n);
+    for (i = 0; out && i < n; i++) {
+        PyObject *item = PyList_GetItem(list, i);
+        PyObject *b = PyUnicode_Check(item) ? PyUnicode_AsUTF8String(item) : new_ref(item);
+        if (!b) Py_CLEAR(out);
+        else PyTuple_SetItem(out, i, b);
+    }
+    return out;
 }
 
 static fmi2Status get_values(fmi2Component c_, VType t, const fmi2ValueReference vr[], size_t nvr, void *value) {
@@ -953,22 +1079,23 @@ static fmi2Status get_values(fmi2Component c_, VType t, const fmi2ValueReference
         PyErr_Clear(); /* the slave's getter decides: it returns the values or raises its own error */
     }
     if ((vrs = vr_list(vr, nvr))) {
-        PyObject *args[2] = {c->obj, vrs};
-        r = PyObject_VectorcallMethod(GET_NAME(c, t), args, 2, NULL);
+        r = PyObject_CallMethodObjArgs(c->obj, GET_NAME(c, t), vrs, NULL);
         Py_DECREF(vrs);
     }
-    if (r && t == T_STRING && PyList_Check(r)) /* a tuple copy keeps the str objects alive */
-        Py_SETREF(r, PyList_AsTuple(r));
+    if (r && t == T_STRING && PyList_Check(r)) /* the UTF-8 bytes of each str, kept alive (c->strings) */
+        SETREF(r, utf8_tuple(r));
     else if (r && !PyList_Check(r)) {
-        PyErr_Format(PyExc_TypeError, "%s returned %.100s, expected a list", GET_METHOD[t], Py_TYPE(r)->tp_name);
+        PyObject *name = type_name(r);
+        PyErr_Format(PyExc_TypeError, "%s returned %.100S, expected a list", GET_METHOD[t], name);
+        Py_DECREF(name);
         Py_CLEAR(r);
     }
-    if (r && PySequence_Fast_GET_SIZE(r) != (Py_ssize_t)nvr) {
+    if (r && seq_size(r) != (Py_ssize_t)nvr) {
         PyErr_Format(PyExc_ValueError, "%s returned %zd values for %zu value references", GET_METHOD[t],
-                     PySequence_Fast_GET_SIZE(r), nvr);
+                     seq_size(r), nvr);
     } else if (r) {
         for (i = 0; i < nvr; i++) {
-            PyObject *item = PySequence_Fast_GET_ITEM(r, (Py_ssize_t)i);
+            PyObject *item = seq_item(r, (Py_ssize_t)i);
             if (!convert(t, item, tmp, i)) {
                 PyErr_Clear();
                 PyErr_Format(PyExc_TypeError, "%s returned %R for value reference %u, expected %s",
@@ -978,7 +1105,7 @@ static fmi2Status get_values(fmi2Component c_, VType t, const fmi2ValueReference
         }
         if (i == nvr) {
             if (nvr) memcpy(value, tmp, nvr * SIZE[t]);
-            if (t == T_STRING) Py_XSETREF(c->strings, Py_NewRef(r));
+            if (t == T_STRING) SETREF(c->strings, new_ref(r));
             s = fmi2OK;
         }
     }
@@ -1022,7 +1149,7 @@ static fmi2Status store_state(Instance *c, const char *fn, fmi2FMUstate *out, Py
         PyErr_NoMemory();
         return py_error(c, NULL);
     }
-    Py_XSETREF(s->py, py);
+    SETREF(s->py, py);
     Py_CLEAR(s->bytes);
     s->magic = STATE_MAGIC;
     s->state = state;
@@ -1088,7 +1215,9 @@ static PyObject *state_bytes(Instance *c, SavedState *st) {
     if (!st->bytes) {
         PyObject *b = PyObject_CallMethod(c->cls, "_fmu_state_to_bytes", "O", st->py);
         if (b && !PyBytes_Check(b)) {
-            PyErr_Format(PyExc_TypeError, "_fmu_state_to_bytes returned %.100s, expected bytes", Py_TYPE(b)->tp_name);
+            PyObject *name = type_name(b);
+            PyErr_Format(PyExc_TypeError, "_fmu_state_to_bytes returned %.100S, expected bytes", name);
+            Py_DECREF(name);
             Py_CLEAR(b);
         }
         st->bytes = b;
@@ -1106,7 +1235,7 @@ fmi2Status fmi2SerializedFMUstateSize(fmi2Component c_, fmi2FMUstate FMUstate, s
         || !not_null(c, "fmi2SerializedFMUstateSize", size, "size"))
         return fmi2Error;
     g = PyGILState_Ensure();
-    if ((b = state_bytes(c, st))) *size = HEADER_SIZE + (size_t)PyBytes_GET_SIZE(b);
+    if ((b = state_bytes(c, st))) *size = HEADER_SIZE + (size_t)PyBytes_Size(b);
     else s = py_error(c, NULL);
     PyGILState_Release(g);
     return s;
@@ -1125,14 +1254,14 @@ fmi2Status fmi2SerializeFMUstate(fmi2Component c_, fmi2FMUstate FMUstate, fmi2By
     if (!(b = state_bytes(c, st))) {
         s = py_error(c, NULL);
     } else {
-        size_t need = HEADER_SIZE + (size_t)PyBytes_GET_SIZE(b);
+        size_t need = HEADER_SIZE + (size_t)PyBytes_Size(b);
         if (size < need) {
             log_fmt(c, fmi2Error, "fmi2SerializeFMUstate: the buffer has %zu bytes, the state needs %zu", size, need);
         } else {
             memset(serializedState, 0, HEADER_SIZE);
             memcpy(serializedState, "PYF2", 4);
             serializedState[4] = (fmi2Byte)st->state;
-            memcpy(serializedState + HEADER_SIZE, PyBytes_AS_STRING(b), need - HEADER_SIZE);
+            memcpy(serializedState + HEADER_SIZE, PyBytes_AsString(b), need - HEADER_SIZE);
             s = fmi2OK;
         }
     }
@@ -1145,18 +1274,18 @@ fmi2Status fmi2SerializeFMUstate(fmi2Component c_, fmi2FMUstate FMUstate, fmi2By
  * over a state still Instantiated would let a host step past initialization and its checks. The
  * phase that disagrees, or NULL (also for a state without a phase: the slave judges it). GIL held. */
 static const char *phase_mismatch(int state, PyObject *py) {
+    static const char *const PHASE[] = {"instantiated", "initialization", "step"};
     PyObject *phase = PyDict_Check(py) ? PyDict_GetItemString(py, "phase") : NULL; /* borrowed */
-    const char *p = phase && PyUnicode_Check(phase) ? PyUnicode_AsUTF8(phase) : NULL;
-    int agrees;
-    if (!p) {
-        PyErr_Clear();
-        return NULL;
-    }
-    if (!strcmp(p, "instantiated")) agrees = state == S_INSTANTIATED;
-    else if (!strcmp(p, "initialization")) agrees = state == S_INIT;
-    else if (!strcmp(p, "step")) agrees = !(state & (S_INSTANTIATED | S_INIT));
+    char *p = utf8_copy(phase);
+    int agrees, k;
+    if (!p) return NULL;
+    for (k = 0; k < 3 && strcmp(p, PHASE[k]); k++) {}
+    free(p);
+    if (k == 0) agrees = state == S_INSTANTIATED;
+    else if (k == 1) agrees = state == S_INIT;
+    else if (k == 2) agrees = !(state & (S_INSTANTIATED | S_INIT));
     else return NULL;
-    return agrees ? NULL : p;
+    return agrees ? NULL : PHASE[k];
 }
 
 fmi2Status fmi2DeSerializeFMUstate(fmi2Component c_, const fmi2Byte serializedState[], size_t size,
@@ -1215,9 +1344,9 @@ static fmi2Status me_get_array(Instance *c, const char *fn, const char *method, 
     g = PyGILState_Ensure();
     r = PyObject_CallMethod(c->obj, method, NULL);
     if (r) seq = PySequence_Fast(r, "expected a sequence of floats");
-    if (seq && PySequence_Fast_GET_SIZE(seq) != (Py_ssize_t)n) {
+    if (seq && seq_size(seq) != (Py_ssize_t)n) {
         PyErr_Format(PyExc_ValueError, "%s: the FMU has %zd values, the caller asked for %zu", fn,
-                     PySequence_Fast_GET_SIZE(seq), n);
+                     seq_size(seq), n);
     } else if (seq) {
         double tmp[64];
         size_t i;
@@ -1225,7 +1354,7 @@ static fmi2Status me_get_array(Instance *c, const char *fn, const char *method, 
             PyErr_Format(PyExc_ValueError, "%s: %zu values are more than this wrapper handles", fn, n);
         } else {
             for (i = 0; i < n; i++) {
-                tmp[i] = PyFloat_AsDouble(PySequence_Fast_GET_ITEM(seq, (Py_ssize_t)i));
+                tmp[i] = PyFloat_AsDouble(seq_item(seq, (Py_ssize_t)i));
                 if (tmp[i] == -1.0 && PyErr_Occurred()) break;
             }
             if (i == n) {
@@ -1266,7 +1395,7 @@ fmi2Status fmi2SetContinuousStates(fmi2Component c_, const fmi2Real x[], size_t 
     for (i = 0; list && i < nx; i++) {
         PyObject *f = PyFloat_FromDouble(x[i]);
         if (!f) Py_CLEAR(list);
-        else PyList_SET_ITEM(list, (Py_ssize_t)i, f);
+        else PyList_SetItem(list, (Py_ssize_t)i, f);
     }
     s = done(c, list ? PyObject_CallMethod(c->obj, "me_set_states", "O", list) : NULL);
     Py_XDECREF(list);
@@ -1319,12 +1448,12 @@ fmi2Status fmi2EnterContinuousTimeMode(fmi2Component c_) {
 /* A Python result tuple of booleans and floats into C; 0 (exception set) if it has another shape. */
 static int unpack_result(PyObject *r, const char *method, Py_ssize_t n, int bools[], double *last) {
     Py_ssize_t i;
-    if (!r || !PyTuple_Check(r) || PyTuple_GET_SIZE(r) != n) {
+    if (!r || !PyTuple_Check(r) || PyTuple_Size(r) != n) {
         if (r) PyErr_Format(PyExc_TypeError, "%s returned %R, expected a tuple of %zd values", method, r, n);
         return 0;
     }
     for (i = 0; i < n; i++) {
-        PyObject *item = PyTuple_GET_ITEM(r, i);
+        PyObject *item = PyTuple_GetItem(r, i);
         if (last && i == n - 1) {
             *last = PyFloat_AsDouble(item);
             if (*last == -1.0 && PyErr_Occurred()) return 0;
