@@ -5,7 +5,8 @@
  *
  * Reads N_IN input values per step from stdin (the values at t_k, set before the step), steps
  * N_STEPS times from t = 0 with t_k = k * STEP, and prints "t y1 ... yN_OUT" (%.17g) at t = 0 and
- * after every step. Log messages go to stderr. Exit codes: 2 usage, 3 dlopen, 4 dlsym,
+ * after every step. Log messages go to stderr; FMI2_HOST_LOGGING_ON set in the environment
+ * instantiates with loggingOn. Exit codes: 2 usage, 3 dlopen, 4 dlsym,
  * 5 fmi2Instantiate, 6 another FMI call failed.
  */
 #include <dlfcn.h>
@@ -80,7 +81,8 @@ int main(int argc, char **argv) {
         NEED(do_step, fmi2DoStepTYPE, "fmi2DoStep")
         NEED(terminate, fmi2TerminateTYPE, "fmi2Terminate")
         NEED(free_instance, fmi2FreeInstanceTYPE, "fmi2FreeInstance")
-        if (!(c = instantiate("host", fmi2CoSimulation, argv[3], argv[2], &cb, fmi2False, fmi2False))) {
+        fmi2Boolean logging_on = getenv("FMI2_HOST_LOGGING_ON") ? fmi2True : fmi2False;
+        if (!(c = instantiate("host", fmi2CoSimulation, argv[3], argv[2], &cb, fmi2False, logging_on))) {
             fprintf(stderr, "fmi2_host: fmi2Instantiate returned NULL\n");
             return 5;
         }

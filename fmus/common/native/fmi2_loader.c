@@ -263,13 +263,14 @@ static int libpython_of(const char *exe, Python *py) {
 /* Why the version string v (Py_GetVersion) cannot run the FMU, into buf, or NULL: older than 3.9, or
  * a free-threaded build (its objects do not have the layout of the stable ABI the binaries use). */
 static const char *version_problem(const char *v, char *buf, size_t n) {
-    int major = 0, minor = 0;
+    int major = 0, minor = 0, len = (int)strcspn(v, " ");
+    if (len > 20) len = 20;
     if (sscanf(v, "%d.%d", &major, &minor) != 2 || major != 3 || minor < MIN_MINOR) {
-        snprintf(buf, n, "Python %.20s, not " WANTED, v);
+        snprintf(buf, n, "Python %.*s, not " WANTED, len, v);
         return buf;
     }
     if (strstr(v, "free-threading")) {
-        snprintf(buf, n, "Python %.20s, a free-threaded build: the FMU's binaries need a CPython with the GIL", v);
+        snprintf(buf, n, "Python %.*s, a free-threaded build: the FMU's binaries need a CPython with the GIL", len, v);
         return buf;
     }
     return NULL;

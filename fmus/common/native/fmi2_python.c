@@ -443,14 +443,15 @@ static set_wide_fn *start_setting(const char *name) {
  * itself. */
 static const char *python_version_problem(char *buf, size_t n) {
     const char *v = Py_GetVersion();
-    int major = 0, minor = 0;
+    int major = 0, minor = 0, len = (int)strcspn(v, " ");
+    if (len > 20) len = 20;
     if (sscanf(v, "%d.%d", &major, &minor) != 2 || major != 3 || minor < 9) {
-        snprintf(buf, n, "the process's Python is %.20s: the FMU needs CPython 3.9 or newer", v);
+        snprintf(buf, n, "the process's Python is %.*s: the FMU needs CPython 3.9 or newer", len, v);
         return buf;
     }
     if (strstr(v, "free-threading")) {
-        snprintf(buf, n, "the process's Python %.20s is a free-threaded build, whose objects the stable ABI "
-                 "(abi3) of the FMU's binaries does not fit: use a CPython 3.9 or newer with the GIL", v);
+        snprintf(buf, n, "the process's Python %.*s is a free-threaded build, whose objects the stable ABI "
+                 "(abi3) of the FMU's binaries does not fit: use a CPython 3.9 or newer with the GIL", len, v);
         return buf;
     }
     return NULL;
