@@ -185,8 +185,8 @@ def _readme(case: CrossCheckCase, has_inputs: bool) -> str:
         f"communication step of {case.step_size:g} s, one row per step.\n\n"
         "Inputs have one row per communication step: the value given to the FMU at that time (held by "
         "the FMU over the step); replay them at the StepSize of the `_ref.opt`. The FMU is a pythonfmu FMU "
-        "with the project's native wrapper: it runs in the host's Python or, in a C/C++ host, loads "
-        "Python 3.11 with the packages of dmservo itself (see the project README, \"Using the FMUs in "
+        "with the project's native wrapper: it runs in the host's Python (CPython 3.9 or newer) or, in a "
+        "C/C++ host, loads a libpython 3.9 or newer itself (see the project README, \"Using the FMUs in "
         "another tool\").\n"
     )
 

@@ -5,7 +5,8 @@ the top of the C files):
 
 * the wrapper ``fmi2_python.c``, compiled against the headers of the Python running the build and
   the FMI 2.0 headers shipped by fmpy, not linked against libpython (the Python symbols come from
-  the process); shipped as ``binaries/linux64/fmi2_python.so``;
+  the process); it uses only the stable ABI of CPython 3.9 (``Py_LIMITED_API`` in the C file), so
+  the one binary runs in any CPython from 3.9 on; shipped as ``binaries/linux64/fmi2_python.so``;
 * the loader ``fmi2_loader.c``, which uses no Python symbol and is the FMU's
   ``binaries/linux64/<model>.so``: in a C host it loads a libpython first (the search order is in
   the C file and in ``fmus/common/README.md``), then the wrapper, and forwards every call to it.
