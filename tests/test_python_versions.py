@@ -10,7 +10,8 @@ The wrapper and the compiled models use only the stable ABI of CPython 3.9 (fmus
   with the compiled models in use: no fallback warning in the FMU's log, and the compiled libraries
   mapped into that process;
 * the C host of ``tests/test_c_host.py`` runs the plant with that version's libpython
-  (``DMSERVO_LIBPYTHON``, ``DMSERVO_PYTHON``).
+  (``DMSERVO_LIBPYTHON``), started as a venv of that version (``DMSERVO_PYTHON``), whose
+  site-packages come along.
 
 And an older Python, or a Python host that lacks a package the FMU imports, gets fmi2Error naming
 what was found and what is needed.
@@ -110,6 +111,13 @@ def test_a_c_host_runs_the_plant_with_another_pythons_libpython(version, host, c
     from fmpy import read_model_description
     from fmpy.util import read_csv, read_ref_opt_file
 
+    # started as a venv of that version (Py_SetProgramName): its site-packages must come along, which
+    # a .pth file there proves by running
+    venv = tmp_path / f"venv{version}"
+    subprocess.run([str(found.executable), "-m", "venv", "--without-pip", str(venv)], check=True, timeout=300)
+    marker = tmp_path / "site-packages-ran"
+    (venv / "lib" / f"python{version}" / "site-packages" / "marker.pth").write_text(
+        f"import os; open({str(marker)!r}, 'w').close()\n")
     fmu_dir, folder = cases["DualMotorPlant"]
     md = read_model_description(str(fmu_dir))
     vr = {v.name: v.valueReference for v in md.modelVariables}
@@ -120,9 +128,10 @@ def test_a_c_host_runs_the_plant_with_another_pythons_libpython(version, host, c
     outputs = list(ref.dtype.names[1:])
     r = run_host(host, fmu_dir, "DualMotorPlant", opts["StepSize"], n,
                  np.column_stack([table["u"], table["T_d"]])[:n], [vr["u"], vr["T_d"]], [vr[c] for c in outputs],
-                 bare_environment(DMSERVO_LIBPYTHON=str(libs[0]), DMSERVO_PYTHON=str(found.executable),
+                 bare_environment(DMSERVO_LIBPYTHON=str(libs[0]), DMSERVO_PYTHON=str(venv / "bin" / "python"),
                                   FMI2_HOST_LOGGING_ON="1"))
     assert r.returncode == 0, r.stderr[-4000:]
+    assert marker.exists(), "the venv's site-packages were not processed"
     assert f"loaded Python {found.full_version} from {libs[0]} (DMSERVO_LIBPYTHON)" in r.stderr, r.stderr[-2000:]
     assert FALLBACK not in r.stderr, r.stderr[-2000:]
     got = np.loadtxt(r.stdout.splitlines(), ndmin=2)
@@ -214,3 +223,15 @@ def test_a_host_python_without_pythonfmu_is_told_the_package_and_the_command(ver
             "ModuleNotFoundError: the FMU ServoScenario needs the Python package pythonfmu, missing from the Python "
             f"that runs it: {found.executable} (Python {found.full_version}") in r.stdout, r.stdout
     assert f"Install with: {found.executable} -m pip install pythonfmu==0.7.0" in r.stdout, r.stdout
+
+
+def test_a_pythonhome_without_a_standard_library_is_an_error_not_the_hosts_end(host, cases, tmp_path):
+    # the stable ABI's start (Py_InitializeEx) cannot fail gracefully: Python would end the host with a
+    # fatal error, so the wrapper checks the home first
+    home = tmp_path / "no-python-here"
+    home.mkdir()
+    r = run_host(host, cases["ServoScenario"][0], "ServoScenario", 0.01, 1, None, [], [0],
+                 bare_environment(PYTHONHOME=str(home)))
+    assert r.returncode == 5, r.stderr[-3000:]  # fmi2Instantiate returned NULL, the host lives on
+    assert f"cannot start with PYTHONHOME={home}: its standard library is not there (no {home}/lib/python" \
+        in r.stderr, r.stderr[-3000:]

@@ -6,13 +6,18 @@
  * Reads N_IN input values per step from stdin (the values at t_k, set before the step), steps
  * N_STEPS times from t = 0 with t_k = k * STEP, and prints "t y1 ... yN_OUT" (%.17g) at t = 0 and
  * after every step. Log messages go to stderr; FMI2_HOST_LOGGING_ON set in the environment
- * instantiates with loggingOn. Exit codes: 2 usage, 3 dlopen, 4 dlsym,
- * 5 fmi2Instantiate, 6 another FMI call failed.
+ * instantiates with loggingOn. The host has SIGINT, SIGPIPE and SIGXFSZ handlers of its own (Python's
+ * own start would ignore SIGPIPE and SIGXFSZ and take SIGINT), and exits with 7 if instantiating the
+ * FMU, which may start Python in the process, replaced one. Exit codes: 2 usage, 3 dlopen, 4 dlsym,
+ * 5 fmi2Instantiate, 6 another FMI call failed, 7 the signal handlers replaced.
  */
+#define _XOPEN_SOURCE 700 /* sigaction, SIGXFSZ */
 #include <dlfcn.h>
+#include <signal.h>
 #include <stdarg.h>
 #include <stdio.h>
 #include <stdlib.h>
+#include <string.h>
 
 #include "fmi2Functions.h"
 
@@ -25,6 +30,14 @@ static void logger(fmi2ComponentEnvironment env, fmi2String name, fmi2Status sta
     vfprintf(stderr, message, ap);
     va_end(ap);
     fputc('\n', stderr);
+}
+
+static void host_handler(int signum) { (void)signum; }
+
+/* 1 if the handler of signum is still host_handler */
+static int handler_kept(int signum) {
+    struct sigaction now;
+    return sigaction(signum, NULL, &now) == 0 && now.sa_handler == host_handler;
 }
 
 #define NEED(var, type, name)                                                              \
@@ -82,9 +95,18 @@ int main(int argc, char **argv) {
         NEED(terminate, fmi2TerminateTYPE, "fmi2Terminate")
         NEED(free_instance, fmi2FreeInstanceTYPE, "fmi2FreeInstance")
         fmi2Boolean logging_on = getenv("FMI2_HOST_LOGGING_ON") ? fmi2True : fmi2False;
+        struct sigaction own;
+        memset(&own, 0, sizeof own);
+        own.sa_handler = host_handler;
+        sigemptyset(&own.sa_mask);
+        if (sigaction(SIGINT, &own, NULL) || sigaction(SIGPIPE, &own, NULL) || sigaction(SIGXFSZ, &own, NULL)) return 2;
         if (!(c = instantiate("host", fmi2CoSimulation, argv[3], argv[2], &cb, fmi2False, logging_on))) {
             fprintf(stderr, "fmi2_host: fmi2Instantiate returned NULL\n");
             return 5;
+        }
+        if (!handler_kept(SIGINT) || !handler_kept(SIGPIPE) || !handler_kept(SIGXFSZ)) {
+            fprintf(stderr, "fmi2_host: fmi2Instantiate replaced the host's signal handlers\n");
+            return 7;
         }
         CHECK(setup(c, fmi2False, 0.0, 0.0, fmi2False, 0.0))
         CHECK(enter(c))
