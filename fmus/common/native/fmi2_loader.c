@@ -237,7 +237,8 @@ static int newest_libpython(const char *folder, int want, char *out) {
 }
 
 /* The libpython of the installation the executable exe belongs to: <prefix>/lib[/<multiarch>|64],
- * of the version its name says (python3.N, links resolved), else the newest there. */
+ * of the version its name says (python3.N, links resolved; none for an older or a free-threaded
+ * one), else (a name such as python3) the newest there. */
 static int libpython_of(const char *exe, Python *py) {
     static const char *const LIBDIRS[] = {"lib", "lib/x86_64-linux-gnu", "lib64"};
     char real[PATH_MAX], folder[PATH_MAX], *slash;
@@ -245,6 +246,7 @@ static int libpython_of(const char *exe, Python *py) {
     size_t i;
     if (!realpath(exe, real) || !(slash = strrchr(real, '/'))) return 0;
     want = minor_of(slash + 1, "python", "");
+    if (want < 0 && !strncmp(slash + 1, "python3.", 8)) return 0; /* python3.8 or older, python3.13t */
     *slash = '\0';                                      /* <prefix>/bin */
     if (!(slash = strrchr(real, '/'))) return 0;
     *slash = '\0';                                      /* <prefix> */
