@@ -5,7 +5,8 @@ the top of the C files):
 
 * the wrapper ``fmi2_python.c``, compiled against the headers of the Python running the build and
   the FMI 2.0 headers shipped by fmpy, not linked against libpython (the Python symbols come from
-  the process); shipped as ``binaries/linux64/fmi2_python.so``;
+  the process); it uses only the stable ABI of CPython 3.9 (``Py_LIMITED_API`` in the C file), so
+  the one binary runs in any CPython from 3.9 on; shipped as ``binaries/linux64/fmi2_python.so``;
 * the loader ``fmi2_loader.c``, which uses no Python symbol and is the FMU's
   ``binaries/linux64/<model>.so``: in a C host it loads a libpython first (the search order is in
   the C file and in ``fmus/common/README.md``), then the wrapper, and forwards every call to it.
@@ -52,8 +53,9 @@ SLAVE_LOADER_SOURCE = NATIVE_DIR / "slave_loader.py"
 FLAGS = ("-O2", "-shared", "-fPIC", "-std=c99", "-Wall", "-Wextra", "-Werror", "-fvisibility=hidden",
          "-Wl,-Bsymbolic")
 PY_VERSION = f"{sys.version_info.major}.{sys.version_info.minor}"
-LOADER_FLAGS = ("-O2", "-shared", "-fPIC", "-std=c99", "-Wall", "-Wextra", "-Werror", "-fvisibility=hidden",
-                f'-DDMSERVO_PY_VERSION="{PY_VERSION}"')
+#: no Python version is compiled into either library: the wrapper uses the stable ABI of CPython 3.9
+#: (``Py_LIMITED_API`` in the C file) and the loader takes any libpython from 3.9 on
+LOADER_FLAGS = ("-O2", "-shared", "-fPIC", "-std=c99", "-Wall", "-Wextra", "-Werror", "-fvisibility=hidden")
 LOADER_LIBS = ("-ldl", "-pthread")
 _FMI2_HEADERS = ("fmi2Functions.h", "fmi2FunctionTypes.h", "fmi2TypesPlatform.h")
 
