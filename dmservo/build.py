@@ -1,5 +1,5 @@
-"""``dmservo build``: every FMU into ``<out_dir>/fmus``, then every SSP of ``ssp/`` into ``<out_dir>/ssp``
-(safe to rerun: each file is replaced atomically)."""
+"""``dmservo build``: every FMU into ``<out_dir>/fmus`` and its FMI 3.0 edition into ``<out_dir>/fmi3``,
+then every SSP of ``ssp/`` into ``<out_dir>/ssp`` (safe to rerun: each file is replaced atomically)."""
 from __future__ import annotations
 
 import hashlib
@@ -52,11 +52,16 @@ def build_all(out_dir: Path, stock_binary: bool = False, only: list[str] | None 
         if unknown:
             raise ValueError(f"unknown FMU {', '.join(unknown)}; expected one of {', '.join(sorted(known))}")
     native = None if stock_binary else NativeBinaries.compile(out_dir)
-    fmus = [
-        build_fmu(t, out_dir / "fmus", native, work_dir=out_dir)
-        for t in TARGETS
-        if not only or t.model_identifier in only
-    ]
+    targets = [t for t in TARGETS if not only or t.model_identifier in only]
+    fmus = [build_fmu(t, out_dir / "fmus", native, work_dir=out_dir) for t in targets]
+    # The FMI 3.0 editions: the same archives with FMI 3.0's modelDescription and binaries
+    # (dmservo/fmi3build.py). pythonfmu's stock binary has no FMI 3.0 functions.
+    fmi3 = []
+    if not stock_binary:
+        from .fmi3build import Fmi3Binaries, build_fmi3
+
+        binaries = Fmi3Binaries.compile(out_dir)
+        fmi3 = [build_fmi3(fmu, out_dir / "fmi3", t.slave_class(), binaries) for fmu, t in zip(fmus, targets)]
     # The SSPs whose FMUs are all in out_dir/fmus (a system with a missing FMU is skipped, logged).
     from dmservo_orchestrator.ssp_pack import pack_all
     from dmservo_ssp import SOURCES
@@ -71,7 +76,7 @@ def build_all(out_dir: Path, stock_binary: bool = False, only: list[str] | None 
         write_all(fmus, out_dir / "cross-check")
     if not only:
         write_atomic(stamp, digest + "\n", what="build record")
-    return fmus + ssps
+    return fmus + fmi3 + ssps
 
 
 def ensure_built(build_dir: Path, progress: Callable[[str], None]) -> dict[str, Path]:

@@ -219,3 +219,48 @@ def _compile(source: Path, out: Path, what: str, includes: list[Path], flags: tu
 
     write_atomic(stamp_file, json.dumps(stamp, indent=1))
     return out
+
+
+# -- FMI 3.0 ----------------------------------------------------------------------------------
+# The FMI 3.0 wrapper and loader (fmi3_python.c, fmi3_loader.c): the same slave loader, compiled
+# the same way; the wrapper against the limited API of CPython 3.9 (one binary for any CPython >= 3.9;
+# the limited API has no PyConfig or PyErr_GetRaisedException, hence the deprecated calls it uses).
+FMI3_SOURCE = NATIVE_DIR / "fmi3_python.c"
+FMI3_LOADER_SOURCE = NATIVE_DIR / "fmi3_loader.c"
+FMI3_FLAGS = (*FLAGS, "-DPy_LIMITED_API=0x03090000", "-Wno-deprecated-declarations")
+_FMI3_HEADERS = ("fmi3Functions.h", "fmi3FunctionTypes.h", "fmi3PlatformTypes.h")
+
+
+def find_fmi3_headers() -> Path:
+    """The folder holding fmpy's copy of the FMI 3.0 headers (``fmi3Functions.h`` ...)."""
+    folder = find_fmi2_headers()
+    missing = [name for name in _FMI3_HEADERS if not (folder / name).is_file()]
+    if missing:
+        raise RuntimeError(f"the FMI 3.0 headers {', '.join(missing)} are missing from {folder}: "
+                           "an fmpy with FMI 3.0 (0.3.x) is needed")
+    return folder
+
+
+def fmi3_wrapper_id(source: Path = FMI3_SOURCE, loader: Path = SLAVE_LOADER_SOURCE) -> str:
+    """The identity of a build of the FMI 3.0 wrapper (as :func:`wrapper_id`)."""
+    made_of = repr((Path(source).read_bytes(), slave_loader_header(Path(loader)), FMI3_FLAGS, sys.version,
+                    sys.platform))
+    return hashlib.sha256(made_of.encode()).hexdigest()[:32]
+
+
+def compile_fmi3_wrapper(build_dir: Path, *, source: Path = FMI3_SOURCE, loader: Path = SLAVE_LOADER_SOURCE) -> Path:
+    """Compile the FMI 3.0 wrapper into ``build_dir/native/fmi3_python.so`` (as :func:`compile_wrapper`)."""
+    flags = (*FMI3_FLAGS, f'-DDMSERVO_WRAPPER_ID="{fmi3_wrapper_id(source, loader)}"')
+    return _compile(Path(source), Path(build_dir) / "native" / "fmi3_python.so", "the native FMI 3.0 wrapper",
+                    [find_python_headers(), find_fmi3_headers()], flags, (),
+                    generated={"slave_loader.h": slave_loader_header(Path(loader))})
+
+
+def compile_fmi3_loader(build_dir: Path, *, source: Path = FMI3_LOADER_SOURCE) -> Path:
+    """Compile the FMI 3.0 loader into ``build_dir/native/fmi3_loader.so``: fmi2_loader.c's search for
+    Python (it includes that file) with FMI 3.0's functions, for the FMI 3.0 wrapper of this build."""
+    flags = (*LOADER_FLAGS, f'-DDMSERVO_WRAPPER_ID="{fmi3_wrapper_id()}"')
+    # the stamp must see a change of the included fmi2_loader.c too
+    return _compile(Path(source), Path(build_dir) / "native" / "fmi3_loader.so", "the FMI 3.0 FMUs' Python loader",
+                    [find_fmi3_headers()], flags, LOADER_LIBS,
+                    generated={"fmi2_loader.sha256": hashlib.sha256(LOADER_SOURCE.read_bytes()).hexdigest()})

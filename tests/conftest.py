@@ -34,7 +34,15 @@ def built_fmus(tmp_path_factory) -> dict[str, Path]:
 
     out = tmp_path_factory.mktemp("build")
     paths = build_all(out, stock_binary=not HAVE_NATIVE_WRAPPER)
-    return {p.stem: p for p in paths if p.suffix == ".fmu"}
+    return {p.stem: p for p in paths if p.suffix == ".fmu" and p.parent.name == "fmus"}
+
+
+@pytest.fixture(scope="session")
+def built_fmi3_fmus(built_fmus) -> dict[str, Path]:
+    """{model identifier: path} of the FMI 3.0 edition of every FMU, from the same build."""
+    if not HAVE_NATIVE_WRAPPER:
+        pytest.skip("the FMI 3.0 editions need the project's native wrapper (gcc and Python's headers)")
+    return {name: path.parent.parent / "fmi3" / path.name for name, path in built_fmus.items()}
 
 
 # -- the tiers ---------------------------------------------------------------------------------------

@@ -73,9 +73,14 @@
 #endif
 #define LIBPYTHON "libpython" DMSERVO_PY_VERSION ".so.1.0"
 #define PYTHON_EXE "python" DMSERVO_PY_VERSION
+#ifndef WRAPPER_FILE /* fmi3_loader.c includes this file with its own wrapper and FMI functions */
 #define WRAPPER_FILE "fmi2_python.so"
 #define RECORD_FILE "fmi2_python.txt"
+#define WRAPPER_ID_SYMBOL "dmservo_fmi2_python_id"
+#define START_AS_SYMBOL "dmservo_fmi2_python_start_as"
+#endif
 
+#ifndef LOADER_RESOLVE
 /* the wrapper's functions, resolved once */
 #define FMI2_FUNCTIONS(X)                                                                                         \
     X(SetDebugLogging) X(Instantiate) X(FreeInstance) X(SetupExperiment) X(EnterInitializationMode)                \
@@ -92,6 +97,7 @@ static struct {
     FMI2_FUNCTIONS(FIELD)
 #undef FIELD
 } api;
+#endif
 
 static pthread_mutex_t load_lock = PTHREAD_MUTEX_INITIALIZER;
 static int loaded;            /* the wrapper is loaded and api filled (under load_lock) */
@@ -392,7 +398,7 @@ static void *loaded_wrapper(void) {
     for (i = 0; i < found.n; i++) {
         if (!h) {
             void *candidate = dlopen(found.names[i], RTLD_NOW | RTLD_LOCAL | RTLD_NOLOAD);
-            const char *id = candidate ? (const char *)dlsym(candidate, "dmservo_fmi2_python_id") : NULL;
+            const char *id = candidate ? (const char *)dlsym(candidate, WRAPPER_ID_SYMBOL) : NULL;
             if (id && !strcmp(id, DMSERVO_WRAPPER_ID)) h = candidate;
             else if (candidate) dlclose(candidate);
         }
@@ -461,6 +467,9 @@ static int load(void) {
                  started_here ? "; Python was loaded from " : "", started_here ? py.libpython : "");
         return 0;
     }
+#ifdef LOADER_RESOLVE
+    if (!LOADER_RESOLVE(h, wrapper)) return 0;
+#else
 #define RESOLVE(name)                                                                               \
     if (!(api.name = (fmi2##name##TYPE *)dlsym(h, "fmi2" #name))) {                                 \
         snprintf(failure, sizeof failure, "the wrapper %s lacks fmi2" #name, wrapper);              \
@@ -468,10 +477,11 @@ static int load(void) {
     }
     FMI2_FUNCTIONS(RESOLVE)
 #undef RESOLVE
+#endif
     if (started_here) {
-        *(void **)&start_as = dlsym(h, "dmservo_fmi2_python_start_as");
+        *(void **)&start_as = dlsym(h, START_AS_SYMBOL);
         if (!start_as) {
-            snprintf(failure, sizeof failure, "the wrapper %s lacks dmservo_fmi2_python_start_as", wrapper);
+            snprintf(failure, sizeof failure, "the wrapper %s lacks " START_AS_SYMBOL, wrapper);
             return 0;
         }
         start_as(py.executable, py.prefix);
@@ -479,6 +489,7 @@ static int load(void) {
     return 1;
 }
 
+#ifndef LOADER_RESOLVE
 /* ---------------------------------------------------------------------------------------------
  * the FMI 2.0 functions
  * ------------------------------------------------------------------------------------------- */
@@ -607,3 +618,4 @@ fmi2Status fmi2GetNominalsOfContinuousStates(fmi2Component c, fmi2Real x[], size
 fmi2Status fmi2GetStringStatus(fmi2Component c, const fmi2StatusKind s, fmi2String *v) {
     CALL(GetStringStatus, c, s, v);
 }
+#endif /* LOADER_RESOLVE */

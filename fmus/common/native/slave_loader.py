@@ -158,9 +158,11 @@ def model_description_guid(resources):
                 read += len(chunk)
                 parser.feed(chunk)
                 for _, element in parser.read_events():
-                    guid = element.get("guid")
+                    # FMI 2.0 calls it guid, FMI 3.0 instantiationToken (the wrapper of each passes it)
+                    guid = element.get("guid", element.get("instantiationToken"))
                     if element.tag != "fmiModelDescription" or guid is None:
-                        raise FmuGuidError(f"{path} has no fmiModelDescription element with a guid attribute")
+                        raise FmuGuidError(f"{path} has no fmiModelDescription element with a guid "
+                                           "(FMI 3.0: instantiationToken) attribute")
                     return guid
     except FileNotFoundError:
         copy = os.path.join(resources, "fmu_guid.txt")
