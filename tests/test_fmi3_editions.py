@@ -270,3 +270,80 @@ def test_a_co_simulation_fmu_refuses_model_exchange(unpacked):
     with pytest.raises(Exception, match="Failed to instantiate"):
         s.instantiate()
     assert "is a co-simulation FMU only" in s.messages[-1][1]
+
+
+# -- the compiled step without the interpreter -------------------------------------------------------
+GIL_HELD = Path(__file__).resolve().parent / "native_fmus" / "gil_held3.c"
+HELD_RUN = """
+    import ctypes, json, math, sys, threading
+    from fmpy import extract, read_model_description
+    from fmpy.fmi3 import FMU3Slave
+    model, helper = {model!r}, ctypes.CDLL({helper!r})
+    holder = ctypes.PyDLL({helper!r}).dmservo_hold_gil  # a PyDLL call keeps the GIL
+    ins, outs, ints, bools = {case!r}
+    folder = extract({fmu!r}, {where!r})
+    md = read_model_description(folder)
+    vrs = {{v.name: v.valueReference for v in md.modelVariables}}
+    messages = []
+    s = FMU3Slave(guid=md.guid, unzipDirectory=folder, modelIdentifier=model, instanceName="held")
+    s.instantiate(logMessage=lambda env, status, cat, msg: messages.append(msg.decode()))
+    s.enterInitializationMode(startTime=0.0)
+    s.exitInitializationMode()
+    U = (ctypes.c_uint * 16)
+    vr = lambda names: U(*[vrs[n] for n in names])
+    n = {steps}
+    u = (ctypes.c_double * max(1, n * len(ins)))(*[math.sin(0.01 * k + j) for k in range(n) for j in range(len(ins))])
+    y = (ctypes.c_double * (n * len(outs)))()
+    yi = (ctypes.c_int * max(1, n * len(ints)))()
+    yb = (ctypes.c_bool * max(1, n * len(bools)))()
+    fn = lambda name: ctypes.cast(getattr(s.dll, name), ctypes.c_void_p)
+    flag = ctypes.c_int(0)
+
+    def hold():
+        if helper.dmservo_wait_flag(ctypes.byref(flag), 5, {hold}):
+            holder(ctypes.byref(flag), {hold})
+
+    t = threading.Thread(target=hold)
+    t.start()
+    done = helper.dmservo_step3_while_held(
+        ctypes.byref(flag), {hold}, ctypes.c_void_p(s.component), fn("fmi3SetFloat64"), fn("fmi3DoStep"),
+        fn("fmi3GetFloat64"), fn("fmi3GetInt32"), fn("fmi3GetBoolean"), n, ctypes.c_double(0.001), vr(ins),
+        ctypes.c_size_t(len(ins)), u, vr(outs), ctypes.c_size_t(len(outs)), y, vr(ints), ctypes.c_size_t(len(ints)),
+        yi, vr(bools), ctypes.c_size_t(len(bools)), yb)
+    t.join()
+    print(json.dumps({{"done": done, "last": list(y[(n - 1) * len(outs):]), "messages": messages}}))
+"""
+
+
+@pytest.mark.parametrize("model", MODELS)
+def test_the_fmi3_step_and_its_gets_and_sets_run_without_the_interpreter(built_fmi3_fmus, tmp_path, model):
+    import json
+    import os
+    import subprocess
+    import sys
+    import textwrap
+
+    from test_no_interpreter import CASES as HELD_CASES
+
+    so = tmp_path / "gil_held3.so"
+    r = subprocess.run(["gcc", "-O2", "-shared", "-fPIC", "-std=c99", "-Wall", "-Wextra", "-Werror", str(GIL_HELD),
+                        "-o", str(so)], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    code = HELD_RUN.format(model=model, helper=str(so), case=HELD_CASES[model], fmu=str(built_fmi3_fmus[model]),
+                           where=str(tmp_path / "fmu"), steps=200, hold=3000)
+    runs = {}
+    for pure in ("", "1"):  # the same calls wait for the GIL where the model runs as its source
+        env = {k: v for k, v in os.environ.items() if k != "DMSERVO_PURE_PYTHON"} | (
+            {"DMSERVO_PURE_PYTHON": pure} if pure else {})
+        done = subprocess.run([sys.executable, "-c", textwrap.dedent(code)], env=env, capture_output=True, text=True,
+                              timeout=300)
+        assert done.returncode == 0, done.stderr
+        runs[pure] = json.loads(done.stdout.strip().splitlines()[-1])
+        if model != "DualMotorPlant":
+            break
+    compiled = runs[""]
+    assert compiled["done"] == 200, compiled
+    assert all(math.isfinite(v) for v in compiled["last"]) and any(v != 0.0 for v in compiled["last"]), compiled
+    assert compiled["messages"] == []
+    if model == "DualMotorPlant":
+        assert runs["1"]["done"] == -2, runs["1"]
