@@ -114,12 +114,11 @@ def test_the_plants_case_gives_the_fmi2_result_in_model_exchange(built_fmus, bui
 
     case = CASES["DualMotorPlant"]
     inputs = held(case.inputs(case))
-    stop = 0.3  # short: fmpy's CVode calls the FMU for every right-hand side
-    run = lambda fmu: simulate_fmu(str(fmu), fmi_type="ModelExchange", start_time=0.0, stop_time=stop,  # noqa: E731
+    run = lambda fmu: simulate_fmu(str(fmu), fmi_type="ModelExchange", start_time=0.0, stop_time=case.stop_time,  # noqa: E731
                                    output_interval=case.step_size, relative_tolerance=case.rel_tol,
                                    input=inputs, output=list(case.outputs))
     two, three = run(built_fmus["DualMotorPlant"]), run(built_fmi3_fmus["DualMotorPlant"])
-    assert len(two) > 20
+    assert len(two) > 201  # the grid, and a row before and after each event
     assert _compare(two, three, case.outputs) <= TOLERANCE
 
 
