@@ -405,12 +405,14 @@ class RunEnd:
     component: str
     requested: float
     time: float
+    #: how the component said so, in its FMI version's words
+    reason: str = "fmi2DoStep returned Discard with fmi2Terminated true"
 
     def __str__(self) -> str:
         at = "" if self.requested == self.time else (
             f"; the run ends at {self.time!r} s, the last communication point every component reached")
         return (f"component {self.component!r} ended the simulation at t = {self.requested!r} s "
-                f"(fmi2DoStep returned Discard with fmi2Terminated true){at}")
+                f"({self.reason}){at}")
 
 
 @dataclass(frozen=True)
@@ -579,7 +581,7 @@ class Stepper:
             make = getattr(s.component, "compiled_slot", None)
             spec = make(s.in_names, s.out_names, s.through) if make is not None else None
             if spec is None:
-                return None, (f"component {s.name!r} is not an FMI 2.0 binary it can call with these values "
+                return None, (f"component {s.name!r} is not an FMI 2.0 or 3.0 binary it can call with these values "
                               "(an input table, a String, a do_step of its own)")
             specs.append(spec)
         # Values cross as doubles: exact for an fmi2Integer or fmi2Boolean.  A Real into an Integer
@@ -590,7 +592,7 @@ class Stepper:
             module.JACOBI if self.algorithm == JACOBI else module.GAUSS_SEIDEL,
             [(spec["instance"], spec["do_step"], spec["release_gil"], s.factor, spec["sets"], spec["gets"],
               spec["throughs"], len(s.in_names), list(s.in_sources), list(s.held), spec["kinds"], list(s.outputs),
-              list(s.in_values), spec["on_failure"]) for s, spec in zip(slots, specs)],
+              list(s.in_values), spec["on_failure"], spec.get("fmi_version", 2)) for s, spec in zip(slots, specs)],
             list(self.order),
             [(k, index[id(dst)], pin, index[id(src)], pos) for k, dst, pin, src, pos in self.transfers],
             grid.segments(every), grid.start_ns, grid.step_ns, grid.n_steps, list(rows.recorded),
@@ -659,7 +661,8 @@ class Stepper:
             end = t
         if end > t:
             record(end)
-        self.end = RunEnd(slot.name, asked, end)
+        reason = getattr(slot.component, "END_REASON", None)
+        self.end = RunEnd(slot.name, asked, end, *([reason] if reason else []))
 
     def _run_jacobi(self, every: int, record, times: StepTimes | None) -> None:
         grid, slots = self.grid, self.slots

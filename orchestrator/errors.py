@@ -83,6 +83,7 @@ class FmiCallError(RuntimeError):
     def __init__(self, function: str, status: int, detail: str = ""):
         self.function = function
         self.status = status
+        self.detail = detail
         super().__init__(f"{function} returned {status_name(status)}" + (f": {detail}" if detail else ""))
 
 
@@ -92,25 +93,28 @@ class SimulationEnded(FmiCallError):
     does not say).  The stepping loop catches it and ends the run there; anywhere else it is the
     Discard it also is."""
 
-    def __init__(self, time: float | None):
+    def __init__(self, time: float | None, function: str = "fmi2DoStep"):
         self.time = time
         at = f" at t = {time!r} s" if time is not None else ""
-        super().__init__("fmi2DoStep", DISCARD, f"the FMU ended the simulation{at} (fmi2Terminated)")
+        why = "fmi2Terminated" if function == "fmi2DoStep" else "terminateSimulation"
+        super().__init__(function, DISCARD, f"the FMU ended the simulation{at} ({why})")
 
 
 class SimulationError(RuntimeError):
     """A run stopped on a component's failure; the message has everything needed to act on it."""
 
     def __init__(self, component: str, time: float, function: str, status: int, last_log: str | None,
-                 phase: str = "step"):
+                 phase: str = "step", detail: str = ""):
         self.component = component
         self.time = time
         self.function = function
         self.status = status
         self.last_log = last_log
         self.phase = phase
+        self.detail = detail
         log = f"; last log message: {last_log}" if last_log else "; the FMU logged nothing"
+        detail = f" with {detail}" if detail else ""
         super().__init__(
             f"component {component!r} failed at t = {time!r} s ({phase}): {function} returned "
-            f"{status_name(status)}{log}"
+            f"{status_name(status)}{detail}{log}"
         )

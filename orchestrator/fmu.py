@@ -49,6 +49,7 @@ from typing import Callable, Sequence
 from . import compiled
 from .archive import safe_extract
 from .errors import DISCARD, ERROR, FATAL, WARNING, WORST_SUCCESS, FmiCallError, SimulationEnded
+from .modeldescription import INTEGER_RANGES as _INTEGER_RANGES
 from .modeldescription import ModelInfo, Value, integer_range_problem, read_model_info
 
 LOG = logging.getLogger("dmservo_orchestrator.fmu")
@@ -142,6 +143,17 @@ class FmuComponent:
     (pythonfmu sends them only then); messages at Warning and above also go to the Python
     logger ``dmservo_orchestrator.fmu``.
     """
+
+    _platform = staticmethod(_platform)
+
+    def __new__(cls, name: str, fmu_path: Path | str, info: ModelInfo | None = None, log_size: int = 20):
+        """An :class:`Fmi3Component` for an FMI 3.0 FMU, whichever class is asked for by name."""
+        if cls is FmuComponent:
+            if info is None:
+                info = read_model_info(fmu_path)
+            if info.fmi_version == "3.0":
+                cls = Fmi3Component
+        return super().__new__(cls)
 
     def __init__(self, name: str, fmu_path: Path | str, info: ModelInfo | None = None, log_size: int = 20):
         self.name = name
@@ -253,7 +265,7 @@ class FmuComponent:
         """Load ``binaries/<platform>/<modelIdentifier><ext>`` as fmpy's FMU2Slave does (from its
         own folder, where some libraries find their dependencies), without FMU2Slave's
         introspection of every FMI function on each instance (about 1.5 ms)."""
-        platform, suffix = _platform()
+        platform, suffix = self._platform()
         path = self._unzipdir / "binaries" / platform / (self.info.model_identifier + suffix)
         if not path.is_file():
             raise FmiCallError("loading the binary", FATAL, f"Cannot find shared library {path}.")
@@ -339,6 +351,19 @@ class FmuComponent:
         return self._bind(name, (ctypes.c_int, ctypes.c_void_p, ctypes.POINTER(ctypes.c_uint), ctypes.c_size_t,
                                  ctypes.POINTER(ctypes.c_char_p)))
 
+    #: the functions' prefix, the value type of their calls per variable, the ctypes type of a
+    #: value per call type (FMI 2.0 here, FMI 3.0 in :class:`Fmi3Component`)
+    _PREFIX = "fmi2"
+    _CTYPES = _VALUE_TYPES
+    _REAL = "Real"
+
+    def _call_type(self, v) -> str:
+        return "Integer" if v.type == "Enumeration" else v.type
+
+    def _value_args(self, vrs, size, buf) -> tuple:
+        """The ready-made arguments of a value call (FMI 3.0 adds the number of values)."""
+        return (ctypes.c_void_p(self._c), vrs, size, buf)
+
     def _groups(self, names: Sequence[str]):
         groups: dict[str, list[tuple[int, int]]] = {}
         for i, n in enumerate(names):
@@ -346,26 +371,26 @@ class FmuComponent:
                 v = self.variables[n]
             except KeyError:
                 raise ValueError(f"component {self.name!r} has no variable {n!r}") from None
-            t = "Integer" if v.type == "Enumeration" else v.type
-            groups.setdefault(t, []).append((i, v.value_reference))
+            groups.setdefault(self._call_type(v), []).append((i, v.value_reference))
         return groups
 
     def _plans(self, names: Sequence[str], direction: str) -> list[tuple]:
         """Per FMI type of ``names`` (``direction`` "Get" or "Set"): (type, positions in
         ``names``, value references, buffer, bound function, its ready-made arguments); Strings
         have no buffer nor arguments (their calls convert each time)."""
-        c = self._c
         plans = []
         for t, items in self._groups(names).items():
             idx = [i for i, _ in items]
-            vrs = (ctypes.c_uint * len(items))(*[vr for _, vr in items])  # fmi2ValueReference
-            ctype = _VALUE_TYPES.get(t)
+            vrs = (ctypes.c_uint * len(items))(*[vr for _, vr in items])  # fmi2ValueReference, fmi3ValueReference
+            ctype = self._CTYPES.get(t)
             if ctype is None:
-                plans.append((t, idx, vrs, None, self._string_function(f"fmi2{direction}String"), None))
+                if t != "String":
+                    raise ValueError(f"component {self.name!r}: the master does not exchange {t} values")
+                plans.append((t, idx, vrs, None, self._string_function(f"{self._PREFIX}{direction}String"), None))
                 continue
             buf = (ctype * len(items))()
-            plans.append((t, idx, vrs, buf, self._bind(f"fmi2{direction}{t}", _SIG_VALUES),
-                          (ctypes.c_void_p(c), vrs, ctypes.c_size_t(len(items)), buf)))
+            plans.append((t, idx, vrs, buf, self._bind(f"{self._PREFIX}{direction}{t}", _SIG_VALUES),
+                          self._value_args(vrs, ctypes.c_size_t(len(items)), buf)))
         return plans
 
     def getter(self, names: Sequence[str]) -> Callable[[], list[Value]]:
@@ -379,10 +404,10 @@ class FmuComponent:
             for t, idx, vrs, buf, function, addresses in plans:
                 if t == "String":
                     buf = (ctypes.c_char_p * len(vrs))()
-                    self._check("fmi2GetString", function(self._cp, vrs, len(vrs), buf))
+                    self._check(f"{self._PREFIX}GetString", function(*self._string_args(vrs, buf)))
                     values = [v.decode("utf-8") if isinstance(v, bytes) else v for v in buf]
                 else:
-                    self._check(f"fmi2Get{t}", function(*addresses))
+                    self._check(f"{self._PREFIX}Get{t}", function(*addresses))
                     values = [bool(v) for v in buf] if t == "Boolean" else buf[:]
                 for i, v in zip(idx, values):
                     out[i] = v
@@ -397,7 +422,7 @@ class FmuComponent:
             return list
         readers, order = [], []
         for t, idx, vrs, buf, function, addresses in plans:
-            readers.append(self._typed_reader(f"fmi2Get{t}", function, addresses, buf, t == "Boolean"))
+            readers.append(self._typed_reader(f"{self._PREFIX}Get{t}", function, addresses, buf, t == "Boolean"))
             order += idx
         if len(readers) == 1 and order == list(range(n)):  # one type in order: the hot path of all Reals
             return readers[0]
@@ -436,37 +461,44 @@ class FmuComponent:
     def setter(self, names: Sequence[str]) -> Callable[[Sequence[Value]], None]:
         plans = self._plans(names, "Set")
 
-        if len(plans) == 1 and plans[0][0] == "Real":  # the hot path: all Reals
-            _, _, vrs, buf, set_real, (cp, _, size, _) = plans[0]
+        if len(plans) == 1 and plans[0][0] == self._REAL:  # the hot path: all Reals (Float64)
+            _, _, vrs, buf, set_real, addresses = plans[0]
+            name = f"{self._PREFIX}Set{self._REAL}"
 
             def set_reals(values: Sequence[Value]) -> None:
                 try:
                     buf[:] = values  # the FMU copies the values during the call: one buffer will do
                 except Exception:  # noqa: BLE001 - a value that is no number, or a wrong count
-                    raise self._not_passed("fmi2SetReal") from None
-                status = set_real(cp, vrs, size, buf)
+                    raise self._not_passed(name) from None
+                status = set_real(*addresses)
                 if status > WORST_SUCCESS:
-                    raise self._failed("fmi2SetReal", status)
+                    raise self._failed(name, status)
             return set_reals
+
+        prefix = self._PREFIX
+        fmi3 = prefix == "fmi3"
 
         def set_(values: Sequence[Value]) -> None:
             for t, idx, vrs, buf, function, addresses in plans:
                 if t == "String":
                     strings = (ctypes.c_char_p * len(vrs))(*[str(values[i]).encode("utf-8") for i in idx])
-                    self._check("fmi2SetString", function(self._cp, vrs, len(vrs), strings))
+                    self._check(f"{prefix}SetString", function(*self._string_args(vrs, strings)))
                     continue
                 chunk = [values[i] for i in idx]
-                if t == "Integer":  # ctypes would wrap an int beyond 32 bits silently
+                if t == "Integer" or t in _INTEGER_RANGES:  # ctypes would wrap an int beyond its type silently
                     for i, v in zip(idx, chunk):
-                        why = isinstance(v, int) and integer_range_problem(v)
+                        why = isinstance(v, int) and integer_range_problem(v, t if fmi3 else None)
                         if why:
-                            raise FmiCallError("fmi2SetInteger", ERROR, f"{names[i]}: {why}")  # not called
+                            raise FmiCallError(f"{prefix}Set{t}", ERROR, f"{names[i]}: {why}")  # not called
                 try:
                     buf[:] = chunk
                 except Exception:  # noqa: BLE001 - as for Reals
-                    raise self._not_passed(f"fmi2Set{t}") from None
-                self._check(f"fmi2Set{t}", function(*addresses))
+                    raise self._not_passed(f"{prefix}Set{t}") from None
+                self._check(f"{prefix}Set{t}", function(*addresses))
         return set_
+
+    def _string_args(self, vrs, strings) -> tuple:
+        return (self._cp, vrs, len(vrs), strings)
 
     # -- the master's compiled loop ---------------------------------------------------------------
     def compiled_slot(self, in_names: Sequence[str], out_names: Sequence[str], through: Sequence[int]) -> dict | None:
@@ -477,7 +509,8 @@ class FmuComponent:
         ``on_failure(function, status)``, which raises what the adapter's own calls raise.  None
         where the loop cannot take it: not instantiated, a String among the values, or a
         ``do_step`` that is not the FMU's (replaced on the instance or in a subclass)."""
-        if not self._instantiated or "do_step" in self.__dict__ or type(self).do_step is not FmuComponent.do_step:
+        if (not self._instantiated or "do_step" in self.__dict__
+                or type(self).do_step not in (FmuComponent.do_step, Fmi3Component.do_step)):
             return None
         sets = self._compiled_calls(in_names, "Set")
         gets = self._compiled_calls(out_names, "Get")
@@ -489,22 +522,174 @@ class FmuComponent:
         for kind, _, _, _, pos in gets:
             for p in pos:
                 kinds[p] = kind
-        return {"instance": self._c, "do_step": self._address("fmi2DoStep"), "release_gil": not self._hosts_python,
-                "sets": sets, "gets": gets, "throughs": throughs, "kinds": kinds, "on_failure": self._raiser()}
+        return {"instance": self._c, "do_step": self._address(f"{self._PREFIX}DoStep"),
+                "release_gil": not self._hosts_python, "sets": sets, "gets": gets, "throughs": throughs,
+                "kinds": kinds, "on_failure": self._raiser(), "fmi_version": 3 if self._PREFIX == "fmi3" else 2}
 
     def _compiled_calls(self, names: Sequence[str], direction: str) -> list[tuple] | None:
         """Per FMI type of ``names``: (kind, address of fmi2<direction><Type>, its name, value
         references, positions in ``names``) for the compiled loop; None if a String is among them."""
         out = []
+        kinds = COMPILED_KINDS if self._PREFIX == "fmi2" else COMPILED_KINDS_FMI3
         for t, items in self._groups(names).items():
-            kind = COMPILED_KINDS.get(t)
+            kind = kinds.get(t)
             if kind is None:
                 return None
-            function = f"fmi2{direction}{t}"
+            function = f"{self._PREFIX}{direction}{t}"
             out.append((kind, self._address(function), function, [vr for _, vr in items], [i for i, _ in items]))
         return out
 
 
 #: the value kinds of the compiled loop (steploop.c): a Real, an fmi2Integer (also an
-#: Enumeration), an fmi2Boolean
+#: Enumeration), an fmi2Boolean; FMI 3.0's by their types
 COMPILED_KINDS = {"Real": 0, "Integer": 1, "Boolean": 2}
+COMPILED_KINDS_FMI3 = {"Float64": 3, "Float32": 4, "Int8": 5, "UInt8": 6, "Int16": 7, "UInt16": 8, "Int32": 9,
+                       "UInt32": 10, "Boolean": 11}
+
+
+@functools.lru_cache(maxsize=None)
+def _platform3() -> tuple[str, str]:
+    """(the folder of ``binaries/``, the library suffix) of FMI 3.0 on this machine: its platform
+    tuple ``<architecture>-<system>`` (FMI 3.0, 2.5.1.1), as fmpy names it."""
+    import platform
+
+    machine = platform.machine().lower()
+    arch = ("x86_64" if machine in ("x86_64", "amd64") else "aarch64" if machine in ("aarch64", "arm64")
+            else "x86" if machine in ("i386", "i686", "x86", "x86pc") else machine)
+    for prefix, system, suffix in (("win", "windows", ".dll"), ("linux", "linux", ".so"), ("darwin", "darwin", ".dylib")):
+        if sys.platform.startswith(prefix):
+            return f"{arch}-{system}", suffix
+    raise FmiCallError("loading the binary", FATAL, f"no FMI 3.0 platform for {sys.platform}")
+
+
+# FMI 3.0's logMessage callback (fmi3FunctionTypes.h): not variadic, the message is formatted
+_LOG_MESSAGE_TYPE = ctypes.CFUNCTYPE(None, ctypes.c_void_p, ctypes.c_int, ctypes.c_char_p, ctypes.c_char_p)
+
+
+def _dispatch3(env, status, category, message) -> None:
+    comp = _INSTANCES.get(env or 0)
+    if comp is not None:
+        comp._on_log(env, None, status, category, message)
+    elif status >= WARNING:
+        LOG.warning("FMI 3.0 FMU [%s]: %s", status, (message or b"").decode("utf-8", "replace"))
+
+
+_LOG_MESSAGE = _LOG_MESSAGE_TYPE(_dispatch3)
+_FMI3_VALUE_TYPES = {"Float64": ctypes.c_double, "Float32": ctypes.c_float, "Int8": ctypes.c_int8,
+                     "UInt8": ctypes.c_uint8, "Int16": ctypes.c_int16, "UInt16": ctypes.c_uint16,
+                     "Int32": ctypes.c_int32, "UInt32": ctypes.c_uint32, "Boolean": ctypes.c_bool}
+_SIG_DO_STEP3 = (ctypes.c_int, ctypes.c_void_p, ctypes.c_double, ctypes.c_double, ctypes.c_bool,
+                 ctypes.POINTER(ctypes.c_bool), ctypes.POINTER(ctypes.c_bool), ctypes.POINTER(ctypes.c_bool),
+                 ctypes.POINTER(ctypes.c_double))
+
+
+class Fmi3Component(FmuComponent):
+    """The adapter of an FMI 3.0 Co-Simulation FMU (``FmuComponent(...)`` of an FMI 3.0 FMU makes
+    one): the FMI 2.0 adapter's life cycle, accessors and status boundary over the FMI 3.0 calls.
+
+    It instantiates with ``fmi3InstantiateCoSimulation`` (the instantiation token; the resources
+    folder as a native path ending in a separator; eventModeUsed = false, earlyReturnAllowed =
+    false, no intermediate variables and no intermediateUpdate callback), so the FMU goes from
+    Initialization Mode straight to Step Mode and handles its events inside ``fmi3DoStep``; start
+    and stop time are given to ``fmi3EnterInitializationMode`` (FMI 3.0 has no SetupExperiment).
+    ``fmi3DoStep``'s outputs are judged with its status (:meth:`_step_outcome`): terminateSimulation
+    ends the run at lastSuccessfulTime (a :class:`SimulationEnded`, with OK, Warning or Discard);
+    eventHandlingNeeded or earlyReturn, which the FMU may not set when instantiated so, fail the
+    step naming them; a Discard without terminateSimulation fails as in FMI 2.0.  Values are read
+    and written by their FMI 3.0 types (Float64, Float32, Int8 to UInt32, Boolean, String)."""
+
+    _PREFIX = "fmi3"
+    END_REASON = "fmi3DoStep returned terminateSimulation = true"
+    _CTYPES = _FMI3_VALUE_TYPES
+    _REAL = "Float64"
+    _platform = staticmethod(_platform3)
+
+    def _call_type(self, v) -> str:
+        return v.fmi_type
+
+    def _value_args(self, vrs, size, buf) -> tuple:
+        return (ctypes.c_void_p(self._c), vrs, size, buf, size)  # nValues: scalars, one value each
+
+    def _string_args(self, vrs, strings) -> tuple:
+        return (self._cp, vrs, len(vrs), strings, len(vrs))
+
+    def _string_function(self, name: str) -> Callable:
+        return self._bind(name, (ctypes.c_int, ctypes.c_void_p, ctypes.POINTER(ctypes.c_uint), ctypes.c_size_t,
+                                 ctypes.POINTER(ctypes.c_char_p), ctypes.c_size_t))
+
+    def instantiate(self, start_time: float, stop_time: float | None) -> None:
+        self._unzipdir = Path(tempfile.mkdtemp(prefix=f"dmservo_fmu_{self.name}_"))
+        safe_extract(self.fmu_path, self._unzipdir)
+        self._load_binary()
+        c_int, c_void_p, c_double, c_char_p, c_bool = (ctypes.c_int, ctypes.c_void_p, ctypes.c_double,
+                                                       ctypes.c_char_p, ctypes.c_bool)
+        instantiate = self._bind("fmi3InstantiateCoSimulation", (
+            c_void_p, c_char_p, c_char_p, c_char_p, c_bool, c_bool, c_bool, c_bool, ctypes.POINTER(ctypes.c_uint),
+            ctypes.c_size_t, c_void_p, _LOG_MESSAGE_TYPE, c_void_p))
+        self._free_instance = self._bind("fmi3FreeInstance", (None, c_void_p))
+        self._enter_init = self._bind("fmi3EnterInitializationMode",
+                                      (c_int, c_void_p, c_bool, c_double, c_double, c_bool, c_double))
+        self._mode_calls = {name: self._bind(name, (c_int, c_void_p))
+                            for name in ("fmi3ExitInitializationMode", "fmi3Terminate")}
+        self._do_step = self._bind("fmi3DoStep", _SIG_DO_STEP3)
+        self._step_outputs = (ctypes.c_bool(), ctypes.c_bool(), ctypes.c_bool(), ctypes.c_double())
+        self._step_refs = tuple(ctypes.byref(x) for x in self._step_outputs)
+        self._start_stop = (float(start_time), stop_time)
+        resources = str(self._unzipdir / "resources") + os.sep  # FMI 3.0: a native path, its separator last
+        self._c = instantiate(self.name.encode("utf-8"), self.info.guid.encode("utf-8"), resources.encode("utf-8"),
+                              False, True, False, False, None, 0, self._key, _LOG_MESSAGE, None)
+        if not self._c:
+            raise FmiCallError("fmi3InstantiateCoSimulation", FATAL, "Failed to instantiate model")
+        self._instantiated = True
+        self._cp = ctypes.c_void_p(self._c)
+
+    def enter_initialization_mode(self) -> None:
+        start, stop = self._start_stop
+        self._check("fmi3EnterInitializationMode", self._enter_init(
+            self._cp, False, 0.0, start, stop is not None, 0.0 if stop is None else float(stop)))
+
+    def exit_initialization_mode(self) -> None:
+        self._check("fmi3ExitInitializationMode", self._mode_calls["fmi3ExitInitializationMode"](self._cp))
+
+    def do_step(self, t: float, h: float) -> None:
+        event, terminate, early, last = self._step_outputs
+        status = self._do_step(self._cp, t, h, True, *self._step_refs)
+        if status > WORST_SUCCESS or terminate.value or early.value or event.value:
+            raise self._step_outcome(status, event.value, terminate.value, early.value, last.value)
+
+    def _step_outcome(self, status: int, event: bool, terminate: bool, early: bool, last: float) -> FmiCallError:
+        """What ``fmi3DoStep`` returning ``status`` with these outputs means (called only when the
+        status is worse than success or an output is set): the FMU ending the simulation
+        (terminateSimulation, FMI 3.0 4.2.3: a SimulationEnded at lastSuccessfulTime, whatever
+        the status up to Discard), else a failure naming what it did."""
+        if status <= DISCARD and terminate:
+            if status > WORST_SUCCESS:
+                self._worst_status = max(self._worst_status, status)
+            return SimulationEnded(last if math.isfinite(last) else None, "fmi3DoStep")
+        if status > WORST_SUCCESS:
+            return self._failed("fmi3DoStep", status)
+        at = f"lastSuccessfulTime = {last!r} s"
+        if early:
+            return FmiCallError("fmi3DoStep", status, f"earlyReturn = true ({at}), but the master instantiated it "
+                                                      "with earlyReturnAllowed = false: the step was not completed")
+        return FmiCallError("fmi3DoStep", status, f"eventHandlingNeeded = true ({at}), but the master instantiated "
+                                                  "it with eventModeUsed = false, where FMI 3.0 forbids that")
+
+    def _failed(self, function: str, status: int) -> FmiCallError:
+        self._worst_status = max(self._worst_status, status)
+        return FmiCallError(function, status)
+
+    def _raiser(self) -> Callable:
+        """What the compiled loop calls on a failed call, and after an ``fmi3DoStep`` whose status or
+        outputs need judging (with those outputs): raises what :meth:`do_step` raises."""
+        me = weakref.ref(self)
+
+        def fail(function: str, status: int, *outputs) -> None:
+            raise (me()._step_outcome(status, *outputs) if outputs else me()._failed(function, status))
+        return fail
+
+    def terminate(self) -> None:
+        if not self._instantiated or self._terminated or self._worst_status >= ERROR:
+            return  # FMI 3.0 too: after Error or Fatal, only fmi3FreeInstance (after Error) is allowed
+        self._terminated = True
+        self._check("fmi3Terminate", self._mode_calls["fmi3Terminate"](self._cp))

@@ -23,7 +23,7 @@ from .algorithms import (
     whole_multiple,
 )
 from .components import Component, Value
-from .errors import FmiCallError, SimulationError
+from .errors import WORST_SUCCESS, FmiCallError, SimulationError
 from .observers import ArrayRecorder, Column, Observer
 from .parameters import convert, did_you_mean
 
@@ -380,7 +380,8 @@ class Master:
                 n = stepper.n
             comp = stepper.current
             raise SimulationError(comp.name, grid.time(n), exc.function, exc.status,
-                                  comp.component.last_log_message(), phase) from exc
+                                  comp.component.last_log_message(), phase,
+                                  getattr(exc, "detail", "") if exc.status <= WORST_SUCCESS else "") from exc
         finally:
             finish_error = None  # a result file that could not be written (disk full): raised once all is freed
             for obs in self.observers:

@@ -1,9 +1,14 @@
 """What the master reads of an FMU's ``modelDescription.xml``: its variables and units.
 
-:func:`read_model_info` gives a :class:`ModelInfo` (model identifier, GUID, whether the FMU can
-get and set its state, the unit definitions) with one :class:`VariableInfo` per scalar variable:
-name, value reference, type, causality, variability, start, unit, initial and bounds, in the
-FMI 2.0 standard's words.  The description is read with a bound
+:func:`read_model_info` gives a :class:`ModelInfo` (FMI version, model identifier, GUID or
+instantiation token, whether the FMU can get and set its state, the unit definitions) with one
+:class:`VariableInfo` per variable: name, value reference, type, causality, variability, start,
+unit, initial and bounds, in the FMI standard's words.  FMI 2.0 and FMI 3.0 co-simulation FMUs
+are read; an FMI 3.0 variable's ``type`` is the FMI 2.0 / SSP 1.0 type of its values (Float64 and
+Float32 are Real, the integer types of at most 32 bits Integer), its own type is ``fmi_type``, so
+that connections, parameter sets and the result columns treat both versions alike; what the
+master cannot exchange (64-bit integers, Enumerations, Binary, Clocks, arrays) keeps its FMI 3.0
+type and is refused where it would be used (``validation.fmi3_problems``).  The description is read with a bound
 (:func:`model_description_bytes`) before fmpy's parser sees it, and parsed once per content.
 The checks (``checks.py``), the parameter resolution (``parameters.py``), the recorders and the
 FMU adapter (``fmu.py``) all work on these records; nothing here loads a binary.  What a parse
@@ -32,6 +37,13 @@ from .errors import ArchiveError
 #: a value of an FMI 2.0 scalar variable as Python holds it (Real, Integer/Enumeration, Boolean, String)
 Value = float | int | bool | str
 
+#: FMI 3.0 types the master exchanges, by the FMI 2.0 / SSP 1.0 type of their values
+FMI3_TYPES = {"Float64": "Real", "Float32": "Real", "Int8": "Integer", "UInt8": "Integer", "Int16": "Integer",
+              "UInt16": "Integer", "Int32": "Integer", "UInt32": "Integer", "Boolean": "Boolean", "String": "String"}
+#: the inclusive ranges of FMI 3.0's integer types the master exchanges (FMI 2.0's Integer is Int32)
+INTEGER_RANGES = {"Int8": (-2 ** 7, 2 ** 7 - 1), "UInt8": (0, 2 ** 8 - 1), "Int16": (-2 ** 15, 2 ** 15 - 1),
+                  "UInt16": (0, 2 ** 16 - 1), "Int32": (-2 ** 31, 2 ** 31 - 1), "UInt32": (0, 2 ** 32 - 1)}
+
 
 @dataclass(frozen=True)
 class VariableInfo:
@@ -51,6 +63,13 @@ class VariableInfo:
     #: only); None: not declared, which FMI 2.0 reads as every input; () for anything else
     depends_on: tuple[str, ...] | None = ()
     description: str | None = None
+    #: FMI 3.0: the variable's own type (Float64, Int32, ...; Int64, Binary, Clock, ... which the
+    #: master does not exchange); None for FMI 2.0
+    fmi_type: str | None = None
+    #: FMI 3.0: an array (it has Dimension elements); the master exchanges scalars only
+    array: bool = False
+    #: FMI 3.0: a clocked variable (its ``clocks`` attribute names the clocks it belongs to)
+    clocked: bool = False
 
 
 def initial_of(var: VariableInfo) -> str | None:
@@ -71,11 +90,17 @@ def initial_of(var: VariableInfo) -> str | None:
 FMI2_INTEGER_MIN, FMI2_INTEGER_MAX = -(2 ** 31), 2 ** 31 - 1
 
 
-def integer_range_problem(value: int) -> str | None:
-    """Why the Python int ``value`` cannot be an fmi2Integer, or None."""
-    if not FMI2_INTEGER_MIN <= value <= FMI2_INTEGER_MAX:
-        return (f"{value} is outside the range of fmi2Integer (32 bits: "
-                f"{FMI2_INTEGER_MIN}..{FMI2_INTEGER_MAX})")
+def integer_range_problem(value: int, fmi_type: str | None = None) -> str | None:
+    """Why the Python int ``value`` cannot be an fmi2Integer (``fmi_type`` None) or a value of the
+    FMI 3.0 integer type ``fmi_type``, or None."""
+    if fmi_type is None:
+        if not FMI2_INTEGER_MIN <= value <= FMI2_INTEGER_MAX:
+            return (f"{value} is outside the range of fmi2Integer (32 bits: "
+                    f"{FMI2_INTEGER_MIN}..{FMI2_INTEGER_MAX})")
+        return None
+    lo, hi = INTEGER_RANGES.get(fmi_type, (None, None))
+    if lo is not None and not lo <= value <= hi:
+        return f"{value} is outside the range of fmi3{fmi_type} ({lo}..{hi})"
     return None
 
 
@@ -92,6 +117,11 @@ class ModelInfo:
     can_handle_variable_step: bool = False
     #: the DefaultExperiment's (startTime, stopTime, stepSize), each None when absent
     default_experiment: tuple[float | None, float | None, float | None] = (None, None, None)
+    #: "2.0" or "3.0"; ``guid`` is FMI 3.0's instantiationToken
+    fmi_version: str = "2.0"
+    #: FMI 3.0 CoSimulation capabilities the master does not use, by their attribute names
+    #: (hasEventMode, providesIntermediateUpdate, mightReturnEarlyFromDoStep, ...)
+    unused_capabilities: tuple[str, ...] = ()
 
 
 def _convert_start(type_: str, start) -> Value | None:
@@ -223,7 +253,8 @@ def store(kind: str, raw: bytes, value) -> None:
 def _info_as_json(info: ModelInfo) -> dict:
     return {"model_identifier": info.model_identifier, "guid": info.guid, "units": info.units,
             "can_get_set_state": info.can_get_set_state, "can_handle_variable_step": info.can_handle_variable_step,
-            "default_experiment": list(info.default_experiment),
+            "default_experiment": list(info.default_experiment), "fmi_version": info.fmi_version,
+            "unused_capabilities": list(info.unused_capabilities),
             "variables": [[getattr(v, f.name) for f in dataclasses.fields(VariableInfo)]
                           for v in info.variables.values()]}
 
@@ -237,7 +268,8 @@ def _info_of_json(d: dict) -> ModelInfo | None:
                 v = dataclasses.replace(v, depends_on=tuple(v.depends_on))
             variables[v.name] = v
         return ModelInfo(d["model_identifier"], d["guid"], variables, d["units"], bool(d["can_get_set_state"]),
-                         bool(d["can_handle_variable_step"]), tuple(d["default_experiment"]))
+                         bool(d["can_handle_variable_step"]), tuple(d["default_experiment"]), str(d["fmi_version"]),
+                         tuple(d["unused_capabilities"]))
     except (KeyError, TypeError, ValueError):
         return None
 
@@ -277,23 +309,31 @@ def _parse_model_info(name: str, raw: bytes) -> ModelInfo:
         md = read_model_description(buffer, validate=False)
     except Exception as exc:  # fmpy raises bare Exceptions for unreadable descriptions
         raise ValueError(f"cannot read the modelDescription of {Path(fmu_path).name}: {exc}") from None
-    if md.fmiVersion != "2.0":
-        raise ValueError(f"{Path(fmu_path).name} is FMI {md.fmiVersion}; only FMI 2.0 is supported")
+    version = "3.0" if md.fmiVersion.startswith("3.") else md.fmiVersion
+    if version not in ("2.0", "3.0"):
+        raise ValueError(f"{Path(fmu_path).name} is FMI {md.fmiVersion}; only FMI 2.0 and 3.0 are supported")
     if md.coSimulation is None:
         raise ValueError(f"{Path(fmu_path).name} does not support co-simulation")
+    fmi3 = version == "3.0"
     # an output the ModelStructure does not list, or lists without dependencies: every input
     dependencies = {u.variable.name: u.dependencies for u in md.outputs if u.variable is not None}
     variables = {}
     for v in md.modelVariables:
         declared = v.declaredType
-        bounds = ((None, None) if v.type not in ("Real", "Integer", "Enumeration") else
-                  (_bound(v.type, v.min, getattr(declared, "min", None)),
-                   _bound(v.type, v.max, getattr(declared, "max", None))))
+        fmi_type = v.type if fmi3 else None
+        type_ = FMI3_TYPES.get(v.type, v.type) if fmi3 else v.type
+        numeric = type_ in ("Real", "Integer", "Enumeration") and (not fmi3 or v.type in FMI3_TYPES)
+        bounds = ((None, None) if not numeric else
+                  (_bound(type_, v.min, getattr(declared, "min", None)),
+                   _bound(type_, v.max, getattr(declared, "max", None))))
+        array = fmi3 and bool(getattr(v, "dimensions", None))
+        start = None if array or (fmi3 and v.type not in FMI3_TYPES) else _convert_start(type_, v.start)
         variables[v.name] = VariableInfo(
-            v.name, int(v.valueReference), v.type, v.causality or "local", v.variability or "continuous",
-            _convert_start(v.type, v.start), v.unit or (declared.unit if declared is not None else None), v.initial,
+            v.name, int(v.valueReference), type_, v.causality or "local", v.variability or "continuous",
+            start, v.unit or (declared.unit if declared is not None else None), v.initial,
             *bounds, depends_on=_inputs_of(dependencies.get(v.name)) if v.causality == "output" else (),
-            description=v.description)
+            description=v.description, fmi_type=fmi_type, array=array,
+            clocked=fmi3 and bool(getattr(v, "clocks", None)))
     units = {}
     for u in md.unitDefinitions:
         b = u.baseUnit
@@ -304,9 +344,18 @@ def _parse_model_info(name: str, raw: bytes) -> ModelInfo:
     exp = md.defaultExperiment
     experiment = tuple(None if exp is None or getattr(exp, k) is None else float(getattr(exp, k))
                        for k in ("startTime", "stopTime", "stepSize"))
-    return ModelInfo(md.coSimulation.modelIdentifier, md.guid, variables, units,
-                     bool(md.coSimulation.canGetAndSetFMUstate),
-                     bool(md.coSimulation.canHandleVariableCommunicationStepSize), experiment)
+    cs = md.coSimulation
+    unused = tuple(name for name in _FMI3_UNUSED if fmi3 and getattr(cs, name, False))
+    return ModelInfo(cs.modelIdentifier, md.guid or "", variables, units,
+                     bool(cs.canGetAndSetFMUstate),
+                     bool(cs.canHandleVariableCommunicationStepSize), experiment, version, unused)
+
+
+#: FMI 3.0 CoSimulation capabilities this master leaves unused: it instantiates with
+#: eventModeUsed = false and earlyReturnAllowed = false, no intermediate variables and no
+#: intermediateUpdate callback (what that means for a run: ``validation.fmi3_problems``)
+_FMI3_UNUSED = ("hasEventMode", "providesIntermediateUpdate", "mightReturnEarlyFromDoStep",
+                "canReturnEarlyAfterIntermediateUpdate", "providesEvaluateDiscreteStates")
 
 
 def _inputs_of(dependencies) -> tuple[str, ...] | None:

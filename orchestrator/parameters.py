@@ -77,7 +77,7 @@ def convert(var: VariableInfo, value: Value) -> Value:
     fmi2Integer (ctypes would wrap it modulo 2**32) and lie within the variable's own min/max."""
     value = _as_type(var, value)
     if var.type in ("Integer", "Enumeration"):
-        why = integer_range_problem(value)
+        why = integer_range_problem(value, var.fmi_type)
         if why:
             raise ValueError(f"{var.name} is {var.type}: {why}")
         if var.min is not None and value < var.min or var.max is not None and value > var.max:
@@ -122,11 +122,22 @@ def settable_problem(var: VariableInfo) -> str | None:
     causality and variability (fmpy fills it in), as fmpy's ``simulate_fmu`` decides."""
     if var.variability == "constant":
         return f"{var.name} is a constant"
+    if var.fmi_type is not None:  # FMI 3.0
+        from .modeldescription import FMI3_TYPES
+
+        if var.causality == "structuralParameter":
+            return (f"{var.name} is a structural parameter: FMI 3.0 sets those in Configuration Mode, which this "
+                    "master does not use (its start value applies)")
+        if var.array:
+            return f"{var.name} is an array (Dimension): the master sets scalars only"
+        if var.fmi_type not in FMI3_TYPES:
+            return f"{var.name} is {var.fmi_type}, a type the master does not exchange"
     initial = initial_of(var)
     if var.causality == "input" or initial in ("exact", "approx"):
         return None
     initial = f'initial="{initial}"' if initial else "no initial value"
-    return (f"{var.name} ({var.causality}, {initial}) cannot be set: FMI 2.0 lets a master set inputs and "
+    version = "FMI 3.0" if var.fmi_type is not None else "FMI 2.0"
+    return (f"{var.name} ({var.causality}, {initial}) cannot be set: {version} lets a master set inputs and "
             'variables with initial="exact" or "approx" before initialization')
 
 

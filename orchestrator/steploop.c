@@ -1,4 +1,4 @@
-/* steploop.c -- the master's fixed-step loop in C: Jacobi and Gauss-Seidel over FMI 2.0 binaries.
+/* steploop.c -- the master's fixed-step loop in C: Jacobi and Gauss-Seidel over FMI 2.0 and 3.0 binaries.
  *
  * A Python extension module (dmservo_orchestrator._steploop), compiled on first use by
  * compiled.py into the trusted cache. It holds no decision of its own: algorithms.py's Stepper
@@ -17,8 +17,11 @@
  * fmi2Boolean is exact in one); loop.outputs(i) gives a slot's current outputs as Python values.
  *
  * A status above worst_success calls the slot's on_failure(function, status), which raises (the
- * adapter's status boundary, fmu.py): an ended_type exception (fmi2DoStep's Discard with
- * fmi2Terminated) is noted and the step finished, as the Python loop does; anything else stops
+ * adapter's status boundary, fmu.py); so does an fmi3DoStep that returns any of its Boolean
+ * outputs set, with on_failure("fmi3DoStep", status, eventHandlingNeeded, terminateSimulation,
+ * earlyReturn, lastSuccessfulTime): the adapter judges those, not this file. An ended_type
+ * exception (fmi2DoStep's Discard with fmi2Terminated, fmi3DoStep's terminateSimulation) is
+ * noted and the step finished, as the Python loop does; anything else stops
  * run() with that exception, loop.current and loop.step naming the slot and the base step being
  * taken, loop.rows the rows written before it. Signals are checked before every step (Ctrl-C
  * stops the loop between two steps, with KeyboardInterrupt); the GIL is released around the
@@ -36,6 +39,7 @@
 
 #include <math.h>
 #include <stdarg.h>
+#include <stdbool.h>
 #include <stdio.h>
 #include <stddef.h>
 #include <stdint.h>
@@ -43,13 +47,25 @@
 #include <string.h>
 #include <time.h>
 
-enum { REAL = 0, INTEGER = 1, BOOLEAN = 2 };
+/* The value kinds: FMI 2.0's fmi2Real, fmi2Integer and fmi2Boolean (an int), then FMI 3.0's
+ * types, each exact in a double; an FMI 3.0 slot's calls take the number of values too. */
+enum { REAL = 0, INTEGER = 1, BOOLEAN = 2, F3_FLOAT64, F3_FLOAT32, F3_INT8, F3_UINT8, F3_INT16, F3_UINT16,
+       F3_INT32, F3_UINT32, F3_BOOLEAN, LAST_KIND = F3_BOOLEAN };
 enum { JACOBI = 0, GAUSS_SEIDEL = 1 };
 enum { RUNNING = 0, DONE = 1, ENDED = 2 };
 
 typedef int (*DoStepFn)(void *, double, double, int);
 typedef int (*RealFn)(void *, const unsigned int *, size_t, double *);
 typedef int (*IntFn)(void *, const unsigned int *, size_t, int *); /* fmi2Integer and fmi2Boolean are int */
+typedef int (*Values3Fn)(void *, const unsigned int *, size_t, void *, size_t); /* fmi3Get/Set<Type> */
+typedef int (*DoStep3Fn)(void *, double, double, bool, bool *, bool *, bool *, double *);
+
+/* A kind's class: REAL, INTEGER or BOOLEAN (what Python gets) */
+static int value_class(int kind) {
+    if (kind <= BOOLEAN) return kind;
+    if (kind <= F3_FLOAT32) return REAL;
+    return kind == F3_BOOLEAN ? BOOLEAN : INTEGER;
+}
 
 typedef struct {
     int kind;
@@ -60,11 +76,13 @@ typedef struct {
     Py_ssize_t n;
     double *dbuf;
     int *ibuf;
+    void *raw; /* an FMI 3.0 plan's values, 8 bytes each at most */
 } Plan;
 
 typedef struct {
     void *instance;
     DoStepFn do_step;
+    DoStep3Fn do_step3; /* an FMI 3.0 slot's, else NULL */
     int release_gil;
     int64_t factor;
     Plan *sets, *gets, *throughs;
@@ -136,17 +154,23 @@ static inline int64_t now_ns(void) {
 
 /* A status worse than success: on_failure(function, status) raises. Returns 0 when that was the
  * ended type (noted; the step goes on), -1 with the exception set otherwise. */
-static int failed(Loop *L, Py_ssize_t index, const char *function, int status) {
+typedef struct { bool event, terminate, early; double last; } Step3; /* fmi3DoStep's outputs */
+
+static int failed_with(Loop *L, Py_ssize_t index, const char *function, int status, const Step3 *out) {
     Slot *s = &L->slots[index];
     PyObject *r, *type, *value, *tb, *time;
     if (PyErr_CheckSignals() < 0) return -1; /* a Ctrl-C the FMU re-armed: it wins over its Error */
-    r = PyObject_CallFunction(s->on_failure, "si", function, status);
+    r = out ? PyObject_CallFunction(s->on_failure, "siiiid", function, status, (int)out->event, (int)out->terminate,
+                                    (int)out->early, out->last)
+            : PyObject_CallFunction(s->on_failure, "si", function, status);
     if (r) {
         Py_DECREF(r);
         PyErr_SetString(PyExc_RuntimeError, "on_failure returned instead of raising");
         return -1;
     }
-    if (strcmp(function, "fmi2DoStep") != 0 || !PyErr_ExceptionMatches(L->ended_type)) return -1;
+    if ((strcmp(function, "fmi2DoStep") != 0 && strcmp(function, "fmi3DoStep") != 0)
+        || !PyErr_ExceptionMatches(L->ended_type))
+        return -1;
     PyErr_Fetch(&type, &value, &tb);
     PyErr_NormalizeException(&type, &value, &tb);
     time = value ? PyObject_GetAttrString(value, "time") : NULL;
@@ -163,18 +187,62 @@ static int failed(Loop *L, Py_ssize_t index, const char *function, int status) {
     return 0;
 }
 
+static int failed(Loop *L, Py_ssize_t index, const char *function, int status) {
+    return failed_with(L, index, function, status, NULL);
+}
+
+static inline int call_plan(Slot *s, Plan *p) {
+    if (p->kind == REAL) return ((RealFn)p->fn)(s->instance, p->vr, (size_t)p->n, p->dbuf);
+    if (p->kind <= BOOLEAN) return ((IntFn)p->fn)(s->instance, p->vr, (size_t)p->n, p->ibuf);
+    return ((Values3Fn)p->fn)(s->instance, p->vr, (size_t)p->n, p->raw, (size_t)p->n);
+}
+
 static inline int call_values(Slot *s, Plan *p) {
     int status;
     if (s->release_gil) {
         Py_BEGIN_ALLOW_THREADS
-        status = p->kind == REAL ? ((RealFn)p->fn)(s->instance, p->vr, (size_t)p->n, p->dbuf)
-                                 : ((IntFn)p->fn)(s->instance, p->vr, (size_t)p->n, p->ibuf);
+        status = call_plan(s, p);
         Py_END_ALLOW_THREADS
     } else {
-        status = p->kind == REAL ? ((RealFn)p->fn)(s->instance, p->vr, (size_t)p->n, p->dbuf)
-                                 : ((IntFn)p->fn)(s->instance, p->vr, (size_t)p->n, p->ibuf);
+        status = call_plan(s, p);
     }
     return status;
+}
+
+/* an FMI 3.0 plan's values from doubles (exact: every value crossed as one) and back */
+static void pack3(Plan *p, const double *from) {
+    for (Py_ssize_t j = 0; j < p->n; j++) {
+        double v = from[p->pos[j]];
+        switch (p->kind) {
+        case F3_FLOAT64: ((double *)p->raw)[j] = v; break;
+        case F3_FLOAT32: ((float *)p->raw)[j] = (float)v; break;
+        case F3_INT8: ((int8_t *)p->raw)[j] = (int8_t)v; break;
+        case F3_UINT8: ((uint8_t *)p->raw)[j] = (uint8_t)v; break;
+        case F3_INT16: ((int16_t *)p->raw)[j] = (int16_t)v; break;
+        case F3_UINT16: ((uint16_t *)p->raw)[j] = (uint16_t)v; break;
+        case F3_INT32: ((int32_t *)p->raw)[j] = (int32_t)v; break;
+        case F3_UINT32: ((uint32_t *)p->raw)[j] = (uint32_t)v; break;
+        default: ((bool *)p->raw)[j] = v != 0.0; break;
+        }
+    }
+}
+
+static void unpack3(const Plan *p, double *dest) {
+    for (Py_ssize_t j = 0; j < p->n; j++) {
+        double v;
+        switch (p->kind) {
+        case F3_FLOAT64: v = ((double *)p->raw)[j]; break;
+        case F3_FLOAT32: v = ((float *)p->raw)[j]; break;
+        case F3_INT8: v = ((int8_t *)p->raw)[j]; break;
+        case F3_UINT8: v = ((uint8_t *)p->raw)[j]; break;
+        case F3_INT16: v = ((int16_t *)p->raw)[j]; break;
+        case F3_UINT16: v = ((uint16_t *)p->raw)[j]; break;
+        case F3_INT32: v = ((int32_t *)p->raw)[j]; break;
+        case F3_UINT32: v = ((uint32_t *)p->raw)[j]; break;
+        default: v = ((bool *)p->raw)[j] ? 1.0 : 0.0; break;
+        }
+        dest[p->pos[j]] = v;
+    }
 }
 
 /* fmi2Set<Type> of the slot's inputs (in_values), one call per type */
@@ -185,8 +253,10 @@ static int set_inputs(Loop *L, Py_ssize_t index) {
         Plan *p = &s->sets[k];
         if (p->kind == REAL)
             for (Py_ssize_t j = 0; j < p->n; j++) p->dbuf[j] = s->in_values[p->pos[j]];
-        else
+        else if (p->kind <= BOOLEAN)
             for (Py_ssize_t j = 0; j < p->n; j++) p->ibuf[j] = (int)s->in_values[p->pos[j]];
+        else
+            pack3(p, s->in_values);
         int status = call_values(s, p);
         if (status > L->worst_success) {
             failed(L, index, p->name, status); /* only fmi2DoStep's status can end the run */
@@ -215,8 +285,10 @@ static int get_outputs(Loop *L, Py_ssize_t index, Plan *plans, Py_ssize_t n_plan
             for (Py_ssize_t j = 0; j < p->n; j++) dest[p->pos[j]] = p->dbuf[j];
         else if (p->kind == INTEGER)
             for (Py_ssize_t j = 0; j < p->n; j++) dest[p->pos[j]] = (double)p->ibuf[j];
-        else
+        else if (p->kind == BOOLEAN)
             for (Py_ssize_t j = 0; j < p->n; j++) dest[p->pos[j]] = p->ibuf[j] != 0 ? 1.0 : 0.0;
+        else
+            unpack3(p, dest);
     }
     if (L->timing) {
         s->ns_get += now_ns() - t0;
@@ -225,9 +297,32 @@ static int get_outputs(Loop *L, Py_ssize_t index, Plan *plans, Py_ssize_t n_plan
     return 0;
 }
 
+static int do_step3(Loop *L, Py_ssize_t index, double t, double h) {
+    Slot *s = &L->slots[index];
+    int status;
+    Step3 out = {false, false, false, NAN};
+    int64_t t0 = L->timing ? now_ns() : 0;
+    if (s->release_gil) {
+        Py_BEGIN_ALLOW_THREADS
+        status = s->do_step3(s->instance, t, h, true, &out.event, &out.terminate, &out.early, &out.last);
+        Py_END_ALLOW_THREADS
+    } else {
+        status = s->do_step3(s->instance, t, h, true, &out.event, &out.terminate, &out.early, &out.last);
+    }
+    if (L->timing) {
+        s->ns_step += now_ns() - t0;
+        s->calls++;
+        L->timed_calls++;
+    }
+    if (status > L->worst_success || out.event || out.terminate || out.early)
+        return failed_with(L, index, "fmi3DoStep", status, &out);
+    return 0;
+}
+
 static int do_step(Loop *L, Py_ssize_t index, double t, double h) {
     Slot *s = &L->slots[index];
     int status;
+    if (s->do_step3) return do_step3(L, index, t, h);
     int64_t t0 = L->timing ? now_ns() : 0;
     if (s->release_gil) {
         Py_BEGIN_ALLOW_THREADS
@@ -378,6 +473,7 @@ error:
 }
 
 static PyObject *value_of(int kind, double v) {
+    kind = value_class(kind);
     if (kind == INTEGER) return PyLong_FromDouble(v);
     if (kind == BOOLEAN) return PyBool_FromLong(v != 0.0);
     return PyFloat_FromDouble(v);
@@ -449,6 +545,7 @@ static void free_plans(Plan *plans, Py_ssize_t n) {
         free(plans[k].pos);
         free(plans[k].dbuf);
         free(plans[k].ibuf);
+        free(plans[k].raw);
     }
     free(plans);
 }
@@ -519,8 +616,8 @@ static int read_plans(PyObject *spec, Plan **out, Py_ssize_t *n_out, Py_ssize_t 
         Plan *p = &plans[k];
         if (!PyArg_ParseTuple(PySequence_Fast_GET_ITEM(seq, k), "iOUOO", &kind, &fn, &name, &vrs, &pos)) goto fail;
         (*n_out)++;
-        if (kind < REAL || kind > BOOLEAN) {
-            PyErr_Format(PyExc_ValueError, "plan kind %d: expected REAL, INTEGER or BOOLEAN", kind);
+        if (kind < REAL || kind > LAST_KIND) {
+            PyErr_Format(PyExc_ValueError, "plan kind %d: expected REAL, INTEGER, BOOLEAN or an FMI 3.0 kind", kind);
             goto fail;
         }
         p->kind = kind;
@@ -553,7 +650,8 @@ static int read_plans(PyObject *spec, Plan **out, Py_ssize_t *n_out, Py_ssize_t 
         p->pos = zalloc(p->n, sizeof(Py_ssize_t));
         p->dbuf = zalloc(p->n, sizeof(double));
         p->ibuf = zalloc(p->n, sizeof(int));
-        int bad = !p->vr || !p->pos || !p->dbuf || !p->ibuf;
+        p->raw = zalloc(p->n, 8);
+        int bad = !p->vr || !p->pos || !p->dbuf || !p->ibuf || !p->raw;
         for (Py_ssize_t j = 0; !bad && j < p->n; j++) {
             unsigned long vr = PyLong_AsUnsignedLong(PySequence_Fast_GET_ITEM(v, j));
             if (PyErr_Occurred() || vr > 0xFFFFFFFFul) {
@@ -577,23 +675,30 @@ fail:
 
 /* slot: (instance, do_step address, release_gil, factor, sets, gets, throughs, n_in,
  *        in_sources [(slot, position)], held [bool per output], out_kind [kind per output],
- *        outputs [values], in_values [values], on_failure) */
+ *        outputs [values], in_values [values], on_failure[, FMI version: 2, the default, or 3]) */
 static int read_slot(Loop *L, Py_ssize_t index, PyObject *spec) {
     Slot *s = &L->slots[index];
     PyObject *instance, *fn, *sets, *gets, *throughs, *sources, *held, *kinds, *outputs, *in_values, *on_failure;
     int release_gil;
     long long factor;
     Py_ssize_t n_in;
-    if (!PyArg_ParseTuple(spec, "OOpLOOOnOOOOOO:slot", &instance, &fn, &release_gil, &factor, &sets, &gets, &throughs,
-                          &n_in, &sources, &held, &kinds, &outputs, &in_values, &on_failure))
+    int version = 2;
+    if (!PyArg_ParseTuple(spec, "OOpLOOOnOOOOOO|i:slot", &instance, &fn, &release_gil, &factor, &sets, &gets,
+                          &throughs, &n_in, &sources, &held, &kinds, &outputs, &in_values, &on_failure, &version))
         return -1;
-    s->instance = PyLong_AsVoidPtr(instance);
-    s->do_step = (DoStepFn)PyLong_AsVoidPtr(fn);
-    if (PyErr_Occurred()) return -1;
-    if (!s->do_step) {
-        PyErr_SetString(PyExc_ValueError, "the fmi2DoStep address is NULL");
+    if (version != 2 && version != 3) {
+        PyErr_Format(PyExc_ValueError, "FMI version %d: expected 2 or 3", version);
         return -1;
     }
+    s->instance = PyLong_AsVoidPtr(instance);
+    void *step = PyLong_AsVoidPtr(fn);
+    if (PyErr_Occurred()) return -1;
+    if (!step) {
+        PyErr_SetString(PyExc_ValueError, "the DoStep address is NULL");
+        return -1;
+    }
+    if (version == 3) s->do_step3 = (DoStep3Fn)step;
+    else s->do_step = (DoStepFn)step;
     if (factor < 1) {
         PyErr_SetString(PyExc_ValueError, "a decimation factor must be >= 1");
         return -1;
@@ -632,15 +737,15 @@ static int read_slot(Loop *L, Py_ssize_t index, PyObject *spec) {
         long kind = PyLong_AsLong(PySequence_Fast_GET_ITEM(k, j));
         double v = PyFloat_AsDouble(PySequence_Fast_GET_ITEM(o, j));
         if (t < 0 || PyErr_Occurred()) ok = 0;
-        else if (kind < REAL || kind > BOOLEAN) {
-            PyErr_SetString(PyExc_ValueError, "an output kind must be REAL, INTEGER or BOOLEAN");
+        else if (kind < REAL || kind > LAST_KIND) {
+            PyErr_SetString(PyExc_ValueError, "an output kind must be REAL, INTEGER, BOOLEAN or an FMI 3.0 kind");
             ok = 0;
         } else {
             s->held[j] = (char)t;
             s->all_held &= t;
             s->any_held |= t;
             s->out_kind[j] = (int)kind;
-            s->outputs[j] = kind == BOOLEAN ? (v != 0.0 ? 1.0 : 0.0) : v;
+            s->outputs[j] = value_class((int)kind) == BOOLEAN ? (v != 0.0 ? 1.0 : 0.0) : v;
         }
     }
     for (Py_ssize_t j = 0; ok && j < n_in; j++) {
@@ -880,7 +985,7 @@ static PyGetSetDef Loop_getset[] = {
 static PyTypeObject LoopType = {
     PyVarObject_HEAD_INIT(NULL, 0)
     .tp_name = "dmservo_orchestrator._steploop.Loop",
-    .tp_doc = "The master's stepping loop over FMI 2.0 binaries (see steploop.c).",
+    .tp_doc = "The master's stepping loop over FMI 2.0 and 3.0 binaries (see steploop.c).",
     .tp_basicsize = sizeof(Loop),
     .tp_flags = Py_TPFLAGS_DEFAULT,
     .tp_new = Loop_new,

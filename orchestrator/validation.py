@@ -32,9 +32,10 @@ class Check:
 CHECKS: dict[str, Check] = {c.code: c for c in (
     Check("archive", "error", True, "an `.ssp` or `.fmu` that the extraction refuses: not a zip, truncated or corrupt, "
           "an unsafe entry (absolute, `..`, backslash, link, special file), beyond the size or entry bounds"),
-    Check("description", "error", True, "an FMU's modelDescription.xml missing, over 64 MiB, unreadable, not FMI 2.0, "
-          "or without co-simulation"),
-    Check("fmi.schema", "error", True, "the modelDescription violates the FMI 2.0 XML schema (fmpy's validation)"),
+    Check("description", "error", True, "an FMU's modelDescription.xml missing, over 64 MiB, unreadable, not FMI 2.0 "
+          "or 3.0, or without co-simulation"),
+    Check("fmi.schema", "error", True, "the modelDescription violates the FMI 2.0 or 3.0 XML schema (fmpy's "
+          "validation; FMI 3.0: an instantiationToken among what it requires)"),
     Check("fmi.variables", "error", True, "a variable name or value reference used twice, a start value missing or "
           "not allowed, an illegal combination of causality, variability and initial (fmpy)"),
     Check("fmi.model-structure", "error", False, "ModelStructure inconsistent: `dependencies` and `dependenciesKind` "
@@ -46,6 +47,22 @@ CHECKS: dict[str, Check] = {c.code: c for c in (
           "line break (fmpy); the master uses names as keys only"),
     Check("fmi.independent", "error", False, "not exactly one independent variable (fmpy); the master keeps its own time"),
     Check("fmi.other", "error", True, "any other finding of fmpy's validation"),
+    Check("fmi3.types", "error", True, "an FMI 3.0 input or output of a type the master does not exchange: Int64, "
+          "UInt64 and Enumeration (64-bit values, not exact in the master's doubles), Binary, Clock (Float64, "
+          "Float32, Int8 to UInt32, Boolean and String are exchanged); a parameter of such a type cannot be set "
+          "(`parameters`)"),
+    Check("fmi3.arrays", "error", True, "an FMI 3.0 input or output with Dimension elements (an array): the master "
+          "exchanges scalars; an array parameter cannot be set (`parameters`)"),
+    Check("fmi3.clocks", "error", True, "FMI 3.0 clocks or clocked variables: they tick in Event Mode or Scheduled "
+          "Execution, which the master does not use (it would run the FMU with its clocks never active)"),
+    Check("fmi3.event-mode", "warning", False, "an FMI 3.0 FMU with `hasEventMode`: the master instantiates it with "
+          "eventModeUsed = false, as FMI 3.0 allows, so it handles its events inside fmi3DoStep; a step that sets "
+          "eventHandlingNeeded all the same fails naming it"),
+    Check("fmi3.intermediate-update", "warning", False, "an FMI 3.0 FMU with `providesIntermediateUpdate`, "
+          "`mightReturnEarlyFromDoStep`, `canReturnEarlyAfterIntermediateUpdate` or `providesEvaluateDiscreteStates`: "
+          "the master passes no intermediateUpdate callback, asks for no intermediate variables and allows no early "
+          "return (earlyReturnAllowed = false), so every fmi3DoStep completes its step; an early return fails naming "
+          "it"),
     Check("ssd", "error", True, "SystemStructure.ssd or an .ssv not well-formed, against the SSP 1.0 schema, "
           "inconsistent (names used twice, a source outside the SSP) or using an unsupported feature"),
     Check("ssd.parameter-prefix", "warning", False, "a parameter whose name lacks its binding's prefix: ignored"),
@@ -59,7 +76,9 @@ CHECKS: dict[str, Check] = {c.code: c for c in (
     Check("gauss-seidel.algebraic-loop", "error", True, "outputs that depend on themselves within a step through "
           "direct feedthrough (ModelStructure): Gauss-Seidel cannot order them (Jacobi runs them)"),
     Check("parameters", "error", True, "a value that cannot be set: malformed, unknown component or variable, not "
-          "settable by FMI 2.0, of the wrong type, beyond fmi2Integer or the variable's min/max"),
+          "settable by FMI 2.0 or 3.0 before initialization (FMI 3.0: a structural parameter, set only in "
+          "Configuration Mode, which the master does not use; an array; a type it does not exchange), of the wrong "
+          "type, beyond fmi2Integer (or the FMI 3.0 integer type) or the variable's min/max"),
     Check("parameters.several-bindings", "warning", False, "a component with several parameter bindings (all apply, "
           "later ones win; libcosim applies the first)"),
     Check("parameters.set-names", "warning", False, "parameter sets of different names (Ecos applies one name)"),
@@ -158,7 +177,8 @@ _FOUND: "collections.OrderedDict[bytes, tuple[str, ...]]" = collections.OrderedD
 def fmi_problems(path: Path | str, where: str) -> list[Problem]:
     """fmpy's validation of the FMU at ``path`` (schema, variables, ModelStructure, units, names:
     what ``fmpy.validation.validate_fmu`` finds, on the bounded description, the names checked by
-    :func:`name_problems`), each finding a Problem of its check.  Call it only once the archive
+    :func:`name_problems`), each finding a Problem of its check, then what the master does not
+    support of an FMI 3.0 FMU (:func:`fmi3_problems`).  Call it only once the archive
     checks and the bounded read passed (``fmu_problems``)."""
     from .modeldescription import model_description_bytes, store, stored
 
@@ -192,7 +212,46 @@ def fmi_problems(path: Path | str, where: str) -> list[Problem]:
         while len(_FOUND) > 64:
             _FOUND.popitem(last=False)
     _FOUND.move_to_end(key)
-    return [Problem("error", where, m.strip(), fmpy_check(m)) for m in _FOUND[key]]
+    found_here = [Problem("error", where, m.strip(), fmpy_check(m)) for m in _FOUND[key]]
+    from .modeldescription import read_model_info
+
+    try:
+        found_here += fmi3_problems(read_model_info(path), where)
+    except ValueError:  # an unreadable description: reported as the description's problem
+        pass
+    return found_here
+
+
+def fmi3_problems(info, where: str) -> list[Problem]:
+    """What this master does not support of the FMI 3.0 FMU described by ``info`` (a
+    ``ModelInfo``), each a Problem of its check (none for FMI 2.0): every name given."""
+    from .modeldescription import FMI3_TYPES
+
+    if info.fmi_version != "3.0":
+        return []
+    found: list[Problem] = []
+    exchanged = [v for v in info.variables.values() if v.causality in ("input", "output")]
+    types = [f"{v.name} ({v.causality}, {v.fmi_type})" for v in exchanged if v.fmi_type not in FMI3_TYPES]
+    if types:
+        found.append(Problem("error", where, f"the master does not exchange FMI 3.0 variables of these types: "
+                                             f"{', '.join(types)}", "fmi3.types"))
+    arrays = [f"{v.name} ({v.causality})" for v in exchanged if v.array]
+    if arrays:
+        found.append(Problem("error", where, f"arrays (Dimension) cannot be exchanged, the master exchanges scalars: "
+                                             f"{', '.join(arrays)}", "fmi3.arrays"))
+    clocks = [v.name for v in info.variables.values() if v.fmi_type == "Clock" or v.clocked]
+    if clocks:
+        found.append(Problem("error", where, f"clocks and clocked variables need Event Mode or Scheduled Execution, "
+                                             f"which the master does not use: {', '.join(clocks)}", "fmi3.clocks"))
+    if "hasEventMode" in info.unused_capabilities:
+        found.append(Problem("warning", where, "hasEventMode: instantiated with eventModeUsed = false, the FMU "
+                                               "handles its events inside fmi3DoStep", "fmi3.event-mode"))
+    others = [c for c in info.unused_capabilities if c != "hasEventMode"]
+    if others:
+        found.append(Problem("warning", where, f"{', '.join(others)}: not used (no intermediateUpdate callback, "
+                                               "earlyReturnAllowed = false): every fmi3DoStep completes its step",
+                             "fmi3.intermediate-update"))
+    return found
 
 
 def check_table_markdown() -> str:

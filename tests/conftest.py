@@ -23,7 +23,8 @@ from fmu_harness import HAVE_NATIVE_WRAPPER
 #: project's build, one FMU of it, a model compiled ahead of time (Cython and gcc, as dmservo build
 #: does), pythonfmu's builder (the tests' probe FMUs) and the C test FMUs (tests/c_fmus.py)
 BUILDERS = (("dmservo.build", "build_all"), ("dmservo.fmubuild", "build_fmu"), ("dmservo.aot", "compile_module"),
-            ("dmservo.aot", "compile_bytes"), ("pythonfmu.builder", "FmuBuilder.build_FMU"), ("c_fmus", "build_c_fmu"))
+            ("dmservo.aot", "compile_bytes"), ("pythonfmu.builder", "FmuBuilder.build_FMU"), ("c_fmus", "build_c_fmu"),
+            ("c_fmus", "build_c_fmu3"))
 _BUILDER_NAMES = frozenset(path.rsplit(".", 1)[-1] for _, path in BUILDERS)
 
 
