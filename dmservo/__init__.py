@@ -1,2 +1,2 @@
 """dmservo: the ACAC/FACAC dual-motor servo as FMI 2.0 FMUs, an SSP master and the paper's scenarios."""
-__version__ = "0.1.0"
+from dmservo_fmu_common.metadata import VERSION as __version__  # the one version (pyproject reads it too)

@@ -30,6 +30,17 @@ files as fmpy does and as fmuCheck does.
 
 The reference is computed with fmpy's ``simulate_fmu`` (co-simulation, ``output_interval =
 StepSize``), what a cross-check importer does; ``tests/test_compliance.py`` replays the files.
+
+The plant's Model Exchange case (``<out_dir>/cross-check/fmus/2.0/me/linux64/dmservo/<version>/
+DualMotorPlant/``, :func:`write_model_exchange`) has the same inputs **held**: two rows per step,
+``(t_k, v_k)`` and ``(t_k+1, v_k)``, so that an importer that interpolates between rows gets the
+held value at any time and a jump as two rows at one time. A Model Exchange importer integrates
+between its own time points and needs that: fmusim (Reference-FMUs v0.0.39) applies an
+interpolated input only where it checks for events, and with the one-row-per-step table its
+CVODE failed at t = 9.3e-5 s (the command ramped from one step's value to the next). Its reference
+is the co-simulation case's (the same model and inputs, the plant's own integrator at rtol 1e-8;
+integrating it anew as Model Exchange would add about 10 s to every build), its ``RelTol`` the
+solver tolerance at which a Model Exchange run meets it to about 1e-8 rad (``docs/other-tools.md``).
 """
 from __future__ import annotations
 
@@ -46,6 +57,11 @@ from .fileio import write_atomic
 TOOL = "dmservo"
 #: relative path of a model's folder below the cross-check root (rules 9.1.5)
 PLATFORM_DIR = Path("fmus") / "2.0" / "cs" / "linux64" / TOOL / __version__
+#: ... of a Model Exchange case
+ME_PLATFORM_DIR = Path("fmus") / "2.0" / "me" / "linux64" / TOOL / __version__
+#: the FMUs with a Model Exchange case, and the solver tolerance of its _ref.opt (fmusim's and
+#: fmpy's CVODE at 1e-10 meet the reference to about 1.4e-8 rad in theta_m: docs/other-tools.md)
+ME_REL_TOL = {"DualMotorPlant": 1e-10}
 
 
 @dataclass(frozen=True)
@@ -60,7 +76,8 @@ class CrossCheckCase:
     #: structured array (time first, FMU input names) or None for an FMU without inputs
     inputs: Callable[["CrossCheckCase"], np.ndarray] | None = None
     start_time: float = 0.0
-    #: the plant's integrator tolerance (its ``rtol`` start value); the other FMUs integrate nothing
+    #: the DefaultExperiment's tolerance: the plant's integrator's (its ``rtol`` start value); the
+    #: other FMUs integrate nothing
     rel_tol: float = 1e-8
 
     def grid(self) -> np.ndarray:
@@ -117,9 +134,18 @@ def _controller_defaults() -> str:
     return f"{'FACAC' if c.feedforward else 'ACAC'}, Ts = {1e3 * c.Ts:g} ms, u_max = {c.u_max:g} V"
 
 
+def _experiment(model: str) -> dict:
+    """The case's settings: the FMU's DefaultExperiment (``dmservo_fmu_common.metadata``), so that
+    the FMU run with nothing set is its cross-check case."""
+    from dmservo_fmu_common.metadata import DEFAULT_EXPERIMENTS
+
+    start, stop, step, tolerance = DEFAULT_EXPERIMENTS[model]
+    return {"start_time": start, "stop_time": stop, "step_size": step, "rel_tol": tolerance}
+
+
 CASES: dict[str, CrossCheckCase] = {c.model: c for c in (
     CrossCheckCase(
-        "DualMotorPlant", stop_time=2.0, step_size=0.01, inputs=_plant_inputs,
+        "DualMotorPlant", **_experiment("DualMotorPlant"), inputs=_plant_inputs,
         outputs=("theta_m", "omega_m", "theta_1", "theta_2", "omega_1", "omega_2", "i_1", "i_2", "tau_1", "tau_2"),
         description=f"Default parameters (the regime of Assumption 1: bias w = {_bias():g} N.m per motor). "
                     "u = 300 sin(2 pi t) V sampled and held every 10 ms (the torque through the gears exceeds "
@@ -127,13 +153,13 @@ CASES: dict[str, CrossCheckCase] = {c.model: c for c in (
                     "the other flank, several times), T_d = 5 N.m from 1 s.",
     ),
     CrossCheckCase(
-        "AcacController", stop_time=2.0, step_size=0.01, inputs=_controller_inputs,
+        "AcacController", **_experiment("AcacController"), inputs=_controller_inputs,
         outputs=("u", "e", "f1_hat", "f2_hat", "g0_hat", "g1_hat", "u_gs", "u_i", "u_f", "n_samples"),
         description=f"Default parameters ({_controller_defaults()}), open loop: theta_ref = sin(2 pi t) "
                     "+ sin(0.5 pi t), theta_m = 0.95 theta_ref(t - 0.03).",
     ),
     CrossCheckCase(
-        "ServoScenario", stop_time=10.0, step_size=0.01, outputs=("theta_ref", "T_d"),
+        "ServoScenario", **_experiment("ServoScenario"), outputs=("theta_ref", "T_d"),
         description="Default parameters: the paper's tracking reference sin(2 pi t) + sin(0.5 pi t) and an "
                     "8 N.m load step at 5 s (no inputs, so no _in.csv).",
     ),
@@ -214,6 +240,53 @@ def write_cross_check(fmu: Path, root: Path) -> Path:
     return folder
 
 
+def held(inputs: np.ndarray) -> np.ndarray:
+    """The one-row-per-step ``inputs`` held over each step: ``(t_k, v_k)``, ``(t_k+1, v_k)`` for
+    every step, then the last row (see the module docstring)."""
+    rows = []
+    for k in range(len(inputs) - 1):
+        rows.append(inputs[k])
+        end = inputs[k].copy()
+        end["time"] = inputs["time"][k + 1]
+        rows.append(end)
+    rows.append(inputs[-1])
+    return np.array(rows, dtype=inputs.dtype)
+
+
+def me_model_dir(root: Path, model: str) -> Path:
+    return Path(root) / ME_PLATFORM_DIR / model
+
+
+def write_model_exchange(cs_folder: Path, root: Path) -> Path:
+    """The Model Exchange case of the FMU whose co-simulation case is ``cs_folder`` (its FMU, its
+    reference; the inputs held, :func:`held`); return the folder."""
+    model = Path(cs_folder).name
+    case = CASES[model]
+    folder = me_model_dir(root, model)
+    folder.mkdir(parents=True, exist_ok=True)
+    inputs = case.inputs(case)
+    write_atomic(folder / f"{model}.fmu", (Path(cs_folder) / f"{model}.fmu").read_bytes())
+    write_atomic(folder / f"{model}_in.csv", csv_text(held(inputs)))
+    write_atomic(folder / f"{model}_ref.csv", (Path(cs_folder) / f"{model}_ref.csv").read_bytes())
+    write_atomic(folder / f"{model}_ref.opt", f"StartTime, {case.start_time!r}\nStopTime, {case.stop_time!r}\n"
+                                               f"StepSize, {case.step_size!r}\nRelTol, {ME_REL_TOL[model]!r}\n")
+    write_atomic(folder / "README.md", (
+        f"# {model} (dmservo {__version__}, FMI 2.0 Model Exchange, linux64)\n\n"
+        f"{case.description}\n\n"
+        f"The co-simulation case's inputs held over each {case.step_size:g} s step: two rows per step, "
+        f"(t_k, v_k) and (t_k+1, v_k), so that an importer interpolating between rows gets the held value at "
+        f"any time (a solver stepping between communication points needs that; with one row per step, "
+        f"fmusim's CVODE failed at t = 9.3e-5 s). `{model}_ref.csv` is the co-simulation case's reference "
+        f"(the plant's own integrator, rtol {case.rel_tol:g}); `{model}_ref.opt`'s RelTol "
+        f"{ME_REL_TOL[model]:g} is the solver tolerance at which a Model Exchange run meets it to about "
+        f"1e-8 rad in theta_m, e.g. `fmusim --interface-type me --solver cvode --tolerance "
+        f"{ME_REL_TOL[model]:g} --input-file {model}_in.csv --output-interval {case.step_size:g} "
+        f"--stop-time {case.stop_time:g} {model}.fmu`.\n"))
+    return folder
+
+
 def write_all(fmus: list[Path], root: Path) -> list[Path]:
-    """The cross-check folders of those ``fmus`` that have a case (all of the project's)."""
-    return [write_cross_check(f, root) for f in fmus if Path(f).stem in CASES]
+    """The cross-check folders of those ``fmus`` that have a case (all of the project's), and the
+    Model Exchange cases (:data:`ME_REL_TOL`)."""
+    folders = [write_cross_check(f, root) for f in fmus if Path(f).stem in CASES]
+    return folders + [write_model_exchange(f, root) for f in folders if f.name in ME_REL_TOL]

@@ -69,3 +69,23 @@ def test_the_scenario_fmus_defaults_are_the_sine_scenario_of_the_systems():
 def test_unknown_scenario_variables_are_named():
     with pytest.raises(ValueError, match=r"unknown ServoScenario parameter\(s\) 'sine_3_omega', 'thet_0'; expected some of"):
         from_variables({"sine_3_omega": 1.0, "thet_0": 0.0, "theta_0": 0.1})
+
+
+def test_the_model_exchange_inputs_hold_each_value_over_its_step():
+    """What an interpolating Model Exchange importer (fmusim) reads between the rows of the plant's
+    held table: exactly the value given at the step's start, at any time inside the step."""
+    from dmservo.crosscheck import held
+
+    case = CASES["DualMotorPlant"]
+    inputs = case.inputs(case)
+    table = held(inputs)
+    assert len(table) == 2 * len(inputs) - 1 and np.all(np.diff(table["time"]) >= 0)
+    t = inputs["time"]
+    inside = t[:-1] + np.array([0.0, 0.25, 0.5, 0.999])[:, None] * np.diff(t)
+    for name in ("u", "T_d"):
+        for when in inside:
+            # np.interp at a time given twice takes the later row: the value from there on
+            np.testing.assert_array_equal(np.interp(when, table["time"], table[name]), inputs[name][:-1])
+    # and the one-row table an importer would ramp between two steps' values
+    mid = t[:-1] + 0.5 * np.diff(t)
+    assert np.abs(np.interp(mid, inputs["time"], inputs["u"]) - inputs["u"][:-1]).max() > 1.0

@@ -131,15 +131,18 @@ def test_simulate_plot_output_writes_the_figure_after_the_run(build_dir, tmp_pat
     assert (tmp_path / "r.csv").stat().st_mtime_ns <= (tmp_path / "r.png").stat().st_mtime_ns  # after the run
 
 
+@pytest.mark.parametrize("settings", ["the _ref.opt's", "none: the DefaultExperiment's"])
 @pytest.mark.parametrize("model", ["DualMotorPlant", "AcacController", "ServoScenario"])
-def test_one_fmu_alone_reproduces_its_cross_check_reference(build_dir, tmp_path, model):
+def test_one_fmu_alone_reproduces_its_cross_check_reference(build_dir, tmp_path, model, settings):
     from fmpy.util import read_csv, read_ref_opt_file
 
     folder = build_dir / "cross-check" / "fmus" / "2.0" / "cs" / "linux64" / "dmservo" / __version__ / model
     opts = read_ref_opt_file(str(folder / f"{model}_ref.opt"))
     out = tmp_path / "r.csv"
-    args = ["simulate", str(folder / f"{model}.fmu"), "--start-time", repr(opts["StartTime"]),
-            "--stop-time", repr(opts["StopTime"]), "--step-size", repr(opts["StepSize"]), "--output-file", str(out)]
+    args = ["simulate", str(folder / f"{model}.fmu"), "--output-file", str(out)]
+    if settings == "the _ref.opt's":
+        args += ["--start-time", repr(opts["StartTime"]), "--stop-time", repr(opts["StopTime"]),
+                 "--step-size", repr(opts["StepSize"])]
     in_csv = folder / f"{model}_in.csv"
     if in_csv.exists():
         args += ["--input-file", str(in_csv)]
@@ -168,3 +171,22 @@ def test_one_fmu_with_a_constant_input_and_bad_options(build_dir, tmp_path):
                           (["--algorithm", "jacobi"], "no coupling")]:
         r = dmservo("simulate", str(fmu), "--stop-time", "0.05", "--step-size", "0.01", *bad, "--output-file", str(out))
         assert r.returncode == 1 and fragment in r.stderr and "Traceback" not in r.stderr, r.stderr
+
+
+def test_the_plant_runs_as_model_exchange_on_its_held_inputs(build_dir):
+    """The Model Exchange cross-check case (held inputs, its _ref.opt's RelTol) run by fmpy's CVODE
+    meets the co-simulation reference, as fmusim does (docs/other-tools.md); the first 0.3 s, the
+    backlash crossed there."""
+    from fmpy import simulate_fmu
+    from fmpy.util import read_csv, read_ref_opt_file
+
+    folder = build_dir / "cross-check" / "fmus" / "2.0" / "me" / "linux64" / "dmservo" / __version__ / "DualMotorPlant"
+    opts = read_ref_opt_file(str(folder / "DualMotorPlant_ref.opt"))
+    ref = read_csv(str(folder / "DualMotorPlant_ref.csv"))
+    assert opts["RelTol"] == 1e-10 and (folder / "README.md").read_text().startswith("# DualMotorPlant")
+    r = simulate_fmu(str(folder / "DualMotorPlant.fmu"), fmi_type="ModelExchange", solver="CVode",
+                     relative_tolerance=opts["RelTol"], stop_time=0.3, output_interval=opts["StepSize"],
+                     input=read_csv(str(folder / "DualMotorPlant_in.csv")), output=["theta_m"])
+    at = {round(t, 9): v for t, v in zip(r["time"], r["theta_m"])}  # the last row at a time given twice
+    diffs = [abs(at[round(t, 9)] - v) for t, v in zip(ref["time"], ref["theta_m"]) if t <= 0.3 + 1e-9]
+    assert len(diffs) == 31 and max(diffs) < 5e-8

@@ -24,6 +24,7 @@ from typing import Any, ClassVar
 
 from pythonfmu import Boolean, Fmi2Causality, Fmi2Initial, Fmi2Slave, Fmi2Variability, Integer, Real
 
+from . import metadata
 from . import values as _pure_values
 from .spec import Var, by_name
 
@@ -73,6 +74,13 @@ def _value_property(vr: int, var: Var) -> property:
 
 class SpecSlave(Fmi2Slave):
     """Base class of the project's slaves (not itself an FMU)."""
+
+    # the modelDescription's attributes (pythonfmu reads the class's first): the project's one
+    # version, licence and copyright (metadata.py)
+    author = metadata.AUTHOR
+    version = metadata.VERSION
+    license = metadata.LICENSE
+    copyright = metadata.COPYRIGHT
 
     VARIABLES: ClassVar[tuple[Var, ...]] = ()
     #: the modules the slave runs (``compiled.fmu_modules``): its model and the value store, compiled

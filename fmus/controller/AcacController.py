@@ -23,6 +23,7 @@ from typing import Any
 from dmservo_controller import law as _law_source
 from dmservo_controller.law import OUTPUT_NAMES, POSITION_DEN_MAX, RLS_GUARDS, STEP_RTOL, TIME_RTOL, AcacParameters
 from dmservo_fmu_common.compiled import fmu_modules
+from dmservo_fmu_common.metadata import default_experiment
 from dmservo_fmu_common.slave import FmuInputError, SpecSlave
 from dmservo_fmu_common.spec import Var, parameter, real
 from pythonfmu.enums import Fmi2Status
@@ -116,11 +117,11 @@ class AcacController(SpecSlave):
     VARIABLES = VARIABLES
     #: the law compiled ahead of time with the value store, or both as their sources
     MODULES = fmu_modules("AcacController", ("dmservo_fmu_common.values", "dmservo_controller.law"))
+    description = "All-coefficient adaptive control (ACAC/FACAC) of a servo, sampled, zero-order hold"
+    default_experiment = default_experiment("AcacController")
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(**kwargs)
-        self.author = "dmservo"
-        self.description = "All-coefficient adaptive control (ACAC/FACAC) of a servo, sampled, zero-order hold"
         # the law's sample clock and its law (law.Sampler), made at initialisation and kept: the
         # native wrapper steps on it; None before
         self._sampler = None

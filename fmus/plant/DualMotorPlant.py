@@ -14,6 +14,7 @@ import math
 from pythonfmu.enums import Fmi2Status
 
 from dmservo_fmu_common.compiled import fmu_modules
+from dmservo_fmu_common.metadata import default_experiment
 from dmservo_fmu_common.slave import FmuInputError, SpecSlave
 from dmservo_fmu_common.spec import Var, parameter, real
 from dmservo_plant import kernel as _kernel_source
@@ -108,8 +109,7 @@ class DualMotorPlant(SpecSlave):
     #: the kernel compiled ahead of time with the value store, or both as their sources
     MODULES = fmu_modules("DualMotorPlant", ("dmservo_fmu_common.values", "dmservo_plant.kernel"))
     description = "Dual-motor driving servo with backlash, Stribeck friction and bias torque"
-    author = "dmservo"
-    version = "0.1.0"
+    default_experiment = default_experiment("DualMotorPlant")
 
     #: the wrapper (native/fmi2_python.c) instantiates it as fmi2ModelExchange too
     MODEL_EXCHANGE = True

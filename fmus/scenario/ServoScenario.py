@@ -12,6 +12,7 @@ from dmservo_fmu_common.requirements import require
 require("ServoScenario", "pythonfmu")
 
 from dmservo_fmu_common.compiled import fmu_modules
+from dmservo_fmu_common.metadata import default_experiment
 from dmservo_fmu_common.slave import FmuInputError, SpecSlave
 from dmservo_fmu_common.spec import Var, parameter, real
 from dmservo_scenario.signals import REFERENCE_KINDS, ScenarioParameters
@@ -59,8 +60,7 @@ class ServoScenario(SpecSlave):
 
     VARIABLES = SCENARIO_VARIABLES
     description = "Reference (step or sum of sines) and load disturbance step of the paper's scenarios"
-    author = "dmservo"
-    version = "0.1.0"
+    default_experiment = default_experiment("ServoScenario")
     #: the signals compiled ahead of time with the value store, or both as their sources
     MODULES = fmu_modules("ServoScenario", ("dmservo_fmu_common.values", "dmservo_scenario.signals"))
 
