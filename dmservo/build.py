@@ -1,5 +1,7 @@
 """``dmservo build``: every FMU into ``<out_dir>/fmus`` and its FMI 3.0 edition into ``<out_dir>/fmi3``,
-then every SSP of ``ssp/`` into ``<out_dir>/ssp`` (safe to rerun: each file is replaced atomically)."""
+then every SSP of ``ssp/`` into ``<out_dir>/ssp``, and the catalogue's FMI 3.0 and mixed editions of
+some (``<system>.fmi3.ssp``, ``<system>.mixed.ssp``) next to them (safe to rerun: each file is
+replaced atomically)."""
 from __future__ import annotations
 
 import hashlib
@@ -67,6 +69,12 @@ def build_all(out_dir: Path, stock_binary: bool = False, only: list[str] | None 
     from dmservo_ssp import SOURCES
 
     ssps, _skipped = pack_all(SOURCES, out_dir / "fmus", out_dir / "ssp")
+    if len(fmi3) == len(TARGETS):  # the systems with FMI 3.0 FMUs (ssp/catalogue.py's editions)
+        from dmservo_orchestrator.ssp_pack import pack_ssp
+        from dmservo_ssp.catalogue import editions
+
+        ssps += [pack_ssp(SOURCES / name, out_dir / "fmus", out_dir / "ssp" / f"{name}.{e.name}.ssp",
+                          {component: out_dir / "fmi3" for component in e.fmi3}) for name, e in editions()]
     # FMI cross-check artefacts (<Model>_in.csv, _ref.csv, _ref.opt) made by running each FMU, into
     # out_dir/cross-check (dmservo/crosscheck.py). Not with pythonfmu's stock binary: a process that
     # loaded two of its FMUs aborts at exit.

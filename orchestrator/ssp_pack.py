@@ -10,6 +10,7 @@ import io
 import logging
 import zipfile
 from pathlib import Path, PurePosixPath
+from typing import Mapping
 
 from .errors import SystemStructureError, errors_of
 from .fileio import write_atomic
@@ -33,9 +34,11 @@ def required_fmus(system_dir: Path) -> list[str]:
     return [PurePosixPath(comp.source).name for comp in structure.components]
 
 
-def pack_ssp(system_dir: Path, fmu_dir: Path, dest: Path) -> Path:
-    """Write ``dest`` (.ssp) from the sources in ``system_dir`` and the FMUs in ``fmu_dir``."""
+def pack_ssp(system_dir: Path, fmu_dir: Path, dest: Path, fmu_dirs: Mapping[str, Path] | None = None) -> Path:
+    """Write ``dest`` (.ssp) from the sources in ``system_dir`` and the FMUs in ``fmu_dir``
+    (``fmu_dirs``: another folder for a component, by its name: e.g. its FMU's FMI 3.0 edition)."""
     system_dir, fmu_dir, dest = Path(system_dir), Path(fmu_dir), Path(dest)
+    fmu_dirs = dict(fmu_dirs or {})
     structure, problems = read_system_structure(system_dir / "SystemStructure.ssd")
     if structure is None or errors_of(problems):
         raise SystemStructureError(str(system_dir / "SystemStructure.ssd"), problems)
@@ -48,10 +51,12 @@ def pack_ssp(system_dir: Path, fmu_dir: Path, dest: Path) -> Path:
         if rel.parts[:1] != ("resources",) or rel.suffix != ".fmu" or ".." in rel.parts:
             raise ValueError(f"{system_dir.name}: component {comp.name!r} source {comp.source!r}: "
                              "expected resources/<Model>.fmu")
-        fmu = fmu_dir / rel.name
+        fmu = Path(fmu_dirs.pop(comp.name, fmu_dir)) / rel.name
         if not fmu.is_file():
             raise FileNotFoundError(f"{system_dir.name}: component {comp.name!r} needs {fmu} (build it first)")
         entries[str(rel)] = fmu.read_bytes()
+    if fmu_dirs:
+        raise ValueError(f"{system_dir.name}: no component {', '.join(map(repr, fmu_dirs))}")
     write_atomic(dest, archive_bytes(entries), "SSP")
     return dest
 

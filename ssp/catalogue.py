@@ -115,6 +115,32 @@ SYSTEMS: Mapping[str, System] = MappingProxyType({
     s.name: s for s in (_system(sc, c, r) for r in REGIMES for sc in SCENARIOS for c in CONTROLLERS)})
 
 
+@dataclass(frozen=True)
+class Edition:
+    """A system packed with FMI 3.0 FMUs: ``fmi3`` names the components that run their FMU's FMI 3.0
+    edition (``dmservo build``'s ``<build>/fmi3/<Model>.fmu``: the same model, variables and names),
+    the others the FMI 2.0 FMU.  The SSD is the system's own (``generate.py``): only the FMUs in the
+    archive differ, so the edition must give the FMI 2.0 system's results."""
+
+    name: str
+    description: str
+    fmi3: tuple[str, ...]
+
+
+#: the editions, each an SSP ``<system>.<edition>.ssp`` next to ``<system>.ssp``
+EDITIONS: Mapping[str, Edition] = MappingProxyType({e.name: e for e in (
+    Edition("fmi3", "every FMU its FMI 3.0 edition", ("scenario", "controller", "plant")),
+    Edition("mixed", "the plant's FMI 3.0 edition, the controller and the scenario FMI 2.0", ("plant",)),
+)})
+#: the systems packed in every edition too: one of each scenario, the paper's full controller
+EDITION_SYSTEMS = ("sine_facac", "step_facac")
+
+
+def editions() -> tuple[tuple[str, Edition], ...]:
+    """(system name, edition) of every edition SSP the build packs."""
+    return tuple((name, e) for name in EDITION_SYSTEMS for e in EDITIONS.values())
+
+
 def system(name: str) -> System:
     """The system called ``name``; a clear error naming the known ones otherwise."""
     try:

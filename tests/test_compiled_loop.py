@@ -326,7 +326,10 @@ def test_other_threads_run_during_a_long_compiled_loop_that_keeps_the_gil(tmp_pa
 def test_the_projects_systems_are_stepped_alike_by_both_loops(built_fmus, algorithm):
     from dmservo_orchestrator import simulate
 
-    ssps = sorted((next(iter(built_fmus.values())).parent.parent / "ssp").glob("*.ssp"))
+    from dmservo_ssp.catalogue import SYSTEMS
+
+    # the FMI 2.0 systems (their FMI 3.0 and mixed editions: tests/test_fmi3.py, both loops)
+    ssps = [next(iter(built_fmus.values())).parent.parent / "ssp" / f"{name}.ssp" for name in SYSTEMS]
     assert len(ssps) == 8
     for ssp in ssps:
         for decimation in (None, {"controller": 10}):  # the controller at its sample period

@@ -10,10 +10,16 @@
   does, fails the step naming it;
 * sine_facac with the C plant as FMI 3.0 (mixed with our FMI 2.0 controller and scenario), and
   with the C plant and the C PID controller both FMI 3.0, equal to the same systems of FMI 2.0
-  FMUs, bit for bit, under both loops and both algorithms.
+  FMUs, bit for bit, under both loops and both algorithms;
+* the catalogue's editions of sine_facac and step_facac packed by ``dmservo build`` with the
+  project's own FMI 3.0 FMUs (``<system>.fmi3.ssp``: all three; ``<system>.mixed.ssp``: the plant,
+  with the FMI 2.0 controller and scenario) equal to the FMI 2.0 systems within 1e-12 in every
+  recorded output (measured: bit for bit), under both loops and both algorithms.
 """
 from __future__ import annotations
 
+import io
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -254,3 +260,38 @@ def test_an_fmi3_component_with_an_unsupported_output_is_refused_before_it_runs(
                                                    r"\(output, Int64\)") as caught:
         simulate_fmu(fmu, stop_time=1.0, step_size=0.1, accept_flawed_fmu=True)
     assert [p.check for p in caught.value.problems if p.severity == "error"] == ["fmi.model-structure", "fmi3.types"]
+
+
+# -- the project's FMUs as FMI 3.0 (dmservo build's <build>/fmi3/): the catalogue's editions -------
+def _columns(a, b, atol: float) -> None:
+    assert a.dtype.names == b.dtype.names and len(a) == len(b)
+    for name in a.dtype.names:
+        np.testing.assert_allclose(a[name].astype(float), b[name].astype(float), rtol=0, atol=atol, err_msg=name)
+
+
+@pytest.mark.integration
+@pytest.mark.skipif(not HAVE_NATIVE_WRAPPER, reason="the FMI 3.0 editions need the project's native wrapper")
+@pytest.mark.parametrize("name", ["sine_facac", "step_facac"])
+def test_the_fmi3_and_mixed_editions_equal_the_fmi2_system(built_fmus, name):
+    """Every recorded output within 1e-12 (rad, V, N.m: measured bit for bit), the whole run under
+    Gauss-Seidel, 2 s under Jacobi, both loops; the editions are what the catalogue says."""
+    from dmservo_ssp.catalogue import EDITIONS, editions
+
+    ssp = next(iter(built_fmus.values())).parent.parent / "ssp"
+    assert {e.name for n, e in editions() if n == name} == {"fmi3", "mixed"}
+    for edition in EDITIONS.values():
+        path = ssp / f"{name}.{edition.name}.ssp"
+        assert system_problems(path) == []
+        with zipfile.ZipFile(path) as z:  # the FMUs the catalogue names, in their FMI versions
+            for component, model in (("scenario", "ServoScenario"), ("controller", "AcacController"),
+                                     ("plant", "DualMotorPlant")):
+                text = z.read(f"resources/{model}.fmu")
+                version = "3.0" if component in edition.fmi3 else "2.0"
+                inner = zipfile.ZipFile(io.BytesIO(text)).read("modelDescription.xml")
+                assert f'fmiVersion="{version}"'.encode() in inner, (edition.name, component)
+        for algorithm, stop in (("gauss-seidel", None), ("jacobi", 2.0)):
+            reference = simulate(ssp / f"{name}.ssp", algorithm=algorithm, stop_time=stop)
+            for loop in LOOPS:
+                r = simulate(path, algorithm=algorithm, stop_time=stop, loop=loop)
+                assert r.loop == loop
+                _columns(r.data, reference.data, 1e-12)

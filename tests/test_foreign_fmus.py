@@ -318,8 +318,10 @@ def test_the_projects_systems_declare_no_feedthrough_and_keep_their_order(built_
     from dmservo_orchestrator.algorithms import coupling
     from dmservo_orchestrator.system import open_system
 
+    from dmservo_ssp.catalogue import SYSTEMS, editions
+
     ssps = sorted((next(iter(built_fmus.values())).parent.parent / "ssp").glob("*.ssp"))
-    assert len(ssps) == 8
+    assert len(ssps) == len(SYSTEMS) + len(editions())  # with the FMI 3.0 and mixed editions
     for ssp in ssps:
         with open_system(ssp) as system:
             components = [SimpleNamespace(name=c.name, variables=system.infos[c.name].variables)

@@ -66,9 +66,10 @@ def test_dmservo_build_works_from_the_wheel(tmp_path):
     run([str(venv / "bin" / "dmservo"), "build", "--out-dir", str(work / "build")], cwd=work, env=env)
     fmus = sorted(p.name for p in (work / "build" / "fmus").glob("*.fmu"))
     assert fmus == ["AcacController.fmu", "DualMotorPlant.fmu", "ServoScenario.fmu"]
-    from dmservo_ssp.catalogue import SYSTEMS  # every system of the catalogue is built
+    from dmservo_ssp.catalogue import SYSTEMS, editions  # every system of the catalogue is built, and its editions
 
-    assert sorted(p.stem for p in (work / "build" / "ssp").glob("*.ssp")) == sorted(SYSTEMS)
+    assert sorted(p.stem for p in (work / "build" / "ssp").glob("*.ssp")) == sorted(
+        [*SYSTEMS, *(f"{name}.{e.name}" for name, e in editions())])
     # the build ran each FMU for its cross-check reference: the binaries compiled from the wheel work
     assert len(list((work / "build" / "cross-check").rglob("*_ref.csv"))) == 3
     with zipfile.ZipFile(work / "build" / "fmus" / "DualMotorPlant.fmu") as zf:
