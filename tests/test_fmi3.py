@@ -206,6 +206,19 @@ def test_a_step_the_fmu_may_not_return_fails_naming_it(fmus3, loop, fmu, flag):
     assert ("earlyReturnAllowed = false" if fmu == "EarlyReturn" else "eventModeUsed = false") in message
 
 
+@pytest.mark.integration
+@pytest.mark.parametrize("loop", LOOPS)
+def test_an_fmi3_error_fails_the_run_through_the_one_status_rule(fmus3, loop):
+    """The FMU's Error from a set before initialization and from a step, with its message."""
+    plant = fmus3["LinearTwoInertiaPlant"]
+    with pytest.raises(SimulationError, match=r"\(parameters\): fmi3SetFloat64 returned Error; last log message: "
+                                              r"fmi3SetFloat64: J_m = -1: expected a value > 0"):
+        simulate_fmu(plant, stop_time=1.0, step_size=0.5, parameters=["J_m=-1"], loop=loop)
+    with pytest.raises(SimulationError, match=r"failed at t = 0.0 s \(step\): fmi3DoStep returned Error; last log "
+                                              r"message: fmi3DoStep: communicationStepSize = 0.5 needs 500000000"):
+        simulate_fmu(plant, stop_time=1.0, step_size=0.5, parameters=["h_max=1e-9"], loop=loop)
+
+
 # -- systems: FMI 3.0 and FMI 2.0 components together ---------------------------------------------
 def _swapped(ssp: Path, swaps: dict[str, Path], out: Path) -> Path:
     from dmservo_orchestrator.swap import swap_component
