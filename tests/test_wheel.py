@@ -71,7 +71,8 @@ def test_dmservo_build_works_from_the_wheel(tmp_path):
     assert sorted(p.stem for p in (work / "build" / "ssp").glob("*.ssp")) == sorted(
         [*SYSTEMS, *(f"{name}.{e.name}" for name, e in editions())])
     # the build ran each FMU for its cross-check reference: the binaries compiled from the wheel work
-    assert len(list((work / "build" / "cross-check").rglob("*_ref.csv"))) == 3
+    assert len(list((work / "build" / "cross-check" / "fmus" / "2.0" / "cs").rglob("*_ref.csv"))) == 3
+    assert len(list((work / "build" / "cross-check" / "fmus" / "2.0" / "me").rglob("*_ref.csv"))) == 1  # the plant
     with zipfile.ZipFile(work / "build" / "fmus" / "DualMotorPlant.fmu") as zf:
         record = zf.read("binaries/linux64/fmi2_python.txt").decode()
         aot = [n for n in zf.namelist() if n.startswith("resources/dmservo_plant/_kernel_aot.")]
