@@ -46,6 +46,8 @@ import dmservo_fmu_common
 NATIVE_DIR = Path(dmservo_fmu_common.__file__).resolve().parent / "native"
 SOURCE = NATIVE_DIR / "fmi2_python.c"
 LOADER_SOURCE = NATIVE_DIR / "fmi2_loader.c"
+#: the project's headers both wrappers include: part of what a wrapper is made of (its identity, its stamp)
+WRAPPER_HEADERS = (NATIVE_DIR / "python_start.h", NATIVE_DIR / "dmservo_fast.h")
 #: the Python half of the wrapper (how it imports the FMU's code), compiled into it as a C string
 SLAVE_LOADER_SOURCE = NATIVE_DIR / "slave_loader.py"
 # -Bsymbolic: the wrapper's own FMI functions are never interposed by the loader's (same names)
@@ -104,7 +106,8 @@ def wrapper_id(source: Path = SOURCE, loader: Path = SLAVE_LOADER_SOURCE) -> str
     slave loader, the flags, this Python's version).  The loader of any FMU uses a wrapper of the
     same identity already in the process instead of loading its own copy: one wrapper per build
     and process, however many FMU extractions a host loads."""
-    made_of = repr((Path(source).read_bytes(), slave_loader_header(Path(loader)), FLAGS, sys.version, sys.platform))
+    made_of = repr((Path(source).read_bytes(), _headers(), slave_loader_header(Path(loader)), FLAGS, sys.version,
+                    sys.platform))
     return hashlib.sha256(made_of.encode()).hexdigest()[:32]
 
 
@@ -119,7 +122,11 @@ def compile_wrapper(build_dir: Path, *, source: Path = SOURCE, loader: Path = SL
     flags = (*FLAGS, f'-DDMSERVO_WRAPPER_ID="{wrapper_id(source, loader)}"')
     return _compile(Path(source), Path(build_dir) / "native" / "fmi2_python.so", "the native FMI wrapper",
                     [find_python_headers(), find_fmi2_headers()], flags, (),
-                    generated={"slave_loader.h": slave_loader_header(Path(loader))})
+                    generated={"slave_loader.h": slave_loader_header(Path(loader))}, depends=WRAPPER_HEADERS)
+
+
+def _headers() -> tuple[bytes, ...]:
+    return tuple(h.read_bytes() for h in WRAPPER_HEADERS)
 
 
 def compile_loader(build_dir: Path, *, source: Path = LOADER_SOURCE) -> Path:
@@ -169,7 +176,7 @@ def python_record() -> str:
 
 
 def _compile(source: Path, out: Path, what: str, includes: list[Path], flags: tuple[str, ...],
-             libs: tuple[str, ...], generated: dict[str, str] | None = None) -> Path:
+             libs: tuple[str, ...], generated: dict[str, str] | None = None, depends: tuple[Path, ...] = ()) -> Path:
     source = source.resolve()
     out_dir = out.parent
     stamp_file = out.with_suffix(".stamp.json")
@@ -180,7 +187,8 @@ def _compile(source: Path, out: Path, what: str, includes: list[Path], flags: tu
         raise RuntimeError(f"gcc was not found on PATH: it is needed to compile {what} (apt-get install gcc)")
     stamp = {"source": str(source), "includes": [str(i) for i in includes], "gcc": gcc,
              "flags": list(flags) + list(libs),
-             "generated": {name: hashlib.sha256(text.encode()).hexdigest() for name, text in (generated or {}).items()}}
+             "generated": {name: hashlib.sha256(text.encode()).hexdigest() for name, text in (generated or {}).items()},
+             "depends": {str(d): hashlib.sha256(d.read_bytes()).hexdigest() for d in depends}}
     try:
         up_to_date = (out.stat().st_mtime_ns > source.stat().st_mtime_ns
                       and json.loads(stamp_file.read_text()) == stamp)
@@ -245,7 +253,7 @@ def find_fmi3_headers() -> Path:
 
 def fmi3_wrapper_id(source: Path = FMI3_SOURCE, loader: Path = SLAVE_LOADER_SOURCE) -> str:
     """The identity of a build of the FMI 3.0 wrapper (as :func:`wrapper_id`)."""
-    made_of = repr((Path(source).read_bytes(), slave_loader_header(Path(loader)), FMI3_FLAGS, sys.version,
+    made_of = repr((Path(source).read_bytes(), _headers(), slave_loader_header(Path(loader)), FMI3_FLAGS, sys.version,
                     sys.platform))
     return hashlib.sha256(made_of.encode()).hexdigest()[:32]
 
@@ -255,7 +263,7 @@ def compile_fmi3_wrapper(build_dir: Path, *, source: Path = FMI3_SOURCE, loader:
     flags = (*FMI3_FLAGS, f'-DDMSERVO_WRAPPER_ID="{fmi3_wrapper_id(source, loader)}"')
     return _compile(Path(source), Path(build_dir) / "native" / "fmi3_python.so", "the native FMI 3.0 wrapper",
                     [find_python_headers(), find_fmi3_headers()], flags, (),
-                    generated={"slave_loader.h": slave_loader_header(Path(loader))})
+                    generated={"slave_loader.h": slave_loader_header(Path(loader))}, depends=WRAPPER_HEADERS)
 
 
 def compile_fmi3_loader(build_dir: Path, *, source: Path = FMI3_LOADER_SOURCE) -> Path:

@@ -96,3 +96,15 @@ def test_a_python_with_nothing_installed_runs_the_plant(host, cases, tmp_path):
     assert r.returncode == 0, r.stderr
     rows = np.loadtxt(r.stdout.splitlines())
     assert rows.shape == (11, 2) and np.all(np.isfinite(rows)) and rows[-1, 1] != 0.0, r.stdout
+
+
+def test_a_pythonhome_without_a_standard_library_is_an_error_not_the_hosts_end(host, cases, tmp_path):
+    # both wrappers start Python through python_start.h, which checks the home before the stable
+    # ABI's start (it would end the host with a fatal error)
+    home = tmp_path / "no-python-here"
+    home.mkdir()
+    fmu_dir, _ = cases["ServoScenario"]
+    r = run_host(host, fmu_dir, "ServoScenario", 0.01, 1, None, [], [], bare_environment(PYTHONHOME=str(home)))
+    assert r.returncode == 5, r.stderr[-3000:]  # fmi3InstantiateCoSimulation returned NULL, the host lives on
+    assert f"cannot start with PYTHONHOME={home}: its standard library is not there (no {home}/lib/python" \
+        in r.stderr, r.stderr[-3000:]
