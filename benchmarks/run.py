@@ -185,7 +185,7 @@ def compiled_targets(system: dict, plant: dict, kernel_rows: list[str], shell: d
                f"workers), {sweep['per_worker'] / SWEEP_BEFORE:.2f}x | "
                f"{yes(sweep['per_worker'] >= SWEEP_GAIN * SWEEP_BEFORE)} |")
     alone = [r for r in plant["rows"] if r[0] == 0.01 and r[1] == bench_plant_step.DO_STEP_ALONE]
-    c_loop = [float(line.split("|")[2]) for line in kernel_rows if line.startswith("| C (gcc -O3), loop in C |")]
+    c_loop = [float(line.split("|")[2]) for line in kernel_rows if line.startswith("| C (gcc -O3), loop in C")]
     if alone and c_loop:
         ratio = alone[0][2] / c_loop[0]
         out.append(f"| the plant FMU's doStep at 10 ms within {PLANT_OVER_C:g}x of the C loop of table 5 | "
