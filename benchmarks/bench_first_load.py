@@ -1,6 +1,6 @@
 """First load: the cost of instantiating the plant FMU against the scenario FMU, in a fresh process.
 
-Issue 13 asks that a tool instantiating the plant not wait for a compiler: in a fresh process with
+The target: a tool instantiating the plant not wait for a compiler: in a fresh process with
 an empty cache, instantiating the plant FMU through fmpy should cost at most twice as much as
 instantiating the scenario FMU (which has no kernel). Each run is a new Python process with its
 own empty ``DMSERVO_CACHE_DIR``; it imports fmpy, extracts the FMU, then times
@@ -109,7 +109,7 @@ def main(argv: list[str] | None = None) -> int:
         ratio = statistics.median(times["plant FMU as built, empty cache"]) / base
         ratio_first = statistics.median(first["plant FMU as built, empty cache"]) / base_first
         print(f"\nplant / scenario, empty cache: instantiate {ratio:.1f}, to the first step {ratio_first:.1f} "
-              "(issue 13's target for instantiate: <= 2)")
+              "(the target for instantiate: <= 2)")
     return 0
 
 

@@ -1,4 +1,4 @@
-"""Memory of a long run (issue 8): one simulated hour of ``sine_facac`` with an output interval.
+"""Memory of a long run: one simulated hour of ``sine_facac`` with an output interval.
 
 This master, Gauss-Seidel at h = 10 ms (= Ts; 360 000 steps of the three FMUs), one row a second
 kept in memory and streamed to a CSV file.  An observer reads the process's resident set size

@@ -1,7 +1,7 @@
 """The plant's integration as its pure-Python source, compiled ahead of time, in the FMU, and in C.
 
 The same method everywhere: adaptive Dormand-Prince 5(4) with located contact/stick events,
-rtol = 1e-8, atol = 1e-10, h_max = 10 ms (the FMU's defaults), on the plant issue's accuracy
+rtol = 1e-8, atol = 1e-10, h_max = 10 ms (the FMU's defaults), on the plant's accuracy
 scenario (10 s; u = 250 sin(2 pi t) held over 10 ms communication steps, so that the gears
 separate and re-engage twice a second; 5 N.m load step at 5 s).  Rows:
 

@@ -1,6 +1,6 @@
 """Cost of one DualMotorPlant communication step, in-process (pure integrator) and through the FMU.
 
-The plant issue's accuracy scenario (10 s; u = 250 sin(2 pi t) V held over 10 ms, so that the gears
+The plant's accuracy scenario (10 s; u = 250 sin(2 pi t) V held over 10 ms, so that the gears
 separate and re-engage twice a second; 5 N.m load step at 5 s), the FMU's default tolerances
 (rtol 1e-8, atol 1e-10, h_max 10 ms), at communication steps h = 1 ms and 10 ms:
 
@@ -14,7 +14,7 @@ separate and re-engage twice a second; 5 N.m load step at 5 s), the FMU's defaul
 
 Each is the median of ``--repeats`` runs, interleaved; accuracy is max |theta_m - reference| at
 the 10 ms instants, the reference being ``dmservo_plant.reference.simulate`` (scipy DOP853,
-rtol 1e-10, atol 1e-12, events located; the plant issue asks for 1e-6 rad).
+rtol 1e-10, atol 1e-12, events located; the plant's accuracy requirement is 1e-6 rad).
 
 Run:  python benchmarks/bench_plant_step.py [--repeats 5] [--fmu build/fmus/DualMotorPlant.fmu]
 """
@@ -33,7 +33,6 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from benchlib import machine  # noqa: E402
-
 from dmservo_plant.integrator import PlantIntegrator  # noqa: E402
 from dmservo_plant.model import THM, PlantParameters, preloaded_state  # noqa: E402
 
@@ -165,7 +164,7 @@ def measure(fmu: Path | None, repeats: int) -> dict:
 
 def table(m: dict) -> list[str]:
     out = [f"median of {m['repeats']} interleaved runs; accuracy at the 10 ms instants against the reference "
-           "(the plant issue asks for 1e-6 rad)", "",
+           "(the plant's accuracy requirement is 1e-6 rad)", "",
            "| h | path | us per step | max abs theta_m - reference (rad) |", "|---|---|---|---|"]
     for h, name, cost, err in m["rows"]:
         out.append(f"| {h * 1e3:g} ms | {name} | {cost:.1f} | {err:.1e} |")

@@ -72,8 +72,8 @@ def phases(fmu: str) -> None:
     import numpy  # noqa: F401
 
     t.append(("import numpy", time.perf_counter()))
-    from dmservo import cli
     import dmservo_orchestrator.system as system
+    from dmservo import cli
     from dmservo_orchestrator import fmu as adapter
 
     t.append(("import dmservo and its master", time.perf_counter()))

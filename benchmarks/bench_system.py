@@ -1,4 +1,4 @@
-"""The whole ``sine_facac`` system (10 s simulated), side by side in one process (issue 8, items 2, 3).
+"""The whole ``sine_facac`` system (10 s simulated), side by side in one process.
 
 Candidates, each on the same SSP archive from ``dmservo build`` (three pythonfmu FMUs with the
 project's native FMI wrapper), each timed as one whole call (unpack, instantiate, initialize,

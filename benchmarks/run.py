@@ -1,11 +1,11 @@
-"""The benchmark suite of issue 8, in one command; prints markdown, ``--write`` puts it into
+"""The benchmark suite in one command; prints markdown, ``--write`` puts it into
 docs/benchmarks.md (between its ``<!-- run.py begin -->`` and ``<!-- run.py end -->`` lines; the
 rest of that file is left as it is).
 
     python benchmarks/run.py [--repeats 5] [--write] [--quick] [--build-dir DIR]
 
-1. the plant FMU's cost per communication step at h = 1 ms and 10 ms, at the accuracy the plant
-   issue asks for (``bench_plant_step.py``);
+1. the plant FMU's cost per communication step at h = 1 ms and 10 ms, at the plant's required
+   accuracy (``bench_plant_step.py``);
 2. the 10 s ``sine_facac`` system: this master (Gauss-Seidel and Jacobi) against fmpy's
    ``simulate_ssp`` and libcosim (``numWorkerThreads="0"``) on the same SSP, at 1 ms and 10 ms,
    and where this master's time goes (``bench_system.py``);
@@ -13,7 +13,7 @@ rest of that file is left as it is).
 4. memory of a one-hour run with an output interval (``bench_memory.py``, a fresh process);
 5. the plant's integration against a compiled implementation of the same method
    (``bench_plant_kernel.py``);
-6. the targets of issue 8, each with its measured number;
+6. the speed targets, each with its measured number;
 7. ``dmservo simulate`` as whole processes from the shell (the 60 s ``sine_facac``) against
    libcosim and fmpy's ``simulate_ssp`` processes, start-up, and the share of a run spent writing
    results (``bench_simulate.py``);
@@ -44,12 +44,11 @@ import bench_plant_step  # noqa: E402
 import bench_simulate  # noqa: E402
 import bench_system  # noqa: E402
 from benchlib import REPO, build, load_average, machine  # noqa: E402
-
 from dmservo_orchestrator.fileio import write_atomic  # noqa: E402
 
 DOC = REPO / "docs" / "benchmarks.md"
 BEGIN, END = "<!-- run.py begin -->", "<!-- run.py end -->"
-#: the targets of issue 8
+#: the speed targets
 REAL_TIME_FACTOR = 50.0
 OUTSIDE_DO_STEP = 0.20
 KERNEL_RATIO = 3.0
@@ -131,7 +130,7 @@ def targets(system: dict, memory: dict, kernel_rows: list[str]) -> list[str]:
                f"end: {growth / 1024:+.0f} kB (spread {spread / 1024:.0f} kB) | {yes(flat)} |")
     plant10 = [r for r in system.get("plant_rows", []) if r[0] == 0.01 and r[1].startswith("FMU, fmpy")]
     if plant10:
-        out.append(f"| plant issue: one FMU step at h = 10 ms well under 1 ms | {plant10[0][2]:.1f} us | "
+        out.append(f"| plant: one FMU step at h = 10 ms well under 1 ms | {plant10[0][2]:.1f} us | "
                    f"{yes(plant10[0][2] < 100.0)} |")
     return out
 
@@ -251,7 +250,7 @@ def _suite(args, build_dir: Path) -> list[str]:
     print("1/5 plant step ...", file=sys.stderr)
     plant = bench_plant_step.measure(build_dir / "fmus" / "DualMotorPlant.fmu", repeats)
     out += ["### 1. The plant FMU, cost of one communication step", "",
-            "`benchmarks/bench_plant_step.py`: the plant issue's accuracy scenario (u = 250 sin(2 pi t) V held over "
+            "`benchmarks/bench_plant_step.py`: the plant's accuracy scenario (u = 250 sin(2 pi t) V held over "
             "10 ms: the gears separate and re-engage twice a second; 5 N.m load step at 5 s), the FMU's default "
             "tolerances (rtol 1e-8, atol 1e-10, h_max 10 ms).", ""]
     out += bench_plant_step.table(plant) + [""]
@@ -292,7 +291,7 @@ def _suite(args, build_dir: Path) -> list[str]:
     out += kernel + [""]
 
     print("5/5 targets", file=sys.stderr)
-    out += ["### 6. The targets of issue 8", ""]
+    out += ["### 6. The speed targets", ""]
     out += targets(system, memory, kernel) + [""]
 
     print("7 dmservo simulate processes ...", file=sys.stderr)

@@ -11,7 +11,6 @@ from typing import Callable
 from .fmubuild import NativeBinaries, build_fmu
 from .targets import TARGETS
 
-
 #: the packages whose files make the FMUs, the SSPs and the build: any change to one of their
 #: sources makes a build folder stale (conservative: a change anywhere in them rebuilds)
 SOURCE_PACKAGES = ("dmservo_fmu_common", "dmservo_plant", "dmservo_controller", "dmservo_scenario", "dmservo_ssp",

@@ -30,7 +30,8 @@ import numpy as np
 from dmservo_ssp.catalogue import SYSTEMS
 
 from .metrics import UNITS
-from .verdict import DIGITS, verdict as _verdict
+from .verdict import DIGITS
+from .verdict import verdict as _verdict
 
 #: (claim, scenario, metric column, description); the value is |column| for signed errors
 CLAIMS = (

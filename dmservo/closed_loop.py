@@ -31,7 +31,8 @@ from dmservo_fmu_common.compiled import load
 from dmservo_plant.integrator import IntegrationError, PlantSetup
 from dmservo_plant.model import THM, W1, W2
 from dmservo_scenario.signals import ScenarioParameters
-from dmservo_ssp.catalogue import System, system as catalogue_system
+from dmservo_ssp.catalogue import System
+from dmservo_ssp.catalogue import system as catalogue_system
 
 COUPLINGS = ("gauss-seidel", "jacobi")
 

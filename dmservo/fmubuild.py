@@ -34,9 +34,9 @@ from typing import Callable
 from xml.etree import ElementTree as ET
 
 from dmservo_fmu_common.spec import Var, by_name
+from dmservo_fmu_common.units import UNITS
 
 from .fileio import write_atomic
-from dmservo_fmu_common.units import UNITS
 
 _GUID_NAMESPACE = uuid.UUID("6f1d5b2e-8a43-4d7e-9c1b-3f0e2a9d7c55")
 _ZIP_DATE = (1980, 1, 1, 0, 0, 0)

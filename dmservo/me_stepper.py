@@ -1,6 +1,6 @@
 """A Model Exchange FMU advanced over communication steps by scipy's ``solve_ivp``.
 
-The small wrapper of issue 15's closed-loop check: the master stays co-simulation only (its
+The small wrapper of the Model Exchange closed-loop check: the master stays co-simulation only (its
 algorithms, SSP reading and observers are written for ``fmi2DoStep``; an ME plant inside it is
 this class behind the same ``do_step``).  It is a host in the sense of FMI 2.0 chapter 3: it
 owns the solver, asks the FMU for derivatives and event indicators, and at a state event runs
@@ -24,7 +24,7 @@ from ctypes import POINTER, c_double
 import numpy as np
 from scipy.integrate import solve_ivp
 
-#: solve_ivp tolerances; the plant issue's bar for the reference (rtol <= 1e-10, atol <= 1e-12)
+#: solve_ivp tolerances; the plant's accuracy requirement for the reference (rtol <= 1e-10, atol <= 1e-12)
 RTOL = 1e-10
 ATOL = 1e-12
 MAX_EVENTS_PER_STEP = 1000

@@ -36,11 +36,10 @@ import sysconfig
 import tempfile
 from pathlib import Path
 
+import dmservo_fmu_common
 from dmservo_fmu_common.atomic import replacing
 
 from .fileio import write_atomic
-
-import dmservo_fmu_common
 
 NATIVE_DIR = Path(dmservo_fmu_common.__file__).resolve().parent / "native"
 SOURCE = NATIVE_DIR / "fmi2_python.c"

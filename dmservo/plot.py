@@ -169,9 +169,7 @@ def plot_result(result: Path | str, signals: Sequence[str] = (), output: Path | 
     ``output`` (its format by its ending, through the atomic writer) or show it on the screen.
     Without ``output`` and without a display the figure goes to the result's name with ``.png``.
     Returns the file written, or None when shown."""
-    from dmservo_orchestrator.fileio import write_atomic
-
-    from dmservo_orchestrator.fileio import inputs_problem
+    from dmservo_orchestrator.fileio import inputs_problem, write_atomic
 
     result = Path(result)
     if output is not None:

@@ -35,7 +35,6 @@ name, the distribution and the draw index: not on the number of workers, not on 
 """
 from __future__ import annotations
 
-import itertools
 import json
 import math
 import os

@@ -25,10 +25,10 @@ See README.md in this folder for the semantics and the error messages.
 """
 from .algorithms import GAUSS_SEIDEL, JACOBI, Link, TimeGrid, dependency_order
 from .components import Component
-from .fmu import FmuComponent
-from .modeldescription import ModelInfo, VariableInfo, read_model_info
 from .errors import ArchiveError, FmiCallError, Problem, SimulationError, SystemStructureError
+from .fmu import FmuComponent
 from .master import Master, SimulationResult
+from .modeldescription import ModelInfo, VariableInfo, read_model_info
 from .observers import ArrayRecorder, Column, CsvWriter, Observer, ParquetWriter, ProgressBar, result_writer
 from .system import open_system, simulate, simulate_fmu, system_problems, validate
 

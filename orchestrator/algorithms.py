@@ -276,7 +276,7 @@ def direct_feedthrough(components: Sequence, links: Sequence[Link]) -> dict[tupl
     u(k)), so it is passed on after that step, which is the same-step value a feedthrough needs.
     Read before the step it would be the previous sample's: pythonfmu declares no dependencies,
     which FMI 2.0 reads as "every input", and every pythonfmu controller would lag a sample."""
-    driven = {(l.dst, l.dst_var) for l in links}
+    driven = {(link.dst, link.dst_var) for link in links}
     out: dict[tuple[str, str], list[str]] = {}
     for c in components:
         inputs = [n for n, v in c.variables.items() if v.causality == "input" and (c.name, n) in driven]
@@ -323,9 +323,9 @@ def dependency_order(names: Sequence[str], links: Sequence[Link], preferred: Seq
         if not ready:
             ready = [n for n in remaining if needed[n] <= placed]
         if not ready:
-            loop = [l for l in strict if l.src in remaining and l.dst in remaining]
+            loop = [link for link in strict if link.src in remaining and link.dst in remaining]
             raise AlgebraicLoopError(
-                [str(l) for l in loop],
+                [str(link) for link in loop],
                 "components that feed each other through direct feedthrough (outputs their ModelStructure "
                 f"says depend on inputs within the step): {'; '.join(map(str, loop))}; Gauss-Seidel steps whole "
                 "components and cannot order them (--algorithm jacobi couples them with a step of delay)")
@@ -355,15 +355,15 @@ def coupling(components: Sequence, links: Sequence[Link], algorithm: str, prefer
     names = [c.name for c in components]
     by_name = {c.name: c for c in components}
     if algorithm != GAUSS_SEIDEL:  # the order of initialization only: by the held outputs, as always
-        held = [l for l in links if by_name[l.src].variables[l.src_var].variability != "continuous"]
+        held = [link for link in links if by_name[link.src].variables[link.src_var].variability != "continuous"]
         return dependency_order(names, held, preferred), {}
     feedthrough = direct_feedthrough(components, links)
     cycle = feedthrough_cycle(links, feedthrough)
     if cycle is not None:
         raise AlgebraicLoopError(cycle, algebraic_loop_message(cycle))
-    strict = [l for l in links if (l.src, l.src_var) in feedthrough]
-    held = [l for l in links if (l.src, l.src_var) not in feedthrough
-            and by_name[l.src].variables[l.src_var].variability != "continuous"]
+    strict = [link for link in links if (link.src, link.src_var) in feedthrough]
+    held = [link for link in links if (link.src, link.src_var) not in feedthrough
+            and by_name[link.src].variables[link.src_var].variability != "continuous"]
     return dependency_order(names, held, preferred, strict=strict), feedthrough
 
 

@@ -1,6 +1,7 @@
 """Checks of a system structure against its FMUs, before the first step; every problem at once.
 
-Errors: a missing or unreadable FMU (also one the extraction of a run would refuse), an unknown component, connector or variable, a connector
+Errors: a missing or unreadable FMU (also one the extraction of a run would refuse), an unknown
+component, connector or variable, a connector
 whose kind or type differs from the FMU variable's causality or type, a connection that does not
 go from an output to an input, types or units that differ on a connection, an input driven
 twice, a connection to the system's own connectors.  Warnings: unconnected inputs (their start
@@ -11,8 +12,8 @@ from __future__ import annotations
 from pathlib import Path, PurePosixPath
 
 from .archive import check_archive
-from .modeldescription import ModelInfo, VariableInfo, read_model_info
 from .errors import ArchiveError, Problem, error, warning
+from .modeldescription import ModelInfo, VariableInfo, read_model_info
 from .structure import ComponentSpec, ConnectionSpec, SystemStructure
 
 _KIND_TO_CAUSALITY = {"input": "input", "output": "output", "parameter": "parameter",

@@ -8,7 +8,7 @@ in-process fakes.  A component's variables are
 :class:`~dmservo_orchestrator.errors.FmiCallError`, which the master turns into a
 :class:`~dmservo_orchestrator.errors.SimulationError` with the time.
 
-The model-description records and the FMU adapter lived here until issue 12; they are
+The model-description records and the FMU adapter used to live here; they are
 re-exported below so that ``from dmservo_orchestrator.components import X`` keeps working.
 """
 from __future__ import annotations
@@ -16,8 +16,14 @@ from __future__ import annotations
 from typing import Callable, Mapping, Protocol, Sequence, runtime_checkable
 
 from .modeldescription import (  # noqa: F401 - re-exported, see the module doc
-    FMI2_INTEGER_MAX, FMI2_INTEGER_MIN, ModelInfo, Value, VariableInfo, integer_range_problem,
-    model_description_bytes, read_model_info,
+    FMI2_INTEGER_MAX,
+    FMI2_INTEGER_MIN,
+    ModelInfo,
+    Value,
+    VariableInfo,
+    integer_range_problem,
+    model_description_bytes,
+    read_model_info,
 )
 
 

@@ -7,7 +7,7 @@ never sees half a file and a failed run leaves the previous file untouched.  The
 and the rename are ``dmservo_fmu_common.atomic``'s (shared with the files written inside the
 FMUs); what this module adds are the checks a user's destination needs.
 
-Decisions (issue 11, item 6):
+Decisions (what a user's destination may be):
 
 * **New files get the umask**: the temporary file is created with mode 0666 and the kernel
   applies the umask (and a folder's default ACL), as ``open()`` would (``dmservo_fmu_common.

@@ -19,7 +19,18 @@ from typing import Mapping, Sequence
 import numpy as np
 
 from .algorithms import (
-    GAUSS_SEIDEL, JACOBI, LOOPS, Link, RowBlocks, RunEnd, Slot, Stepper, StepTimes, TimeGrid, coupling, to_ns,
+    GAUSS_SEIDEL,
+    JACOBI,
+    LOOPS,
+    Link,
+    RowBlocks,
+    RunEnd,
+    Slot,
+    Stepper,
+    StepTimes,
+    TimeGrid,
+    coupling,
+    to_ns,
     whole_multiple,
 )
 from .components import Component, Value
@@ -174,7 +185,7 @@ class Master:
         names = [c.name for c in self.components]
         if len(set(names)) != len(names):
             raise ValueError(f"component names must be unique: {names}")
-        self.links = [as_link(l) for l in links]
+        self.links = [as_link(link) for link in links]
         self._check_links()
         # Only held (non-continuous) outputs and those of direct feedthrough are passed on within a
         # Gauss-Seidel step: only they order the components.
@@ -233,18 +244,18 @@ class Master:
     def _check_links(self) -> None:
         by_name = {c.name: c for c in self.components}
         problems, driven = [], {}
-        for l in self.links:
-            for comp, var, causality in ((l.src, l.src_var, "output"), (l.dst, l.dst_var, "input")):
+        for link in self.links:
+            for comp, var, causality in ((link.src, link.src_var, "output"), (link.dst, link.dst_var, "input")):
                 c = by_name.get(comp)
                 if c is None:
-                    problems.append(f"{l}: unknown component {comp!r}")
+                    problems.append(f"{link}: unknown component {comp!r}")
                 elif var not in c.variables:
-                    problems.append(f"{l}: component {comp!r} has no variable {var!r}")
+                    problems.append(f"{link}: component {comp!r} has no variable {var!r}")
                 elif c.variables[var].causality != causality:
-                    problems.append(f"{l}: {comp}.{var} is a {c.variables[var].causality}, expected an {causality}")
-            if (l.dst, l.dst_var) in driven:
-                problems.append(f"{l}: input {l.dst}.{l.dst_var} is driven twice (also by {driven[(l.dst, l.dst_var)]})")
-            driven[(l.dst, l.dst_var)] = l
+                    problems.append(f"{link}: {comp}.{var} is a {c.variables[var].causality}, expected an {causality}")
+            if (link.dst, link.dst_var) in driven:
+                problems.append(f"{link}: input {link.dst}.{link.dst_var} is driven twice (also by {driven[(link.dst, link.dst_var)]})")
+            driven[(link.dst, link.dst_var)] = link
         if problems:
             raise ValueError("invalid links:\n  " + "\n  ".join(problems))
 
@@ -259,9 +270,9 @@ class Master:
             return outs[i].index(var)
 
         ins: list[list[tuple[str, int, int]]] = [[] for _ in self.components]
-        for l in self.links:
-            s = index[l.src]
-            ins[index[l.dst]].append((l.dst_var, s, out_pos(s, l.src_var)))
+        for link in self.links:
+            s = index[link.src]
+            ins[index[link.dst]].append((link.dst_var, s, out_pos(s, link.src_var)))
         recorded, columns = [], []
         for name in self.record:
             comp, _, var = name.partition(".")
@@ -272,7 +283,7 @@ class Master:
             v = self.components[i].variables[var]
             columns.append(Column(name if self.column_names is None else self.column_names[len(columns)],
                                   v.type, v.unit))
-        linked = {(l.src, l.src_var) for l in self.links}
+        linked = {(link.src, link.src_var) for link in self.links}
         slots = []
         for i, c in enumerate(self.components):
             through = [(c.name, v) in self.feedthrough for v in outs[i]]

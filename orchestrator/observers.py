@@ -30,8 +30,8 @@ try:
 except ImportError:  # formatted through repr instead (the same text, about 10x slower)
     orjson = None
 
-from .modeldescription import Value
 from .fileio import AtomicOutput, write_error
+from .modeldescription import Value
 
 _NUMPY_TYPES = {"Real": np.float64, "Integer": np.int32, "Enumeration": np.int32, "Boolean": np.bool_,
                 "String": object}

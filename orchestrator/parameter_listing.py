@@ -10,8 +10,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterable, Sequence
 
-from .archive import check_archive
 from . import errors
+from .archive import check_archive
 from .errors import Problem, SystemStructureError
 from .modeldescription import ModelInfo, Value, read_model_info
 from .parameters import COMMAND_LINE, ResolvedValue, did_you_mean, error, resolve_parameters

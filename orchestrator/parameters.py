@@ -17,10 +17,10 @@ import math
 from dataclasses import dataclass
 from typing import Iterable, Mapping
 
-from .modeldescription import ModelInfo, Value, VariableInfo, initial_of, integer_range_problem
 from . import errors
 from .errors import Problem, warning
 from .literals import parse_typed
+from .modeldescription import ModelInfo, Value, VariableInfo, initial_of, integer_range_problem
 from .structure import SystemStructure
 
 COMMAND_LINE = "command line"

@@ -16,10 +16,14 @@ import math
 from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-from .archive import read_bounded
 from . import errors
+from .archive import read_bounded
 from .errors import ArchiveError, Problem, warning
+
+if TYPE_CHECKING:  # lxml is imported where a file is parsed (start-up without it)
+    from lxml import etree
 
 
 def error(where: str, message: str) -> Problem:

@@ -18,10 +18,10 @@ from typing import Iterable, Iterator, Mapping, Sequence
 from .algorithms import GAUSS_SEIDEL, AlgebraicLoopError, Link, coupling, nearest_stop_times, to_ns, whole_multiple
 from .archive import unpacked_ssp
 from .checks import check_system, load_model_infos
-from .fmu import FmuComponent
-from .modeldescription import ModelInfo, Value, model_description_bytes, read_model_info
 from .errors import ArchiveError, Problem, SystemStructureError, error, errors_of, warning
+from .fmu import FmuComponent
 from .master import Master, SimulationResult
+from .modeldescription import ModelInfo, Value, model_description_bytes, read_model_info
 from .observers import Observer, ParquetWriter, result_writer
 from .parameters import COMMAND_LINE, ResolvedValue, resolve_parameters
 from .structure import SystemStructure, read_system_structure

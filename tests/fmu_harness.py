@@ -6,8 +6,14 @@ from pathlib import Path
 
 from fmpy import extract, read_model_description
 from fmpy.fmi2 import (
-    FMU2Model, FMU2Slave, calloc, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
-    fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, free,
+    FMU2Model,
+    FMU2Slave,
+    calloc,
+    fmi2CallbackAllocateMemoryTYPE,
+    fmi2CallbackFreeMemoryTYPE,
+    fmi2CallbackFunctions,
+    fmi2CallbackLoggerTYPE,
+    free,
 )
 
 # the project's own FMI wrapper is in the FMUs (dmservo build --stock-binary would keep pythonfmu's)

@@ -9,7 +9,6 @@ in a fake shared temporary folder (mode 1777, as ``/tmp``): ``DMSERVO_CACHE_DIR`
 alone would not stop it)."""
 from __future__ import annotations
 
-import importlib.util
 import json
 import logging
 import os

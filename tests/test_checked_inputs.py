@@ -1,4 +1,4 @@
-"""Bad inputs the master refuses before anything runs (issue 11): no FMU needed here.
+"""Bad inputs the master refuses before anything runs: no FMU needed here.
 
 The same checks through the command line, on the real FMUs and SSPs, are in
 tests/test_cli_hardening.py; the list of what is checked is in orchestrator/README.md
@@ -17,15 +17,14 @@ from pathlib import Path
 
 import pytest
 
-from dmservo_orchestrator import JACOBI, ArchiveError, Master, TimeGrid, read_model_info, simulate, system_problems
-from dmservo_orchestrator import archive
+from dmservo_orchestrator import JACOBI, ArchiveError, Master, TimeGrid, archive, read_model_info, simulate, system_problems
 from dmservo_orchestrator.archive import check_archive, safe_extract
 from dmservo_orchestrator.fileio import AtomicOutput, write_atomic
+from dmservo_orchestrator.modeldescription import FMI2_INTEGER_MAX, FMI2_INTEGER_MIN, VariableInfo
 from dmservo_orchestrator.observers import CsvWriter
+from dmservo_orchestrator.parameters import convert
 from dmservo_orchestrator.structure import read_system_structure
 from dmservo_orchestrator.system import fmu_problems
-from dmservo_orchestrator.modeldescription import FMI2_INTEGER_MAX, FMI2_INTEGER_MIN, VariableInfo
-from dmservo_orchestrator.parameters import convert
 from fakes import Fake
 
 

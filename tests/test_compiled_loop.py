@@ -199,7 +199,7 @@ def test_a_component_that_ends_the_run_ends_both_loops_alike(tmp_path, algorithm
 @pytest.mark.parametrize("loop", ["compiled", "python"])
 def test_a_real_into_an_integer_input_is_refused_before_any_step(tmp_path, loop):
     # why the compiled loop, which passes values as doubles, never sees one
-    links = [l for l in LINKS if l != ("controller.k", "plant.k")] + [("controller.e", "plant.k")]
+    links = [link for link in LINKS if link != ("controller.k", "plant.k")] + [("controller.e", "plant.k")]
     result, log, _, _ = _run(loop, tmp_path, links=links)
     assert isinstance(result, SimulationError) and (result.function, result.status, result.phase) == (
         "fmi2SetInteger", FATAL, "initialization")
@@ -237,8 +237,9 @@ def test_timing_counts_the_same_calls(tmp_path, algorithm):
 
 
 def test_rows_reach_the_array_and_the_files_in_blocks_as_they_would_one_by_one(tmp_path):
-    from dmservo_orchestrator.observers import CsvWriter, ParquetWriter
     import pyarrow.parquet as pq
+
+    from dmservo_orchestrator.observers import CsvWriter, ParquetWriter
 
     out = {}
     for loop in ("compiled", "python"):

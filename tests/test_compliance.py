@@ -364,7 +364,7 @@ def fmucheck_times(opts: dict, can_vary_step: bool) -> list[tuple[float, float]]
 
 
 def test_the_two_row_form_misleads_fmuchecks_reader_the_one_row_form_does_not():
-    # What the issue measured, with the reader alone: the plant's command held over 10 ms steps,
+    # What was measured with the reader alone: the plant's command held over 10 ms steps,
     # written as two rows per step (the old files) and as one row per step (what the build writes).
     from dmservo.crosscheck import CASES
 
@@ -381,7 +381,7 @@ def test_the_two_row_form_misleads_fmuchecks_reader_the_one_row_form_does_not():
         got = np.array([reader.at(tcur).copy() for tcur, _ in steps])
         wrong = np.abs(got - intended) > 1e-9 * (1 + np.abs(intended))
         if form == "two rows":
-            assert wrong.any(axis=1).sum() > 0  # 16 of the 200 steps (the issue measured the same in fmuCheck)
+            assert wrong.any(axis=1).sum() > 0  # 16 of the 200 steps (fmuCheck measured the same)
         else:
             assert not wrong.any(), f"{form}: {wrong.any(axis=1).sum()} steps read wrongly"
 

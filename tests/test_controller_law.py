@@ -10,11 +10,21 @@ from dataclasses import replace
 import pytest
 
 from dmservo_controller.law import (
-    G0, G1, L1, L2, RLS_GUARD_EXCITATION, RLS_GUARD_NONE, RLS_GUARD_TRACE, AcacLaw, AcacParameters, Rls, project,
+    G0,
+    G1,
+    L1,
+    L2,
+    RLS_GUARD_EXCITATION,
+    RLS_GUARD_NONE,
+    RLS_GUARD_TRACE,
+    AcacLaw,
+    AcacParameters,
+    Rls,
+    project,
 )
 
 # Tolerances and bars, named once
-RLS_RECOVERY = 1e-6  # the issue's bar for the recovered coefficients
+RLS_RECOVERY = 1e-6  # the bar for the recovered coefficients
 HAND_COMPUTATION_RTOL = 1e-12
 STEP_BAND = 0.02  # rad, 2 % of the unit step
 LINEAR_SINE_PEAK = 0.05  # rad, peak |e| after 1 s with the in-process linear plant
@@ -132,8 +142,8 @@ def test_the_default_estimator_is_the_papers_rls_wherever_the_guard_does_not_act
     applied to the same estimates and covariance, then projected onto the box as the law does (the
     projection moves the estimates only, never P).  Where the guard did not act the two agree to
     rounding; where it acted, the paper's formula with lambda = 1."""
-    from dmservo import closed_loop
     import dmservo_controller.law as law_module
+    from dmservo import closed_loop
 
     p = AcacParameters()
     checked = {"paper": 0, "guard": 0}
@@ -411,7 +421,7 @@ def test_linear_plant_tracks_the_paper_sine_with_bounded_error(feedforward):
 
 
 # ---------------------------------------------------------------------------------------------
-# Anti-windup of the golden-section recursion (15): what u_gs(k-1) is (issue 16)
+# Anti-windup of the golden-section recursion (15): what u_gs(k-1) is
 # ---------------------------------------------------------------------------------------------
 def test_15_is_fed_with_the_applied_share_of_a_saturated_command():
     law = AcacLaw(replace(AcacParameters(), feedforward=True))

@@ -14,9 +14,9 @@ import pytest
 from dmservo.crosscheck import CASES
 from dmservo.metrics import contact_metrics
 from dmservo_scenario.signals import ScenarioParameters, reference
+from dmservo_ssp.catalogue import SCENARIOS
 
 from_variables = ScenarioParameters.from_variables
-from dmservo_ssp.catalogue import SCENARIOS
 
 
 def test_the_plant_case_opens_the_backlash_of_the_default_plant():

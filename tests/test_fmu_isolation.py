@@ -1,5 +1,5 @@
 """Each FMU instance runs the Python code inside its own FMU, and sys.path is left alone
-(issue 11, items 1, 2, 5; the loader is ``fmus/common/native/slave_loader.py``).
+(the loader is ``fmus/common/native/slave_loader.py``).
 
 Probe FMUs (pythonfmu slaves with the project's wrapper) test the loader's rules one by one;
 the project's own FMUs and SSPs, re-zipped with modified code, test what a user of the plant
@@ -10,7 +10,6 @@ checkout's ``dmservo_plant`` first.
 from __future__ import annotations
 
 import hashlib
-import io
 import os
 import shutil
 import signal
@@ -25,7 +24,7 @@ import fmpy
 import numpy as np
 import pytest
 from fmpy.fmi1 import FMICallException
-from fmpy.fmi2 import FMU2Slave, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, fmi2CoSimulation
+from fmpy.fmi2 import FMU2Slave, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE
 from fmpy.logging import addLoggerProxy
 
 from dmservo.native import compile_wrapper
@@ -280,7 +279,7 @@ def _sigint_default() -> None:
 
 
 def test_a_ctrl_c_in_fmu_code_is_the_hosts_keyboard_interrupt(probe_fmu, opened, sigint_handled):
-    """Issue 11, item 8: the interrupt comes while the FMU's Python code runs; the wrapper returns
+    """The interrupt comes while the FMU's Python code runs; the wrapper returns
     fmi2Error and re-arms it, so that the host's next bytecode raises KeyboardInterrupt (before,
     the host saw only a failed call, which a loop that treats failures as data swallows)."""
     slave = opened(probe_fmu, "interrupted")
@@ -297,8 +296,8 @@ def test_a_ctrl_c_in_fmu_code_is_the_hosts_keyboard_interrupt(probe_fmu, opened,
 
 
 def test_a_ctrl_c_in_fmu_code_stops_a_loop_of_runs_and_frees_the_fmus(probe_fmu, sigint_handled):
-    from dmservo_orchestrator.fmu import FmuComponent
     from dmservo_orchestrator.errors import SimulationError
+    from dmservo_orchestrator.fmu import FmuComponent
     from dmservo_orchestrator.master import Master
 
     failed, components = 0, []
@@ -356,7 +355,7 @@ def run_alone(ssp: Path, name: str) -> float:
 
 
 def test_a_modified_plant_gives_its_own_answer_in_any_order(systems):
-    """Issue 11, item 1: before, the modified plant run after the original returned the
+    """Before the private packages, the modified plant run after the original returned the
     original's theta_m (and the reverse)."""
     theta = "plant.theta_m"
     alone = run_alone(systems["scaled"], theta)
@@ -391,7 +390,7 @@ def test_a_modified_plant_and_the_original_side_by_side(systems):
 
 
 def test_the_sweep_worker_runs_the_ssps_code_not_the_checkouts(systems, tmp_path):
-    """Issue 11, item 2: the sweep's worker imports dmservo.paper, hence the checkout's
+    """The sweep's worker imports dmservo.paper, hence the checkout's
     dmservo_plant; before, the FMU's ``from dmservo_plant.integrator import`` then got those, and
     the system whose bundled integrator halves u gave the unmodified result."""
     import csv
@@ -424,7 +423,7 @@ def test_the_sweep_worker_runs_the_ssps_code_not_the_checkouts(systems, tmp_path
 
 
 def test_sys_path_and_modules_after_50_runs(systems):
-    """Issue 11, item 5: before, each run left its three deleted resources folders at the head of
+    """Before the private packages, each run left its three deleted resources folders at the head of
     sys.path; now nothing is added, and identical FMUs share their loaded code."""
     from dmservo_orchestrator import simulate
 

@@ -1,4 +1,4 @@
-"""The fast paths of issue 8 give what the general paths give (no test here times anything).
+"""The fast paths give what the general paths give (no test here times anything).
 
 * SpecSlave's get_real/set_real against pythonfmu's own (the pure slaves, no FMU);
 * ArrayRecorder's 2-D float view against the structured-array path;
@@ -18,7 +18,7 @@ import pytest
 from pythonfmu import Fmi2Slave
 
 from dmservo_controller.AcacController import AcacController
-from dmservo_orchestrator import ArchiveError, GAUSS_SEIDEL, JACOBI, Master, SimulationError
+from dmservo_orchestrator import GAUSS_SEIDEL, JACOBI, ArchiveError, Master, SimulationError
 from dmservo_orchestrator.archive import safe_extract
 from dmservo_orchestrator.observers import ArrayRecorder, Column
 from dmservo_plant.DualMotorPlant import DualMotorPlant

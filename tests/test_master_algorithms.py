@@ -9,8 +9,8 @@ import pytest
 
 from dmservo_orchestrator import GAUSS_SEIDEL, JACOBI, Link, Master, SimulationError, TimeGrid, dependency_order
 from dmservo_orchestrator.errors import DISCARD, ERROR
-from dmservo_orchestrator.parameters import resolve_parameters
 from dmservo_orchestrator.modeldescription import ModelInfo, VariableInfo
+from dmservo_orchestrator.parameters import resolve_parameters
 from fakes import Fake, clock, gain, sampler
 
 H = 0.1
@@ -187,8 +187,9 @@ def test_parameters_are_set_before_initialization():
 
 
 def test_parameter_precedence_command_line_over_ssp_over_start_value():
-    from dmservo_orchestrator.structure import ComponentSpec, ParameterSetSpec, ParameterValue, SystemStructure
     from pathlib import Path
+
+    from dmservo_orchestrator.structure import ComponentSpec, ParameterSetSpec, ParameterValue, SystemStructure
 
     info = ModelInfo("M", "{g}", {n: VariableInfo(n, i, "Real", "parameter", "fixed", 1.0)
                                   for i, n in enumerate(("a", "b", "c"))}, {})

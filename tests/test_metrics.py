@@ -7,8 +7,7 @@ import numpy as np
 import pytest
 from scipy.optimize import brentq
 
-from dmservo.metrics import (contact_metrics, largest_error, limit_cycle, saturated_from_command, step_metrics,
-                             tracking_metrics)
+from dmservo.metrics import contact_metrics, largest_error, limit_cycle, saturated_from_command, step_metrics, tracking_metrics
 
 TAU = 0.2  # s, time constant of the first-order test response
 DT = 1e-4  # s, sampling of the test signals

@@ -111,7 +111,7 @@ def test_a_recorded_libpython_planted_by_another_user_is_not_loaded(host, cases,
     r = _scenario_run(host, fmu_dir, _python_on_path())
     assert not marker.exists(), "the planted library's constructor ran"
     assert r.returncode == 0, r.stderr
-    assert f"not using the Python the FMU was built with" in r.stderr, r.stderr
+    assert "not using the Python the FMU was built with" in r.stderr, r.stderr
     assert f"{planted} is owned by uid {OTHER_UID}" in r.stderr, r.stderr
 
 

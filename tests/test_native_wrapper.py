@@ -13,8 +13,14 @@ from ctypes import byref, c_double, c_int, c_size_t, c_uint, create_string_buffe
 import fmpy
 import pytest
 from fmpy.fmi1 import FMICallException
-from fmpy.fmi2 import (FMU2Slave, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, fmi2CoSimulation, fmi2ModelExchange,
-                        fmi2Terminated)
+from fmpy.fmi2 import (
+    FMU2Slave,
+    fmi2CallbackFunctions,
+    fmi2CallbackLoggerTYPE,
+    fmi2CoSimulation,
+    fmi2ModelExchange,
+    fmi2Terminated,
+)
 from fmpy.logging import addLoggerProxy
 
 from dmservo.native import compile_wrapper

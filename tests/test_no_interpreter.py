@@ -13,8 +13,6 @@ from pathlib import Path
 
 import pytest
 
-from c_fmus import fmi2_headers
-
 pytestmark = pytest.mark.integration
 
 SOURCE = Path(__file__).resolve().parent / "native_fmus" / "gil_held.c"

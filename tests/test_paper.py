@@ -259,7 +259,7 @@ def test_the_margin_map_states_the_nominal_distance_per_unknown_and_controller(s
 
 def test_each_runs_largest_error_is_named(summary, report):
     for name, le in summary["largest_error"].items():
-        assert le["time"] >= 1.0 and le["why"].startswith(f"|e| = "), name
+        assert le["time"] >= 1.0 and le["why"].startswith("|e| = "), name
         assert f"| {name} | " in report
     sine = summary["largest_error"]["sine_facac"]
     assert "gear" in sine["why"] and ("saturated" in sine["why"] or "not saturated" in sine["why"])
@@ -327,7 +327,7 @@ def test_the_reports_tables_are_the_numbers_of_metrics_json(summary, report):
 
 # -- what the runs show ----------------------------------------------------------------------------
 def test_the_default_regime_opens_the_backlash_and_the_preloaded_does_not(summary, report):
-    """Done-when of issue 16: in the default run each gear is out of contact for a visible share
+    """The regime of Assumption 1 shows: in the default run each gear is out of contact for a visible share
     of the sine scenarios, the report says how much, and alpha changes the result."""
     contact = {r[0]: r[1:] for r in _table_rows(report, "| system | gear 1 out of contact (%) |")}
     for controller in ("acac", "facac"):

@@ -19,7 +19,7 @@ from test_plant_model import accuracy_scenario
 
 pytestmark = pytest.mark.integration
 
-ACCURACY_VS_REFERENCE = 1e-6  # rad in theta_m, the plant issue's bar
+ACCURACY_VS_REFERENCE = 1e-6  # rad in theta_m, the plant's accuracy requirement
 COMM_STEP_AGREEMENT = 1e-6  # rad between runs with different communication steps
 needs_native = pytest.mark.skipif(not HAVE_NATIVE_WRAPPER, reason="fmi2Error needs the project's native FMI wrapper")
 OUTPUTS = ("theta_m", "omega_m", "theta_1", "theta_2", "omega_1", "omega_2", "i_1", "i_2", "tau_1", "tau_2")
@@ -185,7 +185,7 @@ def test_bad_inputs_and_steps_give_fmi2Error(plant_dir, what):
     s.freeInstance()
 
 
-# -- a state that is refused changes nothing (issue 11, item 15) ----------------------------------
+# -- a state that is refused changes nothing ------------------------------------------------------
 def _crafted(s, state, change):
     """The serialized ``state`` with its JSON changed by ``change(dict)``, deserialized in ``s``."""
     import json

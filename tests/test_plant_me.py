@@ -1,14 +1,14 @@
-"""DualMotorPlant.fmu as FMI 2.0 Model Exchange (issue 15): a solver and an event handler we did
+"""DualMotorPlant.fmu as FMI 2.0 Model Exchange: a solver and an event handler we did
 not write (fmpy's CVode and Euler, scipy's solve_ivp) integrate the plant through the ME
 functions, against the co-simulation FMU and the solve_ivp reference."""
 from __future__ import annotations
 
 import json
 import re
-from ctypes import POINTER, c_double, c_int, c_size_t, c_void_p
 import shutil
 import subprocess
 import zipfile
+from ctypes import POINTER, c_double, c_int, c_size_t, c_void_p
 from xml.etree import ElementTree as ET
 
 import numpy as np
@@ -33,7 +33,7 @@ pytestmark = [pytest.mark.integration,
               pytest.mark.skipif(not HAVE_NATIVE_WRAPPER, reason="Model Exchange is the project's wrapper's")]
 
 H = 0.01  # s, the inputs' hold interval of the accuracy scenario
-ACCURACY_VS_REFERENCE = 1e-6  # rad in theta_m, the plant issue's bar (CVode, solve_ivp)
+ACCURACY_VS_REFERENCE = 1e-6  # rad in theta_m, the plant's accuracy requirement (CVode, solve_ivp)
 CVODE_RTOL = 1e-10  # fmpy's CVode: atol = rtol * nominal (1.0)
 EULER_STEP = 1e-4  # s: fmpy's Euler steps from output point to output point
 EULER_T = 6.0  # s: the scenario through the 5 N.m load step at 5 s (10 s costs 40 s here)

@@ -11,7 +11,18 @@ from scipy.linalg import expm
 from dmservo_plant import reference
 from dmservo_plant.integrator import PlantIntegrator
 from dmservo_plant.model import (
-    I1, I2, TH1, TH2, THM, W1, W2, WM, PlantParameters, derivatives, initial_modes, preloaded_state,
+    I1,
+    I2,
+    TH1,
+    TH2,
+    THM,
+    W1,
+    W2,
+    WM,
+    PlantParameters,
+    derivatives,
+    initial_modes,
+    preloaded_state,
 )
 
 # Tolerances, named once (errors in rad unless stated)

@@ -1,4 +1,4 @@
-"""The plant regime of Assumption 1 (issue 16): the gears leave their flanks in the paper's
+"""The plant regime of Assumption 1: the gears leave their flanks in the paper's
 scenarios by default, never in the preloaded regime; the bias follows from what goes through
 the gears (fmus/plant/README.md, "The regime of Assumption 1").  In-process, no FMU."""
 from __future__ import annotations

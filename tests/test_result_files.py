@@ -1,4 +1,4 @@
-"""Result files and the run's observers without FMUs (issue 14): the CSV text is what csv.writer
+"""Result files and the run's observers without FMUs: the CSV text is what csv.writer
 wrote before, byte for byte; the Parquet file holds the same numbers bit for bit, with units and
 metadata; the progress bar appears only on a terminal; inputs of a single FMU run follow fmpy."""
 from __future__ import annotations
@@ -11,17 +11,24 @@ import math
 import numpy as np
 import pytest
 
-from dmservo_orchestrator.modeldescription import VariableInfo
 from dmservo_orchestrator.inputs import SignalSource, read_signals
 from dmservo_orchestrator.master import Master
+from dmservo_orchestrator.modeldescription import VariableInfo
 from dmservo_orchestrator.observers import (
-    BLOCK_ROWS, Column, CsvWriter, ParquetWriter, ProgressBar, format_csv_rows, format_mixed_rows, result_writer,
+    BLOCK_ROWS,
+    Column,
+    CsvWriter,
+    ParquetWriter,
+    ProgressBar,
+    format_csv_rows,
+    format_mixed_rows,
+    result_writer,
 )
 from fakes import clock, gain
 
 
 def csv_writer_text(block: np.ndarray) -> bytes:
-    """What the writer before issue 14 wrote for these rows: csv.writer, repr of every float."""
+    """What the row-by-row writer (before the block writer) wrote for these rows: csv.writer, repr of every float."""
     f = io.StringIO(newline="")
     w = csv.writer(f)
     for row in block.tolist():

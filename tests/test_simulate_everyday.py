@@ -1,4 +1,4 @@
-"""``dmservo simulate`` and ``dmservo plot`` for everyday work (issue 14), on the built FMUs:
+"""``dmservo simulate`` and ``dmservo plot`` for everyday work, on the built FMUs:
 Parquet against CSV, --record, the plot's axes and labels, no progress bar off a terminal, and one
 FMU run alone against its FMI cross-check reference."""
 from __future__ import annotations

@@ -82,7 +82,8 @@ OMS = "https://raw.githubusercontent.com/OpenModelica/OMSimulator/master/schema/
 
 @pytest.mark.parametrize("name", SYSTEMS)
 def test_the_system_carries_omsimulators_annotation_with_the_base_step(name):
-    # OMSimulator refuses an SSP whose System lacks this annotation (docs/other-tools.md); its step must be the base step the other masters read from the osp: annotation.
+    # OMSimulator refuses an SSP whose System lacks this annotation (docs/other-tools.md); its step must be
+    # the base step the other masters read from the osp: annotation.
     root = etree.parse(str(SSP_SOURCES / name / "SystemStructure.ssd")).getroot()
     ns = {"ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
           "ssc": "http://ssp-standard.org/SSP1/SystemStructureCommon", "oms": OMS}
@@ -117,7 +118,7 @@ def test_validate_command_exits_with_the_problem_count(ssp_dir, built_fmus, tmp_
     edit(folder, 'endConnector="theta_m"', 'endConnector="theta_x"')
     edit(folder, '<ssv:Real value="0.01"/>', '<ssv:Real value="abc"/>')
     r = dmservo("validate", str(folder))
-    assert r.returncode == len([l for l in r.stdout.splitlines() if l.startswith("error:")]) == 2, r.stdout
+    assert r.returncode == len([line for line in r.stdout.splitlines() if line.startswith("error:")]) == 2, r.stdout
     assert "unknown connector 'theta_x'" in r.stdout and "'abc'" in r.stdout
     assert "Traceback" not in r.stderr
 

@@ -16,7 +16,15 @@ from ctypes import POINTER, c_char_p, c_double, c_int, c_size_t, c_uint, c_void_
 import pytest
 
 from dmservo_orchestrator.errors import (
-    DISCARD, ERROR, FATAL, OK, PENDING, WARNING, WORST_SUCCESS, FmiCallError, SimulationEnded,
+    DISCARD,
+    ERROR,
+    FATAL,
+    OK,
+    PENDING,
+    WARNING,
+    WORST_SUCCESS,
+    FmiCallError,
+    SimulationEnded,
 )
 from dmservo_orchestrator.fmu import FmuComponent
 from dmservo_orchestrator.modeldescription import ModelInfo, VariableInfo

@@ -18,7 +18,7 @@ from dmservo_plant import reference
 from dmservo_plant.integrator import PlantIntegrator
 from dmservo_plant.model import I1, TH1, W1, PlantParameters, event_values, switch_mode
 
-#: rad, FMU's integrator against the reference simulator (the plant issue's bar)
+#: rad, FMU's integrator against the reference simulator (the plant's accuracy requirement)
 ACCURACY_VS_REFERENCE = 1e-6
 S1 = 2  # index of motor 1's slip mode in the mode tuple, and of its event function
 

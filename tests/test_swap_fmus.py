@@ -24,9 +24,9 @@ import pytest
 from lxml import etree
 
 from c_fmus import build_c_fmu
-from ecos_host import require
 from dmservo_orchestrator import simulate
 from dmservo_orchestrator.swap import swap_component
+from ecos_host import require
 from fmu_harness import HAVE_NATIVE_WRAPPER
 
 pytestmark = [

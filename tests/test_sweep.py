@@ -522,7 +522,7 @@ def test_cli_ctrl_c_keeps_what_is_done_and_the_rerun_resumes(build_dir, tmp_path
 @pytest.mark.integration
 @pytest.mark.slow
 def test_ctrl_c_at_a_terminal_stops_the_study_as_an_interrupt(build_dir, tmp_path):
-    """A terminal's Ctrl-C reaches the whole process group, workers too (issue 11, item 8): the
+    """A terminal's Ctrl-C reaches the whole process group, workers too: the
     study stops as interrupted, nothing is stored as failed, no worker prints a traceback."""
     import time
 
@@ -700,7 +700,7 @@ def test_a_deleted_meta_json_still_checks_the_study(tmp_path):
 
 
 # ----------------------------------------------------------------------------------------------
-# Hardening (issue 11): metrics by scenario, no plot claimed, interrupts, clusters without
+# Hardening: metrics by scenario, no plot claimed, interrupts, clusters without
 # workers or without dmservo, integers beyond 32 bits
 # ----------------------------------------------------------------------------------------------
 @pytest.fixture(scope="module")
@@ -904,12 +904,11 @@ def test_a_worker_without_dmservo_is_named(build_dir, tmp_path):
 @pytest.mark.integration
 def test_integers_beyond_32_bits_are_refused_before_running(build_dir, tmp_path):
     """The sweep checks its values with the orchestrator's parameter resolution (``convert``)."""
+    from dmservo.sweep import run_study
     from dmservo_orchestrator import modeldescription
 
-    from dmservo.sweep import run_study
-
     if not hasattr(modeldescription, "integer_range_problem"):
-        pytest.skip("needs the orchestrator's fmi2Integer range check (issue 11 item 3, in parameters.convert)")
+        pytest.skip("needs the orchestrator's fmi2Integer range check (parameters.convert)")
     for how, value in ((dict(grid=["scenario.reference=4294967296"]), 4294967296),
                        (dict(samples=2, vary=["scenario.reference=choice:0,-2147483649"]), -2147483649)):
         with pytest.raises(StudySpecError) as err:
@@ -917,7 +916,7 @@ def test_integers_beyond_32_bits_are_refused_before_running(build_dir, tmp_path)
                       build_dir=build_dir, progress=False, log=lambda m: None)
         (problem,) = err.value.problems
         assert problem.startswith(f"{'--grid' if 'grid' in how else '--vary'} scenario.reference=")
-        assert f"system sine_acac: " in problem and f"{value} is outside the range of fmi2Integer" in problem, problem
+        assert "system sine_acac: " in problem and f"{value} is outside the range of fmi2Integer" in problem, problem
         assert not (tmp_path / "r.parquet").exists()
 
 

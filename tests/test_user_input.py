@@ -15,7 +15,7 @@ import pyarrow.parquet as pq
 import pytest
 
 from dmservo import study_spec
-from dmservo.cli import make_parser, _record_names
+from dmservo.cli import _record_names, make_parser
 from dmservo.study_spec import StudySpecError, build_spec, parse_grid, parse_vary, workers_problem
 from dmservo_orchestrator.archive import ArchiveError, check_archive, read_member
 from dmservo_orchestrator.inputs import read_signals

@@ -61,14 +61,51 @@ from __future__ import annotations
 # The public names, wherever they live: ``from dmservo.sweep import X`` is the interface.  Code
 # that replaces one of them for a test must patch the module that reads it (e.g.
 # ``dmservo.sweep.worker.run_sample``, read by ``run_task``), not this package.
-from .execution import (CONNECT_TIMEOUT_S, IN_FLIGHT_PER_THREAD, MIN_IN_FLIGHT, WAIT_FOR_WORKERS_S, StudyOutcome,
-                        check_workers, default_workers, run_study, scheduler_problem, start_client)
+from .execution import (
+                        CONNECT_TIMEOUT_S,
+                        IN_FLIGHT_PER_THREAD,
+                        MIN_IN_FLIGHT,
+                        WAIT_FOR_WORKERS_S,
+                        StudyOutcome,
+                        check_workers,
+                        default_workers,
+                        run_study,
+                        scheduler_problem,
+                        start_client,
+)
 from .report import PLOT_METRICS, format_summary, plot_study, study_title, summarize
 from .store import FORMAT, META_KEY, ResultStore, StudyBusyError, StudyMismatchError, flat_row, table_schema
-from .systems import (DIVERGED, ENDED, FAILED, INTERRUPTED, OK, RECORD, SCENARIO, STATUSES, SystemFile, metric_names,
-                      preflight, resolve_systems, scenario_kinds, scenario_values)
-from .worker import (SCRATCH_PREFIX, UNCLAIMED_AGE_S, ShipSsps, claim_scratch, clean_leftovers, register_ssp,
-                     release_scratch, run_sample, run_task, scratch_root, system_folder, system_scenario, warm_up)
+from .systems import (
+                        DIVERGED,
+                        ENDED,
+                        FAILED,
+                        INTERRUPTED,
+                        OK,
+                        RECORD,
+                        SCENARIO,
+                        STATUSES,
+                        SystemFile,
+                        metric_names,
+                        preflight,
+                        resolve_systems,
+                        scenario_kinds,
+                        scenario_values,
+)
+from .worker import (
+                        SCRATCH_PREFIX,
+                        UNCLAIMED_AGE_S,
+                        ShipSsps,
+                        claim_scratch,
+                        clean_leftovers,
+                        register_ssp,
+                        release_scratch,
+                        run_sample,
+                        run_task,
+                        scratch_root,
+                        system_folder,
+                        system_scenario,
+                        warm_up,
+)
 
 __all__ = [
     "CONNECT_TIMEOUT_S", "DIVERGED", "ENDED", "FAILED", "FORMAT", "INTERRUPTED", "IN_FLIGHT_PER_THREAD", "META_KEY",

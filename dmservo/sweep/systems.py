@@ -18,8 +18,7 @@ from typing import Any, Sequence
 from dmservo_ssp.catalogue import SYSTEMS
 
 from ..build import ensure_built
-from ..metrics import (saturated_from_command, scenario_metric_names,  # noqa: F401 - for worker.py
-                       scenario_metrics)
+from ..metrics import saturated_from_command, scenario_metric_names, scenario_metrics  # noqa: F401 - for worker.py
 from ..study_spec import StudySpec, StudySpecError
 
 OK, FAILED, DIVERGED = "ok", "failed", "diverged"

@@ -19,8 +19,18 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from .systems import (DIVERGED, ENDED, FAILED, INTERRUPTED, OK, RECORD, SCENARIO, saturated_from_command,
-                      scenario_metrics, scenario_values)
+from .systems import (
+    DIVERGED,
+    ENDED,
+    FAILED,
+    INTERRUPTED,
+    OK,
+    RECORD,
+    SCENARIO,
+    saturated_from_command,
+    scenario_metrics,
+    scenario_values,
+)
 
 LOG = logging.getLogger(__name__)
 
@@ -248,8 +258,9 @@ def _diverged(data: np.ndarray, bound: float) -> tuple[str | None, float]:
 def run_sample(task: dict[str, Any]) -> dict[str, Any]:
     """One run: ``task`` has system, digest, sample_id, parameters ({"C.V": value}), stop_time,
     step_size, algorithm, divergence_bound.  Its metrics are those of its scenario
-    (:func:`system_scenario` with the sample's ``scenario.*`` values).  A run that fails is data, not an exception: the status and reason say what
-    happened.  An interrupt (KeyboardInterrupt) is not a failed run: it is raised, never caught."""
+    (:func:`system_scenario` with the sample's ``scenario.*`` values).  A run that fails is data,
+    not an exception: the status and reason say what happened.  An interrupt (KeyboardInterrupt)
+    is not a failed run: it is raised, never caught."""
     from dmservo_orchestrator import simulate
 
     t0 = time.perf_counter()

@@ -394,8 +394,8 @@ class AcacLaw:
     """One ACAC/FACAC controller: call :meth:`sample` once per sample period.
 
     ``p`` may be replaced between samples (the FMU does that for its tunable parameters); the
-    box, the initial estimates and P(0) are taken by :meth:`reset` only.  The diagnostic values of the last sample are attributes: ``e``, ``u_gs``, ``u_i``,
-    ``u_f``, ``v`` (the unsaturated sum), ``u`` and ``saturated``.
+    box, the initial estimates and P(0) are taken by :meth:`reset` only.  The diagnostic values of
+    the last sample are attributes: ``e``, ``u_gs``, ``u_i``, ``u_f``, ``v`` (the unsaturated sum), ``u`` and ``saturated``.
     """
 
     def __init__(self, p=None):

@@ -125,7 +125,6 @@ class PlantParameters:
 # the systems' catalogue reads them without loading the kernel.
 from .regimes import PRELOADED, REGIMES  # noqa: E402,F401
 
-
 if PlantParameters.names() != _K.PARAM_NAMES:  # the kernel reads P by position
     raise ImportError("PlantParameters fields and kernel.PARAM_NAMES differ: "
                       f"{PlantParameters.names()} != {_K.PARAM_NAMES}")

@@ -12,7 +12,7 @@ from scipy.integrate import solve_ivp
 
 from .model import PlantParameters, initial_modes, make_event_values, make_rhs, switch_mode
 
-#: Tolerances the plant issue asks for (rtol <= 1e-10, atol <= 1e-12).
+#: Tolerances the plant's accuracy requirement is (rtol <= 1e-10, atol <= 1e-12).
 RTOL = 1e-10
 ATOL = 1e-12
 MAX_EVENTS_PER_INTERVAL = 10_000

@@ -11,11 +11,12 @@ from dmservo_fmu_common.requirements import require
 
 require("ServoScenario", "pythonfmu")
 
+from pythonfmu.enums import Fmi2Status
+
 from dmservo_fmu_common.compiled import fmu_modules
 from dmservo_fmu_common.slave import FmuInputError, SpecSlave
 from dmservo_fmu_common.spec import Var, parameter, real
 from dmservo_scenario.signals import REFERENCE_KINDS, ScenarioParameters
-from pythonfmu.enums import Fmi2Status
 
 _D = ScenarioParameters()
 _ANGLE = dict(min=-1e6, max=1e6)
