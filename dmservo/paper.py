@@ -24,6 +24,8 @@ from typing import Callable
 
 import numpy as np
 
+from dmservo_controller.law import AcacParameters
+from dmservo_fmu_common.spec import quoted
 from dmservo_ssp import catalogue
 from dmservo_ssp.catalogue import REGIME_LABELS, REGIMES, SYSTEMS
 
@@ -31,7 +33,8 @@ from . import closed_loop, margins
 from .build import ensure_built
 from .fileio import jsonable, write_atomic
 from .metrics import GEAR_SIGNALS, largest_error, rise_interval, start_saturation_end, system_metrics
-from .verdict import DIGITS, verdict as _verdict
+from .verdict import DIGITS
+from .verdict import verdict as _verdict
 
 #: in-process versus co-simulation, rad: the same code on the same grid (the same compiled modules,
 #: dmservo/aot.py), so at most rounding could differ
@@ -71,6 +74,10 @@ def _fmt(v) -> str:
     if isinstance(v, (int, np.integer)):
         return str(int(v))
     return f"{v:.{DIGITS}g}"
+
+
+#: the law's defaults, quoted in the report
+_LAW = AcacParameters()
 
 
 def _pct(v) -> str:
@@ -146,9 +153,10 @@ def in_process_check(runs) -> dict[str, dict[str, float]]:
 
 
 def _regime_plant(regime: str) -> dict:
-    from dmservo_plant.model import REGIMES as PLANT_REGIMES, PlantParameters
-
     import dataclasses
+
+    from dmservo_plant.model import REGIMES as PLANT_REGIMES
+    from dmservo_plant.model import PlantParameters
 
     base = dataclasses.asdict(PlantParameters(**PLANT_REGIMES[regime]))
     return {k: v for k, v in base.items() if isinstance(v, float)}
@@ -372,16 +380,10 @@ def claim_summary(rows: list[dict]) -> list[dict]:
 #: plant variants: parameter -> factor on the regime's value
 ROBUSTNESS_CASES = {
     "nominal": {},
-    "J_m x 0.7": {"J_m": 0.7},
-    "J_m x 1.25": {"J_m": 1.25},
-    "J_m x 1.5": {"J_m": 1.5},
-    "alpha x 0.5": {"alpha": 0.5},
-    "alpha x 1.5": {"alpha": 1.5},
-    "k_0 x 0.7": {"k_0": 0.7},
+    **{f"{name} x {factor:g}": {name: factor}
+       for name, factor in (("J_m", 0.7), ("J_m", 1.25), ("J_m", 1.5), ("alpha", 0.5), ("alpha", 1.5), ("k_0", 0.7))},
     "friction x 3": {"F_c": 3.0, "F_s": 3.0},
-    "bias w x 0.5": {"w": 0.5},
-    "bias w x 0.7": {"w": 0.7},
-    "bias w x 2": {"w": 2.0},
+    **{f"bias w x {factor:g}": {"w": factor} for factor in (0.5, 0.7, 2.0)},
 }
 
 
@@ -542,7 +544,7 @@ def open_choices(base_step: float = STUDY_STEP) -> dict[str, list[dict]]:
         "sample period Ts (s)": [row(Ts, controller=law_for(Ts)) for Ts in (0.005, 0.01, 0.02)],
         "saturation u_max (V)": [row(v, controller={"u_max": v}) for v in (25.0, 35.0, 50.0, 100.0)],
         "bias torque w (N.m)": [row(v, plant={"w": v}) for v in (2.5, 4.0, 5.0, 6.0, 8.0, 10.0, 50.0)],
-        "friction F_c, F_s (N.m)": [row(f"{fc:g}, {1.5 * fc:g}", plant={"F_c": fc, "F_s": 1.5 * fc})
+        "friction F_c, F_s (N.m)": [row(f"{fc:g}, {1.5 * fc:g}", plant={"F_c": fc, "F_s": fc * 1.5})
                                     for fc in (0.5, 1.0, 3.0)],
     }
 
@@ -856,7 +858,7 @@ def summary_section(summaries, wall) -> list[str]:
     lines = ["## Summary", "",
              f"The paper: {CITATION}. Its claim (section 4): *\"system has faster response speed, smaller tracking "
              "error, stronger anti-jamming capability and stronger robustness when FACAC method is used\"* — four claims "
-             "of FACAC (feedforward, k_f = 115) over ACAC, each judged below on the paper's step figure (Fig. 4), its sine "
+             f"of FACAC (feedforward, k_f = {_LAW.k_f:g}) over ACAC, each judged below on the paper's step figure (Fig. 4), its sine "
              "figures (Figs. 5-8) and labelled step variants where the feedforward acts, in two plant regimes and under "
              "both readings of (16); a comparison counts only where the two controllers' applied commands differ and "
              "neither run limit-cycles.", ""]
@@ -912,7 +914,8 @@ def report(out_dir: Path, metrics, claim_rows, summaries, fmu_check, robust, qui
         "the gears leave their flanks in turn) and **preloaded** (systems `*_preloaded`: "
         + ", ".join(f"{k} = {v:g}" for k, v in PLANT_REGIMES["preloaded"].items())
         + "; the bias exceeds every torque of the scenarios and the backlash never opens). Both controllers use the "
-        "same η = 1.8e-4 and k_i = 85; only k_f = 115 is added for FACAC, as in the paper.", ""]
+        f"same η = {quoted(_LAW.eta)} and k_i = {_LAW.k_i_plus:g}; only k_f = {_LAW.k_f:g} is added for FACAC, as in "
+        "the paper.", ""]
     lines += claims_section(claim_rows)
 
     lines += ["## Figures (Assumption 1 regime)", "",
@@ -962,8 +965,9 @@ def report(out_dir: Path, metrics, claim_rows, summaries, fmu_check, robust, qui
     lines.append("")
 
     lines += ["### The estimator: where its guard acted", "",
-              "The default estimator is the paper's RLS (λ = 0.97) with one guard against covariance windup: in an "
-              "update whose regressor did not move (|θm(k−1) − θm(k−2)| < 1e-5 rad and |u(k−1) − u(k−2)| < 1e-3 V) "
+              f"The default estimator is the paper's RLS (λ = {_LAW.lambda_rls:g}) with one guard against covariance "
+              "windup: in an update whose regressor did not move (|θm(k−1) − θm(k−2)| < "
+              f"{quoted(_LAW.excitation_dy)} rad and |u(k−1) − u(k−2)| < {quoted(_LAW.excitation_du)} V) "
               "the forgetting is held off (λ = 1); elsewhere the update is the paper's "
               "(`fmus/controller/README.md`, \"The estimator\"). Counted in the in-process run of each system (the "
               "same run as the FMU's, below):", "",
@@ -1005,7 +1009,8 @@ def report(out_dir: Path, metrics, claim_rows, summaries, fmu_check, robust, qui
     lines += stability_section(margin)
 
     lines += ["## \"Quicker response\": the step under the law's variants", "",
-              "FACAC adds k_f·(θr(k) − θr(k−1)): for an ideal step one impulse of k_f·1 rad = 115 V at the first "
+              "FACAC adds k_f·(θr(k) − θr(k−1)): for an ideal step one impulse of k_f·1 rad = "
+              f"{_LAW.k_f:g} V at the first "
               "sample, where the golden-section term alone asks for about 0.38·f̂1/(ĝ0 + η) ≈ 1650 V and the command "
               "is clamped to u_max either way. Rise time 10-90 % of the step's height (s), and max |u| (V); "
               "in-process, 1 ms grid, (16) literally:", "",

@@ -29,8 +29,8 @@ from .metrics import step_metrics, tracking_metrics
 
 #: |theta_m| beyond this (rad) counts as divergence and stops the run
 DIVERGED_RAD = 100.0
-#: the defaults of :class:`AcacParameters` (box, initial estimates) are for this period, s
-TS_REF = 0.01
+#: the defaults of :class:`AcacParameters` (box, initial estimates) are for its default period, s
+TS_REF = AcacParameters.Ts
 #: the share of saturated samples is counted from this time on, s (the start-up saturates)
 SATURATION_FROM = 1.0
 
@@ -139,7 +139,7 @@ def format_table(rows) -> str:
     return "\n".join(lines)
 
 
-#: the variants behind the decisions of the controller's README, at Ts = 10 ms (label, parameter overrides)
+#: the variants behind the decisions of the controller's README, at the default Ts (label, parameter overrides)
 DECISIONS: tuple[tuple[str, dict], ...] = (
     ("defaults", {}),
     ("no reset rule", dict(ui_reset=False)),
@@ -176,7 +176,7 @@ def decisions(stop_time: float = 10.0, law: AcacParameters | None = None, regime
     """Markdown table of the DECISIONS variants of ``law`` (default: the defaults) at its Ts,
     ACAC / FACAC per cell where they differ."""
     base = law if law is not None else AcacParameters()
-    lines = ["| variant (Ts = 10 ms) | step: settling (s) | overshoot (%) | max abs e after 5 s | recovery (s) "
+    lines = [f"| variant (Ts = {base.Ts * 1e3:g} ms) | step: settling (s) | overshoot (%) | max abs e after 5 s | recovery (s) "
              "| e(10 s) | sine: RMS e 1–5 s | max abs e 1–5 s | RMS e 5–10 s | max abs e 5–10 s |",
              "|---|" + "---|" * (len(_DECISION_STEP) + len(_SINE_COLUMNS))]
     for label, change in DECISIONS:

@@ -31,7 +31,8 @@ for v in read_model_description(fmu).modelVariables:
 # the inputs over time: u steps from 0 to 10 V at 0.1 s, no load torque
 signals = np.array([(0.0, 0.0, 0.0), (0.1, 0.0, 0.0), (0.1, 10.0, 0.0), (1.0, 10.0, 0.0)],
                    dtype=[("time", float), ("u", float), ("T_d", float)])
-result = simulate_fmu(fmu, stop_time=1.0, output_interval=1e-3, input=signals, start_values={"J_m": 0.028},
+# any parameter by name: here a load 25 % heavier than Table 1's
+result = simulate_fmu(fmu, stop_time=1.0, output_interval=1e-3, input=signals, start_values={"J_m": 0.035},
                       output=["theta_m", "omega_m", "tau_1", "tau_2"])
 print(f"theta_m(1 s) = {result['theta_m'][-1]:.4f} rad, omega_m(1 s) = {result['omega_m'][-1]:.3f} rad/s")
 

@@ -20,6 +20,8 @@ from dataclasses import dataclass
 from types import MappingProxyType
 from typing import Mapping, Union
 
+from dmservo_controller.law import AcacParameters
+
 Value = Union[bool, int, float]
 
 #: Model identifiers of the project's FMUs, by the element name they have in every system
@@ -34,8 +36,8 @@ CONNECTIONS: tuple[tuple[str, str, str, str], ...] = (
     ("scenario", "T_d", "plant", "T_d"),
 )
 
-#: Controller sample period of the paper's systems, s
-TS = 0.01
+#: Controller sample period of the paper's systems, s: the controller's default
+TS = AcacParameters.Ts
 #: The master's base step, s: Ts/10, so that a Jacobi master (fmpy's runner, libcosim, Ecos)
 #: adds 1 ms of loop delay instead of a whole sample
 BASE_STEP = TS / 10

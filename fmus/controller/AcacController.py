@@ -20,12 +20,13 @@ require("AcacController", "pythonfmu")
 import math
 from typing import Any
 
+from pythonfmu.enums import Fmi2Status
+
 from dmservo_controller import law as _law_source
-from dmservo_controller.law import OUTPUT_NAMES, POSITION_DEN_MAX, RLS_GUARDS, STEP_RTOL, TIME_RTOL, AcacParameters
+from dmservo_controller.law import OUTPUT_NAMES, POSITION_DEN_MAX, RLS_GUARDS, AcacParameters
 from dmservo_fmu_common.compiled import fmu_modules
 from dmservo_fmu_common.slave import FmuInputError, SpecSlave
-from dmservo_fmu_common.spec import Var, parameter, real
-from pythonfmu.enums import Fmi2Status
+from dmservo_fmu_common.spec import Var, parameter, quoted, real
 
 _D = AcacParameters()
 
@@ -66,12 +67,12 @@ VARIABLES: tuple[Var, ...] = (
     # parameters
     _p("Ts", "s", "sample period (fixed); communication steps must be Ts/N, N integer", False,
        min=0.0, min_open=True),
-    _p("eta", "rad/V", "golden-section regularisation eta in (15) (paper: 1.8e-4)", True, min=0.0),
-    _p("k_i_plus", "V/rad", "logical-integral gain while e*(e - e_prev) > 0 (paper: k_i = 85)", True, min=0.0),
-    _p("k_i_minus", "V/rad", "logical-integral gain otherwise (paper: k_i = 85)", True, min=0.0),
-    _p("c_i", "1", "logical-integral factor c in u_i(k) = c u_i(k-1) - k_i e(k) (paper: 1)", True,
+    _p("eta", "rad/V", f"golden-section regularisation eta in (15) (paper: {quoted(_D.eta)})", True, min=0.0),
+    _p("k_i_plus", "V/rad", f"logical-integral gain while e*(e - e_prev) > 0 (paper: k_i = {quoted(_D.k_i_plus)})", True, min=0.0),
+    _p("k_i_minus", "V/rad", f"logical-integral gain otherwise (paper: k_i = {quoted(_D.k_i_minus)})", True, min=0.0),
+    _p("c_i", "1", f"logical-integral factor c in u_i(k) = c u_i(k-1) - k_i e(k) (paper: {quoted(_D.c_i)})", True,
        min=0.0, max=1.0),
-    _p("k_f", "V/rad", "feedforward gain k_f (paper: 115)", True, min=0.0),
+    _p("k_f", "V/rad", f"feedforward gain k_f (paper: {quoted(_D.k_f)})", True, min=0.0),
     _bool("feedforward", "true: FACAC u = u_gs + u_i + u_f (17); false: ACAC u = u_gs + u_i (14)"),
     _bool("ui_reset", "the reset rule of (16) applies (read as ui_literal says); false: a plain logical integral"),
     _bool("ui_literal", "reading of (16)'s rule: true: u_i(k) = 0 while theta_ref(k) = theta_ref(k-1) (paper "
