@@ -1,4 +1,4 @@
-"""Compiles the FMUs' models ahead of time for in-process use at ``pip install`` (``dmservo/aot.py``).
+"""Compiles the FMUs' models ahead of time for in-process use at ``pip install`` (``dmservo/build/aot.py``).
 
 The metadata is in pyproject.toml; this file only adds the compiled modules: each model's pure
 source (``kernel.py``, ``law.py``, ``signals.py``) and the value store (``values.py``), compiled by
@@ -13,8 +13,8 @@ from setuptools import Extension, setup
 from setuptools.command.build_ext import build_ext
 
 ROOT = Path(__file__).resolve().parent
-# dmservo/aot.py by its path: the package is not installed yet (standard library only at its top)
-_spec = importlib.util.spec_from_file_location("_dmservo_aot", ROOT / "dmservo" / "aot.py")
+# dmservo/build/aot.py by its path: the package is not installed yet (standard library only at its top)
+_spec = importlib.util.spec_from_file_location("_dmservo_aot", ROOT / "dmservo" / "build" / "aot.py")
 aot = sys.modules["_dmservo_aot"] = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(aot)
 

@@ -6,7 +6,7 @@ scenario (10 s; u = 250 sin(2 pi t) held over 10 ms communication steps, so that
 separate and re-engage twice a second; 5 N.m load step at 5 s).  Rows:
 
 * source -- ``kernel.py`` run as plain Python (``PlantIntegrator`` on ``dmservo_plant.kernel``)
-* compiled -- ``kernel.py`` compiled ahead of time by Cython (``dmservo/aot.py``: the module the
+* compiled -- ``kernel.py`` compiled ahead of time by Cython (``dmservo/build/aot.py``: the module the
   plant FMU ships and the checkout's in-process callers run), through ``PlantIntegrator.advance``
   and as ``Plant.advance_to`` called from a bare Python loop
 * the plant FMU -- its fmi2SetReal (u, T_d), fmi2DoStep and fmi2GetReal (theta_m) called from a C
@@ -230,8 +230,8 @@ def plant_fmu(build_dir: Path | None, tmp: Path) -> str:
 
     fmu = Path(build_dir) / "fmus" / "DualMotorPlant.fmu" if build_dir else None
     if fmu is None or not fmu.is_file():
-        from dmservo.fmubuild import NativeBinaries, build_fmu
-        from dmservo.targets import TARGETS
+        from dmservo.build.fmu import NativeBinaries, build_fmu
+        from dmservo.build.targets import TARGETS
 
         target = next(t for t in TARGETS if t.model_identifier == "DualMotorPlant")
         fmu = build_fmu(target, tmp / "fmus", NativeBinaries.compile(tmp), work_dir=tmp)

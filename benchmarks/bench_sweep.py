@@ -7,10 +7,10 @@ Each study varies plant.w and plant.J_m (every run succeeds); the workers are wa
 (imports, the compiled models, the SSP unpacked into the per-process cache), and the cluster's
 start-up is reported apart: the rates are those of a long study.  Measured:
 
-* bare: :func:`dmservo.sweep.run_sample` called in this process on the cached SSP (what one
+* bare: :func:`dmservo.studies.sweep.run_sample` called in this process on the cached SSP (what one
   task does, without Dask), and ``simulate()`` of the .ssp archive (a naive loop: unpacks the
   archive every time);
-* 1 and 2 workers: the wall time of :func:`dmservo.sweep.run_study` (preflight, submission,
+* 1 and 2 workers: the wall time of :func:`dmservo.studies.sweep.run_study` (preflight, submission,
   results written to Parquet part files, consolidation; no plot) on a LocalCluster of that many
   worker processes;
 * Dask's overhead per run = wall time x workers / runs - mean in-worker time of a run, with the
@@ -32,7 +32,7 @@ REPO = Path(__file__).resolve().parents[1]
 
 
 def _study(system: str, samples: int, stop_time: float | None, seed: int):
-    from dmservo.study_spec import build_spec
+    from dmservo.studies.sweep.spec import build_spec
 
     return build_spec(systems=[system], samples=samples, seed=seed, stop_time=stop_time,
                       vary=["plant.w=uniform:30:60", "plant.J_m=normal:0.028:0.002"])
@@ -40,8 +40,8 @@ def _study(system: str, samples: int, stop_time: float | None, seed: int):
 
 def bare(system_file, spec, n: int) -> dict:
     """Seconds per run in this process: run_sample on the cached SSP, and simulate() of the archive."""
-    from dmservo.study_spec import design
-    from dmservo.sweep import register_ssp, run_sample, warm_up
+    from dmservo.studies.sweep import register_ssp, run_sample, warm_up
+    from dmservo.studies.sweep.spec import design
     from dmservo_orchestrator import simulate
 
     register_ssp(system_file.digest, system_file.data)
@@ -87,7 +87,7 @@ class Cluster:
     def __init__(self, system_file, workers: int):
         from dask.distributed import Client, LocalCluster
 
-        from dmservo.sweep import ShipSsps, warm_up
+        from dmservo.studies.sweep import ShipSsps, warm_up
 
         self.workers = workers
         t0 = time.perf_counter()
@@ -102,7 +102,7 @@ class Cluster:
 
     def study(self, spec, build_dir: Path) -> tuple[float, float, float]:
         """(wall s of run_study, mean in-worker s per run, cores used by other processes meanwhile)."""
-        from dmservo.sweep import run_study
+        from dmservo.studies.sweep import run_study
 
         with tempfile.TemporaryDirectory() as tmp:
             busy0, own0 = _cpu_seconds()
@@ -135,7 +135,7 @@ def main(argv=None) -> int:
     import dask
     import numpy
 
-    from dmservo.sweep import resolve_systems
+    from dmservo.studies.sweep import resolve_systems
 
     (system_file,) = resolve_systems([args.system], args.build_dir)
     spec = _study(args.system, args.samples, args.stop_time, seed=1)

@@ -13,7 +13,7 @@ step, record every output connector at every step, free):
 * libcosim (libcosimpy ``CosimExecution.from_ssp_file``, Jacobi) on a copy of the SSP whose
   ``osp:FixedStepAlgorithm`` has ``numWorkerThreads="0"`` (no thread pool) and the step as
   ``baseStepSize``, with a time-series observer on the same outputs (all but the Booleans);
-* the same plant and controller code in-process, without FMI (``dmservo.closed_loop.run``, the
+* the same plant and controller code in-process, without FMI (``dmservo.studies.closed_loop.run``, the
   Gauss-Seidel loop of the master's default): the FMI overhead.
 
 Wall and CPU time are medians of ``--repeats`` runs, interleaved (candidate after candidate), after
@@ -149,7 +149,7 @@ def run_libcosim(ssp_copy: Path, step: float, names: list[str]) -> Run:
 
 
 def run_in_process(step: float) -> Run:
-    from dmservo import closed_loop
+    from dmservo.studies import closed_loop
 
     d = closed_loop.run(SYSTEM, stop_time=STOP, base_step=step)
     return Run(d["time"], d["theta_m"], d["theta_ref"])

@@ -267,7 +267,7 @@ def _suite(args, build_dir: Path) -> list[str]:
             "the 1 ms one (at the common instants), the in-process loop against the co-simulation.", ""]
     out += bench_system.tables(system, repeats) + [""]
     out += ["### 3. FMI overhead: the co-simulation against the same code in-process", "",
-            "`dmservo.closed_loop.run` steps the same scenario, `AcacLaw` and `PlantIntegrator` in one Python loop "
+            "`dmservo.studies.closed_loop.run` steps the same scenario, `AcacLaw` and `PlantIntegrator` in one Python loop "
             "with the master's Gauss-Seidel semantics (its theta_m equals the co-simulation's to 1e-13 rad, "
             "table 2). From the runs of table 2:", ""]
     out += fmi_overhead(system["rows"], system["breakdown"]) + [""]
@@ -285,7 +285,7 @@ def _suite(args, build_dir: Path) -> list[str]:
             "`benchmarks/bench_plant_kernel.py`: the plant's integrator (adaptive Dormand-Prince 5(4) with located "
             "contact and stick events, rtol 1e-8, atol 1e-10, h_max 10 ms) on the scenario of table 1, 1000 "
             "communication steps of 10 ms, as its pure-Python source, compiled ahead of time by Cython (the module "
-            "the plant FMU ships and the in-process callers run, `dmservo/aot.py`), in the plant FMU stepped from C "
+            "the plant FMU ships and the in-process callers run, `dmservo/build/aot.py`), in the plant FMU stepped from C "
             "(`benchmarks/fmu_loop.c`), and as a C port of the same method (`benchmarks/plant_kernel.c`, gcc -O3: "
             "the anchor of this table, kept for it), at equal accuracy.", ""]
     out += kernel + [""]

@@ -118,7 +118,7 @@ class _Stdout:
 
 
 def _cmd_build(args: argparse.Namespace) -> int:
-    from .build import build_all
+    from dmservo.build import build_all
 
     for path in build_all(Path(args.out_dir), stock_binary=args.stock_binary, only=args.fmu or None):
         print(path)
@@ -159,7 +159,7 @@ def _cmd_simulate(args: argparse.Namespace, state: dict | None = None) -> int:
         args.plot = True
     output = Path(args.output_file) if args.output_file is not None else Path("results") / f"{source.stem}.csv"
     if args.plot_output is not None:
-        from .plot import FORMATS
+        from dmservo.plot import FORMATS
 
         if Path(args.plot_output).suffix.lower().lstrip(".") not in FORMATS:
             raise ValueError(f"--plot-output {args.plot_output}: expected a file name ending in "
@@ -194,7 +194,7 @@ def _cmd_simulate(args: argparse.Namespace, state: dict | None = None) -> int:
             f"step {g.step_ns / 1e9!r} s, {result.algorithm} ({', '.join(result.order)}), {result.wall_time:.2f} s")
     written = None
     if args.plot:
-        from .plot import plot_result
+        from dmservo.plot import plot_result
 
         units = {c.name: c.unit for c in result.columns if c.unit}
         written = plot_result(output, output=args.plot_output, units=units)
@@ -206,9 +206,8 @@ def _cmd_simulate(args: argparse.Namespace, state: dict | None = None) -> int:
 
 def _check_outputs(args: argparse.Namespace, source: Path, output: Path) -> None:
     """The result and the figure of ``simulate`` may replace neither an input nor each other."""
+    from dmservo.plot import has_display
     from dmservo_orchestrator.fileio import inputs_problem
-
-    from .plot import has_display
 
     figure = None
     if args.plot:
@@ -221,7 +220,7 @@ def _check_outputs(args: argparse.Namespace, source: Path, output: Path) -> None
 
 
 def _cmd_plot(args: argparse.Namespace) -> int:
-    from .plot import plot_result
+    from dmservo.plot import plot_result
 
     signals = [n.strip() for s in args.signals for n in s.split(",") if n.strip()]
     written = plot_result(args.result, signals, output=args.output, units_from=args.ssp or args.fmu)
@@ -253,7 +252,7 @@ def _system_path(text: str, build_dir: str) -> Path:
     path = Path(text)
     if path.exists() or text not in SYSTEMS:
         return path
-    from .build import ensure_built
+    from dmservo.build import ensure_built
 
     return ensure_built(Path(build_dir), lambda msg: print(msg, file=sys.stderr, flush=True))[text]
 
@@ -289,15 +288,15 @@ def _cmd_params(args: argparse.Namespace) -> int:
 
 
 def _cmd_paper(args: argparse.Namespace) -> int:
-    from .paper import run_paper
+    from dmservo.studies.paper import run_paper
 
     run_paper(Path(args.out_dir), Path(args.build_dir), progress=lambda msg: print(msg, flush=True))
     return 0
 
 
 def _cmd_sweep(args: argparse.Namespace) -> int:
-    from .study_spec import build_spec
-    from .sweep import run_study
+    from dmservo.studies.sweep import run_study
+    from dmservo.studies.sweep.spec import build_spec
 
     _setup_logging()
     spec = build_spec(spec_file=args.spec, systems=args.system or (), samples=args.samples, seed=args.seed,
@@ -434,10 +433,37 @@ def make_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-plot", action="store_true", help="no plot")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_sweep)
+
+    for name, (_, text) in TOOLS.items():  # their own options: `dmservo NAME --help`
+        sub.add_parser(name, help=text, add_help=False)
     return parser
 
 
+#: the studies' and the build's own tools, each with its own options, run as ``dmservo NAME ARGS``
+TOOLS = {
+    "ts-study": ("dmservo.studies.ts_study", "the sample period study and the controller's decision tables"),
+    "claim-shares": ("dmservo.studies.claim_shares", "in how many sweep plants FACAC beats ACAC, per metric"),
+    "container": ("dmservo.build.container", "the paper's loop as one FMU container (fmucontainer)"),
+}
+
+
+def _run_tool(name: str, argv: list[str]) -> int:
+    import importlib
+
+    try:
+        return importlib.import_module(TOOLS[name][0]).main(argv)
+    except (ValueError, RuntimeError, OSError) as exc:  # as the other commands: one line, no traceback
+        print(f"dmservo {name}: error: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print(f"dmservo {name}: interrupted", file=sys.stderr)
+        return 130
+
+
 def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv and argv[0] in TOOLS:
+        return _run_tool(argv[0], argv[1:])
     args = make_parser().parse_args(argv)
     # SIGTERM (SIGHUP, SIGQUIT) stops a command as an exception, not by killing the process on the
     # spot: what it made is cleaned up.  The sweep's runs loop handles them itself, as Ctrl-C.

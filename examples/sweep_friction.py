@@ -15,8 +15,8 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 
-from dmservo.study_spec import build_spec
-from dmservo.sweep import run_study
+from dmservo.studies.sweep import run_study
+from dmservo.studies.sweep.spec import build_spec
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -4,7 +4,7 @@ A system is three FMU components (scenario, controller, plant) with parameter va
 variable name, the four connections of the loop, its stop time, the controller's sample period
 Ts and the master's base step.  Everything that needs a system reads it from here: the SSD
 renderer (``ssp/generate.py``, whose connectors come from each FMU's own variable table), the
-in-process loop (``dmservo.closed_loop``), ``dmservo paper``, ``dmservo sweep`` and the tests.
+in-process loop (``dmservo.studies.closed_loop``), ``dmservo paper``, ``dmservo sweep`` and the tests.
 Adding a system is one entry in :data:`SYSTEMS`.
 
 The paper's systems (section 4) are the two scenarios (a unit step with a 5 N.m load step at

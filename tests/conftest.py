@@ -22,8 +22,8 @@ from fmu_harness import HAVE_NATIVE_WRAPPER
 #: (module, attribute path) of every function that makes an FMU or a binary shipped in one: the
 #: project's build, one FMU of it, a model compiled ahead of time (Cython and gcc, as dmservo build
 #: does), pythonfmu's builder (the tests' probe FMUs) and the C test FMUs (tests/c_fmus.py)
-BUILDERS = (("dmservo.build", "build_all"), ("dmservo.fmubuild", "build_fmu"), ("dmservo.aot", "compile_module"),
-            ("dmservo.aot", "compile_bytes"), ("pythonfmu.builder", "FmuBuilder.build_FMU"), ("c_fmus", "build_c_fmu"))
+BUILDERS = (("dmservo.build", "build_all"), ("dmservo.build.fmu", "build_fmu"), ("dmservo.build.aot", "compile_module"),
+            ("dmservo.build.aot", "compile_bytes"), ("pythonfmu.builder", "FmuBuilder.build_FMU"), ("c_fmus", "build_c_fmu"))
 _BUILDER_NAMES = frozenset(path.rsplit(".", 1)[-1] for _, path in BUILDERS)
 
 
@@ -114,8 +114,8 @@ def _guard() -> None:
 
 def pytest_configure(config):
     # the checkout's compiled models (pip install -e .) must be those of its sources: after a source
-    # changed they are compiled again here, once, before anything imports them (dmservo/aot.py)
-    from dmservo.aot import refresh_in_place
+    # changed they are compiled again here, once, before anything imports them (dmservo/build/aot.py)
+    from dmservo.build.aot import refresh_in_place
 
     refresh_in_place()
     _guard()

@@ -62,8 +62,8 @@ def require(module: str):
 
 
 def libpython() -> Path | None:
-    """This Python's shared libpython, or None (the one the build records: dmservo.native)."""
-    from dmservo.native import find_libpython
+    """This Python's shared libpython, or None (the one the build records: dmservo.build.native)."""
+    from dmservo.build.native import find_libpython
 
     return find_libpython()
 

@@ -17,7 +17,7 @@ from fmpy.fmi2 import (
 )
 
 # the project's own FMI wrapper is in the FMUs (dmservo build --stock-binary would keep pythonfmu's)
-HAVE_NATIVE_WRAPPER = importlib.util.find_spec("dmservo.native") is not None
+HAVE_NATIVE_WRAPPER = importlib.util.find_spec("dmservo.build.native") is not None
 
 
 # fmpy's logger proxy (which formats the printf-style message) keeps ONE Python logger for the

@@ -21,7 +21,7 @@ import pytest
 from fmpy import read_model_description
 
 from dmservo import __version__
-from dmservo.native import find_fmi2_headers, find_libpython
+from dmservo.build.native import find_fmi2_headers, find_libpython
 from fmu_harness import HAVE_NATIVE_WRAPPER, unpack
 
 pytestmark = [
@@ -91,7 +91,7 @@ def test_a_c_host_without_python_gets_the_reference_values(model, host, cases):
     in_csv = folder / f"{model}_in.csv"
     inputs, input_names = None, []
     if in_csv.exists():
-        table = read_csv(str(in_csv))  # one row per step: the values at t_k (dmservo/crosscheck.py)
+        table = read_csv(str(in_csv))  # one row per step: the values at t_k (dmservo/build/crosscheck.py)
         input_names = list(table.dtype.names[1:])
         inputs = np.column_stack([table[c] for c in input_names])[:n]
     outputs = [c for c in ref.dtype.names[1:] if vr[c].type == "Real"]

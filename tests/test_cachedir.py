@@ -91,7 +91,7 @@ def test_a_compiled_model_is_loaded_from_a_private_copy_never_from_a_planted_fol
 @pytest.mark.parametrize("how", PLANTS)
 def test_a_compiled_module_planted_in_the_shared_build_cache_is_not_shipped(tmp_path, how):
     """dmservo build takes a module from its cache only from a trusted folder (and checks its record)."""
-    from dmservo import aot
+    from dmservo.build import aot
 
     module = aot.BY_NAME["dmservo_plant.kernel"]
     shared = _shared_tmp(tmp_path)
@@ -105,7 +105,7 @@ def test_a_compiled_module_planted_in_the_shared_build_cache_is_not_shipped(tmp_
     code = f"""
         import json
         from pathlib import Path
-        from dmservo import aot
+        from dmservo.build import aot
         path = aot.compile_module(aot.BY_NAME["dmservo_plant.kernel"], Path({str(tmp_path / "build")!r}))
         print(json.dumps({{"path": str(path), "bytes": len(path.read_bytes())}}))
     """

@@ -1,4 +1,4 @@
-"""``python -m dmservo.claim_shares``: per claim, the share of sampled plants on which it holds,
+"""``dmservo claim-shares``: per claim, the share of sampled plants on which it holds,
 from a sweep table written here by hand (no sweep runs)."""
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
-from dmservo.claim_shares import claim_shares, format_paired, main, paired_metrics, plot_paired, twins
+from dmservo.studies.claim_shares import claim_shares, format_paired, main, paired_metrics, plot_paired, twins
 from dmservo_ssp.catalogue import SYSTEMS
 
 

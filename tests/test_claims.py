@@ -6,8 +6,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from dmservo.metrics import start_saturation_end, startup_error
-from dmservo.paper import claim_summary, decidable, robustness_verdict, startup_after_saturation
+from dmservo.studies.metrics import start_saturation_end, startup_error
+from dmservo.studies.paper.claims import claim_summary, decidable, robustness_verdict, startup_after_saturation
 
 
 def run(u, e=None, saturated=None, dt=0.01):
@@ -91,7 +91,7 @@ def test_the_summary_gives_one_verdict_per_claim_with_where_it_is_not_decidable(
 def test_fig4s_two_runs_are_one_run_and_so_not_decidable():
     """The paper's step: FACAC's only difference, u_f = 115 V at k = 0, is clipped to u_max like
     ACAC's command, so the applied commands are bit-identical over the whole run."""
-    from dmservo import closed_loop
+    from dmservo.studies import closed_loop
 
     a, f = closed_loop.run("step_acac", base_step=0.01), closed_loop.run("step_facac", base_step=0.01)
     ok, why = decidable(a, f, (0.0, 10.0))

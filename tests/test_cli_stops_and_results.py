@@ -148,7 +148,7 @@ def _sweep_args(build_dir: Path, out: Path, samples: int = 40, workers: int = 1)
 
 
 def _scratch_folders() -> set[str]:
-    from dmservo.sweep import scratch_root
+    from dmservo.studies.sweep import scratch_root
 
     root = scratch_root()
     return {p.name for p in root.iterdir()} if root is not None and root.is_dir() else set()
@@ -207,7 +207,7 @@ def _children(pid: int) -> list[int]:
 
 
 def test_the_workers_leave_the_terminals_signals_to_the_client():
-    from dmservo.sweep import start_client
+    from dmservo.studies.sweep import start_client
 
     client, cluster = start_client(workers=1)
     try:

@@ -1,4 +1,4 @@
-"""The one in-process loop (dmservo.closed_loop): the catalogue's systems with overrides by FMU
+"""The one in-process loop (dmservo.studies.closed_loop): the catalogue's systems with overrides by FMU
 variable name, the two couplings, the divergence stop, and the FMUs' own reading of the values."""
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from dmservo import closed_loop
+from dmservo.studies import closed_loop
 from dmservo_controller.law import AcacParameters
 from dmservo_plant import reference
 from dmservo_plant.integrator import DEFAULT_TOLERANCES, PlantSetup

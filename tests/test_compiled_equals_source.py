@@ -1,5 +1,5 @@
 """The compiled models give the numbers of their pure-Python sources: every FMI cross-check case
-(``dmservo/crosscheck.py``) run through each FMU as built (its models compiled) and with its models
+(``dmservo/build/crosscheck.py``) run through each FMU as built (its models compiled) and with its models
 as their sources (``DMSERVO_PURE_PYTHON=1``, the reference), bit for bit; and the in-process loop
 with either, on a catalogue system under both couplings."""
 from __future__ import annotations
@@ -13,12 +13,12 @@ import textwrap
 import numpy as np
 import pytest
 
-from dmservo import closed_loop
-from dmservo.crosscheck import CASES
+from dmservo.build.crosscheck import CASES
+from dmservo.studies import closed_loop
 
 RUN = """
     import json, sys
-    from dmservo.crosscheck import CASES, simulate_case
+    from dmservo.build.crosscheck import CASES, simulate_case
     case = CASES[{model!r}]
     result = simulate_case({fmu!r}, case, case.inputs(case) if case.inputs else None)
     print(json.dumps({{name: [float(v) for v in result[name]] for name in ("time", *case.outputs)}}))

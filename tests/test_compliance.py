@@ -9,7 +9,7 @@
   crashes: these run in the test process). fmi2GetReal after fmi2Terminate is *allowed* by FMI 2.0
   (the final results are read there), so it must return fmi2OK. Checked with the project's three
   FMUs and with the two native C FMUs of the swap tests.
-* The FMI cross-check folders written by ``dmservo build`` (``dmservo/crosscheck.py``): valid by
+* The FMI cross-check folders written by ``dmservo build`` (``dmservo/build/crosscheck.py``): valid by
   fmpy's cross-check repository validator, and replaying ``<Model>_in.csv`` with the settings of
   ``<Model>_ref.opt`` reproduces ``<Model>_ref.csv``, read by fmpy and read as the FMI Compliance
   Checker reads it (its input interpolation and stepping loop, ported from its source below).
@@ -80,7 +80,7 @@ def test_the_fmus_need_no_execution_tool_so_pyfmi_style_importers_load_them(mode
     # FMI 2.0 (fmi2ModelDescription.xsd): needsExecutionTool "If true, a tool is needed to execute the
     # model and the FMU just contains the communication to this tool". These FMUs hold the model and
     # run it in the importer's process through libpython, a library like any other the binary loads;
-    # nothing external is launched. pythonfmu writes "true"; dmservo/fmubuild.py writes "false".
+    # nothing external is launched. pythonfmu writes "true"; dmservo/build/fmu.py writes "false".
     with zipfile.ZipFile(all_fmus[model]) as zf:
         xml = zf.read("modelDescription.xml").decode()
     assert re.search(r'<CoSimulation [^>]*needsExecutionTool="false"', xml), xml[:600]
@@ -300,7 +300,7 @@ def test_replaying_the_cross_check_inputs_reproduces_the_reference(model, cross_
         assert (diff <= ATOL + RTOL * np.abs(ref[name])).all(), f"{model}.{name}: max |diff| {diff.max():.3g}"
     assert validate_result(result, ref, stop_time=opts["StopTime"]) == 0  # fmpy's band: no outliers
     if model == "DualMotorPlant":
-        return  # one input row per step: a finer step would ramp u between rows (dmservo/crosscheck.py)
+        return  # one input row per step: a finer step would ramp u between rows (dmservo/build/crosscheck.py)
     # The controller reads its inputs only at its sample instants (multiples of StepSize) and the
     # scenario has none: an importer may choose a finer communication step and gets the same result.
     _, _, fine = replay(fmu, folder, model, step=opts["StepSize"] / 10)
@@ -366,7 +366,7 @@ def fmucheck_times(opts: dict, can_vary_step: bool) -> list[tuple[float, float]]
 def test_the_two_row_form_misleads_fmuchecks_reader_the_one_row_form_does_not():
     # What was measured with the reader alone: the plant's command held over 10 ms steps,
     # written as two rows per step (the old files) and as one row per step (what the build writes).
-    from dmservo.crosscheck import CASES
+    from dmservo.build.crosscheck import CASES
 
     case = CASES["DualMotorPlant"]
     one_row = case.inputs(case)

@@ -1,4 +1,4 @@
-"""The whole closed loop as one FMU: sine_facac packed by fmucontainer (``dmservo/container.py``).
+"""The whole closed loop as one FMU: sine_facac packed by fmucontainer (``dmservo/build/container.py``).
 
 A tool that imports a single FMU runs the paper's scenario from it: fmpy (``simulate_fmu``, at the
 container's 1 ms and at a 10 ms host step) and the ``ecos`` program (a C++ host). Inside, the
@@ -42,9 +42,9 @@ def ssp(built_fmus) -> Path:
 
 @pytest.fixture(scope="module")
 def container(ssp, tmp_path_factory) -> Path:
-    """``python -m dmservo.container SSP -o OUT``, as the README says."""
+    """``dmservo container SSP -o OUT``, as the README says."""
     out = tmp_path_factory.mktemp("container") / "sine_facac.fmu"
-    r = subprocess.run([sys.executable, "-m", "dmservo.container", str(ssp), "-o", str(out)],
+    r = subprocess.run([sys.executable, "-m", "dmservo.cli", "container", str(ssp), "-o", str(out)],
                        capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stdout + r.stderr
     assert r.stdout.strip() == str(out)

@@ -143,7 +143,7 @@ def test_the_default_estimator_is_the_papers_rls_wherever_the_guard_does_not_act
     projection moves the estimates only, never P).  Where the guard did not act the two agree to
     rounding; where it acted, the paper's formula with lambda = 1."""
     import dmservo_controller.law as law_module
-    from dmservo import closed_loop
+    from dmservo.studies import closed_loop
 
     p = AcacParameters()
     checked = {"paper": 0, "guard": 0}
@@ -281,7 +281,7 @@ def test_the_other_reading_of_16_integrates_while_the_reference_holds_and_resets
 def test_the_reading_of_16_decides_the_steps_final_error(ui_literal, final_error):
     """Fig. 4 with the pure plant: literally, no integral acts after k = 0 and the 5 N.m load leaves
     a steady error; with the integral acting while the reference holds, the error returns to zero."""
-    from dmservo import closed_loop
+    from dmservo.studies import closed_loop
 
     r = closed_loop.run("step_acac", controller={"ui_literal": ui_literal}, base_step=0.01)
     assert r["e"][-1] == pytest.approx(final_error, abs=1e-4)
@@ -446,8 +446,8 @@ def test_anti_windup_removes_the_alternating_first_commands_and_settles_sooner()
     """The unit step on the preloaded plant: with (15) fed by its unsaturated value the first
     three commands are +50, -50, +50 V; fed by what was applied they stay at +50 V and the
     step settles sooner (measured 0.141 s against 0.166 s)."""
-    from dmservo import closed_loop
-    from dmservo.metrics import step_metrics
+    from dmservo.studies import closed_loop
+    from dmservo.studies.metrics import step_metrics
 
     def run(gs_literal):
         r = closed_loop.run("step_acac_preloaded", controller={"gs_literal": gs_literal}, base_step=0.01)

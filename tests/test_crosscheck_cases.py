@@ -1,4 +1,4 @@
-"""The FMI cross-check cases (``dmservo/crosscheck.py``) run what their descriptions say.
+"""The FMI cross-check cases (``dmservo/build/crosscheck.py``) run what their descriptions say.
 
 In-process, from the pure modules (no FMU is built): the plant's case opens the backlash of the
 default plant, the controller's case is fed the paper's reference, and the scenario's case (the
@@ -11,8 +11,8 @@ import math
 import numpy as np
 import pytest
 
-from dmservo.crosscheck import CASES
-from dmservo.metrics import contact_metrics
+from dmservo.build.crosscheck import CASES
+from dmservo.studies.metrics import contact_metrics
 from dmservo_scenario.signals import ScenarioParameters, reference
 from dmservo_ssp.catalogue import SCENARIOS
 

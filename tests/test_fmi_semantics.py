@@ -282,7 +282,7 @@ def test_fmpys_findings_are_sorted_into_the_table(message, code):
 # -- the sweep ---------------------------------------------------------------------------------------
 def test_a_sweep_run_that_an_fmu_ended_early_is_stored_as_ended_not_ok(monkeypatch):
     import dmservo_orchestrator
-    from dmservo.sweep import ENDED, STATUSES, worker
+    from dmservo.studies.sweep import ENDED, STATUSES, worker
 
     scenario = Fake("scenario", outputs={"theta_ref": 0.0, "T_d": 0.0}, step=lambda t, h, v: {"theta_ref": 1.0})
     controller = Fake("controller", inputs={"e": 0.0}, outputs={"u": 0.0}, discrete=("u",))

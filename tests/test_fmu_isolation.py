@@ -27,7 +27,7 @@ from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import FMU2Slave, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE
 from fmpy.logging import addLoggerProxy
 
-from dmservo.native import compile_wrapper
+from dmservo.build.native import compile_wrapper
 
 pytestmark = pytest.mark.integration
 
@@ -201,7 +201,7 @@ def test_a_module_of_the_host_with_the_same_name_does_not_shadow_the_fmus(probe_
     planted = type(sys)("helper_mod")
     planted.SCALE = 1000.0
     planted.factor = lambda: 1000.0
-    monkeypatch.setitem(sys.modules, "helper_mod", planted)  # as dmservo.paper imports dmservo_plant
+    monkeypatch.setitem(sys.modules, "helper_mod", planted)  # as dmservo.studies.paper imports dmservo_plant
     assert y_of(opened(probe_fmu, "shadowed")) == 2.0
 
 
@@ -390,13 +390,13 @@ def test_a_modified_plant_and_the_original_side_by_side(systems):
 
 
 def test_the_sweep_worker_runs_the_ssps_code_not_the_checkouts(systems, tmp_path):
-    """The sweep's worker imports dmservo.paper, hence the checkout's
+    """The sweep's worker imports dmservo.studies.paper, hence the checkout's
     dmservo_plant; before, the FMU's ``from dmservo_plant.integrator import`` then got those, and
     the system whose bundled integrator halves u gave the unmodified result."""
     import csv
 
-    import dmservo.paper  # noqa: F401 - what the worker imports: dmservo_plant from the checkout
-    from dmservo.sweep import register_ssp, run_sample
+    import dmservo.studies.paper  # noqa: F401 - what the worker imports: dmservo_plant from the checkout
+    from dmservo.studies.sweep import register_ssp, run_sample
 
     assert "dmservo_plant.integrator" in sys.modules
     out = tmp_path / "halved.csv"

@@ -1,10 +1,10 @@
-"""The stability margin (``dmservo.margins``): the boundary search and the grid, in-process."""
+"""The stability margin (``dmservo.studies.margins``): the boundary search and the grid, in-process."""
 from __future__ import annotations
 
 import pytest
 
-from dmservo import margins
-from dmservo.margins import FREE_CHOICES, FreeChoices
+from dmservo.studies import margins
+from dmservo.studies.margins import FREE_CHOICES, FreeChoices
 
 
 def test_the_nominal_point_does_not_cycle_and_the_bias_boundary_is_bracketed():

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from scipy.optimize import brentq
 
-from dmservo.metrics import contact_metrics, largest_error, limit_cycle, saturated_from_command, step_metrics, tracking_metrics
+from dmservo.studies.metrics import contact_metrics, largest_error, limit_cycle, saturated_from_command, step_metrics, tracking_metrics
 
 TAU = 0.2  # s, time constant of the first-order test response
 DT = 1e-4  # s, sampling of the test signals
@@ -86,7 +86,7 @@ def test_contact_metrics_count_gaps_crossings_and_sticks():
 
 
 def test_every_metric_has_its_unit():
-    from dmservo.metrics import UNITS, contact_metrics, scenario_metric_names
+    from dmservo.studies.metrics import UNITS, contact_metrics, scenario_metric_names
 
     t = np.linspace(0.0, 1.0, 101)
     z = np.zeros_like(t)
@@ -146,7 +146,7 @@ def test_saturation_is_read_from_the_command_where_there_is_no_flag():
 def test_the_two_known_limit_cycles_of_the_step_are_found(plant, period):
     """Step with bias w x 0.5 and J_m x 1.5 (the regime of Assumption 1): sustained bang-bang
     cycles from the first second; with the flag and with saturation read from u alike."""
-    from dmservo import closed_loop
+    from dmservo.studies import closed_loop
 
     r = closed_loop.run("step_acac", plant=plant, base_step=0.01)
     for sat in (r["saturated"], saturated_from_command(r["u"])):
@@ -158,7 +158,7 @@ def test_the_two_known_limit_cycles_of_the_step_are_found(plant, period):
 
 @pytest.mark.parametrize("system", ["step_acac", "sine_facac"])
 def test_the_paper_systems_settle_and_track_without_a_limit_cycle(system):
-    from dmservo import closed_loop
+    from dmservo.studies import closed_loop
 
     r = closed_loop.run(system, base_step=0.01)
     lc = limit_cycle(r["time"], r["e"], r["u"], r["saturated"], r["theta_ref"], t_disturbance=5.0)

@@ -21,7 +21,7 @@ from pathlib import Path
 
 import pytest
 
-from dmservo.native import find_libpython
+from dmservo.build.native import find_libpython
 from fmu_harness import HAVE_NATIVE_WRAPPER
 from test_c_host import bare_environment, cases, host, run_host  # noqa: F401  (fixtures)
 

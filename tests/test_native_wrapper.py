@@ -23,7 +23,7 @@ from fmpy.fmi2 import (
 )
 from fmpy.logging import addLoggerProxy
 
-from dmservo.native import compile_wrapper
+from dmservo.build.native import compile_wrapper
 
 pytestmark = pytest.mark.integration
 

@@ -124,8 +124,8 @@ _PNG = "the box plots are a PNG image: give a name ending in .png"
     ("s.parquet", "s.parquet", "--plot-file s.parquet", _PNG),
 ])
 def test_the_sweeps_file_names_must_fit_what_is_written(tmp_path, output, plot, refused, says):
-    from dmservo.study_spec import StudySpecError, build_spec
-    from dmservo.sweep import run_study
+    from dmservo.studies.sweep import run_study
+    from dmservo.studies.sweep.spec import StudySpecError, build_spec
 
     option, name = refused.split()
     with pytest.raises(StudySpecError) as info:
@@ -136,8 +136,8 @@ def test_the_sweeps_file_names_must_fit_what_is_written(tmp_path, output, plot, 
 
 
 def test_a_sweep_output_that_is_a_system_is_refused(tmp_path):
-    from dmservo.study_spec import StudySpecError, build_spec
-    from dmservo.sweep import run_study
+    from dmservo.studies.sweep import run_study
+    from dmservo.studies.sweep.spec import StudySpecError, build_spec
 
     ssp = tmp_path / "sine.ssp"
     ssp.write_bytes(b"PK")
@@ -151,7 +151,7 @@ def test_a_sweep_output_that_is_a_system_is_refused(tmp_path):
 def test_no_plot_says_why_when_ok_runs_have_no_plotted_metric():
     import pyarrow as pa
 
-    from dmservo.sweep.execution import no_plot_reason
+    from dmservo.studies.sweep.execution import no_plot_reason
 
     nan = float("nan")
     failed = pa.table({"system": ["a"], "status": ["failed"], "overshoot": [nan], "u_rms": [nan]})

@@ -70,11 +70,11 @@ def test_the_table_has_value_unit_origin_and_description():
 
 
 def test_the_generated_parameter_table_is_up_to_date():
-    from dmservo.parameter_table import DEFAULT_PATH, render
+    from dmservo.build.parameter_table import DEFAULT_PATH, render
 
     text = render()
     assert DEFAULT_PATH == ROOT / "docs" / "parameters.md"
-    assert DEFAULT_PATH.read_text(encoding="utf-8") == text, "run: python -m dmservo.parameter_table"
+    assert DEFAULT_PATH.read_text(encoding="utf-8") == text, "run: python -m dmservo.build.parameter_table"
     # the nominal J_m of Table 1, and what the preloaded systems set
     assert "| `J_m` | Real | tunable | 0.028 | kg.m2 | (0.0, 1000.0] | Inertia of the driven wheel (Table 1) |" in text
     assert "| `sine_facac_preloaded` |" in text and "`w` = 50.0" in text

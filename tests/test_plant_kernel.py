@@ -99,7 +99,7 @@ def test_the_accessors_check_their_index():
 
 
 def test_a_zero_divisor_gives_a_non_finite_state_not_an_exception_in_the_compiled_kernel():
-    # C division (dmservo/aot.py): the step's finite check makes it the step's error
+    # C division (dmservo/build/aot.py): the step's finite check makes it the step's error
     p = PlantParameters()
     integ = PlantIntegrator(p, preloaded_state(0.0, p), 0.0, kernel=COMPILED.module)
     P = p.packed()

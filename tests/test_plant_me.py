@@ -18,8 +18,7 @@ from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import fmi2Error
 from fmpy.validation import validate_fmu
 
-from dmservo import closed_loop
-from dmservo.me_stepper import ModelExchangeStepper
+from dmservo.studies import closed_loop
 from dmservo_controller.law import AcacLaw, AcacParameters
 from dmservo_plant import reference
 from dmservo_plant.model import STATE_NAMES, PlantParameters, preloaded_state
@@ -27,6 +26,7 @@ from dmservo_scenario.signals import ScenarioParameters, disturbance
 from dmservo_scenario.signals import reference as theta_reference
 from dmservo_ssp import catalogue
 from fmu_harness import HAVE_NATIVE_WRAPPER, LoggedModel, LoggedSlave, unpack
+from me_stepper import ModelExchangeStepper
 from test_plant_model import accuracy_scenario
 
 pytestmark = [pytest.mark.integration,

@@ -8,8 +8,8 @@ import math
 import numpy as np
 import pytest
 
-from dmservo import closed_loop
-from dmservo.metrics import contact_metrics
+from dmservo.studies import closed_loop
+from dmservo.studies.metrics import contact_metrics
 from dmservo_plant.model import PRELOADED, PlantParameters
 from dmservo_ssp.catalogue import SCENARIOS, system
 

@@ -22,8 +22,8 @@ PACKAGES = {"dmservo": "dmservo", "dmservo_fmu_common": "fmus/common", "dmservo_
 BUILD = """
 import sys
 from pathlib import Path
-from dmservo.fmubuild import NativeBinaries, build_fmu
-from dmservo.targets import TARGETS
+from dmservo.build.fmu import NativeBinaries, build_fmu
+from dmservo.build.targets import TARGETS
 out = Path(sys.argv[1])
 target = next(t for t in TARGETS if t.model_identifier == "ServoScenario")
 print(build_fmu(target, out / "fmus", NativeBinaries.compile(out), work_dir=out))

@@ -170,7 +170,7 @@ def test_the_closed_loops_that_chattered_complete_and_agree_with_the_reference(b
 def test_sine_facac_runs_through_a_range_of_bias_torques():
     """w from 3 to 6 N.m in steps of 0.05 (before the fix w = 4.5 stopped at 7.71 s): each run
     of the in-process closed loop (the FMUs' kernel, without FMI) reaches 10 s."""
-    from dmservo.closed_loop import run
+    from dmservo.studies.closed_loop import run
 
     for w in np.round(np.arange(3.0, 6.0 + 1e-9, 0.05), 2):
         r = run("sine_facac", plant={"w": float(w)})  # raises IntegrationError if it chatters

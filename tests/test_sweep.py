@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 
-from dmservo.study_spec import StudySpecError, build_spec, design, parse_grid, parse_vary
+from dmservo.studies.sweep.spec import StudySpecError, build_spec, design, parse_grid, parse_vary
 
 pytest.importorskip("distributed")
 pa = pytest.importorskip("pyarrow")
@@ -144,7 +144,7 @@ def test_distributions_whose_draws_would_overflow_are_refused(text, says):
 
 
 def test_an_absurd_number_of_samples_is_refused_at_once():
-    from dmservo.study_spec import MAX_RUNS
+    from dmservo.studies.sweep.spec import MAX_RUNS
 
     with pytest.raises(StudySpecError) as err:
         build_spec(systems=["a", "b"], samples=99999999999999999999999, vary=["p.a=uniform:0:1"], grid=["p.k=1,2"])
@@ -157,7 +157,7 @@ def test_an_absurd_number_of_samples_is_refused_at_once():
 
 def test_the_design_is_computed_per_row_without_listing_every_id():
     """A study at the limit: its design holds the draws (8 bytes per sample), not a row per id."""
-    from dmservo.study_spec import MAX_RUNS, Design
+    from dmservo.studies.sweep.spec import MAX_RUNS, Design
 
     spec = build_spec(systems=["s"], samples=MAX_RUNS // 4, seed=5, vary=["p.a=uniform:0:1", "p.c=choice:1,2"],
                       grid=["p.k=1,2", "p.f=true,false"])
@@ -198,7 +198,7 @@ def test_a_scale_parses_to_one_factor_column_and_its_parameters():
     spec = build_spec(systems=["s"], samples=3, vary=["plant.F_c,plant.F_s=scale:uniform:0.5:2", "plant.J_m=uniform:0.02:0.03"])
     assert spec.names == ["scale(plant.F_c,plant.F_s)", "plant.J_m"] and spec.scaled == ["plant.F_c", "plant.F_s"]
     assert spec.identity()["vary"] == {"plant.J_m": "uniform:0.02:0.03", "scale(plant.F_c,plant.F_s)": "scale:uniform:0.5:2.0"}
-    from dmservo.study_spec import parameter_kinds
+    from dmservo.studies.sweep.spec import parameter_kinds
 
     assert parameter_kinds(spec) == {"scale(plant.F_c,plant.F_s)": "float", "plant.J_m": "float", "plant.F_c": "float",
                                      "plant.F_s": "float"}
@@ -246,7 +246,7 @@ def test_a_scale_in_the_study_file_and_an_option_that_replaces_it(tmp_path):
 def test_a_scale_keeps_f_s_above_f_c_in_every_sample():
     """The plant refuses F_s < F_c: scaled together from the plant's own values, every draw holds,
     also where independent draws of the same ranges would cross."""
-    from dmservo.study_spec import applied
+    from dmservo.studies.sweep.spec import applied
     from dmservo_plant.model import PlantParameters
 
     nominal = {"plant.F_c": PlantParameters().F_c, "plant.F_s": PlantParameters().F_s}
@@ -281,7 +281,7 @@ def _task(system, digest, sample_id=0, **parameters):
 
 @pytest.mark.integration
 def test_one_run_in_process_ok_failed_diverged(build_dir):
-    from dmservo.sweep import register_ssp, resolve_systems, run_sample
+    from dmservo.studies.sweep import register_ssp, resolve_systems, run_sample
 
     (sine,) = resolve_systems(["sine_facac"], build_dir)
     register_ssp(sine.digest, sine.data)
@@ -298,7 +298,7 @@ def test_one_run_in_process_ok_failed_diverged(build_dir):
 
 @pytest.mark.integration
 def test_preflight_names_the_offending_item(build_dir, tmp_path):
-    from dmservo.sweep import run_study
+    from dmservo.studies.sweep import run_study
 
     spec = build_spec(systems=["sine_acac"], samples=2, vary=["plant.nope=uniform:0:1", "scenario.reference=uniform:0:1",
                                                               "controller.feedforward=choice:maybe"],
@@ -330,7 +330,7 @@ def _same(a, b) -> bool:
 @pytest.fixture(scope="module")
 def reference(build_dir, tmp_path_factory):
     """The study on 1 local worker: (output file, table)."""
-    from dmservo.sweep import run_study
+    from dmservo.studies.sweep import run_study
 
     out = tmp_path_factory.mktemp("sweep1") / "study.parquet"
     outcome = run_study(build_spec(**STUDY), out, workers=1, build_dir=build_dir, progress=False, log=lambda m: None)
@@ -341,7 +341,7 @@ def reference(build_dir, tmp_path_factory):
 @pytest.mark.integration
 @pytest.mark.slow
 def test_same_table_with_1_and_2_workers(reference, build_dir, tmp_path):
-    from dmservo.sweep import run_study
+    from dmservo.studies.sweep import run_study
 
     out1, t1 = reference
     outcome = run_study(build_spec(**STUDY), tmp_path / "two.parquet", workers=2, build_dir=build_dir,
@@ -364,14 +364,14 @@ def test_same_table_with_1_and_2_workers(reference, build_dir, tmp_path):
 @pytest.mark.integration
 @pytest.mark.slow
 def test_resume_after_interruptions(reference, build_dir, tmp_path):
-    from dmservo.sweep import StudyMismatchError, run_study
+    from dmservo.studies.sweep import StudyMismatchError, run_study
 
     ref_file, ref = reference
     # 1. killed hard after 3 runs were written: only a part file and the meta data are on disk
     out = tmp_path / "resumed.parquet"
     parts = out.with_name(out.name + ".parts")
     parts.mkdir()
-    meta = json.loads(pq.read_schema(ref_file).metadata[b"dmservo.sweep"])
+    meta = json.loads(pq.read_schema(ref_file).metadata[b"dmservo.studies.sweep"])
     (parts / "meta.json").write_text(json.dumps(meta))
     pq.write_table(ref.slice(0, 3).replace_schema_metadata(None), parts / "part-000001.parquet")
     (parts / ".part-000002.parquet.0123abcd.partial").write_bytes(b"half a file")  # a write cut short
@@ -413,7 +413,7 @@ def test_a_killed_worker_loses_nothing(reference, build_dir, tmp_path):
     """An existing cluster by address (--scheduler); one of its worker processes is killed mid-study."""
     from dask.distributed import Client, LocalCluster
 
-    from dmservo.sweep import run_study
+    from dmservo.studies.sweep import run_study
 
     _, ref = reference
     killed = []
@@ -545,7 +545,7 @@ def test_ctrl_c_at_a_terminal_stops_the_study_as_an_interrupt(build_dir, tmp_pat
 
 
 def test_one_writer_per_output_file(tmp_path):
-    from dmservo.sweep import ResultStore, StudyBusyError
+    from dmservo.studies.sweep import ResultStore, StudyBusyError
 
     a, b = ResultStore(tmp_path / "x.parquet", None, {}), ResultStore(tmp_path / "x.parquet", None, {})
     a.lock()
@@ -559,7 +559,7 @@ def test_one_writer_per_output_file(tmp_path):
 
 LOCK_STRESS = """
 import fcntl, os, sys, time
-from dmservo.sweep import ResultStore, StudyBusyError
+from dmservo.studies.sweep import ResultStore, StudyBusyError
 out, marker, n = sys.argv[1], sys.argv[2], int(sys.argv[3])
 _flock = fcntl.flock
 def slow_flock(fd, op):  # a process preempted between opening the lock file and locking it
@@ -603,8 +603,8 @@ def test_the_output_lock_has_one_holder_under_contention(tmp_path):
 # The result store on resuming: damaged or missing files (no FMU, no Dask)
 # ----------------------------------------------------------------------------------------------
 def _store(out: Path, seed: int = 0):
-    from dmservo.study_spec import identity_json
-    from dmservo.sweep import FORMAT, ResultStore, table_schema
+    from dmservo.studies.sweep import FORMAT, ResultStore, table_schema
+    from dmservo.studies.sweep.spec import identity_json
 
     spec = build_spec(systems=["s"], samples=4, seed=seed, vary=["p.a=uniform:0:1"])
     schema = table_schema(spec, ["m"])
@@ -628,7 +628,7 @@ def test_a_corrupt_part_is_set_aside_and_its_runs_redone(tmp_path, caplog):
     bad.write_bytes(b"PAR1 not really")
     again = _store(out)
     again.check()
-    with caplog.at_level("WARNING", logger="dmservo.sweep"):
+    with caplog.at_level("WARNING", logger="dmservo.studies.sweep"):
         assert again.done() == {("s", 0), ("s", 1)}
     aside = tmp_path / "x.parquet.parts-corrupt" / "part-000002.parquet"
     assert aside.read_bytes() == b"PAR1 not really" and not bad.exists()
@@ -666,7 +666,7 @@ def test_a_part_cut_short_is_removed_and_a_failed_write_leaves_no_part(tmp_path,
 
 
 def test_a_corrupt_meta_json_is_named(tmp_path):
-    from dmservo.sweep import StudyMismatchError
+    from dmservo.studies.sweep import StudyMismatchError
 
     out = tmp_path / "x.parquet"
     store = _store(out)
@@ -680,7 +680,7 @@ def test_a_corrupt_meta_json_is_named(tmp_path):
 
 
 def test_a_deleted_meta_json_still_checks_the_study(tmp_path):
-    from dmservo.sweep import StudyMismatchError
+    from dmservo.studies.sweep import StudyMismatchError
 
     out = tmp_path / "x.parquet"
     store = _store(out, seed=1)
@@ -715,7 +715,7 @@ def one_worker():
 
 @pytest.mark.integration
 def test_metrics_follow_the_scenario_not_the_file_name(build_dir, tmp_path, one_worker):
-    from dmservo.sweep import run_study
+    from dmservo.studies.sweep import run_study
 
     renamed = tmp_path / "stepper_sine.ssp"  # a sine system whose name says step
     renamed.write_bytes((build_dir / "ssp" / "sine_facac.ssp").read_bytes())
@@ -736,7 +736,7 @@ def test_metrics_follow_the_scenario_not_the_file_name(build_dir, tmp_path, one_
 
 @pytest.mark.integration
 def test_a_scale_multiplies_each_systems_own_values(build_dir, tmp_path, one_worker):
-    from dmservo.sweep import run_study
+    from dmservo.studies.sweep import run_study
 
     spec = build_spec(systems=["sine_facac", "sine_facac_preloaded"], samples=3, seed=4, stop_time=0.5,
                       vary=["plant.F_c,plant.F_s=scale:uniform:0.5:2", "plant.w=scale:uniform:0.8:1.2"])
@@ -758,7 +758,7 @@ def test_a_scale_multiplies_each_systems_own_values(build_dir, tmp_path, one_wor
 
 @pytest.mark.integration
 def test_a_scale_of_what_cannot_be_scaled_is_refused_before_running(build_dir, tmp_path):
-    from dmservo.sweep import run_study
+    from dmservo.studies.sweep import run_study
 
     spec = build_spec(systems=["sine_facac"], samples=2, vary=["plant.F_c,plant.Fs=scale:uniform:0.5:2",
                                                                "plant.backlash_model,plant.k_a=scale:uniform:0.5:2",
@@ -778,9 +778,9 @@ def test_a_scale_of_what_cannot_be_scaled_is_refused_before_running(build_dir, t
 
 @pytest.mark.integration
 def test_each_row_says_whether_its_run_limit_cycles_and_pairs_are_compared(build_dir, tmp_path, one_worker):
-    """The limit-cycle column (the detector of dmservo.metrics) on a known cycle, the step with bias
+    """The limit-cycle column (the detector of dmservo.studies.metrics) on a known cycle, the step with bias
     w x 0.5, and on the nominal step; ACAC and FACAC on the same plants are compared pair by pair."""
-    from dmservo.sweep import run_study
+    from dmservo.studies.sweep import run_study
 
     said = []
     out = run_study(build_spec(systems=["step_acac", "step_facac"], grid=["plant.w=2.5,5"], step_size=0.01),
@@ -799,7 +799,7 @@ def test_each_row_says_whether_its_run_limit_cycles_and_pairs_are_compared(build
 
 @pytest.mark.integration
 def test_no_plot_is_claimed_when_none_was_written(build_dir, tmp_path, one_worker):
-    from dmservo.sweep import run_study
+    from dmservo.studies.sweep import run_study
 
     said = []
     out = run_study(build_spec(systems=["sine_acac"], grid=["plant.J_m=-1"], stop_time=STOP_TIME),
@@ -815,8 +815,8 @@ def test_an_interrupt_in_a_worker_is_not_stored_as_a_failed_run(build_dir, tmp_p
     """Worker threads in this process, so that the run can be interrupted from here."""
     from dask.distributed import Client, LocalCluster
 
-    import dmservo.sweep as sweep
-    from dmservo.sweep import worker
+    import dmservo.studies.sweep as sweep
+    from dmservo.studies.sweep import worker
 
     real = worker.run_sample
 
@@ -841,8 +841,8 @@ def test_an_interrupt_in_a_worker_is_not_stored_as_a_failed_run(build_dir, tmp_p
 
 
 def test_run_sample_lets_an_interrupt_through(monkeypatch):
-    import dmservo.sweep as sweep
-    from dmservo.sweep import worker
+    import dmservo.studies.sweep as sweep
+    from dmservo.studies.sweep import worker
 
     def interrupted(digest):
         raise KeyboardInterrupt
@@ -857,8 +857,8 @@ def test_run_sample_lets_an_interrupt_through(monkeypatch):
 def test_a_cluster_without_workers_is_an_error_not_a_hang(build_dir, tmp_path, monkeypatch):
     from dask.distributed import Client, LocalCluster
 
-    import dmservo.sweep as sweep
-    from dmservo.sweep import execution
+    import dmservo.studies.sweep as sweep
+    from dmservo.studies.sweep import execution
 
     monkeypatch.setattr(execution, "WAIT_FOR_WORKERS_S", 0.5)  # what check_workers reads
     with LocalCluster(n_workers=0, processes=True, dashboard_address=":0") as cluster, \
@@ -882,7 +882,7 @@ main()
 def test_a_worker_without_dmservo_is_named(build_dir, tmp_path):
     from dask.distributed import Client, LocalCluster
 
-    from dmservo.sweep import run_study
+    from dmservo.studies.sweep import run_study
 
     with LocalCluster(n_workers=0, processes=True, dashboard_address=":0") as cluster, \
             Client(cluster, set_as_default=False) as client:
@@ -904,7 +904,7 @@ def test_a_worker_without_dmservo_is_named(build_dir, tmp_path):
 @pytest.mark.integration
 def test_integers_beyond_32_bits_are_refused_before_running(build_dir, tmp_path):
     """The sweep checks its values with the orchestrator's parameter resolution (``convert``)."""
-    from dmservo.sweep import run_study
+    from dmservo.studies.sweep import run_study
     from dmservo_orchestrator import modeldescription
 
     if not hasattr(modeldescription, "integer_range_problem"):
@@ -930,7 +930,7 @@ def test_a_killed_workers_files_are_removed(build_dir, tmp_path, monkeypatch):
 
     from dask.distributed import Client, LocalCluster
 
-    from dmservo.sweep import SCRATCH_PREFIX, run_study
+    from dmservo.studies.sweep import SCRATCH_PREFIX, run_study
 
     shared = tmp_path / "tmp"
     shared.mkdir()

@@ -1,5 +1,5 @@
-"""The sample-period study (dmservo.ts_study): the catalogue's systems through the one loop,
-measured with dmservo.metrics."""
+"""The sample-period study (dmservo.studies.ts_study): the catalogue's systems through the one loop,
+measured with dmservo.studies.metrics."""
 from __future__ import annotations
 
 from dataclasses import replace
@@ -7,7 +7,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from dmservo import closed_loop, ts_study
+from dmservo.studies import closed_loop, ts_study
 from dmservo_controller.law import AcacParameters
 from dmservo_ssp import catalogue
 

@@ -14,9 +14,9 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
-from dmservo import study_spec
 from dmservo.cli import _record_names, make_parser
-from dmservo.study_spec import StudySpecError, build_spec, parse_grid, parse_vary, workers_problem
+from dmservo.studies.sweep import spec as study_spec
+from dmservo.studies.sweep.spec import StudySpecError, build_spec, parse_grid, parse_vary, workers_problem
 from dmservo_orchestrator.archive import ArchiveError, check_archive, read_member
 from dmservo_orchestrator.inputs import read_signals
 from dmservo_orchestrator.modeldescription import VariableInfo
@@ -310,7 +310,7 @@ def test_a_part_files_record_of_the_wrong_shape_is_named(tmp_path):
     store.append([{"system": "s", "sample_id": 0, "status": "ok", "reason": "", "max_abs_e": 0.0, "elapsed_s": 1.0}])
     (store.parts / "meta.json").unlink()
     part = next(store.parts.glob("part-*.parquet"))
-    pq.write_table(pq.read_table(part).replace_schema_metadata({b"dmservo.sweep": b'{"format": 1}'}), part)
+    pq.write_table(pq.read_table(part).replace_schema_metadata({b"dmservo.studies.sweep": b'{"format": 1}'}), part)
     with pytest.raises(ValueError, match=rf"{part}: its record of the study that wrote it is not valid"):
         _store(out).check()
     os.unlink(part)

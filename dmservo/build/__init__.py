@@ -8,8 +8,8 @@ import sys
 from pathlib import Path
 from typing import Callable
 
-from .fmubuild import NativeBinaries, build_fmu
-from .targets import TARGETS
+from dmservo.build.fmu import NativeBinaries, build_fmu
+from dmservo.build.targets import TARGETS
 
 #: the packages whose files make the FMUs, the SSPs and the build: any change to one of their
 #: sources makes a build folder stale (conservative: a change anywhere in them rebuilds)
@@ -40,7 +40,7 @@ def build_all(out_dir: Path, stock_binary: bool = False, only: list[str] | None 
     """Build the project's FMUs and return their paths.  A whole build records the digest of its
     sources in ``out_dir/sources.sha256`` (what :func:`ensure_built` compares); a build of some
     FMUs only removes it, since the folder then mixes builds."""
-    from .fileio import write_atomic
+    from dmservo.fileio import write_atomic
 
     stamp = Path(out_dir) / STAMP
     stamp.unlink(missing_ok=True)
@@ -62,10 +62,10 @@ def build_all(out_dir: Path, stock_binary: bool = False, only: list[str] | None 
 
     ssps, _skipped = pack_all(SOURCES, out_dir / "fmus", out_dir / "ssp")
     # FMI cross-check artefacts (<Model>_in.csv, _ref.csv, _ref.opt) made by running each FMU, into
-    # out_dir/cross-check (dmservo/crosscheck.py). Not with pythonfmu's stock binary: a process that
+    # out_dir/cross-check (dmservo/build/crosscheck.py). Not with pythonfmu's stock binary: a process that
     # loaded two of its FMUs aborts at exit.
     if not stock_binary:
-        from .crosscheck import write_all
+        from dmservo.build.crosscheck import write_all
 
         write_all(fmus, out_dir / "cross-check")
     if not only:

@@ -145,7 +145,7 @@ def backend_text() -> str:
 
 def compiled_source(source: bytes, backend: str) -> bytes:
     """What Cython compiles: the source's bytes unchanged, then the build's record."""
-    trailer = (f"\n\n# ---- appended by dmservo/aot.py; not part of the source ----\n"
+    trailer = (f"\n\n# ---- appended by dmservo/build/aot.py; not part of the source ----\n"
                f"SOURCE_SHA256 = {source_digest(source)!r}\n"
                f"BACKEND = {backend!r}\n")
     return source.rstrip(b"\n") + trailer.encode()
@@ -263,7 +263,7 @@ def compile_module(module: AotModule, build_dir: Path) -> Path:
 
 
 def resources(packages: tuple[str, ...]):
-    """The ``compiled`` callable of an FMU target (``dmservo/targets.py``): for the modules of
+    """The ``compiled`` callable of an FMU target (``dmservo/build/targets.py``): for the modules of
     ``packages``, ``{path under resources/: file}`` of each library and of its record."""
     def made(build_dir: Path) -> dict[str, Path]:
         from dmservo_fmu_common.atomic import replace_bytes
@@ -292,7 +292,7 @@ def resources(packages: tuple[str, ...]):
 def stale_in_place(root: Path | None = None) -> list[AotModule]:
     """The modules of a checkout whose library beside the source is missing or was built from other
     sources (the digest it carries is looked for in its bytes: nothing is loaded)."""
-    root = Path(root) if root else Path(__file__).resolve().parent.parent
+    root = Path(root) if root else Path(__file__).resolve().parents[2]
     stale = []
     for module in MODULES:
         folder = root / module.folder
@@ -310,8 +310,8 @@ def stale_in_place(root: Path | None = None) -> list[AotModule]:
 
 def build_in_place(root: Path | None = None, modules: list[AotModule] | None = None) -> list[Path]:
     """Compile ``modules`` (default: all) beside their sources in a checkout (what ``pip install -e .``
-    does), e.g. after a source changed: ``python -m dmservo.aot``."""
-    root = Path(root) if root else Path(__file__).resolve().parent.parent
+    does), e.g. after a source changed: ``python -m dmservo.build.aot``."""
+    root = Path(root) if root else Path(__file__).resolve().parents[2]
     out = []
     for module in MODULES if modules is None else modules:
         package_dir = root / module.folder
@@ -325,7 +325,7 @@ def build_in_place(root: Path | None = None, modules: list[AotModule] | None = N
 def refresh_in_place() -> list[Path]:
     """In a checkout (an editable install), compile again the modules whose sources changed since; in
     an installed copy (a wheel's) nothing: its modules are those it was built with."""
-    root = Path(__file__).resolve().parent.parent
+    root = Path(__file__).resolve().parents[2]
     if not (root / "setup.py").is_file() or not (root / "fmus").is_dir():
         return []
     stale = stale_in_place(root)

@@ -3,7 +3,7 @@
 A tool that imports a single FMU (a Simulink or Modelica environment, ``fmpy simulate``) runs the
 paper's closed loop from it::
 
-    python -m dmservo.container build/ssp/sine_facac.ssp -o build/container/sine_facac.fmu
+    dmservo container build/ssp/sine_facac.ssp -o build/container/sine_facac.fmu
     fmpy simulate build/container/sine_facac.fmu --output-interval 0.001
 
 The container is made by ``fmucontainer`` from a CSV description written here from the SSD:
@@ -34,7 +34,7 @@ import tempfile
 import zipfile
 from pathlib import Path
 
-from .fileio import write_atomic
+from dmservo.fileio import write_atomic
 
 
 def _literal(type_: str, value) -> str:
@@ -156,7 +156,7 @@ def build_container(ssp: Path | str, out: Path | str, *, sequential: bool = Fals
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m dmservo.container", description=__doc__.split("\n\n")[0])
+    parser = argparse.ArgumentParser(prog="dmservo container", description=__doc__.split("\n\n")[0])
     parser.add_argument("ssp", help="the system: an .ssp archive, a folder or an .ssd")
     parser.add_argument("-o", "--output-file", help="the container FMU (default: build/container/<system>.fmu)")
     parser.add_argument("--sequential", action="store_true", help="fmucontainer's sequential mode (default: parallel)")

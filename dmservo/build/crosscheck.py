@@ -40,8 +40,8 @@ from typing import Callable
 
 import numpy as np
 
-from . import __version__
-from .fileio import write_atomic
+from dmservo import __version__
+from dmservo.fileio import write_atomic
 
 TOOL = "dmservo"
 #: relative path of a model's folder below the cross-check root (rules 9.1.5)
@@ -180,7 +180,7 @@ def _readme(case: CrossCheckCase, has_inputs: bool) -> str:
         f"# {case.model} (dmservo {__version__}, FMI 2.0 co-simulation, linux64)\n\n"
         f"{case.description}\n\n"
         f"Files: {files}`{case.model}_ref.csv` (reference: {', '.join(case.outputs)}), "
-        f"`{case.model}_ref.opt` (settings). Made by `dmservo build` (module `dmservo.crosscheck`), which ran "
+        f"`{case.model}_ref.opt` (settings). Made by `dmservo build` (module `dmservo.build.crosscheck`), which ran "
         f"the FMU with fmpy's `simulate_fmu` from {case.start_time:g} s to {case.stop_time:g} s with a "
         f"communication step of {case.step_size:g} s, one row per step.\n\n"
         "Inputs have one row per communication step: the value given to the FMU at that time (held by "

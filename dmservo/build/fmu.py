@@ -36,7 +36,7 @@ from xml.etree import ElementTree as ET
 from dmservo_fmu_common.spec import Var, by_name
 from dmservo_fmu_common.units import UNITS
 
-from .fileio import write_atomic
+from dmservo.fileio import write_atomic
 
 _GUID_NAMESPACE = uuid.UUID("6f1d5b2e-8a43-4d7e-9c1b-3f0e2a9d7c55")
 _ZIP_DATE = (1980, 1, 1, 0, 0, 0)
@@ -44,7 +44,7 @@ _ZIP_DATE = (1980, 1, 1, 0, 0, 0)
 
 @dataclass(frozen=True)
 class NativeBinaries:
-    """The project's binaries of an FMU (dmservo/native.py): the loader becomes
+    """The project's binaries of an FMU (dmservo/build/native.py): the loader becomes
     ``binaries/linux64/<model>.so``, the wrapper ``binaries/linux64/fmi2_python.so`` next to it,
     with ``record`` (the build's Python, for the loader) as ``fmi2_python.txt``."""
 
@@ -54,7 +54,7 @@ class NativeBinaries:
 
     @classmethod
     def compile(cls, build_dir: Path) -> "NativeBinaries":
-        from .native import compile_loader, compile_wrapper, python_record
+        from dmservo.build.native import compile_loader, compile_wrapper, python_record
 
         return cls(compile_loader(build_dir), compile_wrapper(build_dir), python_record())
 

@@ -8,8 +8,8 @@ import dmservo_fmu_common
 import dmservo_plant
 import dmservo_scenario
 
-from .aot import resources as compiled_modules
-from .fmubuild import FmuTarget
+from dmservo.build.aot import resources as compiled_modules
+from dmservo.build.fmu import FmuTarget
 
 
 def _folder(package) -> Path:

@@ -5,14 +5,14 @@ A ``dmservo sweep`` study that runs an ACAC system of the catalogue and its FACA
 system of the same scenario and plant regime: ``step_acac`` and ``step_facac``, ...;
 ``ssp/catalogue.py``) on the same draws gives, per sample id, one plant seen by both laws.  A
 plant is compared when both runs are ``ok``; of those, a plant where either run limit-cycles
-(its ``limit_cycle`` column, ``dmservo.metrics.limit_cycle``) is counted apart, as is a plant
+(its ``limit_cycle`` column, ``dmservo.studies.metrics.limit_cycle``) is counted apart, as is a plant
 whose two runs are identical in every metric (the two laws acted alike there, as on the paper's
 step: nothing to decide).  On the others each metric (smaller is better) gives FACAC better,
 worse, or a tie (equal to the printed digits).  "Better robustness" is a property of the whole
 set of plants: the plants each law holds without a limit cycle, then the worst sine RMS error
 (and the worst step deviation) over the plants where neither cycles.
 
-    python -m dmservo.claim_shares results/sweep.parquet
+    dmservo claim-shares results/sweep.parquet
 
 reads only the parquet table (not the sweep's internals) and prints a markdown table per claim;
 ``dmservo sweep`` prints :func:`format_paired` and draws :func:`plot_paired` for every study
@@ -27,11 +27,10 @@ from typing import Sequence
 
 import numpy as np
 
+from dmservo.studies.metrics import UNITS
+from dmservo.studies.verdict import DIGITS
+from dmservo.studies.verdict import verdict as _verdict
 from dmservo_ssp.catalogue import SYSTEMS
-
-from .metrics import UNITS
-from .verdict import DIGITS
-from .verdict import verdict as _verdict
 
 #: (claim, scenario, metric column, description); the value is |column| for signed errors
 CLAIMS = (
@@ -97,7 +96,7 @@ def pairs(cols: dict[str, np.ndarray]) -> list[dict]:
     if not {"system", "sample_id", "status"} <= set(cols):
         return []
     present = set(cols["system"].tolist())
-    # the performance metrics (dmservo.metrics), not the parameters, the detector or the run's bookkeeping
+    # the performance metrics (dmservo.studies.metrics), not the parameters, the detector or the run's bookkeeping
     metrics = [c for c in cols if c in UNITS and c not in DETECTOR_COLUMNS]
     out = []
     for acac, facac in twins().items():
@@ -172,7 +171,7 @@ def plot_paired(table, path: Path | str, metrics: Sequence[str] = PAIRED_PLOT, t
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from .fileio import atomic_output
+    from dmservo.fileio import atomic_output
 
     cols = _columns(table)
     panels = []
@@ -275,7 +274,7 @@ def markdown(rows: list[dict]) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m dmservo.claim_shares", description=__doc__,
+    ap = argparse.ArgumentParser(prog="dmservo claim-shares", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("table", help="the parquet table of a dmservo sweep with ACAC and FACAC systems")
     args = ap.parse_args(argv)

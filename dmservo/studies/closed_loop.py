@@ -17,7 +17,7 @@ FMU variable name, through the same functions the FMUs use (``ScenarioParameters
 differently from the FMU.  The models run compiled ahead of time, the modules the FMUs ship
 (``dmservo_fmu_common.compiled``), or, with ``pure=True``, as their pure-Python sources (the
 reference).  Used to show that the FMU layer adds nothing (``dmservo paper``) and by the studies
-with many quick runs (``dmservo.ts_study``).
+with many quick runs (``dmservo.studies.ts_study``).
 """
 from __future__ import annotations
 

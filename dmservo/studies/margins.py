@@ -1,7 +1,7 @@
 """The stability margin of the paper's loops: where, over the regime's unknowns, they limit-cycle.
 
 The loop of backlash and saturation can fall into a sustained bang-bang oscillation
-(:func:`dmservo.metrics.limit_cycle`).  This module measures where, over the unknowns that cycle
+(:func:`dmservo.studies.metrics.limit_cycle`).  This module measures where, over the unknowns that cycle
 depends on, for ACAC and FACAC: the bias torque w and the load inertia J_m (plant) and the command
 limit u_max (controller), each as a factor on its value in a *set of free choices* (the project's
 defaults, or an alternative: :data:`FREE_CHOICES`).  A point cycles when the step or the sine
@@ -12,7 +12,7 @@ scenario does (the paper's two scenarios, in the regime of Assumption 1).  Two p
   :data:`RESOLUTION`), and so the distance to the boundary in percent;
 * :func:`grid`: the (w, J_m) plane at a few u_max, the figure of ``dmservo paper``'s report.
 
-All runs are in-process (:mod:`dmservo.closed_loop`: the FMUs' law and plant kernel), one plant
+All runs are in-process (:mod:`dmservo.studies.closed_loop`: the FMUs' law and plant kernel), one plant
 call per sample period (the fastest exact grid), 10 s each, spread over the machine's cores
 (forked worker processes; one process where the platform cannot fork).  ``dmservo paper`` calls
 this; the same map as a ``dmservo sweep`` study is in the README ("The stability margin").
@@ -26,10 +26,9 @@ from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from typing import Mapping, Sequence
 
+from dmservo.studies import closed_loop
+from dmservo.studies.metrics import limit_cycle
 from dmservo_ssp import catalogue
-
-from . import closed_loop
-from .metrics import limit_cycle
 
 #: the unknowns: name -> (component, FMU variable); each is scaled by a factor on its nominal value
 UNKNOWNS: Mapping[str, tuple[str, str]] = {"w": ("plant", "w"), "J_m": ("plant", "J_m"),

@@ -1,11 +1,11 @@
 """The sample-period study of the ACAC/FACAC loop with the pure plant model.
 
-Run ``python -m dmservo.ts_study`` (about a minute) to print the table that the controller's
+Run ``dmservo ts-study`` (about a minute) to print the table that the controller's
 README (``fmus/controller/README.md``) records; ``--help`` for options.  Each run is a system of
 the catalogue (``dmservo_ssp.catalogue``: the paper's step and sine scenarios, ACAC or FACAC,
-in the plant regime of ``--regime``) through the in-process loop (:func:`dmservo.closed_loop.run`),
+in the plant regime of ``--regime``) through the in-process loop (:func:`dmservo.studies.closed_loop.run`),
 with the controller's parameters of :func:`parameters_for` at the period under study, and its
-metrics are those of :mod:`dmservo.metrics` (the settling time, for one, is the time from which
+metrics are those of :mod:`dmservo.studies.metrics` (the settling time, for one, is the time from which
 the response stays in the 2 % band, interpolated between samples).
 """
 from __future__ import annotations
@@ -18,14 +18,13 @@ from dataclasses import replace
 
 import numpy as np
 
+from dmservo.studies import closed_loop
+from dmservo.studies.metrics import step_metrics, tracking_metrics
 from dmservo_controller.law import RLS_GUARD_NONE, RLS_GUARD_TRACE, RLS_GUARDS, AcacParameters
 from dmservo_plant.integrator import PlantSetup
 from dmservo_plant.model import REGIMES, THM, PlantParameters
 from dmservo_scenario.signals import SINES, STEP, ScenarioParameters
 from dmservo_ssp.catalogue import CONTROLLERS, SCENARIOS, variant
-
-from . import closed_loop
-from .metrics import step_metrics, tracking_metrics
 
 #: |theta_m| beyond this (rad) counts as divergence and stops the run
 DIVERGED_RAD = 100.0
@@ -62,8 +61,8 @@ def run_case(scenario: str, controller: str, law: AcacParameters, regime: str = 
     controller's parameters ``law`` (its ``feedforward`` is the system's), ``substeps``
     communication steps per sample.
 
-    A step reference gets :func:`dmservo.metrics.step_metrics`, the sines
-    :func:`dmservo.metrics.tracking_metrics`, both with the scenario's own times; besides them
+    A step reference gets :func:`dmservo.studies.metrics.step_metrics`, the sines
+    :func:`dmservo.studies.metrics.tracking_metrics`, both with the scenario's own times; besides them
     ``e_end``, the error at the last sample (rad; the run ends at the last sample instant up to
     ``stop_time``), and ``saturated_pct``, the share of samples from
     1 s on with the command at the saturation (%).  A run that diverged is ``{"diverged": 1.0}``.
@@ -225,7 +224,7 @@ def identify(periods, duration: float = 6.0, seed: int = 1, regime: str = "alter
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m dmservo.ts_study", description=__doc__,
+    ap = argparse.ArgumentParser(prog="dmservo ts-study", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--periods", default="0.001,0.002,0.005,0.01,0.02",
                     help="comma-separated sample periods in s (default: %(default)s)")

@@ -2,7 +2,7 @@
 
 The one primitive behind every file the project writes that a reader, a failed run or another
 process writing the same name must never see half of: the models compiled ahead of time
-(``dmservo/aot.py``), the master's C helper (``dmservo_orchestrator.accel``), the compiled FMU
+(``dmservo/build/aot.py``), the master's C helper (``dmservo_orchestrator.accel``), the compiled FMU
 binaries, the sweep's part files, and, through
 ``dmservo_orchestrator.fileio.AtomicOutput`` (which adds the checks a user's destination needs:
 devices and FIFOs written through, folders refused, permission bits kept), every result file.

@@ -2,7 +2,7 @@
 
 Caches hold code that is later run: the private copies the compiled models are loaded from
 (``dmservo_fmu_common.compiled``), the models ``dmservo build`` compiled ahead of time and puts
-into the FMUs (``dmservo/aot.py``) and the master's C helper (``dmservo_orchestrator.accel``),
+into the FMUs (``dmservo/build/aot.py``) and the master's C helper (``dmservo_orchestrator.accel``),
 all shared libraries.  Anyone who can write into such a folder can make this user run their code.  The candidates, first
 choice first (:func:`cache_roots`):
 

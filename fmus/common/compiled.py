@@ -3,7 +3,7 @@
 Each FMU's model source (``dmservo_plant.kernel``, ``dmservo_controller.law``,
 ``dmservo_scenario.signals``) and the value store (``dmservo_fmu_common.values``) has a compiled
 twin beside it, ``_<name>_aot.abi3.so``, made from exactly that source by ``dmservo build`` (in
-the FMU) or ``pip install`` (in a checkout; ``dmservo/aot.py``). :func:`load` takes the twin only
+the FMU) or ``pip install`` (in a checkout; ``dmservo/build/aot.py``). :func:`load` takes the twin only
 if it is the library its build recorded (``_<name>_aot.sha256``: checked on a private copy of its
 bytes, which is what is loaded: a truncated library, mapped as it is, kills the host with SIGBUS),
 it loads in this interpreter and it was built from the source beside it (the SHA-256 it carries);
@@ -37,7 +37,7 @@ from pathlib import Path
 
 from . import cachedir
 
-#: a compiled twin's file: _<name>_aot + SUFFIX (dmservo/aot.py makes it)
+#: a compiled twin's file: _<name>_aot + SUFFIX (dmservo/build/aot.py makes it)
 SUFFIX = ".abi3.so"
 #: the private package of the FMU this module runs in ("" in a checkout): _dmservo_fmu_<digest>.
 _ROOT = __package__.rpartition(".")[0] + "." if __package__ and "." in __package__ else ""
@@ -167,12 +167,12 @@ def load(name: str, pure: bool = False) -> Twin:
                 _FILES[name] = _Files(folder, model)
             files = _FILES[name]
             if files.library is None:
-                # the FMU must have it; a checkout has it after pip install -e . (or python -m dmservo.aot)
+                # the FMU must have it; a checkout has it after pip install -e . (or python -m dmservo.build.aot)
                 in_fmu = (folder.parent / "slavemodule.txt").is_file()
                 twin = Twin(name, source_module, False, twin.origin,
                             f"{files.file_name} is missing beside {model}.py"
                             + (": rebuild the FMU (dmservo build)" if in_fmu else
-                               ": compile it (pip install -e . or python -m dmservo.aot)"))
+                               ": compile it (pip install -e . or python -m dmservo.build.aot)"))
             else:
                 problem = files.problem()
                 module = None

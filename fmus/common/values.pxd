@@ -1,5 +1,5 @@
 # The C types of values.py, for its ahead-of-time compilation by Cython in pure-Python mode (as
-# kernel.pxd for the plant's kernel: dmservo/aot.py). The struct is dmservo_fast.h's.
+# kernel.pxd for the plant's kernel: dmservo/build/aot.py). The struct is dmservo_fast.h's.
 cimport cython
 from libc.stdlib cimport calloc, free
 include "dmservo_fast.pxi"

@@ -2,7 +2,7 @@
 
 :class:`~dmservo_fmu_common.slave.SpecSlave` keeps every variable with a stored value here (its
 attributes of those names are properties that read and write this store), and the FMU's model
-writes its outputs here when it steps. Compiled ahead of time (``values.pxd``, ``dmservo/aot.py``)
+writes its outputs here when it steps. Compiled ahead of time (``values.pxd``, ``dmservo/build/aot.py``)
 the store is C memory, published to the native wrapper as ``dmservo_fast.h``'s struct in
 :attr:`Values.capsule`: the wrapper then gets, sets and steps without the interpreter
 (``fmus/common/README.md``, "The hot path"). Run as plain Python (the reference, and the fallback

@@ -1,5 +1,5 @@
 # The C types of law.py, for its ahead-of-time compilation by Cython in pure-Python mode (as
-# kernel.pxd for the plant's kernel; dmservo/aot.py runs the build and documents the directives).
+# kernel.pxd for the plant's kernel; dmservo/build/aot.py runs the build and documents the directives).
 # This file holds no arithmetic. The hot path, AcacLaw.sample with Rls.update and Sampler.fmu_step,
 # runs without the GIL (noexcept nogil): a non-finite value is what the FMU's step checks for.
 cimport cython

@@ -2,7 +2,7 @@
 
 Paper: characteristic model (13), recursive least squares with forgetting, golden-section
 control (15), logical integral (16), feedforward (17).  The FMU (``AcacController.py``), the
-in-process loop and the Ts study (``dmservo.closed_loop``, ``dmservo.ts_study``) and the tests
+in-process loop and the Ts study (``dmservo.studies.closed_loop``, ``dmservo.studies.ts_study``) and the tests
 call this module; ``README.md`` states the law, every
 parameter and the decisions with their evidence.
 
@@ -28,7 +28,7 @@ measured values.
 Everything the law holds is plain floats, ints and bools (:meth:`AcacLaw.save` /
 :meth:`AcacLaw.load`), so an FMU state is JSON and restores bit-identically.  The hot path
 (:meth:`AcacLaw.sample`) is a few hundred float operations on scalars and flat arrays, written in
-the subset of Python that compiles to C: ``dmservo/aot.py`` compiles this very file ahead of time
+the subset of Python that compiles to C: ``dmservo/build/aot.py`` compiles this very file ahead of time
 with Cython (the C types are in ``law.pxd``), for the controller FMU and for in-process use, and
 :mod:`dmservo_fmu_common.compiled` picks the compiled module or this source (the reference and
 the fallback).  Compiled, :class:`Sampler` is the FMU's ``fmi2DoStep``, called by the native
@@ -47,7 +47,7 @@ except ImportError:  # plain Python without Cython: the reference
 
     cython = SimpleNamespace(compiled=False)
 
-#: True in the compiled module; "python" or the build's record (dmservo/aot.py appends BACKEND)
+#: True in the compiled module; "python" or the build's record (dmservo/build/aot.py appends BACKEND)
 COMPILED = bool(cython.compiled)
 BACKEND = "aot" if COMPILED else "python"
 _INF = float("inf")
@@ -100,7 +100,7 @@ class AcacParameters:
     g1_min: float = 0.0  # rad/V
     g1_max: float = 1e-3  # rad/V
     # initial estimates (the plant's characteristic model at Ts = 10 ms) and covariance
-    f1_0: float = 1.86  # 1, identified 1.862 (dmservo.ts_study --identify), rounded
+    f1_0: float = 1.86  # 1, identified 1.862 (dmservo.studies.ts_study --identify), rounded
     f2_0: float = -0.86  # 1, identified -0.862, f1_0 + f2_0 = 1
     g0_0: float = 2.5e-4  # rad/V
     g1_0: float = 2e-4  # rad/V

@@ -1,7 +1,7 @@
 # The C types of kernel.py, for its ahead-of-time compilation by Cython in pure-Python mode:
 # Cython reads this file beside kernel.py and compiles kernel.py's own functions with these
 # signatures. kernel.py stays plain Python source; this file holds no arithmetic.
-# dmservo/aot.py runs the build and documents its directives (no bounds or wrap-around checks: the
+# dmservo/build/aot.py runs the build and documents its directives (no bounds or wrap-around checks: the
 # kernel's offsets are in range by its layout; C pow; C division).
 #
 # Keep it in step with kernel.py: a function missing here is compiled as a Python function (slow

@@ -9,7 +9,7 @@ what the code must keep for speed or for the compiler.
 
 Written in the subset of Python that compiles to C: scalar floats and ints, and flat 1-d
 containers indexed with integers (C arrays owned by a :class:`Plant` when compiled, plain lists
-as Python), no allocation in the hot path, no Python objects.  ``dmservo/aot.py`` compiles this
+as Python), no allocation in the hot path, no Python objects.  ``dmservo/build/aot.py`` compiles this
 very file ahead of time with Cython (pure-Python mode: the C types are in ``kernel.pxd``), for the
 plant FMU and for in-process use; :mod:`dmservo_fmu_common.compiled` picks the compiled module or
 this source, the reference and the fallback.  In the compiled module the functions run without
@@ -35,7 +35,7 @@ except ImportError:  # plain Python without Cython: the reference
 
     cython = SimpleNamespace(compiled=False)
 
-#: True in the compiled module; "python" or the build's record (dmservo/aot.py appends
+#: True in the compiled module; "python" or the build's record (dmservo/build/aot.py appends
 #: BACKEND = "aot (Cython ..." and SOURCE_SHA256 to the compiled copy)
 COMPILED = bool(cython.compiled)
 BACKEND = "aot" if COMPILED else "python"

@@ -1,5 +1,5 @@
 # The C types of signals.py, for its ahead-of-time compilation by Cython in pure-Python mode (as
-# kernel.pxd for the plant's kernel; dmservo/aot.py runs the build). No arithmetic here; the FMU's
+# kernel.pxd for the plant's kernel; dmservo/build/aot.py runs the build). No arithmetic here; the FMU's
 # step runs without the GIL (noexcept nogil).
 cimport cython
 from libc cimport math

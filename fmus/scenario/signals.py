@@ -17,7 +17,7 @@ a master that accumulates its time in floating point (fmpy's SSP runner adds the
 same communication point as a master that counts steps in integers.
 
 The signals are computed by :class:`Signals` on scalars, in the subset of Python that compiles to
-C: ``dmservo/aot.py`` compiles this very file ahead of time with Cython (the C types are in
+C: ``dmservo/build/aot.py`` compiles this very file ahead of time with Cython (the C types are in
 ``signals.pxd``), for the scenario FMU and for in-process use, and
 :mod:`dmservo_fmu_common.compiled` picks the compiled module or this source (the reference and the
 fallback).  Compiled, :meth:`Signals.fmu_step` is the FMU's ``fmi2DoStep``, called by the native
@@ -36,7 +36,7 @@ except ImportError:  # plain Python without Cython: the reference
 
     cython = SimpleNamespace(compiled=False)
 
-#: True in the compiled module; "python" or the build's record (dmservo/aot.py appends BACKEND)
+#: True in the compiled module; "python" or the build's record (dmservo/build/aot.py appends BACKEND)
 COMPILED = bool(cython.compiled)
 BACKEND = "aot" if COMPILED else "python"
 _INF = float("inf")

@@ -1,7 +1,7 @@
 """``dmservo sweep``: robustness studies (Monte Carlo and grids) of the paper's systems on Dask.
 
 One sample = one co-simulation of a packed SSP through its FMUs (``dmservo_orchestrator.simulate``)
-with the sample's parameter values as overrides, then the paper's metrics (``dmservo.paper.
+with the sample's parameter values as overrides, then the paper's metrics (``dmservo.studies.paper.
 system_metrics``).  The package, by role:
 
 * :mod:`.systems`: the systems and what a sample is (``--system`` names and SSP files, the
@@ -14,7 +14,7 @@ system_metrics``).  The package, by role:
 
 The pieces, in the order a study meets them:
 
-* the spec and the table of parameter values: ``dmservo/study_spec.py`` (all values are drawn up
+* the spec and the table of parameter values: ``dmservo/studies/sweep/spec.py`` (all values are drawn up
   front in the client, so the table does not depend on the workers; a row is computed from the
   draws when its run is submitted, at most ``MIN_IN_FLIGHT`` or 4 per worker thread ahead of the
   results, and a study has at most ``study_spec.MAX_RUNS`` runs);
@@ -35,7 +35,7 @@ The pieces, in the order a study meets them:
   message) or ``diverged`` (a recorded signal is not finite, or ``|theta_m - theta_ref|`` exceeds
   the study's ``divergence_bound``, 10 rad by default); its metrics are those of its scenario
   (the ``scenario`` component's ``reference``: step or sum of sines;
-  :func:`dmservo.metrics.scenario_metrics`), never guessed from the SSP's file name;
+  :func:`dmservo.studies.metrics.scenario_metrics`), never guessed from the SSP's file name;
 * the results (:class:`ResultStore`): each batch of finished runs is written at once as a part
   file (``<output>.parts/part-NNNNNN.parquet``, renamed into place whole), so an interrupted
   study loses at most the runs in flight.  At the end the parts are merged into the output file
@@ -58,10 +58,10 @@ of the study alone: the same seed gives the same table with 1 worker or 20.
 
 from __future__ import annotations
 
-# The public names, wherever they live: ``from dmservo.sweep import X`` is the interface.  Code
+# The public names, wherever they live: ``from dmservo.studies.sweep import X`` is the interface.  Code
 # that replaces one of them for a test must patch the module that reads it (e.g.
-# ``dmservo.sweep.worker.run_sample``, read by ``run_task``), not this package.
-from .execution import (
+# ``dmservo.studies.sweep.worker.run_sample``, read by ``run_task``), not this package.
+from dmservo.studies.sweep.execution import (
                         CONNECT_TIMEOUT_S,
                         IN_FLIGHT_PER_THREAD,
                         MIN_IN_FLIGHT,
@@ -73,9 +73,9 @@ from .execution import (
                         scheduler_problem,
                         start_client,
 )
-from .report import PLOT_METRICS, format_summary, plot_study, study_title, summarize
-from .store import FORMAT, META_KEY, ResultStore, StudyBusyError, StudyMismatchError, flat_row, table_schema
-from .systems import (
+from dmservo.studies.sweep.report import PLOT_METRICS, format_summary, plot_study, study_title, summarize
+from dmservo.studies.sweep.store import FORMAT, META_KEY, ResultStore, StudyBusyError, StudyMismatchError, flat_row, table_schema
+from dmservo.studies.sweep.systems import (
                         DIVERGED,
                         ENDED,
                         FAILED,
@@ -91,7 +91,7 @@ from .systems import (
                         scenario_kinds,
                         scenario_values,
 )
-from .worker import (
+from dmservo.studies.sweep.worker import (
                         SCRATCH_PREFIX,
                         UNCLAIMED_AGE_S,
                         ShipSsps,

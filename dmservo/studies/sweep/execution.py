@@ -14,15 +14,14 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
 
+from dmservo.fileio import jsonable, write_atomic
+from dmservo.studies.claim_shares import paired_metrics, plot_paired
+from dmservo.studies.sweep.report import PLOT_METRICS, format_summary, plot_study, study_title, summarize
+from dmservo.studies.sweep.spec import Design, StudySpec, StudySpecError, applied, identity_json, workers_problem
+from dmservo.studies.sweep.store import FORMAT, ResultStore, flat_row, table_schema
+from dmservo.studies.sweep.systems import FAILED, INTERRUPTED, OK, metric_names, preflight, resolve_systems, scaled_nominals, scenario_kinds
+from dmservo.studies.sweep.worker import ShipSsps, clean_leftovers, run_task
 from dmservo_orchestrator.fileio import inputs_problem
-
-from ..claim_shares import paired_metrics, plot_paired
-from ..fileio import jsonable, write_atomic
-from ..study_spec import Design, StudySpec, StudySpecError, applied, identity_json, workers_problem
-from .report import PLOT_METRICS, format_summary, plot_study, study_title, summarize
-from .store import FORMAT, ResultStore, flat_row, table_schema
-from .systems import FAILED, INTERRUPTED, OK, metric_names, preflight, resolve_systems, scaled_nominals, scenario_kinds
-from .worker import ShipSsps, clean_leftovers, run_task
 
 LOG = logging.getLogger(__name__)
 

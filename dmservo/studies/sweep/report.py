@@ -1,6 +1,6 @@
 """The report of a study: the summary per system (success rate, runs that limit-cycle, median and
 95th percentile of each metric over the ok runs), its plain-text tables (with the paired
-comparison of ACAC and FACAC, ``dmservo.claim_shares``, where the study has both), and box plots
+comparison of ACAC and FACAC, ``dmservo.studies.claim_shares``, where the study has both), and box plots
 comparing the systems."""
 from __future__ import annotations
 
@@ -10,10 +10,10 @@ from typing import Sequence
 
 import numpy as np
 
-from ..fileio import atomic_output
-from ..metrics import UNITS
-from ..study_spec import StudySpec
-from .systems import OK, STATUSES
+from dmservo.fileio import atomic_output
+from dmservo.studies.metrics import UNITS
+from dmservo.studies.sweep.spec import StudySpec
+from dmservo.studies.sweep.systems import OK, STATUSES
 
 #: the metrics shown in the plots, when the systems have them (first the tracking, then the step ones)
 PLOT_METRICS = ("rms_error_before", "rms_error_after", "max_error_disturbance_second",
@@ -43,7 +43,7 @@ def summarize(table, metrics: dict[str, Sequence[str]]) -> dict:
             per_metric[m] = {"n": int(len(values)),
                              "median": float(np.median(values)) if len(values) else math.nan,
                              "p95": float(np.percentile(values, 95)) if len(values) else math.nan}
-        cycling = _floats(table, "limit_cycle")[ok] == 1.0  # dmservo.metrics.limit_cycle
+        cycling = _floats(table, "limit_cycle")[ok] == 1.0  # dmservo.studies.metrics.limit_cycle
         out["systems"][name] = {
             "runs": runs, **counts, "success_rate": counts[OK] / runs if runs else math.nan,
             "limit_cycles": int(np.count_nonzero(cycling)), "reasons": reasons, "metrics": per_metric,
@@ -99,7 +99,7 @@ def format_summary(summary: dict) -> str:
             cells.append(f"{'-':>20}{'-':>10}" if v is None else f"{_g(v['median']):>20}{_g(v['p95']):>10}")
         lines.append(f"{m + ' (' + UNITS.get(m, '') + ')':<36}" + "".join(cells))
     if summary.get("paired"):
-        from ..claim_shares import format_paired
+        from dmservo.studies.claim_shares import format_paired
 
         lines.append(format_paired(summary["paired"]))
     return "\n".join(lines)

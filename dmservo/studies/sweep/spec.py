@@ -1,6 +1,6 @@
 """What a robustness study is: the systems, the parameters that vary and how, and the samples.
 
-Pure Python and numpy, no FMI and no Dask: ``dmservo sweep`` (``dmservo/sweep/``) parses its
+Pure Python and numpy, no FMI and no Dask: ``dmservo sweep`` (``dmservo/studies/sweep/``) parses its
 options into a :class:`StudySpec` here, and :func:`design` turns the spec into the table of
 parameter values, all of it in the client before anything runs.
 

@@ -10,13 +10,12 @@ import shutil
 from pathlib import Path
 from typing import Any, Sequence
 
+from dmservo.fileio import atomic_output, write_atomic
+from dmservo.studies.sweep.spec import StudySpec, parameter_kinds
 from dmservo_fmu_common.atomic import PARTIAL_SUFFIX, replacing
 
-from ..fileio import atomic_output, write_atomic
-from ..study_spec import StudySpec, parameter_kinds
-
 FORMAT = "dmservo-sweep/1"
-META_KEY = b"dmservo.sweep"
+META_KEY = b"dmservo.studies.sweep"
 LOG = logging.getLogger(__name__)
 
 

@@ -15,11 +15,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Sequence
 
+from dmservo.build import ensure_built
+from dmservo.studies.metrics import saturated_from_command, scenario_metric_names, scenario_metrics  # noqa: F401 - for worker.py
+from dmservo.studies.sweep.spec import StudySpec, StudySpecError
 from dmservo_ssp.catalogue import SYSTEMS
-
-from ..build import ensure_built
-from ..metrics import saturated_from_command, scenario_metric_names, scenario_metrics  # noqa: F401 - for worker.py
-from ..study_spec import StudySpec, StudySpecError
 
 OK, FAILED, DIVERGED = "ok", "failed", "diverged"
 #: a run that an FMU ended before the stop time (Discard with fmi2Terminated, FMI 2.0): a legal end,
@@ -168,7 +167,7 @@ def preflight(spec: StudySpec, systems: Sequence[SystemFile]) -> dict[str, dict[
     unsettable parameters, values of the wrong type or range, a time grid that does not fit, a
     system whose scenario cannot be told.  Returns each system's scenario values (its
     ``scenario`` component's parameters: the SSP's parameter set, else the FMU's start values),
-    which choose its metrics (:func:`dmservo.metrics.scenario_metrics`)."""
+    which choose its metrics (:func:`dmservo.studies.metrics.scenario_metrics`)."""
     from dmservo_orchestrator.algorithms import TimeGrid
     from dmservo_orchestrator.errors import SystemStructureError, errors_of
     from dmservo_orchestrator.parameters import resolve_parameters

@@ -1,7 +1,7 @@
 """The worker side of a study: the SSPs shipped to every Dask worker (:class:`ShipSsps`), each
 worker's scratch folder, and one run (:func:`run_sample`, :func:`run_task`).
 
-Dask imports these functions on the workers by this module's path (``dmservo.sweep.worker``):
+Dask imports these functions on the workers by this module's path (``dmservo.studies.sweep.worker``):
 the workers need this package installed, in the same version as the client.
 """
 from __future__ import annotations
@@ -19,7 +19,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from .systems import (
+from dmservo.studies.sweep.systems import (
     DIVERGED,
     ENDED,
     FAILED,

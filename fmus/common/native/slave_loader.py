@@ -1,6 +1,6 @@
 """Loads the Python slave of an FMU from its own resources folder, isolated from every other copy.
 
-This source is compiled into the native wrapper (``fmi2_python.c``; ``dmservo/native.py`` embeds
+This source is compiled into the native wrapper (``fmi2_python.c``; ``dmservo/build/native.py`` embeds
 it as a C string) and executed once per process as the module ``_dmservo_fmu_loader_<hash>``
 (``<hash>``: of this source, so that two wrapper versions never share state).  The wrapper's
 ``fmi2Instantiate`` calls :func:`load` and gets the slave class.
