@@ -4,7 +4,7 @@ This master, Gauss-Seidel at h = 10 ms (= Ts; 360 000 steps of the three FMUs), 
 kept in memory and streamed to a CSV file.  An observer reads the process's resident set size
 (``/proc/self/statm``) at every row, into a preallocated array, so that the probe itself
 allocates nothing that stays.  Flat means: what the process holds after the first minutes does not
-grow with the simulated time.  (``tests/test_master_fmus.py`` checks the same with tracemalloc on
+grow with the simulated time.  (``tests/integration/test_master_fmus.py`` checks the same with tracemalloc on
 a smaller system.)
 
 Run:  python benchmarks/bench_memory.py [--stop-time 3600] [--build-dir DIR] [--json]

@@ -114,7 +114,7 @@ def child(kind: str, ssp: str) -> None:
         names = bench_system.output_names(Path(ssp))
         run = bench_system.run_libcosim(Path(ssp), STEP, names)
     else:
-        run = bench_system.run_fmpy(Path(ssp), STEP, bench_system.ssd_parameter_set(Path(ssp)))
+        run = bench_system.run_fmpy(Path(ssp), STEP, bench_system.fmpy_parameter_set(Path(ssp)))
     if len(run.time) < int(STOP / STEP):
         raise SystemExit(f"{kind}: {len(run.time)} rows, expected {int(STOP / STEP)}")
 

@@ -40,7 +40,10 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+# the tests' harness: the SSD's parameter set as fmpy's simulate_ssp wants it
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 from benchlib import Sample, build, fmt, interleaved, load_average, machine  # noqa: E402
+from fmu_harness import fmpy_parameter_set  # noqa: E402
 
 SYSTEM = "sine_facac"
 STOP = 10.0
@@ -49,21 +52,6 @@ PYTHON_LOOP = "this master, its Python loop"
 
 
 # -- the candidates -----------------------------------------------------------------------------
-def ssd_parameter_set(ssp: Path):
-    """The SSD's parameter bindings as the ParameterSet fmpy's runner wants (it ignores them)."""
-    from fmpy.ssp.ssd import Parameter, ParameterSet, read_ssd
-
-    convert = {"Real": float, "Integer": int, "Boolean": lambda v: v in ("true", "1"), "String": str}
-    pset = ParameterSet(name="ssd")
-    for comp in read_ssd(str(ssp)).system.elements:
-        for binding in comp.parameterBindings:
-            for values in binding.parameterValues:
-                for p in values.parameters:
-                    pset.parameters.append(Parameter(name=f"{comp.name}.{p.name}", type=p.type,
-                                                     value=convert[p.type](p.value)))
-    return pset
-
-
 _ALGORITHM = re.compile(r"<osp:FixedStepAlgorithm\b[^>]*?/>")
 
 
@@ -190,7 +178,7 @@ def measure(build_dir: Path, repeats: int, thread_pool: bool = False, steps=(0.0
     log_output_level(CosimLogLevel.ERROR)
     ssp = build_dir / "ssp" / f"{SYSTEM}.ssp"
     names = output_names(ssp)
-    pset = ssd_parameter_set(ssp)
+    pset = fmpy_parameter_set(ssp)
     tmp = Path(tempfile.mkdtemp(prefix="dmservo_bench_ssp_"))
     rows: list[Row] = []
     candidates = {}

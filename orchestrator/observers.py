@@ -125,7 +125,7 @@ BLOCK_ROWS = 4096
 # 1e-05 <= |x| < 1e-04 fixed ("0.00001234", repr "1.234e-05") and a one-digit negative exponent
 # unpadded ("1e-7", repr "1e-07").  _repr_notation rewrites just those, found with bytes.find
 # (a regular expression over the whole text cost more than the formatting), so the file is byte
-# for byte what csv.writer wrote (tests/test_result_files.py checks it over the whole exponent
+# for byte what csv.writer wrote (tests/unit/test_result_files.py checks it over the whole exponent
 # range).  NaN and infinities, which orjson writes as null, send their block through repr.
 _DIGITS = frozenset(b"0123456789")
 _ENDS = frozenset(b",\r")
@@ -230,7 +230,7 @@ def format_mixed_rows(block: np.ndarray) -> bytes | None:
 class _Blocks:
     """Rows gathered into a preallocated block and handed to ``flush_to`` whenever it is full, and
     at the end: the file writers format and write whole blocks, never a row at a time, and nothing
-    is allocated per row, so memory stays flat however long the run (tests/test_master_fmus.py).
+    is allocated per row, so memory stays flat however long the run (tests/integration/test_master_fmus.py).
     When every column is a Real, a row is one ``struct.pack_into`` of its doubles into a bytearray
     that a 2-D float64 array views (about 0.5 us; numpy's row assignment from a list cost 2 us).
     :meth:`add` is the writers' ``record``.  The arrays handed over are views of the block: a

@@ -4,7 +4,7 @@ The systems are defined once, in the catalogue; this module only writes them as 
 component's connectors are the inputs and outputs of its FMU's own variable table (the
 ``VARIABLES`` the FMU class registers, with their types and units), so an SSD cannot disagree
 with the FMU it names.  The .ssd files are committed (they are the SSP sources ``dmservo build``
-packs); ``tests/test_ssp.py`` fails when they differ from what this module writes.  Run
+packs); ``tests/unit/test_ssp.py`` fails when they differ from what this module writes.  Run
 ``python ssp/generate.py`` after editing the catalogue or an FMU's interface.
 
 Conventions (see ``ssp/README.md``): SSP 1.0 with the prefixes ssd:, ssc:, ssv:, osp: (libcosim

@@ -3,7 +3,7 @@
 ``ssp/sine_facac/reference.csv`` holds the run of the built ``sine_facac.ssp`` with the project's
 master at its defaults (Gauss-Seidel, the SSP's 1 ms base step, 0 to 10 s), recorded every
 :data:`OUTPUT_INTERVAL` (10 ms): ``time`` (s) and :data:`COLUMNS` (rad, V, N.m), each number as
-its shortest round-trip ``repr``.  ``tests/test_reference.py`` runs the system afresh and compares,
+its shortest round-trip ``repr``.  ``tests/unit/test_reference.py`` runs the system afresh and compares,
 so that an unintended change of behaviour fails a test.  After an intended change, regenerate::
 
     dmservo build && python -m dmservo_ssp.reference

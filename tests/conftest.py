@@ -1,18 +1,17 @@
 """Shared fixtures (the project's FMUs built once per test session into a temporary folder) and
 the test tiers.
 
-Tiers: a test that builds FMUs, itself or through any fixture (however indirectly), is marked
-``integration`` here automatically, so that ``python -m pytest -m "not integration"`` is the fast
-tier: pure models, the master on in-process fakes, file formats.  What builds is recognised by
-name (:data:`BUILDERS`, the functions that make an FMU) in the code of the test and of every
-fixture it uses; and so that nothing slips through, the same functions, and ``dmservo build``
-started as a process, fail any test that is not marked ``integration`` (:func:`_guard`).
+The tier is the folder: ``unit/`` builds nothing (pure models, the master on in-process fakes, file
+formats: ``python -m pytest -m "not integration"`` runs it); ``integration/`` builds the project's
+FMUs and runs them; ``interop/`` runs them in other tools (fmpy's checks, libcosim, Ecos, C hosts,
+the FMU container). The last two are marked ``integration`` here. A test in ``unit/`` that builds
+an FMU, itself or through a fixture, fails: the functions that make one (:data:`BUILDERS`) and
+``dmservo build`` started as a process refuse to run outside the integration tier (:func:`_guard`).
 """
 from __future__ import annotations
 
 import subprocess
 import sys
-import types
 from pathlib import Path
 
 import pytest
@@ -38,28 +37,24 @@ def built_fmus(tmp_path_factory) -> dict[str, Path]:
 
 
 # -- the tiers ---------------------------------------------------------------------------------------
-def _names(code: types.CodeType) -> set[str]:
-    """Every global, attribute and imported name ``code`` and the functions defined in it use."""
-    names = set(code.co_names)
-    for const in code.co_consts:
-        if isinstance(const, types.CodeType):
-            names |= _names(const)
-    return names
-
-
-def _builds(function) -> bool:
-    code = getattr(getattr(function, "__wrapped__", function), "__code__", None)
-    return code is not None and not _BUILDER_NAMES.isdisjoint(_names(code))
+HERE = Path(__file__).resolve().parent
+#: folder -> whether its tests are in the integration tier
+TIERS = {"unit": False, "integration": True, "interop": True}
+# the test modules import each other's helpers by module name, whichever folder holds them
+for _tier in TIERS:
+    sys.path.insert(0, str(HERE / _tier))
 
 
 def pytest_collection_modifyitems(config, items):
     for item in items:
-        if item.get_closest_marker("integration") is not None:
-            continue
-        info = getattr(item, "_fixtureinfo", None)
-        fixtures = [d.func for defs in (info.name2fixturedefs.values() if info else ()) for d in defs]
-        if any(_builds(f) for f in [getattr(item, "function", None), *fixtures] if f is not None):
+        rel = Path(str(item.path)).resolve().relative_to(HERE)
+        tier = rel.parts[0] if len(rel.parts) > 1 else None
+        if tier not in TIERS:
+            raise pytest.UsageError(f"{rel}: a test module belongs in one of tests/{', tests/'.join(TIERS)}")
+        if TIERS[tier]:
             item.add_marker(pytest.mark.integration)
+        elif item.get_closest_marker("integration") is not None:
+            raise pytest.UsageError(f"{item.nodeid} is marked integration: move it to tests/integration")
 
 
 class BuildOutsideIntegrationTier(AssertionError):

@@ -1,7 +1,7 @@
 """Running the ``ecos`` command-line program (a C++ co-simulation host with no Python of its own).
 
 A C/C++ host needs nothing set to load the project's FMUs: their loader binary finds and loads
-a libpython itself (README, "Using the FMUs in another tool"; tests/test_c_host.py, and
+a libpython itself (README, "Using the FMUs in another tool"; tests/interop/test_c_host.py, and
 ``test_readme_ecos_recipe_runs_in_the_ecos_program`` runs ``ecos`` so). The comparisons at 1e-9
 here keep the former recipe, which a user may still have in a script, so that it stays tested:
 

@@ -32,17 +32,18 @@ def _log(env, name, status, category, message):
 _LOGGER = fmi2CallbackLoggerTYPE(_log)
 
 
-class FMU2LoggedSlave(FMU2Slave):
-    # fmpy picks the FMI version of the functions it loads from the class name: keep "FMU2".
-
-    """An fmpy FMU2Slave that keeps every log message as (status, category, message).
+class _Logged:
+    """fmpy's FMU2Slave or FMU2Model that keeps every log message as (status, category, message).
 
     Instance names must be unique among the instances alive at the same time."""
+
+    #: the modelDescription's element whose modelIdentifier names the binary
+    interface = "coSimulation"
 
     def __init__(self, fmu_dir: str, instance_name: str = "instance"):
         md = read_model_description(fmu_dir)
         super().__init__(guid=md.guid, unzipDirectory=fmu_dir,
-                         modelIdentifier=md.coSimulation.modelIdentifier, instanceName=instance_name)
+                         modelIdentifier=getattr(md, self.interface).modelIdentifier, instanceName=instance_name)
         self.model_description = md
         self.vr = {v.name: v.valueReference for v in md.modelVariables}
         _MESSAGES[instance_name] = self.messages = []
@@ -84,37 +85,39 @@ class FMU2LoggedSlave(FMU2Slave):
         return "\n".join(m for _, _, m in self.messages)
 
 
+# fmpy picks the FMI version of the functions it loads from the class name: keep "FMU2"
+class FMU2LoggedSlave(_Logged, FMU2Slave):
+    """Co-simulation, instantiated as fmi2CoSimulation."""
+
+
+class FMU2LoggedModel(_Logged, FMU2Model):
+    """Model Exchange, instantiated as fmi2ModelExchange."""
+
+    interface = "modelExchange"
+
+
 def unpack(fmu: Path, dest: Path) -> str:
     """Extract an FMU once into dest (a folder per FMU) and return the folder."""
     dest.mkdir(parents=True, exist_ok=True)
     return extract(str(fmu), str(dest))
 
 
-class FMU2LoggedModel(FMU2Model):
-    """The same for Model Exchange: fmpy's FMU2Model, instantiated as fmi2ModelExchange, keeping
-    every log message (instance names unique among the live instances)."""
 
-    def __init__(self, fmu_dir: str, instance_name: str = "instance"):
-        md = read_model_description(fmu_dir)
-        super().__init__(guid=md.guid, unzipDirectory=fmu_dir,
-                         modelIdentifier=md.modelExchange.modelIdentifier, instanceName=instance_name)
-        self.model_description = md
-        self.vr = {v.name: v.valueReference for v in md.modelVariables}
-        _MESSAGES[instance_name] = self.messages = []
-        self._callbacks = fmi2CallbackFunctions()
-        self._callbacks.logger = _LOGGER
-        self._callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
-        self._callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
-        from ctypes import byref
+def fmpy_parameter_set(ssp: Path):
+    """The SSD's parameter bindings as the ParameterSet fmpy's ``simulate_ssp`` wants (it ignores
+    the SSD's own); also used by ``benchmarks/bench_system.py``."""
+    from fmpy.ssp.ssd import Parameter, ParameterSet, read_ssd
 
-        from fmpy.logging import addLoggerProxy
-
-        addLoggerProxy(byref(self._callbacks))
-
-    start = FMU2LoggedSlave.start
-    set = FMU2LoggedSlave.set
-    get = FMU2LoggedSlave.get
-    log_text = FMU2LoggedSlave.log_text
+    convert = {"Real": float, "Integer": int, "Boolean": lambda v: v in ("true", "1"), "String": str}
+    pset = ParameterSet(name="ssd")
+    for comp in read_ssd(str(ssp)).system.elements:
+        for binding in comp.parameterBindings:
+            for values in binding.parameterValues:
+                for p in values.parameters:
+                    # fmpy sets a Boolean to value != 0.0: give it a real bool, not "false"
+                    pset.parameters.append(Parameter(name=f"{comp.name}.{p.name}", type=p.type,
+                                                     value=convert[p.type](p.value)))
+    return pset
 
 
 LoggedSlave = FMU2LoggedSlave

@@ -25,11 +25,11 @@ reference (``docs/other-tools.md``; OMSimulator and PyFMI did the same). With on
 interpolating importer that steps at ``StepSize`` gets each value to within a rounding, and
 fmusim and fmpy, at exact grid times, get it exactly. An importer stepping finer than
 ``StepSize`` would ramp the plant's command between rows: ``_ref.opt``'s ``StepSize`` is the
-step the reference was made with, as the rules require. ``tests/test_compliance.py`` replays the
+step the reference was made with, as the rules require. ``tests/interop/test_compliance.py`` replays the
 files as fmpy does and as fmuCheck does.
 
 The reference is computed with fmpy's ``simulate_fmu`` (co-simulation, ``output_interval =
-StepSize``), what a cross-check importer does; ``tests/test_compliance.py`` replays the files.
+StepSize``), what a cross-check importer does; ``tests/interop/test_compliance.py`` replays the files.
 """
 from __future__ import annotations
 
@@ -80,7 +80,7 @@ def _plant_inputs(case: CrossCheckCase) -> np.ndarray:
     # A sampled command as a controller sends it (held over 10 ms), large enough that the torque
     # through the gears (mostly b_m*omega_m, about 100 N.m at the peak load speed of the default
     # plant) exceeds the two motors' bias many times over: each gear leaves its flank, crosses the
-    # backlash and re-engages the other flank (tests/test_crosscheck_cases.py); and a 5 N.m load
+    # backlash and re-engages the other flank (tests/unit/test_crosscheck_cases.py); and a 5 N.m load
     # step at 1 s.
     return _sampled(case, {"u": lambda t: 300.0 * math.sin(2.0 * math.pi * t),
                         "T_d": lambda t: 5.0 if t >= 1.0 - 1e-12 else 0.0})

@@ -219,7 +219,7 @@ def _annotate_model_description(md: ET.Element, spec: tuple[Var, ...], descripti
     # library it loads like any other shared library it depends on (libpython, as a C FMU depends
     # on libc), and nothing is launched or talked to. So "false", the standard's default. pythonfmu
     # writes "true", which PyFMI (2.5 and its current source) refuses outright ("requires an
-    # external execution tool ... not supported"); tests/test_compliance.py checks the attribute.
+    # external execution tool ... not supported"); tests/interop/test_compliance.py checks the attribute.
     md.find("CoSimulation").set("needsExecutionTool", "false")
     if description:
         md.set("description", description)

@@ -6,7 +6,7 @@
 #
 # Keep it in step with kernel.py: a function missing here is compiled as a Python function (slow
 # but correct); a signature that no longer matches is a compile error at the build.
-# tests/test_plant_kernel.py compares the compiled kernel with the Python one.
+# tests/unit/test_plant_kernel.py compares the compiled kernel with the Python one.
 #
 # Containers: C arrays (double *, int64_t * for the modes and counters), owned by a Plant; const
 # where the kernel only reads them. The kernel's functions run without the GIL and raise nothing

@@ -1,6 +1,6 @@
 """Bad input through the command line on the built FMUs and SSPs: bad input is one line, before the
 run, and what ``simulate`` would refuse ``validate`` reports.  (The unit-level checks are in
-tests/test_checked_inputs.py; the list is in orchestrator/README.md, "What is checked".)
+tests/unit/test_checked_inputs.py; the list is in orchestrator/README.md, "What is checked".)
 """
 from __future__ import annotations
 

@@ -19,7 +19,6 @@ import sys
 import numpy as np
 import pytest
 from fmpy.fmi1 import FMICallException
-
 from test_fmu_isolation import X, messages, opened, probe_fmu, variant  # noqa: F401  (fixtures)
 
 pytestmark = pytest.mark.integration

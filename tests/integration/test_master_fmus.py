@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from dmservo_orchestrator import CsvWriter, FmuComponent, Link, Master, SimulationError, simulate
-from fmu_harness import HAVE_NATIVE_WRAPPER
+from fmu_harness import HAVE_NATIVE_WRAPPER, fmpy_parameter_set
 
 pytestmark = [
     pytest.mark.integration,
@@ -89,7 +89,7 @@ def test_gauss_seidel_loop_does_not_depend_on_the_communication_step(ssp_dir, gs
 def test_jacobi_delay_costs_at_ts_and_little_at_ts_over_10(ssp_dir):
     # on the preloaded system, where the loop is linear enough for a clean comparison (the default
     # regime's Jacobi at Ts, which once stopped on the plant's stick/slip chattering, is run in
-    # tests/test_stick_slip.py)
+    # tests/unit/test_stick_slip.py)
     ssp = ssp_dir / "sine_facac_preloaded.ssp"
     gs = tracking_error(simulate(ssp).data)
     at_ts = tracking_error(simulate(ssp, algorithm="jacobi", step_size=0.01).data)
@@ -132,27 +132,11 @@ def assert_close(ours: np.ndarray, ref: np.ndarray, name: str) -> float:
     return float(diff.max())
 
 
-def ssd_parameter_set(ssp: Path):
-    """The SSD's parameter bindings as the ParameterSet fmpy's runner wants (it ignores them)."""
-    from fmpy.ssp.ssd import Parameter, ParameterSet, read_ssd
-
-    convert = {"Real": float, "Integer": int, "Boolean": lambda v: v in ("true", "1"), "String": str}
-    pset = ParameterSet(name="ssd")
-    for comp in read_ssd(str(ssp)).system.elements:
-        for binding in comp.parameterBindings:
-            for values in binding.parameterValues:
-                for p in values.parameters:
-                    # fmpy sets a Boolean to value != 0.0: give it a real bool, not "false"
-                    pset.parameters.append(Parameter(name=f"{comp.name}.{p.name}", type=p.type,
-                                                     value=convert[p.type](p.value)))
-    return pset
-
-
 def test_jacobi_equals_fmpy_simulate_ssp(ssp_dir, cli_jacobi):
     from fmpy.ssp.simulation import simulate_ssp
 
     ssp = ssp_dir / "sine_facac_preloaded.ssp"
-    ref = simulate_ssp(str(ssp), stop_time=10.0, step_size=0.001, parameter_set=ssd_parameter_set(ssp))
+    ref = simulate_ssp(str(ssp), stop_time=10.0, step_size=0.001, parameter_set=fmpy_parameter_set(ssp))
     # fmpy stamps a row with the start of its step but holds the values at its end, and adds up
     # its time in floats (10 001 steps to pass 10.0): row i of fmpy is our row i + 1.
     n = len(cli_jacobi["time"]) - 1

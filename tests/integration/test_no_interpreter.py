@@ -15,7 +15,7 @@ import pytest
 
 pytestmark = pytest.mark.integration
 
-SOURCE = Path(__file__).resolve().parent / "native_fmus" / "gil_held.c"
+SOURCE = Path(__file__).resolve().parents[1] / "native_fmus" / "gil_held.c"
 #: what each FMU gets: Real inputs with a value per step, Real, Integer and Boolean outputs
 CASES = {
     "DualMotorPlant": (("u", "T_d"), ("theta_m", "omega_m", "theta_1", "theta_2", "omega_1", "omega_2", "i_1", "i_2",
@@ -79,7 +79,7 @@ RUN = """
 
 
 def _run(helper: Path, fmu: Path, model: str, where: Path, **env: str) -> dict:
-    code = RUN.format(tests=str(Path(__file__).parent), model=model, helper=str(helper), case=CASES[model],
+    code = RUN.format(tests=str(Path(__file__).parents[1]), model=model, helper=str(helper), case=CASES[model],
                       fmu=str(fmu), where=str(where), steps=STEPS, hold=HOLD_MS, h=STEP)
     full = {k: v for k, v in os.environ.items() if k != "DMSERVO_PURE_PYTHON"}
     done = subprocess.run([sys.executable, "-c", textwrap.dedent(code)], env={**full, **env}, capture_output=True,

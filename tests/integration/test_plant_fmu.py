@@ -11,11 +11,11 @@ import pytest
 from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import fmi2Error
 from fmpy.validation import validate_fmu
+from test_plant_model import accuracy_scenario
 
 from dmservo_plant import reference
 from dmservo_plant.model import PlantParameters, preloaded_state
 from fmu_harness import HAVE_NATIVE_WRAPPER, LoggedSlave, unpack
-from test_plant_model import accuracy_scenario
 
 pytestmark = pytest.mark.integration
 

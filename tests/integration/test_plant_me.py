@@ -17,6 +17,7 @@ from fmpy import simulate_fmu
 from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import fmi2Error
 from fmpy.validation import validate_fmu
+from test_plant_model import accuracy_scenario
 
 from dmservo.studies import closed_loop
 from dmservo_controller.law import AcacLaw, AcacParameters
@@ -27,7 +28,6 @@ from dmservo_scenario.signals import reference as theta_reference
 from dmservo_ssp import catalogue
 from fmu_harness import HAVE_NATIVE_WRAPPER, LoggedModel, LoggedSlave, unpack
 from me_stepper import ModelExchangeStepper
-from test_plant_model import accuracy_scenario
 
 pytestmark = [pytest.mark.integration,
               pytest.mark.skipif(not HAVE_NATIVE_WRAPPER, reason="Model Exchange is the project's wrapper's")]

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 #: import name -> folder of the checkout (pyproject.toml's package-dir)
 PACKAGES = {"dmservo": "dmservo", "dmservo_fmu_common": "fmus/common", "dmservo_plant": "fmus/plant",
             "dmservo_controller": "fmus/controller", "dmservo_scenario": "fmus/scenario",

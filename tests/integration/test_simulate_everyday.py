@@ -15,7 +15,7 @@ from dmservo import __version__
 
 pytestmark = pytest.mark.integration
 
-#: the cross-check band (tests/test_compliance.py, tests/test_c_host.py)
+#: the cross-check band (tests/interop/test_compliance.py, tests/interop/test_c_host.py)
 ATOL = RTOL = 1e-9
 
 
@@ -77,7 +77,7 @@ def test_record_picks_the_columns_in_the_order_given(build_dir, tmp_path):
 
 
 def test_no_progress_bar_off_a_terminal(build_dir, tmp_path):
-    # off a terminal the bar is never made (on one it shows after 2 s: tests/test_result_files.py)
+    # off a terminal the bar is never made (on one it shows after 2 s: tests/unit/test_result_files.py)
     r = dmservo("simulate", str(build_dir / "ssp" / "sine_facac.ssp"), "--stop-time", "3",
                 "--output-file", str(tmp_path / "r.csv"))
     assert r.returncode == 0 and r.stderr == "", r.stderr

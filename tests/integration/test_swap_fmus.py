@@ -128,7 +128,7 @@ def test_the_c_plant_system_runs_in_libcosim_as_in_the_master(plant_swapped):
     execution = CosimExecution.from_ssp_file(str(plant_swapped))
     observer = CosimObserver.create_time_series(buffer_size=len(ours) + 10)
     execution.add_observer(observer)
-    # libcosim keeps time series of Reals and Integers only (tests/test_other_tools.py): the
+    # libcosim keeps time series of Reals and Integers only (tests/interop/test_other_tools.py): the
     # controller's Boolean saturated is left out
     kinds = {CosimVariableType.REAL.value: observer.time_series_real_samples,
              CosimVariableType.INTEGER.value: observer.time_series_integer_samples}

@@ -30,9 +30,9 @@ pytestmark = [
     pytest.mark.skipif(find_libpython() is None, reason="this Python has no shared libpython to record"),
 ]
 
-HOST_SOURCE = Path(__file__).resolve().parent / "native_fmus" / "fmi2_host.c"
+HOST_SOURCE = Path(__file__).resolve().parents[1] / "native_fmus" / "fmi2_host.c"
 OURS = ("DualMotorPlant", "AcacController", "ServoScenario")
-#: the cross-check band of tests/test_compliance.py; measured 4.2e-12 rad in the plant's theta_m
+#: the cross-check band of tests/interop/test_compliance.py; measured 4.2e-12 rad in the plant's theta_m
 #: (the reference ran with setupExperiment's tolerance given, the host gives none: the FMU's rtol
 #: start value is the same 1e-8, but the integrator's first step differs in its last bits)
 ATOL = RTOL = 1e-9

@@ -20,10 +20,10 @@ import textwrap
 from pathlib import Path
 
 import pytest
+from test_c_host import bare_environment, cases, host, run_host  # noqa: F401  (fixtures)
 
 from dmservo.build.native import find_libpython
 from fmu_harness import HAVE_NATIVE_WRAPPER
-from test_c_host import bare_environment, cases, host, run_host  # noqa: F401  (fixtures)
 
 pytestmark = [
     pytest.mark.integration,

@@ -10,7 +10,7 @@ Alignment: our row n (n >= 1) holds the outputs read after the step that ended a
 libcosim's sample of step n and Ecos' row with ``iterations = n`` hold the same thing (their row 0
 is the initial value, like ours), so rows are matched by step number. fmpy's ``simulate_ssp``
 instead stamps a row with the step's start time: its row n-1 is our row n
-(tests/test_master_fmus.py). libcosim counts time in integer nanoseconds, as we do: its results
+(tests/integration/test_master_fmus.py). libcosim counts time in integer nanoseconds, as we do: its results
 are bit-identical. Ecos adds up its time in floats (9.999999999999897 s after 10 000 steps), so
 the FMUs see t_n with rounding errors of ~1e-13 s (the scenario's step times have a 1e-9 s
 tolerance for that reason) and the time-dependent signals (the sine reference, the plant's
@@ -61,7 +61,7 @@ FLOAT_TIME_SYSTEMS = names("preloaded")
 #: 1.8e-8 V in u at 100 of its 10000 samples, from 8.2 s.  A coupling error would be 1e-1.
 AMPLIFYING_ATOL = {"sine_acac_preloaded": 1e-6}
 N_STEPS = 10_000  # 10 s at the SSPs' 1 ms base step
-README = Path(__file__).resolve().parent.parent / "README.md"
+README = Path(__file__).resolve().parents[2] / "README.md"
 README_SECTION = "## Using the FMUs in another tool"
 
 

@@ -1,7 +1,7 @@
 """Bad inputs the master refuses before anything runs: no FMU needed here.
 
 The same checks through the command line, on the real FMUs and SSPs, are in
-tests/test_cli_hardening.py; the list of what is checked is in orchestrator/README.md
+tests/integration/test_cli_hardening.py; the list of what is checked is in orchestrator/README.md
 ("What is checked").
 """
 from __future__ import annotations

@@ -18,8 +18,6 @@ from dmservo_ssp import catalogue
 #: rad in theta_m: the loop's plant (rtol 1e-8) against the solve_ivp reference (rtol 1e-10) on
 #: the same held commands over 1 s (measured 1e-9 to 5e-9)
 LOOP_VS_REFERENCE = 1e-7
-#: the project's master and the loop run the same code on the same grid in the same order
-SAME_CODE = 1e-9
 
 
 def test_the_loop_runs_a_catalogue_system_by_name_or_as_a_system():
@@ -125,18 +123,3 @@ def test_the_scenario_reads_the_sines_by_their_fmu_names():
     assert p.sines == (Sine(1.0, 2.0 * math.pi, 0.5), Sine(1.0, 3.0)) and p.reference == 0
 
 
-@pytest.mark.integration
-@pytest.mark.parametrize("coupling, algorithm", [("gauss-seidel", "gauss-seidel"), ("jacobi", "jacobi")])
-def test_the_loop_equals_the_co_simulation_of_the_built_ssp(built_fmus, coupling, algorithm):
-    from dmservo_orchestrator import simulate
-
-    ssp = next(iter(built_fmus.values())).parent.parent / "ssp" / "sine_facac.ssp"
-    T = 6.0  # through the disturbance at 5 s
-    d = simulate(ssp, stop_time=T, algorithm=algorithm, record=["plant.theta_m", "controller.u"]).data
-    r = closed_loop.run("sine_facac", stop_time=T, coupling=coupling)
-    assert np.abs(d["time"] - r["time"]).max() < 1e-9
-    err = np.abs(d["plant.theta_m"] - r["theta_m"]).max()
-    print(f"{coupling}: max |theta_m(co-simulation) - theta_m(loop)| = {err:.1e} rad")
-    # the master records an output after the step that ends at t_n: the command held on
-    # [t_(n-1), t_n); the loop records the command held on [t_n, t_(n+1))
-    assert err < SAME_CODE and np.abs(d["controller.u"][1:] - r["u"][:-1]).max() < 1e-6

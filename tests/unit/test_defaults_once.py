@@ -4,7 +4,7 @@
 The check looks for a default's name followed by its value (``Ts = 0.01``, ``k_f: float = 115``,
 ``"eta": 1.8e-4``, ``(Table 1: J_m = 0.028)``, a Markdown row ``| `J_m` | 0.028 |``) anywhere in the
 covered files outside the definitions, the generated ``docs/parameters.md`` (its freshness:
-``tests/test_parameter_listing.py``) and the checked blocks of the docs: text between
+``tests/unit/test_parameter_listing.py``) and the checked blocks of the docs: text between
 ``<!-- defaults of ELEMENT, checked: NAME=VALUE ... -->`` and ``<!-- end of defaults -->``, whose
 values and Markdown rows (a cell of `` `names` ``, then a cell of their defaults) are compared here
 with the FMU's start values.
@@ -21,7 +21,7 @@ import pytest
 from dmservo_controller.law import AcacParameters
 from dmservo_plant.model import PlantParameters
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 #: where a default must not be typed again: the project's sources and its docs (the tests and the
 #: benchmarks state expected or measured values, not defaults)

@@ -22,7 +22,7 @@ from dmservo_orchestrator.validation import CHECKS, check_table_markdown, fmpy_c
 from fakes import Fake, clock, gain, passthrough, sampler
 
 H = 0.1
-ORCHESTRATOR = Path(__file__).resolve().parent.parent / "orchestrator"
+ORCHESTRATOR = Path(__file__).resolve().parents[2] / "orchestrator"
 
 
 def run(components, links, algorithm=GAUSS_SEIDEL, stop=1.0, step=H, **kw):

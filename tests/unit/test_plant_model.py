@@ -205,7 +205,7 @@ def test_the_readme_documents_every_parameter_of_the_fmu():
 
     from dmservo_plant.DualMotorPlant import PLANT_VARIABLES
 
-    readme = (Path(__file__).parent.parent / "fmus" / "plant" / "README.md").read_text()
+    readme = (Path(__file__).resolve().parents[2] / "fmus" / "plant" / "README.md").read_text()
     table = readme[readme.index("## Parameters"):]
     for var in PLANT_VARIABLES:
         if var.causality == "parameter":

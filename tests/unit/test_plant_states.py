@@ -6,7 +6,7 @@ gap open), states beyond any run's (1e300), outputs that disagree with the integ
 each refused, leaving the instance as it was, while every state a run saves restores.  Model
 Exchange: derivatives, event indicators and ``der(...)`` that overflow from finite states are an
 error, as a co-simulation step's outputs are.  The slave class runs in this process (the wrapper
-turns these exceptions into fmi2Error: tests/test_native_wrapper.py); no FMU is built.
+turns these exceptions into fmi2Error: tests/integration/test_native_wrapper.py); no FMU is built.
 """
 from __future__ import annotations
 

@@ -9,11 +9,9 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-import pytest
 
 from dmservo_ssp import SOURCES, reference
 from dmservo_ssp.catalogue import system
-from fmu_harness import HAVE_NATIVE_WRAPPER
 
 #: |fresh - committed| allowed per column.  On one machine the run is deterministic: a rerun
 #: differs by exactly 0 in every column (measured).  The bounds leave room for the last bits
@@ -38,20 +36,7 @@ def test_the_reference_is_committed_next_to_its_system_over_its_whole_run():
 
 
 def test_the_regeneration_command_is_documented():
-    readme = (Path(__file__).resolve().parent.parent / "ssp" / "README.md").read_text()
+    readme = (Path(__file__).resolve().parents[2] / "ssp" / "README.md").read_text()
     assert "python -m dmservo_ssp.reference" in readme
 
 
-@pytest.mark.integration
-@pytest.mark.skipif(not HAVE_NATIVE_WRAPPER, reason="runs FMUs: needs the project's native FMI wrapper")
-def test_a_fresh_run_of_sine_facac_equals_the_committed_reference(built_fmus):
-    ssp = next(iter(built_fmus.values())).parent.parent / "ssp" / f"{reference.SYSTEM}.ssp"
-    fresh = reference.run(ssp)
-    committed = reference.read()
-    assert len(fresh) == len(committed["time"])
-    assert np.array_equal(fresh["time"], committed["time"])
-    worst = {name: float(np.abs(fresh[name] - committed[name]).max()) for name in reference.COLUMNS}
-    print(f"{reference.SYSTEM}: max |fresh - committed| per column: {worst}")
-    moved = {name: d for name, d in worst.items() if not d <= TOLERANCE[name]}
-    assert not moved, (f"{reference.SYSTEM} moved from its reference ({moved}, tolerances {TOLERANCE}): if the "
-                       "change is intended, regenerate it with python -m dmservo_ssp.reference and say why")

@@ -1,6 +1,6 @@
 """An FMU whose Python lacks a package it imports names the FMU, the interpreter and the command
 (``dmservo_fmu_common.requirements``); the project's FMUs import none (pythonfmu is shipped in
-each FMU, the models need no package: ``tests/test_c_host.py`` runs the plant in a Python with
+each FMU, the models need no package: ``tests/interop/test_c_host.py`` runs the plant in a Python with
 nothing installed)."""
 from __future__ import annotations
 
@@ -23,7 +23,7 @@ def test_a_missing_package_is_named_with_the_command_that_installs_it():
 def test_the_fmus_require_nothing_but_pythonfmu():
     from pathlib import Path
 
-    root = Path(__file__).resolve().parent.parent / "fmus"
+    root = Path(__file__).resolve().parents[2] / "fmus"
     for script in ("plant/DualMotorPlant.py", "controller/AcacController.py", "scenario/ServoScenario.py"):
         text = (root / script).read_text()
         call = text[text.index("require("):].split(")")[0]

@@ -7,9 +7,6 @@ from __future__ import annotations
 
 import ctypes
 import json
-import os
-import subprocess
-import sys
 import zipfile
 from pathlib import Path
 
@@ -18,7 +15,7 @@ import pytest
 from dmservo_orchestrator import compiled, modeldescription, validation
 from dmservo_orchestrator.modeldescription import read_model_info
 
-NATIVE = Path(__file__).resolve().parent / "native_fmus"
+NATIVE = Path(__file__).resolve().parents[1] / "native_fmus"
 
 
 @pytest.fixture
@@ -132,30 +129,3 @@ def test_the_c_logger_formats_what_the_fmu_passes(tmp_path):
         c.free()
 
 
-_IMPORTS = """
-import json, sys
-from dmservo import cli
-try:
-    cli.main(sys.argv[1:])
-except SystemExit:
-    pass
-print(json.dumps(sorted(m for m in ("fmpy", "lxml", "scipy", "matplotlib", "dask", "pyarrow", "numba", "pandas")
-                        if m in sys.modules)))
-"""
-
-
-@pytest.mark.parametrize("what", ["fmu", "ssp"])
-def test_a_one_step_run_imports_only_what_it_needs(built_fmus, tmp_path, what):
-    build = next(iter(built_fmus.values())).parent.parent
-    source = build / "fmus" / "DualMotorPlant.fmu" if what == "fmu" else build / "ssp" / "sine_facac.ssp"
-    args = ["simulate", str(source), "--stop-time", "0.01", "--step-size", "0.01", "-q",
-            "--output-file", str(tmp_path / "one.csv")]
-    env = {k: v for k, v in os.environ.items() if k != "DMSERVO_CACHE_DIR"}
-    env["DMSERVO_CACHE_DIR"] = str(tmp_path / "cache")
-    imported = []
-    for _ in range(2):  # the first fills the cache
-        r = subprocess.run([sys.executable, "-c", _IMPORTS, *args], capture_output=True, text=True, timeout=600,
-                           env=env, cwd=tmp_path)
-        assert r.returncode == 0, r.stderr
-        imported.append(json.loads(r.stdout.splitlines()[-1]))
-    assert imported[1] == ([] if what == "fmu" else ["lxml"])  # the SSD is parsed and checked by lxml

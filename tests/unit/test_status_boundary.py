@@ -2,7 +2,7 @@
 
 Every FMI function the adapter calls is replaced by a ctypes callback that returns a status the
 test chooses, so that each call is seen returning each fmi2Status, with the GIL held or released
-(the compiled loop's calls of the same functions: tests/test_compiled_loop.py).
+(the compiled loop's calls of the same functions: tests/unit/test_compiled_loop.py).
 The rule is FMI 2.0's: OK and Warning are success, anything worse raises one FmiCallError naming
 the function and the status; after Error fmi2Terminate is not called, after Fatal
 fmi2FreeInstance is not either.
