@@ -8,7 +8,7 @@ import math
 import statistics
 import time
 
-from dmservo_controller.law import AcacLaw, AcacParameters
+from fmus.controller.law import AcacLaw, AcacParameters
 
 
 def one_run(n: int = 20_000, feedforward: bool = True) -> float:

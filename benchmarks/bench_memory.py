@@ -47,7 +47,7 @@ class RssProbe:
 
 
 def measure(build_dir: Path, stop_time: float = 3600.0, step: float = 0.01, interval: float = 1.0) -> dict:
-    from dmservo_orchestrator import simulate
+    from orchestrator import simulate
 
     ssp = build_dir / "ssp" / "sine_facac.ssp"
     n_rows = int(round(stop_time / interval)) + 1

@@ -5,7 +5,7 @@ rtol = 1e-8, atol = 1e-10, h_max = 10 ms (the FMU's defaults), on the plant's ac
 scenario (10 s; u = 250 sin(2 pi t) held over 10 ms communication steps, so that the gears
 separate and re-engage twice a second; 5 N.m load step at 5 s).  Rows:
 
-* source -- ``kernel.py`` run as plain Python (``PlantIntegrator`` on ``dmservo_plant.kernel``)
+* source -- ``kernel.py`` run as plain Python (``PlantIntegrator`` on ``fmus.plant.kernel``)
 * compiled -- ``kernel.py`` compiled ahead of time by Cython (``dmservo/build/aot.py``: the module the
   plant FMU ships and the checkout's in-process callers run), through ``PlantIntegrator.advance``
   and as ``Plant.advance_to`` called from a bare Python loop
@@ -39,11 +39,11 @@ from pathlib import Path
 
 import numpy as np
 
-from dmservo_fmu_common.compiled import load
-from dmservo_plant import kernel as source_kernel
-from dmservo_plant import reference
-from dmservo_plant.integrator import PlantIntegrator
-from dmservo_plant.model import THM, PlantParameters, preloaded_state
+from fmus.common.compiled import load
+from fmus.plant import kernel as source_kernel
+from fmus.plant import reference
+from fmus.plant.integrator import PlantIntegrator
+from fmus.plant.model import THM, PlantParameters, preloaded_state
 
 HERE = Path(__file__).resolve().parent
 T, H = 10.0, 0.01
@@ -205,8 +205,8 @@ def run_c_loop(lib, u, td):
 _STARTUP = r"""
 import time
 t0 = time.perf_counter()
-from dmservo_plant.integrator import PlantIntegrator
-from dmservo_plant.model import PlantParameters, preloaded_state
+from fmus.plant.integrator import PlantIntegrator
+from fmus.plant.model import PlantParameters, preloaded_state
 p = PlantParameters()
 integ = PlantIntegrator(p, preloaded_state(0.0, p), 0.0)
 integ.advance(0.01, 1.0, 0.0)
@@ -249,7 +249,7 @@ def report(repeats: int = 5, compile_time: bool = True, build_dir: Path | None =
     out.append(f"reference (solve_ivp DOP853, rtol 1e-10, atol 1e-12): computed in {time.perf_counter() - t0:.1f} s")
 
     rows = []
-    twin = load("dmservo_plant.kernel")
+    twin = load("fmus.plant.kernel")
     candidates = [("source (PlantIntegrator.advance on kernel.py)", lambda: run_integrator(source_kernel, u, td))]
     if twin.compiled:
         candidates += [("compiled (PlantIntegrator.advance)", lambda: run_integrator(twin.module, u, td)),

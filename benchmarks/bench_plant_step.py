@@ -13,7 +13,7 @@ separate and re-engage twice a second; 5 N.m load step at 5 s), the FMU's defaul
   ``bench_plant_kernel.py``.
 
 Each is the median of ``--repeats`` runs, interleaved; accuracy is max |theta_m - reference| at
-the 10 ms instants, the reference being ``dmservo_plant.reference.simulate`` (scipy DOP853,
+the 10 ms instants, the reference being ``fmus.plant.reference.simulate`` (scipy DOP853,
 rtol 1e-10, atol 1e-12, events located; the plant's accuracy requirement is 1e-6 rad).
 
 Run:  python benchmarks/bench_plant_step.py [--repeats 5] [--fmu build/fmus/DualMotorPlant.fmu]
@@ -33,8 +33,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from benchlib import machine  # noqa: E402
-from dmservo_plant.integrator import PlantIntegrator  # noqa: E402
-from dmservo_plant.model import THM, PlantParameters, preloaded_state  # noqa: E402
+from fmus.plant.integrator import PlantIntegrator  # noqa: E402
+from fmus.plant.model import THM, PlantParameters, preloaded_state  # noqa: E402
 
 T = 10.0
 HOLD = 0.01  # the input is held over 10 ms intervals
@@ -97,7 +97,7 @@ def run_fmpy(fmu, h):
 
 
 def run_adapter(fmu, h, do_step_only=False):
-    from dmservo_orchestrator import FmuComponent
+    from orchestrator import FmuComponent
 
     c = FmuComponent("plant", fmu)
     c.instantiate(0.0, T)
@@ -132,7 +132,7 @@ def run_adapter(fmu, h, do_step_only=False):
 
 
 def reference_theta():
-    from dmservo_plant import reference
+    from fmus.plant import reference
 
     p = PlantParameters()
     u, td = inputs(HOLD)

@@ -72,9 +72,9 @@ def phases(fmu: str) -> None:
     import numpy  # noqa: F401
 
     t.append(("import numpy", time.perf_counter()))
-    import dmservo_orchestrator.system as system
+    import orchestrator.system as system
     from dmservo import cli
-    from dmservo_orchestrator import fmu as adapter
+    from orchestrator import fmu as adapter
 
     t.append(("import dmservo and its master", time.perf_counter()))
     checks, instantiate = system.fmu_problems, adapter.FmuComponent.instantiate
@@ -247,8 +247,8 @@ def clock_cost(n: int = 200_000) -> float:
 
 def write_share(build_dir: Path, tmp: Path, repeats: int) -> dict[str, list[tuple[float, float]]]:
     """{format: [(writer s, whole call s)]}, interleaved."""
-    from dmservo_orchestrator import simulate
-    from dmservo_orchestrator.observers import CsvWriter, ParquetWriter
+    from orchestrator import simulate
+    from orchestrator.observers import CsvWriter, ParquetWriter
 
     ssp = build_dir / "ssp" / f"{SYSTEM}.ssp"
     simulate(ssp, stop_time=1.0, keep_in_memory=False)  # warm-up
@@ -355,7 +355,7 @@ def verdict(ok: bool) -> str:
 
 
 def write(lines: list[str], doc: Path = DOC) -> None:
-    from dmservo_orchestrator.fileio import write_atomic
+    from orchestrator.fileio import write_atomic
 
     text = doc.read_text(encoding="utf-8")
     block = "\n".join([BEGIN, ""] + lines + ["", END])

@@ -42,7 +42,7 @@ def bare(system_file, spec, n: int) -> dict:
     """Seconds per run in this process: run_sample on the cached SSP, and simulate() of the archive."""
     from dmservo.studies.sweep import register_ssp, run_sample, warm_up
     from dmservo.studies.sweep.spec import design
-    from dmservo_orchestrator import simulate
+    from orchestrator import simulate
 
     register_ssp(system_file.digest, system_file.data)
     warm_up([system_file.digest])

@@ -4,7 +4,7 @@ Candidates, each on the same SSP archive from ``dmservo build`` (three pythonfmu
 project's native FMI wrapper), each timed as one whole call (unpack, instantiate, initialize,
 step, record every output connector at every step, free):
 
-* this master (``dmservo_orchestrator.simulate``): Gauss-Seidel (the default) and Jacobi, at the
+* this master (``orchestrator.simulate``): Gauss-Seidel (the default) and Jacobi, at the
   SSP's base step of 1 ms and at 10 ms (= the controller's sample period Ts), its steps taken by
   its compiled loop; at 1 ms also by its Python loop (``loop="python"``), what the compiled one
   is measured against;
@@ -87,7 +87,7 @@ class Run:
 
 
 def run_master(ssp: Path, algorithm: str, step: float, timing: bool = False, loop: str | None = None):
-    from dmservo_orchestrator import simulate
+    from orchestrator import simulate
 
     r = simulate(ssp, algorithm=algorithm, step_size=step, stop_time=STOP, timing=timing, loop=loop)
     d = r.data
@@ -144,7 +144,7 @@ def run_in_process(step: float) -> Run:
 
 
 def output_names(ssp: Path) -> list[str]:
-    from dmservo_orchestrator import open_system
+    from orchestrator import open_system
 
     with open_system(ssp) as system:
         return [f"{c.name}.{k.name}" for c in system.structure.components for k in c.connectors.values()

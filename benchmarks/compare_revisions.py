@@ -28,13 +28,13 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from benchlib import REPO, load_average, machine  # noqa: E402
 
 #: import name -> folder, as in pyproject.toml's package-dir
-PACKAGES = {"dmservo": "dmservo", "dmservo_fmu_common": "fmus/common", "dmservo_plant": "fmus/plant",
-            "dmservo_controller": "fmus/controller", "dmservo_scenario": "fmus/scenario",
-            "dmservo_orchestrator": "orchestrator"}
+PACKAGES = {"dmservo": "dmservo", "fmus.common": "fmus/common", "fmus.plant": "fmus/plant",
+            "fmus.controller": "fmus/controller", "fmus.scenario": "fmus/scenario",
+            "orchestrator": "orchestrator"}
 
 PROBE = r'''
 import json, statistics, sys, time
-from dmservo_orchestrator import FmuComponent, simulate
+from orchestrator import FmuComponent, simulate
 build = sys.argv[1]
 ssp = f"{build}/ssp/sine_facac.ssp"
 out = {}

@@ -44,7 +44,7 @@ import bench_plant_step  # noqa: E402
 import bench_simulate  # noqa: E402
 import bench_system  # noqa: E402
 from benchlib import REPO, build, load_average, machine  # noqa: E402
-from dmservo_orchestrator.fileio import write_atomic  # noqa: E402
+from orchestrator.fileio import write_atomic  # noqa: E402
 
 DOC = REPO / "docs" / "benchmarks.md"
 BEGIN, END = "<!-- run.py begin -->", "<!-- run.py end -->"
@@ -202,7 +202,7 @@ def profile(build_dir: Path, top: int = 12) -> list[str]:
     import cProfile
     import pstats
 
-    from dmservo_orchestrator import simulate
+    from orchestrator import simulate
 
     ssp = build_dir / "ssp" / f"{bench_system.SYSTEM}.ssp"
     simulate(ssp, stop_time=bench_system.STOP)

@@ -69,13 +69,13 @@ def _sigterm_raises(state: dict):
 
 def _real(text: str) -> float:
     """argparse's ``type`` of a number option (the project's one grammar: ``literals``)."""
-    from dmservo_orchestrator.literals import argument, parse_real
+    from orchestrator.literals import argument, parse_real
 
     return argument(parse_real)(text)
 
 
 def _integer(text: str) -> int:
-    from dmservo_orchestrator.literals import argument, parse_integer
+    from orchestrator.literals import argument, parse_integer
 
     return argument(parse_integer)(text)
 
@@ -145,8 +145,8 @@ def _record_names(values: list[str] | None) -> list[str] | None:
 
 
 def _cmd_simulate(args: argparse.Namespace, state: dict | None = None) -> int:
-    from dmservo_orchestrator.observers import ProgressBar
-    from dmservo_orchestrator.system import parameter_report, simulate, simulate_fmu
+    from orchestrator.observers import ProgressBar
+    from orchestrator.system import parameter_report, simulate, simulate_fmu
 
     _setup_logging()
     source = Path(args.ssp)
@@ -207,7 +207,7 @@ def _cmd_simulate(args: argparse.Namespace, state: dict | None = None) -> int:
 def _check_outputs(args: argparse.Namespace, source: Path, output: Path) -> None:
     """The result and the figure of ``simulate`` may replace neither an input nor each other."""
     from dmservo.plot import has_display
-    from dmservo_orchestrator.fileio import inputs_problem
+    from orchestrator.fileio import inputs_problem
 
     figure = None
     if args.plot:
@@ -232,8 +232,8 @@ def _cmd_plot(args: argparse.Namespace) -> int:
 
 
 def _cmd_validate(args: argparse.Namespace) -> int:
-    from dmservo_orchestrator.errors import errors_of
-    from dmservo_orchestrator.system import path_problems
+    from orchestrator.errors import errors_of
+    from orchestrator.system import path_problems
 
     problems = path_problems(Path(args.path), args.param or [], args.algorithm)
     for p in problems:
@@ -247,7 +247,7 @@ def _cmd_validate(args: argparse.Namespace) -> int:
 
 def _system_path(text: str, build_dir: str) -> Path:
     """A file or folder as given, else a system of the catalogue: its SSP in BUILD_DIR/ssp."""
-    from dmservo_ssp.catalogue import SYSTEMS
+    from ssp.catalogue import SYSTEMS
 
     path = Path(text)
     if path.exists() or text not in SYSTEMS:
@@ -258,7 +258,7 @@ def _system_path(text: str, build_dir: str) -> Path:
 
 
 def _cmd_swap(args: argparse.Namespace) -> int:
-    from dmservo_orchestrator.swap import swap_component
+    from orchestrator.swap import swap_component
 
     report = swap_component(_system_path(args.system, args.build_dir), args.component, Path(args.fmu),
                             Path(args.output_file))
@@ -268,8 +268,8 @@ def _cmd_swap(args: argparse.Namespace) -> int:
 
 
 def _cmd_params(args: argparse.Namespace) -> int:
-    from dmservo_orchestrator.errors import errors_of
-    from dmservo_orchestrator.parameter_listing import fmu_parameters, format_table, select, system_parameters
+    from orchestrator.errors import errors_of
+    from orchestrator.parameter_listing import fmu_parameters, format_table, select, system_parameters
 
     source = _system_path(args.path, args.build_dir)
     listing = fmu_parameters if source.name.lower().endswith(".fmu") else system_parameters

@@ -4,7 +4,7 @@ from __future__ import annotations
 import math
 
 # one atomic writer for the whole project (umask, devices, links: see its module): the master's
-from dmservo_orchestrator.fileio import atomic_output, write_atomic  # noqa: F401  (re-exported for dmservo)
+from orchestrator.fileio import atomic_output, write_atomic  # noqa: F401  (re-exported for dmservo)
 
 
 def jsonable(obj):

@@ -92,12 +92,12 @@ def _units_of(path: Path, meta: bytes) -> dict[str, str]:
 def units_of_system(path: Path | str) -> dict[str, str]:
     """{``component.variable``: unit} of every connector of an SSP (units of the SSD's connectors,
     else of the FMU variables), or of every variable of an FMU (by bare name)."""
-    from dmservo_orchestrator.modeldescription import read_model_info
+    from orchestrator.modeldescription import read_model_info
 
     path = Path(path)
     if path.name.lower().endswith(".fmu"):
         return {n: v.unit for n, v in read_model_info(path).variables.items() if v.unit}
-    from dmservo_orchestrator.system import open_system
+    from orchestrator.system import open_system
 
     units = {}
     with open_system(path) as system:
@@ -169,7 +169,7 @@ def plot_result(result: Path | str, signals: Sequence[str] = (), output: Path | 
     ``output`` (its format by its ending, through the atomic writer) or show it on the screen.
     Without ``output`` and without a display the figure goes to the result's name with ``.png``.
     Returns the file written, or None when shown."""
-    from dmservo_orchestrator.fileio import inputs_problem, write_atomic
+    from orchestrator.fileio import inputs_problem, write_atomic
 
     result = Path(result)
     if output is not None:

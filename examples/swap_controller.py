@@ -15,7 +15,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from dmservo.build import ensure_built
-from dmservo_orchestrator import simulate
+from orchestrator import simulate
 
 HERE = Path(__file__).resolve().parent
 parser = argparse.ArgumentParser(description=__doc__)

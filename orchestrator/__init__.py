@@ -1,4 +1,4 @@
-"""dmservo_orchestrator: a fixed-step SSP co-simulation master on fmpy, split by role.
+"""orchestrator: a fixed-step SSP co-simulation master on fmpy, split by role.
 
 ====================  =====================================================================
 module                role

@@ -31,7 +31,7 @@ the sampled controller's ``u(k)`` is such a value.
   first, and a loop of such outputs is an :class:`AlgebraicLoopError` (:func:`coupling`).
 
 A component that ends the simulation (fmi2DoStep's Discard with fmi2Terminated:
-:class:`~dmservo_orchestrator.errors.SimulationEnded`) ends the run after the step it came in
+:class:`~orchestrator.errors.SimulationEnded`) ends the run after the step it came in
 (:meth:`Stepper._end` says where).  A single FMU's grid may also hold its input change times and
 a shorter last step (:class:`TimeGrid`).  This module is the one place of these semantics: its
 Python loops are the reference, and ``steploop.c`` (:meth:`Stepper.run`'s compiled loop, for
@@ -48,7 +48,7 @@ from typing import Callable, Mapping, Sequence
 
 from .errors import WORST_SUCCESS, SimulationEnded
 
-LOG = logging.getLogger("dmservo_orchestrator")
+LOG = logging.getLogger("orchestrator")
 NS_PER_S = 1_000_000_000
 JACOBI = "jacobi"
 GAUSS_SEIDEL = "gauss-seidel"
@@ -487,7 +487,7 @@ class Stepper:
     ``current`` names the component being called and ``n`` the step being taken, for the
     master's error boundary.  :meth:`run` is the hot loop of a simulation: everything it needs
     per step is looked up once, before the first step.  A component that ends the simulation
-    (:class:`~dmservo_orchestrator.errors.SimulationEnded`) ends the run after the step it came
+    (:class:`~orchestrator.errors.SimulationEnded`) ends the run after the step it came
     in: ``end`` then says where (:meth:`_end`).
     """
 

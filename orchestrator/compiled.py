@@ -5,7 +5,7 @@ binaries without a Python call per step (``algorithms.Stepper`` builds it).  :fu
 compiles it with the C compiler of this Python (``sysconfig``'s ``CC``, else ``gcc``/``cc``)
 against this Python's headers, once per source, Python version and machine, into
 ``<cache>/orchestrator-steploop/<key>/``, where ``<cache>`` is the first trusted cache folder of
-``dmservo_fmu_common.cachedir`` (owned by this user, not writable by others, created with mode
+``fmus.common.cachedir`` (owned by this user, not writable by others, created with mode
 0700).  It writes to a temporary name and renames it into place, so that processes starting
 together (a sweep's workers) do not trip over each other, and records the SHA-256 of the library
 beside it (``.sha256``): a library whose bytes do not match is compiled again, never loaded.
@@ -28,13 +28,13 @@ import sysconfig
 import tempfile
 from pathlib import Path
 
-from dmservo_fmu_common import cachedir
-from dmservo_fmu_common.atomic import replace_bytes, replacing
+from fmus.common import cachedir
+from fmus.common.atomic import replace_bytes, replacing
 
-LOG = logging.getLogger("dmservo_orchestrator")
+LOG = logging.getLogger("orchestrator")
 SOURCE = Path(__file__).with_name("steploop.c")
 FLAGS = ("-O2", "-shared", "-fPIC", "-std=c99", "-Wall", "-Wextra", "-fvisibility=hidden")
-_NAME = "dmservo_orchestrator._steploop"
+_NAME = "orchestrator._steploop"
 #: the environment switch of the master's loop: "python" runs the Python loop of algorithms.py
 SWITCH = "DMSERVO_MASTER_LOOP"
 _loaded: list = []  # [module or None] once tried

@@ -1,15 +1,15 @@
 """What the master needs of a component: the :class:`Component` protocol.
 
 The stepping algorithms and the master see only :class:`Component`.
-:class:`~dmservo_orchestrator.fmu.FmuComponent` implements it for an FMI 2.0 co-simulation FMU,
-:class:`~dmservo_orchestrator.inputs.SignalSource` for an input table, and the tests with
+:class:`~orchestrator.fmu.FmuComponent` implements it for an FMI 2.0 co-simulation FMU,
+:class:`~orchestrator.inputs.SignalSource` for an input table, and the tests with
 in-process fakes.  A component's variables are
-:class:`~dmservo_orchestrator.modeldescription.VariableInfo` records; a failed call raises
-:class:`~dmservo_orchestrator.errors.FmiCallError`, which the master turns into a
-:class:`~dmservo_orchestrator.errors.SimulationError` with the time.
+:class:`~orchestrator.modeldescription.VariableInfo` records; a failed call raises
+:class:`~orchestrator.errors.FmiCallError`, which the master turns into a
+:class:`~orchestrator.errors.SimulationError` with the time.
 
 The model-description records and the FMU adapter used to live here; they are
-re-exported below so that ``from dmservo_orchestrator.components import X`` keeps working.
+re-exported below so that ``from orchestrator.components import X`` keeps working.
 """
 from __future__ import annotations
 

@@ -4,13 +4,13 @@ Every file the project writes for a user (the master's CSV, the packed SSPs, the
 paper's report) goes through :class:`AtomicOutput`: the bytes go to a temporary file beside the
 destination, renamed into place only when the writer commits, so a reader (or a failed run)
 never sees half a file and a failed run leaves the previous file untouched.  The temporary file
-and the rename are ``dmservo_fmu_common.atomic``'s (shared with the files written inside the
+and the rename are ``fmus.common.atomic``'s (shared with the files written inside the
 FMUs); what this module adds are the checks a user's destination needs.
 
 Decisions (what a user's destination may be):
 
 * **New files get the umask**: the temporary file is created with mode 0666 and the kernel
-  applies the umask (and a folder's default ACL), as ``open()`` would (``dmservo_fmu_common.
+  applies the umask (and a folder's default ACL), as ``open()`` would (``fmus.common.
   atomic.new_partial``); ``mkstemp``'s 0600 and a fixed 0644 afterwards ignored both.  A file
   that is **replaced** keeps its permission bits.
 * **A symbolic link is followed**: its target is replaced, the link stays.
@@ -37,7 +37,7 @@ import tempfile
 from pathlib import Path
 from typing import IO, Iterator
 
-from dmservo_fmu_common.atomic import new_partial, put_in_place
+from fmus.common.atomic import new_partial, put_in_place
 
 _KINDS = {stat.S_IFDIR: "folder", stat.S_IFSOCK: "socket", stat.S_IFBLK: "block device"}
 #: the files of an input folder compared with an output, at most (an SSP folder has a few)

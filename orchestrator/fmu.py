@@ -1,13 +1,13 @@
-"""The FMU adapter: :class:`FmuComponent`, the :class:`~dmservo_orchestrator.components.Component`
+"""The FMU adapter: :class:`FmuComponent`, the :class:`~orchestrator.components.Component`
 of one FMI 2.0 co-simulation FMU instance.
 
 It extracts the FMU (safely) into a temporary folder of its own, loads its binary with ctypes as
 fmpy's ``FMU2Slave`` does (with FMI 2.0's callback types declared here, as fmpy declares them, so
 that a run need not import fmpy; the variables come from
-:mod:`~dmservo_orchestrator.modeldescription`), and calls it: instantiate, set and get values,
-do_step, terminate, free.  It raises :class:`~dmservo_orchestrator.errors.FmiCallError`
+:mod:`~orchestrator.modeldescription`), and calls it: instantiate, set and get values,
+do_step, terminate, free.  It raises :class:`~orchestrator.errors.FmiCallError`
 for a status worse than Warning; the master turns that into a
-:class:`~dmservo_orchestrator.errors.SimulationError` with the time.
+:class:`~orchestrator.errors.SimulationError` with the time.
 
 Reading and writing values goes through pre-built accessors (:meth:`FmuComponent.getter`,
 :meth:`FmuComponent.setter`): ctypes prototypes of the adapter's own with ready-made arguments
@@ -20,7 +20,7 @@ calls keep the GIL, which the FMU takes at once anyway; other FMUs are called wi
 released, as fmpy does.
 
 The status boundary.  Every status the FMU's functions return is judged in this module, by one
-rule (:data:`~dmservo_orchestrator.errors.WORST_SUCCESS`: OK and Warning are success), and every
+rule (:data:`~orchestrator.errors.WORST_SUCCESS`: OK and Warning are success), and every
 failure is raised by :meth:`FmuComponent._failed` as an ``FmiCallError`` (fmi2DoStep's Discard
 from an FMU that reports fmi2Terminated as a ``SimulationEnded``: the legal end), which also keeps the
 worst status (FMI 2.0 forbids fmi2Terminate after Error and fmi2FreeInstance after Fatal).  The
@@ -51,7 +51,7 @@ from .archive import safe_extract
 from .errors import DISCARD, ERROR, FATAL, WARNING, WORST_SUCCESS, FmiCallError, SimulationEnded
 from .modeldescription import ModelInfo, Value, integer_range_problem, read_model_info
 
-LOG = logging.getLogger("dmservo_orchestrator.fmu")
+LOG = logging.getLogger("orchestrator.fmu")
 
 
 # One logger for the process (the compiled loop's C function, which formats the printf-style
@@ -133,14 +133,14 @@ _FMI2_LAST_SUCCESSFUL_TIME, _FMI2_TERMINATED = 2, 3  # fmi2StatusKind
 
 
 class FmuComponent:
-    """A :class:`~dmservo_orchestrator.components.Component` for an FMI 2.0 co-simulation FMU: one instance of the FMU at ``fmu_path``.
+    """A :class:`~orchestrator.components.Component` for an FMI 2.0 co-simulation FMU: one instance of the FMU at ``fmu_path``.
 
     The FMU is extracted (safely) into a temporary folder of its own, removed by :meth:`free`; its
     binary is loaded and called through ctypes, the steps by the master's compiled loop where it
     runs (see the module doc).
     Logging is switched on so that the FMU's error messages reach :meth:`last_log_message`
     (pythonfmu sends them only then); messages at Warning and above also go to the Python
-    logger ``dmservo_orchestrator.fmu``.
+    logger ``orchestrator.fmu``.
     """
 
     def __init__(self, name: str, fmu_path: Path | str, info: ModelInfo | None = None, log_size: int = 20):

@@ -1,6 +1,6 @@
 """Input signals for a single FMU run (``dmservo simulate X.fmu --input-file in.csv``).
 
-:class:`SignalSource` is a :class:`~dmservo_orchestrator.components.Component` with no FMU
+:class:`SignalSource` is a :class:`~orchestrator.components.Component` with no FMU
 behind it: its outputs are the columns of an input table, and the master links them to the FMU's
 inputs like any connection.  The values at a communication point ``t`` follow fmpy's
 ``simulate_fmu`` (``fmpy.simulation.Input``): a row at ``t`` gives its value (of two rows at the

@@ -1,9 +1,9 @@
-"""The fixed-step master over :class:`~dmservo_orchestrator.components.Component` objects.
+"""The fixed-step master over :class:`~orchestrator.components.Component` objects.
 
 :class:`Master` knows nothing of SSP files: it takes components, links, a time grid and
 options, and runs initialization, the steps and the observers.  It holds the one error boundary
-of a run: an :class:`~dmservo_orchestrator.errors.FmiCallError` from any component becomes a
-:class:`~dmservo_orchestrator.errors.SimulationError` naming the component, the time, the FMI
+of a run: an :class:`~orchestrator.errors.FmiCallError` from any component becomes a
+:class:`~orchestrator.errors.SimulationError` naming the component, the time, the FMI
 call, the status and the component's last log message.  Components are always freed, observers
 always finished (a CSV file is kept only when the run succeeded).  A KeyboardInterrupt is never
 turned into a SimulationError: it stops the run as an interrupt (the project's FMI wrapper
@@ -38,7 +38,7 @@ from .errors import FmiCallError, SimulationError
 from .observers import ArrayRecorder, Column, Observer
 from .parameters import convert, did_you_mean
 
-LOG = logging.getLogger("dmservo_orchestrator")
+LOG = logging.getLogger("orchestrator")
 
 
 @dataclass

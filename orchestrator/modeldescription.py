@@ -129,7 +129,7 @@ _INFOS_KEPT = 64
 
 def model_description_bytes(fmu_path: Path | str) -> bytes:
     """The modelDescription.xml of an FMU (archive or extracted folder), read with a bound
-    (:data:`~dmservo_orchestrator.archive.MAX_XML_BYTES`); ArchiveError (a ValueError) if the
+    (:data:`~orchestrator.archive.MAX_XML_BYTES`); ArchiveError (a ValueError) if the
     archive is unusable, the file missing or too large."""
     fmu_path = Path(fmu_path)
     if fmu_path.is_dir():
@@ -150,7 +150,7 @@ _STORED_LIMIT = 64 << 20
 
 @functools.lru_cache(maxsize=None)
 def _stored_folder() -> Path | None:
-    from dmservo_fmu_common import cachedir
+    from fmus.common import cachedir
 
     return cachedir.cache_folder("fmu-descriptions")
 
@@ -210,7 +210,7 @@ def stored(kind: str, raw: bytes):
 def store(kind: str, raw: bytes, value) -> None:
     """Keep ``value`` (JSON) for the description ``raw`` under ``kind``, written whole or not at
     all; nothing when there is no trusted cache or it cannot be written."""
-    from dmservo_fmu_common.atomic import replace_bytes
+    from fmus.common.atomic import replace_bytes
 
     path = _stored_path(kind, raw)
     if path is not None:

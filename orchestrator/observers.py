@@ -6,7 +6,7 @@ output as read after the step that ended at ``t`` (the first row: after initiali
 Columns are ``component.variable``, time first.
 
 :class:`CsvWriter` and :class:`ParquetWriter` write rows, a block at a time, to a temporary file
-next to the destination and rename it into place only when the run succeeded (:class:`~dmservo_orchestrator.fileio.AtomicOutput`: atomic on
+next to the destination and rename it into place only when the run succeeded (:class:`~orchestrator.fileio.AtomicOutput`: atomic on
 one file system, new files with the umask, devices written through, never replaced): a failed
 run leaves the previous file, if any, untouched and no half-written one.
 :class:`ArrayRecorder` preallocates the whole structured array at the start, so a long run with
@@ -467,7 +467,7 @@ def result_writer(path: Path | str, inputs: Mapping[str, Path | str | None] | No
     """The writer for ``path``: Parquet for ``.parquet``/``.pq``, else CSV.  Refused before the run
     (ValueError): a figure's name (a CSV named ``r.png`` would then be overwritten by the plot, or
     taken for one), and one of the run's ``inputs`` (``{what: path}``: the SSP or FMU, an input
-    table; :func:`~dmservo_orchestrator.fileio.inputs_problem`)."""
+    table; :func:`~orchestrator.fileio.inputs_problem`)."""
     from .fileio import inputs_problem
 
     name = os.fspath(path)

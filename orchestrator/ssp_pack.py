@@ -15,7 +15,7 @@ from .errors import SystemStructureError, errors_of
 from .fileio import write_atomic
 from .structure import read_system_structure
 
-LOG = logging.getLogger("dmservo_orchestrator")
+LOG = logging.getLogger("orchestrator")
 _ZIP_DATE = (1980, 1, 1, 0, 0, 0)
 _SOURCE_SUFFIXES = (".ssd", ".ssv", ".ssm", ".ssb")
 

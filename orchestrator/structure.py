@@ -4,7 +4,7 @@
 their types and units, connections, *all* parameter bindings, the default experiment and the
 OSP step-size annotations) and returns it with the list of problems found on the way: XSD
 violations (the SSP 1.0 schemas fmpy ships), missing attributes, unsupported features.  It
-never stops at the first problem; :mod:`dmservo_orchestrator.checks` then compares the
+never stops at the first problem; :mod:`orchestrator.checks` then compares the
 structure with the FMUs.
 
 Names are matched by namespace, as XML says; libcosim matches the prefixes literally, so a file
@@ -141,7 +141,7 @@ def schema_problems(tree: etree._ElementTree, xsd: str, where: str) -> list[Prob
 
 
 def parse_xml(path: Path, where: str) -> tuple[etree._ElementTree | None, list[Problem]]:
-    """The parsed file, read with a bound (:data:`~dmservo_orchestrator.archive.MAX_XML_BYTES`:
+    """The parsed file, read with a bound (:data:`~orchestrator.archive.MAX_XML_BYTES`:
     lxml needs several times a file's size), or None and why not."""
     from lxml import etree
 

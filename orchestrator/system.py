@@ -5,7 +5,7 @@
 (:func:`system_problems`, :func:`fmu_problems`, by the one table of ``validation.py``): nothing
 is stepped unless the run has no error (or, with ``accept_flawed_fmu``, only errors of checks
 that do not affect the run), and every error found is raised at once in a
-:class:`~dmservo_orchestrator.errors.SystemStructureError`.
+:class:`~orchestrator.errors.SystemStructureError`.
 """
 from __future__ import annotations
 
@@ -27,7 +27,7 @@ from .parameters import COMMAND_LINE, ResolvedValue, resolve_parameters
 from .structure import SystemStructure, read_system_structure
 from .validation import fmi_problems, refuse_or_warn
 
-LOG = logging.getLogger("dmservo_orchestrator")
+LOG = logging.getLogger("orchestrator")
 
 
 @dataclass
@@ -213,7 +213,7 @@ def parameter_report(resolved: Mapping[str, Mapping[str, ResolvedValue]]) -> lis
 
 def fmu_problems(path: Path | str, parameters: Iterable[str] | Mapping[str, Value] = ()) -> list[Problem]:
     """Every problem of an FMU run alone with ``parameters`` (``"V=X"`` or ``{"V": X}``): what a
-    run's extraction would refuse (:func:`~dmservo_orchestrator.archive.check_archive`), an
+    run's extraction would refuse (:func:`~orchestrator.archive.check_archive`), an
     unreadable or too large model description, fmpy's validation, the values to set."""
     from .archive import check_archive
 
@@ -291,7 +291,7 @@ def simulate_fmu(
     lets a master set before initialization (parameters, inputs held constant, variables with
     ``initial="exact"`` or ``"approx"``).  ``input_file``: a CSV table (time, then FMU inputs by
     name) whose values the inputs take at each communication point
-    (:mod:`~dmservo_orchestrator.inputs`); it beats a constant given for the same input.  As
+    (:mod:`~orchestrator.inputs`); it beats a constant given for the same input.  As
     fmpy: start, stop and step default to the FMU's ``DefaultExperiment``, else 0, start + 1 s
     and fmpy's step (:func:`default_step_size`); an FMU that can take a variable step
     (``canHandleVariableCommunicationStepSize``) also steps to each input change time (a row there

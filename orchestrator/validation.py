@@ -1,6 +1,6 @@
 """One validation policy: every check of an FMU or a system in one table, :data:`CHECKS`.
 
-Each check has a code (the ``check`` of every :class:`~dmservo_orchestrator.errors.Problem` it
+Each check has a code (the ``check`` of every :class:`~orchestrator.errors.Problem` it
 finds), a severity, and whether a flaw it finds can change a run of this master.  ``dmservo
 validate`` prints every problem; ``dmservo simulate`` refuses to run when there is an error
 (:func:`blocking`), except that ``--accept-flawed-fmu`` runs an FMU whose only errors are of

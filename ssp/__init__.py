@@ -1,4 +1,4 @@
-"""dmservo_ssp: the project's systems (``catalogue.py``) as SSP sources (``<system>/SystemStructure.ssd``,
+"""ssp: the project's systems (``catalogue.py``) as SSP sources (``<system>/SystemStructure.ssd``,
 written by ``generate.py``) and the reference result of ``sine_facac`` (``sine_facac/reference.csv``,
 written by ``reference.py``), installed as package data so that ``dmservo build`` packs them, and
 the tests find them, from a wheel too."""

@@ -11,7 +11,7 @@ The paper's systems (section 4) are the two scenarios (a unit step with a 5 N.m 
 5 s, Fig. 4; the sum of sines sin(2 pi t) + sin(0.5 pi t) with an 8 N.m load step at 5 s,
 Figs. 5-8) times the two controllers (ACAC, FACAC), each in the plant regime of Assumption 1
 (the plant's defaults: the gears separate and re-engage) and in the preloaded regime
-(``*_preloaded``: w = 50 N.m per motor, the gears never open; ``dmservo_plant.model.REGIMES``).
+(``*_preloaded``: w = 50 N.m per motor, the gears never open; ``fmus.plant.model.REGIMES``).
 """
 from __future__ import annotations
 
@@ -20,7 +20,7 @@ from dataclasses import dataclass
 from types import MappingProxyType
 from typing import Mapping, Union
 
-from dmservo_controller.law import AcacParameters
+from fmus.controller.law import AcacParameters
 
 Value = Union[bool, int, float]
 
@@ -58,7 +58,7 @@ SCENARIO_TEXT = {
 FIGURES = {("step", "acac"): "Fig. 4", ("step", "facac"): "Fig. 4",
            ("sine", "acac"): "Figs. 5, 6", ("sine", "facac"): "Figs. 7, 8"}
 CONTROLLERS = ("acac", "facac")
-#: Plant regimes, default first; each names a parameter set of ``dmservo_plant.model.REGIMES``
+#: Plant regimes, default first; each names a parameter set of ``fmus.plant.model.REGIMES``
 REGIMES = ("alternating", "preloaded")
 REGIME_TEXT = {"alternating": "", "preloaded": "; preloaded regime (w = 50 N.m per motor, gears never open)"}
 #: the regimes' short names in reports and figures (``dmservo paper``)
@@ -74,7 +74,7 @@ class System:
     description: str
     scenario: str  #: a key of :data:`SCENARIOS`
     controller: str  #: "acac" or "facac"
-    regime: str  #: a key of ``dmservo_plant.model.REGIMES``
+    regime: str  #: a key of ``fmus.plant.model.REGIMES``
     parameters: Mapping[str, Mapping[str, Value]]
     stop_time: float = STOP_TIME
     Ts: float = TS  #: controller sample period, s (also the controller's parameter ``Ts``)
@@ -91,7 +91,7 @@ class System:
 
 
 def _plant_values(regime: str) -> dict[str, Value]:
-    from dmservo_plant.regimes import REGIMES as PLANT_REGIMES
+    from fmus.plant.regimes import REGIMES as PLANT_REGIMES
 
     if regime not in PLANT_REGIMES:
         raise ValueError(f"regime {regime!r}: expected one of {', '.join(PLANT_REGIMES)}")

@@ -21,7 +21,7 @@ from pathlib import Path
 
 from lxml import etree
 
-from dmservo_ssp.catalogue import CONNECTIONS, MODELS, SYSTEMS, System
+from ssp.catalogue import CONNECTIONS, MODELS, SYSTEMS, System
 
 HERE = Path(__file__).resolve().parent
 SSD = "http://ssp-standard.org/SSP1/SystemStructureDescription"
@@ -35,11 +35,11 @@ NSMAP = {"ssd": SSD, "ssc": SSC, "ssv": SSV, "osp": OSP}
 
 
 #: the import package of each element's FMU (its class module is named after the model identifier)
-_PACKAGES = {"scenario": "dmservo_scenario", "controller": "dmservo_controller", "plant": "dmservo_plant"}
+_PACKAGES = {"scenario": "fmus.scenario", "controller": "fmus.controller", "plant": "fmus.plant"}
 
 
 def fmu_variables(element: str):
-    """The variable table (``VARIABLES``, a tuple of ``dmservo_fmu_common.spec.Var``) of the FMU of
+    """The variable table (``VARIABLES``, a tuple of ``fmus.common.spec.Var``) of the FMU of
     ``element``: the one the FMU class registers and writes to its modelDescription."""
     import importlib
 
@@ -103,7 +103,7 @@ def _oms_annotation(system, base_step: float) -> None:
 
 def system_ssd(name: str | System) -> bytes:
     """The SystemStructure.ssd of a catalogue system (by name or the entry itself)."""
-    from dmservo_fmu_common.units import UNITS
+    from fmus.common.units import UNITS
 
     s = SYSTEMS[name] if isinstance(name, str) else name
     if s.parameters["controller"].get("Ts", s.Ts) != s.Ts:

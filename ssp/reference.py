@@ -6,7 +6,7 @@ master at its defaults (Gauss-Seidel, the SSP's 1 ms base step, 0 to 10 s), reco
 its shortest round-trip ``repr``.  ``tests/unit/test_reference.py`` runs the system afresh and compares,
 so that an unintended change of behaviour fails a test.  After an intended change, regenerate::
 
-    dmservo build && python -m dmservo_ssp.reference
+    dmservo build && python -m ssp.reference
 
 (``--ssp`` another packed ``sine_facac.ssp``, ``--output`` another file) and say in the commit why
 the numbers moved.
@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from dmservo_ssp import SOURCES
+from ssp import SOURCES
 
 SYSTEM = "sine_facac"
 #: reference angle, load angle (rad), command (V), the two gear contact torques (N.m)
@@ -31,7 +31,7 @@ PATH = SOURCES / SYSTEM / "reference.csv"
 
 def run(ssp: Path | str):
     """The reference run of the packed ``ssp``: a structured array with ``time`` and :data:`COLUMNS`."""
-    from dmservo_orchestrator import simulate
+    from orchestrator import simulate
 
     return simulate(ssp, output_interval=OUTPUT_INTERVAL, record=list(COLUMNS)).data
 
@@ -49,13 +49,13 @@ def read(path: Path | str = PATH) -> dict[str, np.ndarray]:
         header = f.readline().strip().split(",")
     if tuple(header) != ("time", *COLUMNS):
         raise ValueError(f"{path}: columns {header}, expected {['time', *COLUMNS]}: regenerate it "
-                         "with python -m dmservo_ssp.reference")
+                         "with python -m ssp.reference")
     values = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
     return {name: values[:, i] for i, name in enumerate(header)}
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m dmservo_ssp.reference", description=__doc__,
+    ap = argparse.ArgumentParser(prog="python -m ssp.reference", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--ssp", type=Path, default=Path("build") / "ssp" / f"{SYSTEM}.ssp",
                     help="the packed system to run (default: %(default)s, made by dmservo build)")
@@ -64,7 +64,7 @@ def main(argv: list[str] | None = None) -> int:
     if not args.ssp.is_file():
         print(f"error: {args.ssp}: no such file; build it first (dmservo build) or give --ssp", file=sys.stderr)
         return 1
-    from dmservo_orchestrator.fileio import write_atomic
+    from orchestrator.fileio import write_atomic
 
     data = run(args.ssp)
     write_atomic(args.output, csv_text(data), "reference result")

@@ -16,9 +16,9 @@ from ctypes import POINTER, c_char_p, c_double, c_int, c_size_t, c_uint, c_void_
 from pathlib import Path
 from typing import Callable
 
-from dmservo_orchestrator.errors import DISCARD, OK
-from dmservo_orchestrator.fmu import FmuComponent
-from dmservo_orchestrator.modeldescription import ModelInfo, VariableInfo
+from orchestrator.errors import DISCARD, OK
+from orchestrator.fmu import FmuComponent
+from orchestrator.modeldescription import ModelInfo, VariableInfo
 
 _CTYPES = {"Real": c_double, "Integer": c_int, "Boolean": c_int, "String": c_char_p}
 _LAST_SUCCESSFUL_TIME, _TERMINATED = 2, 3

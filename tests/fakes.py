@@ -8,8 +8,8 @@ from __future__ import annotations
 
 from typing import Callable
 
-from dmservo_orchestrator.errors import FmiCallError, SimulationEnded
-from dmservo_orchestrator.modeldescription import VariableInfo
+from orchestrator.errors import FmiCallError, SimulationEnded
+from orchestrator.modeldescription import VariableInfo
 
 
 class Fake:

@@ -16,8 +16,9 @@ from fmpy.fmi2 import (
     free,
 )
 
-# the project's own FMI wrapper is in the FMUs (dmservo build --stock-binary would keep pythonfmu's)
-HAVE_NATIVE_WRAPPER = importlib.util.find_spec("dmservo.build.native") is not None
+# the project's own FMI wrapper is in the FMUs (dmservo build --stock-binary would keep pythonfmu's); looked
+# up without importing dmservo.build, which imports the checkout's fmus packages
+HAVE_NATIVE_WRAPPER = (Path(importlib.util.find_spec("dmservo").origin).parent / "build" / "native.py").is_file()
 
 
 # fmpy's logger proxy (which formats the printf-style message) keeps ONE Python logger for the

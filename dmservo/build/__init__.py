@@ -13,8 +13,8 @@ from dmservo.build.targets import TARGETS
 
 #: the packages whose files make the FMUs, the SSPs and the build: any change to one of their
 #: sources makes a build folder stale (conservative: a change anywhere in them rebuilds)
-SOURCE_PACKAGES = ("dmservo_fmu_common", "dmservo_plant", "dmservo_controller", "dmservo_scenario", "dmservo_ssp",
-                   "dmservo_orchestrator", "dmservo")
+SOURCE_PACKAGES = ("fmus.common", "fmus.plant", "fmus.controller", "fmus.scenario", "ssp",
+                   "orchestrator", "dmservo")
 _SOURCE_SUFFIXES = {".py", ".c", ".h", ".pxd", ".pxi", ".ssd", ".csv"}
 #: beside fmus/ and ssp/ in a build folder: the digest of the sources it was built from
 STAMP = "sources.sha256"
@@ -57,8 +57,8 @@ def build_all(out_dir: Path, stock_binary: bool = False, only: list[str] | None 
         if not only or t.model_identifier in only
     ]
     # The SSPs whose FMUs are all in out_dir/fmus (a system with a missing FMU is skipped, logged).
-    from dmservo_orchestrator.ssp_pack import pack_all
-    from dmservo_ssp import SOURCES
+    from orchestrator.ssp_pack import pack_all
+    from ssp import SOURCES
 
     ssps, _skipped = pack_all(SOURCES, out_dir / "fmus", out_dir / "ssp")
     # FMI cross-check artefacts (<Model>_in.csv, _ref.csv, _ref.opt) made by running each FMU, into
@@ -77,7 +77,7 @@ def ensure_built(build_dir: Path, progress: Callable[[str], None]) -> dict[str, 
     """The packed SSP of every system of the catalogue (``ssp/catalogue.py``), by name, in
     ``build_dir/ssp``; builds the FMUs and SSPs first if any is missing or the folder was built
     from other sources than the installed ones (``progress`` says so)."""
-    from dmservo_ssp.catalogue import SYSTEMS
+    from ssp.catalogue import SYSTEMS
 
     ssps = {name: Path(build_dir) / "ssp" / f"{name}.ssp" for name in SYSTEMS}
     stamp = Path(build_dir) / STAMP

@@ -5,7 +5,7 @@ What is compiled (:data:`MODULES`): each FMU's pure model source (``kernel.py`` 
 (``values.py``), each in Cython's pure-Python mode with the C types of the ``.pxd`` beside it,
 into the extension module ``_<name>_aot.abi3.so`` beside the source. The pure source stays the
 reference, and the fallback where the compiled module cannot be used
-(``dmservo_fmu_common.compiled``). Appended to the compiled copy of the source: ``SOURCE_SHA256``
+(``fmus.common.compiled``). Appended to the compiled copy of the source: ``SOURCE_SHA256``
 (the SHA-256 of the source's bytes, which the loader compares with the source beside the module)
 and ``BACKEND`` (what compiled it); beside the module goes ``_<name>_aot.sha256``, the library's
 own SHA-256, checked on a private copy before it is loaded (a truncated library, mapped as it is,
@@ -76,7 +76,7 @@ class AotModule:
     """One compiled twin: the pure source ``<package>/<name>.py`` with its ``<name>.pxd``, compiled into
     ``<package>/_<name>_aot.abi3.so``."""
 
-    package: str  # import name (dmservo_plant)
+    package: str  # import name (fmus.plant)
     folder: str  # its folder in the checkout (fmus/plant)
     name: str  # the source's module name (kernel)
 
@@ -96,10 +96,10 @@ class AotModule:
 
 
 MODULES: tuple[AotModule, ...] = (
-    AotModule("dmservo_fmu_common", "fmus/common", "values"),
-    AotModule("dmservo_plant", "fmus/plant", "kernel"),
-    AotModule("dmservo_controller", "fmus/controller", "law"),
-    AotModule("dmservo_scenario", "fmus/scenario", "signals"),
+    AotModule("fmus.common", "fmus/common", "values"),
+    AotModule("fmus.plant", "fmus/plant", "kernel"),
+    AotModule("fmus.controller", "fmus/controller", "law"),
+    AotModule("fmus.scenario", "fmus/scenario", "signals"),
 )
 BY_NAME = {f"{m.package}.{m.name}": m for m in MODULES}
 
@@ -215,7 +215,7 @@ def _package_dir(package: str) -> Path:
 
 
 def _native_dir() -> Path:
-    return _package_dir("dmservo_fmu_common") / "native"
+    return _package_dir("fmus.common") / "native"
 
 
 def _verified(target: Path) -> bool:
@@ -238,8 +238,8 @@ def cache_key(module: AotModule) -> str:
 def compile_module(module: AotModule, build_dir: Path) -> Path:
     """The library of ``module`` for the installed sources (compiled now unless an identical build is
     cached). Raises :class:`AotBuildError` naming what is missing or the compiler's own message."""
-    from dmservo_fmu_common import cachedir
-    from dmservo_fmu_common.atomic import replace_bytes
+    from fmus.common import cachedir
+    from fmus.common.atomic import replace_bytes
 
     package_dir, native_dir = _package_dir(module.package), _native_dir()
     files = inputs(module, package_dir, native_dir)
@@ -266,7 +266,7 @@ def resources(packages: tuple[str, ...]):
     """The ``compiled`` callable of an FMU target (``dmservo/build/targets.py``): for the modules of
     ``packages``, ``{path under resources/: file}`` of each library and of its record."""
     def made(build_dir: Path) -> dict[str, Path]:
-        from dmservo_fmu_common.atomic import replace_bytes
+        from fmus.common.atomic import replace_bytes
 
         out: dict[str, Path] = {}
         for module in MODULES:
@@ -282,8 +282,9 @@ def resources(packages: tuple[str, ...]):
                 current = None
             if current != text:
                 replace_bytes(record, text.encode())
-            out[f"{module.package}/{module.file_name}"] = library
-            out[f"{module.package}/{module.record_name}"] = record
+            folder = module.package.replace(".", "/")
+            out[f"{folder}/{module.file_name}"] = library
+            out[f"{folder}/{module.record_name}"] = record
         return out
 
     return made

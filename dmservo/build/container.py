@@ -47,8 +47,8 @@ def _literal(type_: str, value) -> str:
 
 def container_description(ssd: Path) -> tuple[str, dict[str, Path], float, tuple[float | None, float | None]]:
     """(CSV text, {FMU file name: path}, internal step, (start, stop)) of the system in ``ssd``."""
-    from dmservo_orchestrator.errors import SystemStructureError, errors_of
-    from dmservo_orchestrator.structure import read_system_structure
+    from orchestrator.errors import SystemStructureError, errors_of
+    from orchestrator.structure import read_system_structure
 
     structure, problems = read_system_structure(ssd)
     if structure is None or errors_of(problems):
@@ -129,7 +129,7 @@ def build_container(ssp: Path | str, out: Path | str, *, sequential: bool = Fals
     component order, not the project master's variant); the default is its parallel (Jacobi) mode.
     Raises RuntimeError with fmucontainer's messages when it fails or skips a line.
     """
-    from dmservo_orchestrator.archive import unpacked_ssp
+    from orchestrator.archive import unpacked_ssp
 
     out = Path(out)
     model = re.sub(r"\W", "_", out.stem)

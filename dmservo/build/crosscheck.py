@@ -88,8 +88,8 @@ def _plant_inputs(case: CrossCheckCase) -> np.ndarray:
 
 def _sine_scenario():
     """The paper's tracking scenario (Figs. 5-8) as the systems set it (``ssp/catalogue.py``)."""
-    from dmservo_scenario.signals import ScenarioParameters
-    from dmservo_ssp.catalogue import SCENARIOS
+    from fmus.scenario.signals import ScenarioParameters
+    from ssp.catalogue import SCENARIOS
 
     return ScenarioParameters.from_variables(SCENARIOS["sine"])
 
@@ -97,7 +97,7 @@ def _sine_scenario():
 def _controller_inputs(case: CrossCheckCase) -> np.ndarray:
     # The paper's reference and a load angle that follows it 30 ms late with 5 % less amplitude:
     # open loop, so that the RLS estimator, the golden-section and the integral parts all move.
-    from dmservo_scenario.signals import reference
+    from fmus.scenario.signals import reference
 
     sine = _sine_scenario()
     return _sampled(case, {"theta_ref": lambda t: reference(t, sine),
@@ -105,13 +105,13 @@ def _controller_inputs(case: CrossCheckCase) -> np.ndarray:
 
 
 def _bias() -> float:
-    from dmservo_plant.model import PlantParameters
+    from fmus.plant.model import PlantParameters
 
     return PlantParameters().w
 
 
 def _controller_defaults() -> str:
-    from dmservo_controller.law import AcacParameters
+    from fmus.controller.law import AcacParameters
 
     c = AcacParameters()
     return f"{'FACAC' if c.feedforward else 'ACAC'}, Ts = {1e3 * c.Ts:g} ms, u_max = {c.u_max:g} V"

@@ -4,7 +4,7 @@ pythonfmu 0.7.0 alone cannot produce the FMUs this project promises, so every bu
 post-processed here (see ``fmus/common/README.md`` for the reasons, measured):
 
 * units, min/max: pythonfmu writes neither; they come from the slave's ``VARIABLES`` spec and
-  the ``UnitDefinitions`` table in :mod:`dmservo_fmu_common.units`;
+  the ``UnitDefinitions`` table in :mod:`fmus.common.units`;
 * a stable GUID and no generation date, so the same sources give the same modelDescription
   (and the same archive bytes: entries sorted, fixed timestamps);
 * the native FMI wrapper of this project replaces pythonfmu's binary, which turns every Python
@@ -33,8 +33,8 @@ from pathlib import Path
 from typing import Callable
 from xml.etree import ElementTree as ET
 
-from dmservo_fmu_common.spec import Var, by_name
-from dmservo_fmu_common.units import UNITS
+from fmus.common.spec import Var, by_name
+from fmus.common.units import UNITS
 
 from dmservo.fileio import write_atomic
 
@@ -132,16 +132,20 @@ def build_fmu(target: FmuTarget, out_dir: Path, native: NativeBinaries | None, w
         script = stage / f"{target.model_identifier}.py"
         shutil.copy2(target.script, script)
         project_files = []
-        for import_name, src in target.packages.items():
-            _copy_package(src, stage / import_name)
-            project_files.append(stage / import_name)
+        for import_name, src in target.packages.items():  # fmus.plant into resources/fmus/plant
+            parts = import_name.split(".")
+            _copy_package(src, stage.joinpath(*parts))
+            for depth in range(1, len(parts)):  # the enclosing packages' __init__.py (fmus/__init__.py)
+                shutil.copyfile(src.parents[depth - 1] / "__init__.py", stage.joinpath(*parts[:depth], "__init__.py"))
+            if stage / parts[0] not in project_files:
+                project_files.append(stage / parts[0])
         if target.compiled is not None:
             try:
                 made = target.compiled(Path(work_dir or out_dir.parent))
             except RuntimeError as exc:  # KernelBuildError: names what is missing
                 raise BuildError(f"{target.model_identifier}: {exc}") from exc
             for rel, path in made.items():
-                if rel.split("/")[0] not in target.packages:
+                if not any(rel.startswith(name.replace(".", "/") + "/") for name in target.packages):
                     raise BuildError(f"{target.model_identifier}: compiled file {rel} is outside its packages")
                 shutil.copyfile(path, stage / rel)
         # pythonfmu's builder imports the script from the stage with the stage put on sys.path;
@@ -232,7 +236,7 @@ def _annotate_model_description(md: ET.Element, spec: tuple[Var, ...], descripti
         typed = sv[0]
         if var.type == "Real":
             if var.unit not in UNITS:
-                raise BuildError(f"{var.name}: unit {var.unit!r} is not defined in dmservo_fmu_common.units")
+                raise BuildError(f"{var.name}: unit {var.unit!r} is not defined in fmus.common.units")
             typed.set("unit", var.unit)
             used_units.add(var.unit)
         if var.type in ("Real", "Integer"):

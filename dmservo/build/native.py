@@ -15,7 +15,7 @@ the top of the C files):
 The wrapper embeds its Python half, ``slave_loader.py`` (how each FMU's code is imported into a
 private package, ``fmus/common/README.md``), as a byte array in a generated ``slave_loader.h``.
 
-The C sources are package data of ``dmservo_fmu_common`` (``native/*.c``), so that ``dmservo
+The C sources are package data of ``fmus.common`` (``native/*.c``), so that ``dmservo
 build`` works from a wheel as from a checkout.
 
 Usage::
@@ -36,12 +36,12 @@ import sysconfig
 import tempfile
 from pathlib import Path
 
-import dmservo_fmu_common
-from dmservo_fmu_common.atomic import replacing
+import fmus.common
+from fmus.common.atomic import replacing
 
 from dmservo.fileio import write_atomic
 
-NATIVE_DIR = Path(dmservo_fmu_common.__file__).resolve().parent / "native"
+NATIVE_DIR = Path(fmus.common.__file__).resolve().parent / "native"
 SOURCE = NATIVE_DIR / "fmi2_python.c"
 LOADER_SOURCE = NATIVE_DIR / "fmi2_loader.c"
 #: the Python half of the wrapper (how it imports the FMU's code), compiled into it as a C string

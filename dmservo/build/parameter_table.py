@@ -9,8 +9,8 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from dmservo_ssp.catalogue import MODELS, SYSTEMS
-from dmservo_ssp.generate import fmu_variables
+from ssp.catalogue import MODELS, SYSTEMS
+from ssp.generate import fmu_variables
 
 #: the file in a checkout (docs/ is not installed with the package)
 DEFAULT_PATH = Path(__file__).resolve().parents[2] / "docs" / "parameters.md"

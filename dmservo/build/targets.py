@@ -3,10 +3,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import dmservo_controller
-import dmservo_fmu_common
-import dmservo_plant
-import dmservo_scenario
+import fmus.controller
+import fmus.common
+import fmus.plant
+import fmus.scenario
 
 from dmservo.build.aot import resources as compiled_modules
 from dmservo.build.fmu import FmuTarget
@@ -18,30 +18,30 @@ def _folder(package) -> Path:
     return Path(package.__file__).resolve().parent
 
 
-PLANT, SCENARIO, CONTROLLER, COMMON = map(_folder, (dmservo_plant, dmservo_scenario, dmservo_controller,
-                                                     dmservo_fmu_common))
+PLANT, SCENARIO, CONTROLLER, COMMON = map(_folder, (fmus.plant, fmus.scenario, fmus.controller,
+                                                     fmus.common))
 
 TARGETS: tuple[FmuTarget, ...] = (
     FmuTarget(
         "DualMotorPlant",
         PLANT / "DualMotorPlant.py",
-        {"dmservo_plant": PLANT, "dmservo_fmu_common": COMMON},
+        {"fmus.plant": PLANT, "fmus.common": COMMON},
         "Dual-motor driving servo with backlash, Stribeck friction and bias torque (paper eqs. 1-4, Table 1)",
-        # resources/dmservo_plant/_kernel_aot.abi3.so, resources/dmservo_fmu_common/_values_aot.abi3.so
-        compiled=compiled_modules(("dmservo_plant", "dmservo_fmu_common")),
+        # resources/fmus/plant/_kernel_aot.abi3.so, resources/fmus/common/_values_aot.abi3.so
+        compiled=compiled_modules(("fmus.plant", "fmus.common")),
     ),
     FmuTarget(
         "ServoScenario",
         SCENARIO / "ServoScenario.py",
-        {"dmservo_scenario": SCENARIO, "dmservo_fmu_common": COMMON},
+        {"fmus.scenario": SCENARIO, "fmus.common": COMMON},
         "Reference (step or sum of sines) and load disturbance step of the paper's scenarios (section 4)",
-        compiled=compiled_modules(("dmservo_scenario", "dmservo_fmu_common")),
+        compiled=compiled_modules(("fmus.scenario", "fmus.common")),
     ),
     FmuTarget(
         "AcacController",
         CONTROLLER / "AcacController.py",
-        {"dmservo_controller": CONTROLLER, "dmservo_fmu_common": COMMON},
+        {"fmus.controller": CONTROLLER, "fmus.common": COMMON},
         "All-coefficient adaptive control ACAC/FACAC (paper eqs. 13-17), sampled at Ts with zero-order hold",
-        compiled=compiled_modules(("dmservo_controller", "dmservo_fmu_common")),
+        compiled=compiled_modules(("fmus.controller", "fmus.common")),
     ),
 )

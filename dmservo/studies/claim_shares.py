@@ -30,7 +30,7 @@ import numpy as np
 from dmservo.studies.metrics import UNITS
 from dmservo.studies.verdict import DIGITS
 from dmservo.studies.verdict import verdict as _verdict
-from dmservo_ssp.catalogue import SYSTEMS
+from ssp.catalogue import SYSTEMS
 
 #: (claim, scenario, metric column, description); the value is |column| for signed errors
 CLAIMS = (

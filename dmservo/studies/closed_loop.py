@@ -15,7 +15,7 @@ The components are set up from the catalogue system's parameter values and the o
 FMU variable name, through the same functions the FMUs use (``ScenarioParameters.from_variables``,
 ``AcacParameters.from_variables``, ``PlantSetup.from_variables``), so a value cannot be read here
 differently from the FMU.  The models run compiled ahead of time, the modules the FMUs ship
-(``dmservo_fmu_common.compiled``), or, with ``pure=True``, as their pure-Python sources (the
+(``fmus.common.compiled``), or, with ``pure=True``, as their pure-Python sources (the
 reference).  Used to show that the FMU layer adds nothing (``dmservo paper``) and by the studies
 with many quick runs (``dmservo.studies.ts_study``).
 """
@@ -26,13 +26,13 @@ from typing import Any, Mapping, Union
 
 import numpy as np
 
-from dmservo_controller.law import AcacParameters
-from dmservo_fmu_common.compiled import load
-from dmservo_plant.integrator import IntegrationError, PlantSetup
-from dmservo_plant.model import THM, W1, W2
-from dmservo_scenario.signals import ScenarioParameters
-from dmservo_ssp.catalogue import System
-from dmservo_ssp.catalogue import system as catalogue_system
+from fmus.common.compiled import load
+from fmus.controller.law import AcacParameters
+from fmus.plant.integrator import IntegrationError, PlantSetup
+from fmus.plant.model import THM, W1, W2
+from fmus.scenario.signals import ScenarioParameters
+from ssp.catalogue import System
+from ssp.catalogue import system as catalogue_system
 
 COUPLINGS = ("gauss-seidel", "jacobi")
 
@@ -108,9 +108,9 @@ def run(system: Union[str, System], *, scenario: Values | None = None, controlle
     jacobi = coupling == "jacobi"
     limit = math.inf if divergence is None else float(divergence)
 
-    plant_int = setup.integrator(0.0, kernel=load("dmservo_plant.kernel", pure).module)
-    law = load("dmservo_controller.law", pure).module.AcacLaw(cp)
-    signals = load("dmservo_scenario.signals", pure).module.Signals(sp)
+    plant_int = setup.integrator(0.0, kernel=load("fmus.plant.kernel", pure).module)
+    law = load("fmus.controller.law", pure).module.AcacLaw(cp)
+    signals = load("fmus.scenario.signals", pure).module.Signals(sp)
     reference, disturbance, state = signals.reference, signals.disturbance, plant_int.state
     n_points = n_steps + 1
     time = np.arange(n_points) * h

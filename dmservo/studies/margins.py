@@ -28,7 +28,7 @@ from typing import Mapping, Sequence
 
 from dmservo.studies import closed_loop
 from dmservo.studies.metrics import limit_cycle
-from dmservo_ssp import catalogue
+from ssp import catalogue
 
 #: the unknowns: name -> (component, FMU variable); each is scaled by a factor on its nominal value
 UNKNOWNS: Mapping[str, tuple[str, str]] = {"w": ("plant", "w"), "J_m": ("plant", "J_m"),
@@ -55,8 +55,8 @@ class FreeChoices:
 
     def nominal(self, unknown: str) -> float:
         """The nominal value of an unknown under these choices."""
-        from dmservo_controller.law import AcacParameters
-        from dmservo_plant.model import PlantParameters
+        from fmus.controller.law import AcacParameters
+        from fmus.plant.model import PlantParameters
 
         component, name = UNKNOWNS[unknown]
         over = self.plant if component == "plant" else self.controller

@@ -389,7 +389,7 @@ def scenario_metrics(scenario, run) -> dict[str, float]:
     ``run`` holds arrays ``time`` (s), ``theta_m``, ``e`` (rad) and ``u`` (V); with the
     controller's ``saturated`` flag and ``theta_ref`` too, the limit-cycle detector's values
     (:func:`limit_cycle`) are added, and for the sines ``max_error_startup`` (:func:`startup_error`)."""
-    from dmservo_scenario.signals import SINES, STEP, ScenarioParameters
+    from fmus.scenario.signals import SINES, STEP, ScenarioParameters
 
     d = ScenarioParameters()
     kind = scenario.get("reference")
@@ -443,7 +443,7 @@ def system_metrics(run, scenario=None) -> dict[str, float]:
     defaults, under the parameters ``run`` recorded (``run["parameters"]["scenario"]``, as
     ``dmservo paper`` keeps them), under ``scenario``), and how the backlash and friction acted
     when ``run`` holds the plant's :data:`GEAR_SIGNALS`."""
-    from dmservo_scenario.signals import ScenarioParameters
+    from fmus.scenario.signals import ScenarioParameters
 
     d = ScenarioParameters()
     values = {"reference": d.reference, "theta_0": d.theta_0, "step_amplitude": d.step_amplitude,

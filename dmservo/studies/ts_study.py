@@ -2,7 +2,7 @@
 
 Run ``dmservo ts-study`` (about a minute) to print the table that the controller's
 README (``fmus/controller/README.md``) records; ``--help`` for options.  Each run is a system of
-the catalogue (``dmservo_ssp.catalogue``: the paper's step and sine scenarios, ACAC or FACAC,
+the catalogue (``ssp.catalogue``: the paper's step and sine scenarios, ACAC or FACAC,
 in the plant regime of ``--regime``) through the in-process loop (:func:`dmservo.studies.closed_loop.run`),
 with the controller's parameters of :func:`parameters_for` at the period under study, and its
 metrics are those of :mod:`dmservo.studies.metrics` (the settling time, for one, is the time from which
@@ -20,11 +20,11 @@ import numpy as np
 
 from dmservo.studies import closed_loop
 from dmservo.studies.metrics import step_metrics, tracking_metrics
-from dmservo_controller.law import RLS_GUARD_NONE, RLS_GUARD_TRACE, RLS_GUARDS, AcacParameters
-from dmservo_plant.integrator import PlantSetup
-from dmservo_plant.model import REGIMES, THM, PlantParameters
-from dmservo_scenario.signals import SINES, STEP, ScenarioParameters
-from dmservo_ssp.catalogue import CONTROLLERS, SCENARIOS, variant
+from fmus.controller.law import RLS_GUARD_NONE, RLS_GUARD_TRACE, RLS_GUARDS, AcacParameters
+from fmus.plant.integrator import PlantSetup
+from fmus.plant.model import REGIMES, THM, PlantParameters
+from fmus.scenario.signals import SINES, STEP, ScenarioParameters
+from ssp.catalogue import CONTROLLERS, SCENARIOS, variant
 
 #: |theta_m| beyond this (rad) counts as divergence and stops the run
 DIVERGED_RAD = 100.0

@@ -1,1 +1,1 @@
-"""dmservo_fmu_common: the FMI glue shared by the project's pythonfmu slaves (spec, units, base slave)."""
+"""fmus.common: the FMI glue shared by the project's pythonfmu slaves (spec, units, base slave)."""

@@ -2,9 +2,9 @@
 
 The one primitive behind every file the project writes that a reader, a failed run or another
 process writing the same name must never see half of: the models compiled ahead of time
-(``dmservo/build/aot.py``), the master's C helper (``dmservo_orchestrator.accel``), the compiled FMU
+(``dmservo/build/aot.py``), the master's C helper (``orchestrator.accel``), the compiled FMU
 binaries, the sweep's part files, and, through
-``dmservo_orchestrator.fileio.AtomicOutput`` (which adds the checks a user's destination needs:
+``orchestrator.fileio.AtomicOutput`` (which adds the checks a user's destination needs:
 devices and FIFOs written through, folders refused, permission bits kept), every result file.
 
 * The temporary file is ``.<name>.<8 hex digits>.partial`` in the destination's folder: the
@@ -17,7 +17,7 @@ devices and FIFOs written through, folders refused, permission bits kept), every
 * The caller, or a program it runs (a compiler's ``-o``), fills it; :func:`replacing` renames it
   onto the destination only when that succeeded, and removes it otherwise.
 
-This module ships inside the FMUs (``dmservo_plant`` uses it): standard library only.
+This module ships inside the FMUs (``fmus.plant`` uses it): standard library only.
 """
 from __future__ import annotations
 

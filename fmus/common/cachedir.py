@@ -1,8 +1,8 @@
 """Private folders for what dmservo caches on disk, trusted before anything is loaded from them.
 
 Caches hold code that is later run: the private copies the compiled models are loaded from
-(``dmservo_fmu_common.compiled``), the models ``dmservo build`` compiled ahead of time and puts
-into the FMUs (``dmservo/build/aot.py``) and the master's C helper (``dmservo_orchestrator.accel``),
+(``fmus.common.compiled``), the models ``dmservo build`` compiled ahead of time and puts
+into the FMUs (``dmservo/build/aot.py``) and the master's C helper (``orchestrator.accel``),
 all shared libraries.  Anyone who can write into such a folder can make this user run their code.  The candidates, first
 choice first (:func:`cache_roots`):
 
@@ -28,14 +28,14 @@ folder they point to is then held to the same rules.  The temporary-folder root 
 resolved: a link planted at that name is refused.
 
 What is refused for trust (another owner, writable by others, a link) is logged at warning level
-(``dmservo_fmu_common.cachedir``); a folder that merely cannot be created (no write permission)
+(``fmus.common.cachedir``); a folder that merely cannot be created (no write permission)
 at debug level, and the next candidate is tried.  When none is usable, :func:`cache_folder`
 returns None and its caller says at warning level what it does instead.  The callers also check
 what they load: a compiled model is loaded only from a private copy of bytes whose SHA-256 its
 build recorded (never a file found in the folder), the build's compiled models and the C helper
 only if their SHA-256 matches the one recorded when they were compiled.
 
-This module ships inside the FMUs (``dmservo_fmu_common.compiled`` uses it) and is imported by the master too:
+This module ships inside the FMUs (``fmus.common.compiled`` uses it) and is imported by the master too:
 standard library only.
 """
 from __future__ import annotations
@@ -46,7 +46,7 @@ import stat
 import tempfile
 from pathlib import Path
 
-LOG = logging.getLogger("dmservo_fmu_common.cachedir")
+LOG = logging.getLogger("fmus.common.cachedir")
 #: group and others may not write a cache folder
 _FOREIGN_WRITE = stat.S_IWGRP | stat.S_IWOTH
 

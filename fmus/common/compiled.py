@@ -1,7 +1,7 @@
 """Loads a model module compiled ahead of time, verified, or its pure-Python source: the one switch.
 
-Each FMU's model source (``dmservo_plant.kernel``, ``dmservo_controller.law``,
-``dmservo_scenario.signals``) and the value store (``dmservo_fmu_common.values``) has a compiled
+Each FMU's model source (``fmus.plant.kernel``, ``fmus.controller.law``,
+``fmus.scenario.signals``) and the value store (``fmus.common.values``) has a compiled
 twin beside it, ``_<name>_aot.abi3.so``, made from exactly that source by ``dmservo build`` (in
 the FMU) or ``pip install`` (in a checkout; ``dmservo/build/aot.py``). :func:`load` takes the twin only
 if it is the library its build recorded (``_<name>_aot.sha256``: checked on a private copy of its
@@ -11,7 +11,7 @@ otherwise the source itself runs, the reference, and :attr:`Twin.problem` says w
 :func:`fmu_modules` decides for an FMU's modules together (compiled all, or none) and words the
 warning the FMU logs at fmi2Warning.
 
-In-process a fallback is logged at warning level (``dmservo_fmu_common.compiled``).
+In-process a fallback is logged at warning level (``fmus.common.compiled``).
 ``DMSERVO_PURE_PYTHON=1`` runs every model as its pure-Python source, in the FMUs and in-process:
 the one switch of the FMUs' code path (``README.md``, "Switches").
 
@@ -40,11 +40,11 @@ from . import cachedir
 #: a compiled twin's file: _<name>_aot + SUFFIX (dmservo/build/aot.py makes it)
 SUFFIX = ".abi3.so"
 #: the private package of the FMU this module runs in ("" in a checkout): _dmservo_fmu_<digest>.
-_ROOT = __package__.rpartition(".")[0] + "." if __package__ and "." in __package__ else ""
+_ROOT = (__package__ or "fmus.common").removesuffix("fmus.common")
 #: the pure source's slowdown against the compiled module, per 10 ms step of the plant
 #: (docs/plant-kernel.md: 514 against 15 us through PlantIntegrator)
 PYTHON_SLOWDOWN = 35
-LOG = logging.getLogger("dmservo_fmu_common.compiled")
+LOG = logging.getLogger("fmus.common.compiled")
 
 
 def pure_python_forced() -> bool:
@@ -58,7 +58,7 @@ class Twin:
     ``compiled``, ``origin`` (the file it came from) and, when the source runs, ``problem``: why
     (None where nothing was there to use: a checkout without a build, or the switch)."""
 
-    name: str  # dmservo_plant.kernel
+    name: str  # fmus.plant.kernel
     module: object
     compiled: bool
     origin: Path
@@ -153,7 +153,7 @@ _FILES: dict[str, _Files] = {}
 
 
 def load(name: str, pure: bool = False) -> Twin:
-    """The module to run for the model source ``name`` (``dmservo_plant.kernel``): its compiled twin
+    """The module to run for the model source ``name`` (``fmus.plant.kernel``): its compiled twin
     when it is valid, else the source; ``pure=True`` (or ``DMSERVO_PURE_PYTHON``) the source."""
     pure = pure or pure_python_forced()
     key = (name, pure)
@@ -168,7 +168,7 @@ def load(name: str, pure: bool = False) -> Twin:
             files = _FILES[name]
             if files.library is None:
                 # the FMU must have it; a checkout has it after pip install -e . (or python -m dmservo.build.aot)
-                in_fmu = (folder.parent / "slavemodule.txt").is_file()
+                in_fmu = (folder.parents[1] / "slavemodule.txt").is_file()  # resources/fmus/plant
                 twin = Twin(name, source_module, False, twin.origin,
                             f"{files.file_name} is missing beside {model}.py"
                             + (": rebuild the FMU (dmservo build)" if in_fmu else
@@ -225,8 +225,8 @@ def fmu_modules(who: str, names: tuple[str, ...]) -> FmuModules:
 
 
 def describe() -> list[str]:
-    """Which module runs for each model source, and from where (``python -m dmservo_fmu_common.compiled``)."""
-    names = ("dmservo_fmu_common.values", "dmservo_plant.kernel", "dmservo_controller.law", "dmservo_scenario.signals")
+    """Which module runs for each model source, and from where (``python -m fmus.common.compiled``)."""
+    names = ("fmus.common.values", "fmus.plant.kernel", "fmus.controller.law", "fmus.scenario.signals")
     lines = []
     for name in names:
         t = load(name)

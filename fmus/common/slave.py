@@ -1,13 +1,13 @@
 """The FMI glue shared by this project's pythonfmu slaves: registration, checking, state.
 
-A slave class declares ``VARIABLES`` (a tuple of :class:`~dmservo_fmu_common.spec.Var`) and
+A slave class declares ``VARIABLES`` (a tuple of :class:`~fmus.common.spec.Var`) and
 implements three hooks: :meth:`SpecSlave.initialize` (after initialization mode, parameters
 final), :meth:`SpecSlave.step` (one communication step) and
 :meth:`SpecSlave.save_internal`/:meth:`SpecSlave.load_internal` (everything that is not an FMI
 variable: solver state, counters, covariance).  Everything else, the FMI state machine
 checks, value checks and FMU state, is done here once.
 
-Every variable with a stored value lives in a :class:`~dmservo_fmu_common.values.Values` store
+Every variable with a stored value lives in a :class:`~fmus.common.values.Values` store
 by value reference (the attributes of those names are properties on it): compiled, the native
 wrapper gets, sets and steps on it without the interpreter (``README.md``, "The hot path").
 
@@ -98,7 +98,7 @@ class SpecSlave(Fmi2Slave):
         first = len(self.vars)
         if first != 0:
             raise TypeError(f"{type(self).__name__}: {first} variables were registered before the spec's")
-        values = self.MODULES["dmservo_fmu_common.values"] if self.MODULES is not None else _pure_values
+        values = self.MODULES["fmus.common.values"] if self.MODULES is not None else _pure_values
         self._values = values.Values(
             [_KINDS[v.type] if _stored(v) else _pure_values.NONE for v in self.VARIABLES],
             [_open_range(v)[0] if v.type == "Real" and v.causality == "input" else math.nan for v in self.VARIABLES],

@@ -1,6 +1,6 @@
 """The values of an FMU's variables by value reference: one store for its Python code and its compiled step.
 
-:class:`~dmservo_fmu_common.slave.SpecSlave` keeps every variable with a stored value here (its
+:class:`~fmus.common.slave.SpecSlave` keeps every variable with a stored value here (its
 attributes of those names are properties that read and write this store), and the FMU's model
 writes its outputs here when it steps. Compiled ahead of time (``values.pxd``, ``dmservo/build/aot.py``)
 the store is C memory, published to the native wrapper as ``dmservo_fast.h``'s struct in

@@ -1,6 +1,6 @@
-"""AcacController: the ACAC / FACAC law of ``dmservo_controller.law`` as an FMI 2.0 co-simulation slave.
+"""AcacController: the ACAC / FACAC law of ``fmus.controller.law`` as an FMI 2.0 co-simulation slave.
 
-Thin glue: the law is in :mod:`dmservo_controller.law`.  Sampling (README.md, "Sampling"):
+Thin glue: the law is in :mod:`fmus.controller.law`.  Sampling (README.md, "Sampling"):
 
 * the sample period ``Ts`` is fixed; a communication step must be Ts/N for an integer N >= 1
   (relative tolerance 1e-9), and may not straddle a sample instant;
@@ -13,7 +13,7 @@ Thin glue: the law is in :mod:`dmservo_controller.law`.  Sampling (README.md, "S
 from __future__ import annotations
 
 # first, before anything imports them: a missing package is named with the command that installs it
-from dmservo_fmu_common.requirements import require
+from fmus.common.requirements import require
 
 require("AcacController", "pythonfmu")
 
@@ -22,11 +22,11 @@ from typing import Any
 
 from pythonfmu.enums import Fmi2Status
 
-from dmservo_controller import law as _law_source
-from dmservo_controller.law import OUTPUT_NAMES, POSITION_DEN_MAX, RLS_GUARDS, AcacParameters
-from dmservo_fmu_common.compiled import fmu_modules
-from dmservo_fmu_common.slave import FmuInputError, SpecSlave
-from dmservo_fmu_common.spec import Var, parameter, quoted, real
+from fmus.common.compiled import fmu_modules
+from fmus.common.slave import FmuInputError, SpecSlave
+from fmus.common.spec import Var, parameter, quoted, real
+from fmus.controller import law as _law_source
+from fmus.controller.law import OUTPUT_NAMES, POSITION_DEN_MAX, RLS_GUARDS, AcacParameters
 
 _D = AcacParameters()
 
@@ -116,7 +116,7 @@ class AcacController(SpecSlave):
 
     VARIABLES = VARIABLES
     #: the law compiled ahead of time with the value store, or both as their sources
-    MODULES = fmu_modules("AcacController", ("dmservo_fmu_common.values", "dmservo_controller.law"))
+    MODULES = fmu_modules("AcacController", ("fmus.common.values", "fmus.controller.law"))
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(**kwargs)
@@ -134,7 +134,7 @@ class AcacController(SpecSlave):
 
     def _new_sampler(self, law) -> None:
         """The sample clock at the start of a sample period, on this slave's values."""
-        self._sampler = self.MODULES["dmservo_controller.law"].Sampler(law, float(self.Ts), float(self.start_time))
+        self._sampler = self.MODULES["fmus.controller.law"].Sampler(law, float(self.Ts), float(self.start_time))
         self._sampler.bind(self._values, _INPUT_VRS, _OUTPUT_VRS)
 
     # -- parameters -------------------------------------------------------------------------------
@@ -149,7 +149,7 @@ class AcacController(SpecSlave):
             self._law.p = self._parameters()
 
     def initialize(self, start_time: float) -> None:
-        self._new_sampler(self.MODULES["dmservo_controller.law"].AcacLaw(self._parameters()))
+        self._new_sampler(self.MODULES["fmus.controller.law"].AcacLaw(self._parameters()))
         self.n_samples = 0
 
     # -- stepping ---------------------------------------------------------------------------------
@@ -216,7 +216,7 @@ class AcacController(SpecSlave):
             self._sampler = None
             self._values.detach()
             return
-        law = self.MODULES["dmservo_controller.law"].AcacLaw(self._parameters())
+        law = self.MODULES["fmus.controller.law"].AcacLaw(self._parameters())
         law.load(internal["law"])
         self._new_sampler(law)
         self._sampler.num, self._sampler.den = num, den

@@ -1,4 +1,4 @@
-"""dmservo_controller: the all-coefficient adaptive controller (ACAC/FACAC) of the paper.
+"""fmus.controller: the all-coefficient adaptive controller (ACAC/FACAC) of the paper.
 
 ``law`` is the pure law (RLS with forgetting and projection, golden-section control (15),
 logical integral (16), feedforward (17), saturation with anti-windup); ``AcacController`` is

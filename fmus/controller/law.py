@@ -30,7 +30,7 @@ Everything the law holds is plain floats, ints and bools (:meth:`AcacLaw.save` /
 (:meth:`AcacLaw.sample`) is a few hundred float operations on scalars and flat arrays, written in
 the subset of Python that compiles to C: ``dmservo/build/aot.py`` compiles this very file ahead of time
 with Cython (the C types are in ``law.pxd``), for the controller FMU and for in-process use, and
-:mod:`dmservo_fmu_common.compiled` picks the compiled module or this source (the reference and
+:mod:`fmus.common.compiled` picks the compiled module or this source (the reference and
 the fallback).  Compiled, :class:`Sampler` is the FMU's ``fmi2DoStep``, called by the native
 wrapper without the interpreter.
 """
@@ -618,7 +618,7 @@ class Sampler:
         return n
 
     def bind(self, values, inputs, outputs):
-        """Step on an FMU's values (``dmservo_fmu_common.values.Values``): read theta_ref and theta_m at
+        """Step on an FMU's values (``fmus.common.values.Values``): read theta_ref and theta_m at
         the value references ``inputs``, write the outputs of :data:`OUTPUT_NAMES` at ``outputs``."""
         n_out = len(OUTPUT_NAMES)
         if len(inputs) != 2 or len(outputs) != n_out:

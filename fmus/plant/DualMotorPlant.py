@@ -5,7 +5,7 @@ Module name == class name == model identifier (the project's build convention).
 from __future__ import annotations
 
 # first, before anything imports them: a missing package is named with the command that installs it
-from dmservo_fmu_common.requirements import require
+from fmus.common.requirements import require
 
 require("DualMotorPlant", "pythonfmu")
 
@@ -13,12 +13,12 @@ import math
 
 from pythonfmu.enums import Fmi2Status
 
-from dmservo_fmu_common.compiled import fmu_modules
-from dmservo_fmu_common.slave import FmuInputError, SpecSlave
-from dmservo_fmu_common.spec import Var, parameter, real
-from dmservo_plant import kernel as _kernel_source
-from dmservo_plant.integrator import DEFAULT_TOLERANCES, IntegrationError, PlantIntegrator, PlantSetup
-from dmservo_plant.model import I1, I2, N_STATES, STATE_NAMES, TH1, TH2, THM, W1, W2, WM, PlantParameters, StartState
+from fmus.common.compiled import fmu_modules
+from fmus.common.slave import FmuInputError, SpecSlave
+from fmus.common.spec import Var, parameter, real
+from fmus.plant import kernel as _kernel_source
+from fmus.plant.integrator import DEFAULT_TOLERANCES, IntegrationError, PlantIntegrator, PlantSetup
+from fmus.plant.model import I1, I2, N_STATES, STATE_NAMES, TH1, TH2, THM, W1, W2, WM, PlantParameters, StartState
 
 _D = PlantParameters()
 _START = StartState()
@@ -106,7 +106,7 @@ class DualMotorPlant(SpecSlave):
 
     VARIABLES = PLANT_VARIABLES
     #: the kernel compiled ahead of time with the value store, or both as their sources
-    MODULES = fmu_modules("DualMotorPlant", ("dmservo_fmu_common.values", "dmservo_plant.kernel"))
+    MODULES = fmu_modules("DualMotorPlant", ("fmus.common.values", "fmus.plant.kernel"))
     description = "Dual-motor driving servo with backlash, Stribeck friction and bias torque"
     author = "dmservo"
     version = "0.1.0"
@@ -135,7 +135,7 @@ class DualMotorPlant(SpecSlave):
     def _new_integrator(self, start_time: float = 0.0) -> PlantIntegrator:
         """The integrator at the start state, its kernel's Plant bound to this slave's values: its
         fmu_step is the FMU's step, in the wrapper's compiled call and in :meth:`step` alike."""
-        integ = self._setup().integrator(start_time, kernel=self.MODULES["dmservo_plant.kernel"])
+        integ = self._setup().integrator(start_time, kernel=self.MODULES["fmus.plant.kernel"])
         integ.plant.bind(self._values, _INPUT_VRS, _OUTPUT_VRS)
         return integ
 

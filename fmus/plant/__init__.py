@@ -1,1 +1,1 @@
-"""dmservo_plant: the dual-motor servo plant (pure model, integrator, reference simulator, FMU)."""
+"""fmus.plant: the dual-motor servo plant (pure model, integrator, reference simulator, FMU)."""

@@ -5,15 +5,15 @@ communication step: steps are chosen by the local error estimate (rtol, atol), n
 communication step; a step that would pass a communication point is shortened to end on it,
 and the step size the error control proposed is kept for the next communication step.
 
-Events (gear contact and separation, stick and slip, see :mod:`dmservo_plant.model`) are
+Events (gear contact and separation, stick and slip, see :mod:`fmus.plant.model`) are
 detected at the end of each accepted step, located on the step's 4th-order continuous
 extension by the Illinois method to ``event_tol`` in time, and the integration restarts at the
 event in the new mode.  The Dormand-Prince tableau is the standard one (Hairer, Norsett,
 Wanner, Solving ODE I, 2nd ed., II.5), the dense output the one of scipy's RK45.
 
-The stepping loop itself is :func:`dmservo_plant.kernel.advance`, on the state of a
-:class:`dmservo_plant.kernel.Plant`: compiled ahead of time where the compiled module is valid
-(:mod:`dmservo_fmu_common.compiled`), else the source.  This class holds that state and turns the
+The stepping loop itself is :func:`fmus.plant.kernel.advance`, on the state of a
+:class:`fmus.plant.kernel.Plant`: compiled ahead of time where the compiled module is valid
+(:mod:`fmus.common.compiled`), else the source.  This class holds that state and turns the
 kernel's status codes into :class:`IntegrationError`.
 """
 from __future__ import annotations
@@ -21,7 +21,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field, fields
 from typing import Any, Mapping
 
-from dmservo_fmu_common.compiled import load as _load
+from fmus.common.compiled import load as _load
 
 from . import kernel as _source  # the layout and the limits, the same in the compiled module
 from .model import PlantParameters, StartState
@@ -33,7 +33,7 @@ SAFETY, MIN_FACTOR, MAX_FACTOR = _source.SAFETY, _source.MIN_FACTOR, _source.MAX
 
 def default_kernel():
     """The kernel module the integrators run by default: the compiled one when it is valid."""
-    return _load("dmservo_plant.kernel").module
+    return _load("fmus.plant.kernel").module
 
 
 @dataclass(frozen=True)
@@ -98,7 +98,7 @@ class PlantIntegrator:
     Its state (``t``, ``x``, ``modes``, ``h`` and the counters) lives in a ``kernel.Plant`` and is
     saved and restored as plain floats and ints by :meth:`save`/:meth:`load` for the FMU state.
     ``kernel`` selects the kernel module (default :func:`default_kernel`: compiled when it can be used; the
-    tests pass the source, ``dmservo_plant.kernel``, to compare).  The tolerances default to
+    tests pass the source, ``fmus.plant.kernel``, to compare).  The tolerances default to
     :data:`DEFAULT_TOLERANCES`, the FMU's.  The initial mode depends on the state only, not on the
     inputs.
     """

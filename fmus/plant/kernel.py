@@ -1,8 +1,8 @@
 """The plant's numerical kernel: the equations, the events, the Dormand-Prince integrator and the FMU's step.
 
-This file is the ONE implementation of the plant's equations.  :mod:`dmservo_plant.model`
+This file is the ONE implementation of the plant's equations.  :mod:`fmus.plant.model`
 documents the physics and wraps these functions for Python callers (the reference simulator,
-the tests), :mod:`dmservo_plant.integrator` drives a :class:`Plant` for the FMU and the in-process
+the tests), :mod:`fmus.plant.integrator` drives a :class:`Plant` for the FMU and the in-process
 loop.  Why each equation is written the way it is (damping only in contact, the stick model, the
 bias, the paper's typos) is explained in ``model.py`` and ``README.md``; the comments here only say
 what the code must keep for speed or for the compiler.
@@ -11,7 +11,7 @@ Written in the subset of Python that compiles to C: scalar floats and ints, and 
 containers indexed with integers (C arrays owned by a :class:`Plant` when compiled, plain lists
 as Python), no allocation in the hot path, no Python objects.  ``dmservo/build/aot.py`` compiles this
 very file ahead of time with Cython (pure-Python mode: the C types are in ``kernel.pxd``), for the
-plant FMU and for in-process use; :mod:`dmservo_fmu_common.compiled` picks the compiled module or
+plant FMU and for in-process use; :mod:`fmus.common.compiled` picks the compiled module or
 this source, the reference and the fallback.  In the compiled module the functions run without
 the interpreter: the native wrapper calls :meth:`Plant.fmu_step` for ``fmi2DoStep``.
 
@@ -703,7 +703,7 @@ class Plant:
 
     # -- the FMU ----------------------------------------------------------------------------------
     def bind(self, values, inputs, outputs):
-        """Step on an FMU's values (``dmservo_fmu_common.values.Values``): read u and T_d at the value
+        """Step on an FMU's values (``fmus.common.values.Values``): read u and T_d at the value
         references ``inputs``, write the states and tau_1, tau_2 at ``outputs`` (:data:`N_OUTPUTS`
         value references, the states in their order first)."""
         if len(inputs) != 2 or len(outputs) != N_OUTPUTS:

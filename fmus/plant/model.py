@@ -25,12 +25,12 @@ per motor (slip -1/+1 or stick 0) is held constant while integrating, and switch
 events (:func:`event_values`, :func:`switch_mode`).  Within a mode the right-hand side is
 smooth, so the integrators keep their order and their error estimates stay honest.
 
-Where the arithmetic is.  The equations are written once, in :mod:`dmservo_plant.kernel`, in
+Where the arithmetic is.  The equations are written once, in :mod:`fmus.plant.kernel`, in
 the subset of Python that compiles to C (flat float arrays, parameters packed in the order of
 ``kernel.PARAM_NAMES``).  This module is the documented physics and the Python face of that
 kernel: every function below explains a modelling decision and calls the kernel's source to
 compute it (the reference simulator and the tests run these).  The FMU's integrator
-(:mod:`dmservo_plant.integrator`) steps the kernel compiled ahead of time.
+(:mod:`fmus.plant.integrator`) steps the kernel compiled ahead of time.
 """
 from __future__ import annotations
 

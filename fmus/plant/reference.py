@@ -1,7 +1,7 @@
 """Reference simulator of the plant: scipy's solve_ivp with located mode-switching events.
 
-Independent of the FMU's integrator (:mod:`dmservo_plant.integrator`): it shares only the
-equations of :mod:`dmservo_plant.model` (whose arithmetic is the kernel's, compiled when numba
+Independent of the FMU's integrator (:mod:`fmus.plant.integrator`): it shares only the
+equations of :mod:`fmus.plant.model` (whose arithmetic is the kernel's, compiled when numba
 is available).  Inputs are held constant over given intervals, as a
 co-simulation master holds them over a communication step.
 """

@@ -7,16 +7,16 @@ values at the start time.  No inputs: the FMU is a pure function of time.
 from __future__ import annotations
 
 # first, before anything imports them: a missing package is named with the command that installs it
-from dmservo_fmu_common.requirements import require
+from fmus.common.requirements import require
 
 require("ServoScenario", "pythonfmu")
 
 from pythonfmu.enums import Fmi2Status
 
-from dmservo_fmu_common.compiled import fmu_modules
-from dmservo_fmu_common.slave import FmuInputError, SpecSlave
-from dmservo_fmu_common.spec import Var, parameter, real
-from dmservo_scenario.signals import REFERENCE_KINDS, ScenarioParameters
+from fmus.common.compiled import fmu_modules
+from fmus.common.slave import FmuInputError, SpecSlave
+from fmus.common.spec import Var, parameter, real
+from fmus.scenario.signals import REFERENCE_KINDS, ScenarioParameters
 
 _D = ScenarioParameters()
 _ANGLE = dict(min=-1e6, max=1e6)
@@ -63,13 +63,13 @@ class ServoScenario(SpecSlave):
     author = "dmservo"
     version = "0.1.0"
     #: the signals compiled ahead of time with the value store, or both as their sources
-    MODULES = fmu_modules("ServoScenario", ("dmservo_fmu_common.values", "dmservo_scenario.signals"))
+    MODULES = fmu_modules("ServoScenario", ("fmus.common.values", "fmus.scenario.signals"))
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
         # the signals of the parameters, publishing into this slave's values (the native wrapper
         # steps on them when they are compiled)
-        self._signals = self.MODULES["dmservo_scenario.signals"].Signals(_D)
+        self._signals = self.MODULES["fmus.scenario.signals"].Signals(_D)
         self._signals.bind(self._values, (_VR["theta_ref"], _VR["T_d"]))
         if self.MODULES.warning:  # a host that would silently run slower must hear it
             self.log(self.MODULES.warning, status=Fmi2Status.warning)

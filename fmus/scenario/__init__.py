@@ -1,1 +1,1 @@
-"""dmservo_scenario: the paper's reference and disturbance signals, and their FMU ServoScenario."""
+"""fmus.scenario: the paper's reference and disturbance signals, and their FMU ServoScenario."""

@@ -19,7 +19,7 @@ same communication point as a master that counts steps in integers.
 The signals are computed by :class:`Signals` on scalars, in the subset of Python that compiles to
 C: ``dmservo/build/aot.py`` compiles this very file ahead of time with Cython (the C types are in
 ``signals.pxd``), for the scenario FMU and for in-process use, and
-:mod:`dmservo_fmu_common.compiled` picks the compiled module or this source (the reference and the
+:mod:`fmus.common.compiled` picks the compiled module or this source (the reference and the
 fallback).  Compiled, :meth:`Signals.fmu_step` is the FMU's ``fmi2DoStep``, called by the native
 wrapper without the interpreter.
 """
@@ -206,7 +206,7 @@ class Signals:
         return self.level if reached(t, self.disturbance_time) else 0.0
 
     def bind(self, values, outputs):
-        """Publish into an FMU's values (``dmservo_fmu_common.values.Values``): theta_ref and T_d at the
+        """Publish into an FMU's values (``fmus.common.values.Values``): theta_ref and T_d at the
         value references ``outputs``."""
         if len(outputs) != 2:
             raise ValueError(f"Signals.bind: expected 2 outputs, got {len(outputs)}")

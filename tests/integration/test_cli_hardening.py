@@ -12,9 +12,9 @@ from pathlib import Path
 
 import pytest
 
-from dmservo_orchestrator import system_problems
-from dmservo_orchestrator.archive import safe_extract
-from dmservo_orchestrator.errors import errors_of
+from orchestrator import system_problems
+from orchestrator.archive import safe_extract
+from orchestrator.errors import errors_of
 
 pytestmark = pytest.mark.integration
 
@@ -150,7 +150,7 @@ def _peak_rss(*args: str) -> tuple[subprocess.CompletedProcess, int]:
 
 
 def test_a_padded_model_description_is_refused_with_bounded_memory(built_fmus, ssp_dir, tmp_path):
-    from dmservo_orchestrator.archive import MAX_XML_BYTES
+    from orchestrator.archive import MAX_XML_BYTES
 
     entries = entries_of(built_fmus["ServoScenario"])
     fmu = tmp_path / "ServoScenario.fmu"

@@ -17,7 +17,7 @@ SAME_CODE = 1e-9
 @pytest.mark.integration
 @pytest.mark.parametrize("coupling, algorithm", [("gauss-seidel", "gauss-seidel"), ("jacobi", "jacobi")])
 def test_the_loop_equals_the_co_simulation_of_the_built_ssp(built_fmus, coupling, algorithm):
-    from dmservo_orchestrator import simulate
+    from orchestrator import simulate
 
     ssp = next(iter(built_fmus.values())).parent.parent / "ssp" / "sine_facac.ssp"
     T = 6.0  # through the disturbance at 5 s

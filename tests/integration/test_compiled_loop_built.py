@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from test_compiled_loop import ALGORITHMS  # noqa: F401 (fixtures)
 
-from dmservo_orchestrator import compiled
+from orchestrator import compiled
 
 pytestmark = pytest.mark.skipif(compiled.load() is None, reason="no C compiler: the master steps in Python")
 
@@ -16,7 +16,7 @@ pytestmark = pytest.mark.skipif(compiled.load() is None, reason="no C compiler: 
 # -- the project's systems and the foreign-style C FMUs (built: the integration tier) ------------------
 @pytest.mark.parametrize("algorithm", ALGORITHMS)
 def test_the_projects_systems_are_stepped_alike_by_both_loops(built_fmus, algorithm):
-    from dmservo_orchestrator import simulate
+    from orchestrator import simulate
 
     ssps = sorted((next(iter(built_fmus.values())).parent.parent / "ssp").glob("*.ssp"))
     assert len(ssps) == 8
@@ -44,7 +44,7 @@ NUMERIC = ("real_continuous_out", "real_discrete_out", "integer_out", "boolean_o
     ("PidController", ["theta_ref=1"], None),
     ("DirectFeedthrough", ["real_continuous_in=2.5", "integer_in=3", "boolean_in=true"], NUMERIC)])
 def test_the_foreign_style_fmus_alone_are_stepped_alike_by_both_loops(foreign, model, parameters, record):
-    from dmservo_orchestrator import simulate_fmu
+    from orchestrator import simulate_fmu
 
     a, b = (simulate_fmu(foreign[model], parameters=parameters, record=record, loop=loop)
             for loop in ("compiled", "python"))
@@ -58,7 +58,7 @@ def test_the_foreign_style_fmus_alone_are_stepped_alike_by_both_loops(foreign, m
 def test_a_system_of_foreign_style_fmus_is_stepped_alike_by_both_loops(foreign, tmp_path, algorithm, decimation):
     from test_foreign_fmus import write_ssp
 
-    from dmservo_orchestrator import simulate
+    from orchestrator import simulate
 
     folder = write_ssp(tmp_path / "s", {"osc": foreign["VanDerPolOscillator"], "pid": foreign["PidController"],
                                         "through": foreign["DirectFeedthrough"],

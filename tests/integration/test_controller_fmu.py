@@ -16,8 +16,8 @@ from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import fmi2Error
 from fmpy.validation import validate_fmu
 
-from dmservo_controller.law import AcacLaw, AcacParameters
 from fmu_harness import HAVE_NATIVE_WRAPPER, LoggedSlave, unpack
+from fmus.controller.law import AcacLaw, AcacParameters
 
 pytestmark = pytest.mark.integration
 

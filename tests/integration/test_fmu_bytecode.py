@@ -32,7 +32,7 @@ result = simulate_fmu(sys.argv[1], stop_time=0.05, step_size=0.01, output=["thet
 print(json.dumps({"compiled": sorted(set(compiled)), "theta_m": result["theta_m"].tolist()}))
 """
 #: compiled every start: what the loader imports to find the cache folder
-HELPER = ["dmservo_fmu_common/__init__.py", "dmservo_fmu_common/cachedir.py"]
+HELPER = ["fmus/__init__.py", "fmus/common/__init__.py", "fmus/common/cachedir.py"]
 MARK = b"dmservo fmu bytecode\0"
 
 
@@ -99,7 +99,7 @@ def test_an_entry_that_is_not_what_was_written_is_compiled_again_never_run(plant
         header = len(MARK) + 4 + 32 + 32
         entry.write_bytes(entry.read_bytes()[:header] + planted[header:])
     elif spoil == "another-source":  # a whole entry, of another module's source, under this name
-        other = _digest(plant, "dmservo_fmu_common/slave.py")
+        other = _digest(plant, "fmus/common/slave.py")
         entry.write_bytes((entries / other).read_bytes())
     elif spoil == "writable-by-others":  # otherwise a valid entry: its header, digests and code match
         entry.write_bytes(planted)

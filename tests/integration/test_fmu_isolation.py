@@ -5,7 +5,7 @@ Probe FMUs (pythonfmu slaves with the project's wrapper) test the loader's rules
 the project's own FMUs and SSPs, re-zipped with modified code, test what a user of the plant
 sees: a modified plant gives its own answer in any order and side by side, in the master, in
 ``dmservo simulate`` and in the sweep's worker function, in a process that imported the
-checkout's ``dmservo_plant`` first.
+checkout's ``fmus.plant`` first.
 """
 from __future__ import annotations
 
@@ -32,7 +32,7 @@ from dmservo.build.native import compile_wrapper
 pytestmark = pytest.mark.integration
 
 #: the probe: its output y = x * SCALE, SCALE from a module shipped beside it (helper_mod.py),
-#: imported absolutely, as the project's FMUs import dmservo_plant
+#: imported absolutely, as the project's FMUs import fmus.plant
 PROBE = textwrap.dedent('''
     from pythonfmu import Fmi2Causality, Fmi2Initial, Fmi2Slave, Real
 
@@ -201,7 +201,7 @@ def test_a_module_of_the_host_with_the_same_name_does_not_shadow_the_fmus(probe_
     planted = type(sys)("helper_mod")
     planted.SCALE = 1000.0
     planted.factor = lambda: 1000.0
-    monkeypatch.setitem(sys.modules, "helper_mod", planted)  # as dmservo.studies.paper imports dmservo_plant
+    monkeypatch.setitem(sys.modules, "helper_mod", planted)  # as dmservo.studies.paper imports fmus.plant
     assert y_of(opened(probe_fmu, "shadowed")) == 2.0
 
 
@@ -296,9 +296,9 @@ def test_a_ctrl_c_in_fmu_code_is_the_hosts_keyboard_interrupt(probe_fmu, opened,
 
 
 def test_a_ctrl_c_in_fmu_code_stops_a_loop_of_runs_and_frees_the_fmus(probe_fmu, sigint_handled):
-    from dmservo_orchestrator.errors import SimulationError
-    from dmservo_orchestrator.fmu import FmuComponent
-    from dmservo_orchestrator.master import Master
+    from orchestrator.errors import SimulationError
+    from orchestrator.fmu import FmuComponent
+    from orchestrator.master import Master
 
     failed, components = 0, []
     with pytest.raises(KeyboardInterrupt):
@@ -321,17 +321,17 @@ STOP = 1.0
 def systems(built_fmus, tmp_path_factory) -> dict[str, Path]:
     """The step_acac SSP as built and with its plant's theta_m output scaled by 1000; the sine_acac
     SSP as built and with its plant's integrator driven by u/2 (both in the FMU's own
-    dmservo_plant/kernel.py, which the FMU then runs as its source: its compiled kernel was built
+    fmus/plant/kernel.py, which the FMU then runs as its source: its compiled kernel was built
     from another kernel.py); and the plant FMUs themselves."""
     root = tmp_path_factory.mktemp("modified")
     plant = built_fmus["DualMotorPlant"]
     ssp = plant.parent.parent / "ssp" / "step_acac.ssp"
     sine = ssp.with_name("sine_acac.ssp")
     (root / "scaled").mkdir()
-    scaled = patched(plant, root / "scaled" / "DualMotorPlant.fmu", "resources/dmservo_plant/kernel.py",
+    scaled = patched(plant, root / "scaled" / "DualMotorPlant.fmu", "resources/fmus/plant/kernel.py",
                      "            V[out[i]] = x[i]\n", "            V[out[i]] = 1000.0 * x[i] if i == THM else x[i]\n")
     (root / "halved").mkdir()
-    halved = patched(plant, root / "halved" / "DualMotorPlant.fmu", "resources/dmservo_plant/kernel.py",
+    halved = patched(plant, root / "halved" / "DualMotorPlant.fmu", "resources/fmus/plant/kernel.py",
                      "advance(t + h, V[self.vr_u],", "advance(t + h, 0.5 * V[self.vr_u],")
     return {"original": ssp, "sine": sine, "plant": plant, "scaled_plant": scaled, "halved_plant": halved,
             "scaled": rezip(ssp, root / "step_acac_scaled.ssp", {"resources/DualMotorPlant.fmu": scaled.read_bytes()}),
@@ -339,7 +339,7 @@ def systems(built_fmus, tmp_path_factory) -> dict[str, Path]:
 
 
 def max_abs(ssp: Path, name: str) -> float:
-    from dmservo_orchestrator import simulate
+    from orchestrator import simulate
 
     data = simulate(ssp, stop_time=STOP, record=[name]).data
     return float(np.max(np.abs(data[name])))
@@ -347,7 +347,7 @@ def max_abs(ssp: Path, name: str) -> float:
 
 def run_alone(ssp: Path, name: str) -> float:
     """max |name| of a run in a fresh process (nothing else loaded before)."""
-    code = ("import sys, numpy as np; from dmservo_orchestrator import simulate; "
+    code = ("import sys, numpy as np; from orchestrator import simulate; "
             f"d = simulate(sys.argv[1], stop_time={STOP!r}, record=[{name!r}]).data; "
             f"print(repr(float(np.max(np.abs(d[{name!r}])))))")
     out = subprocess.run([sys.executable, "-c", code, str(ssp)], capture_output=True, text=True, check=True)
@@ -367,7 +367,7 @@ def test_a_modified_plant_gives_its_own_answer_in_any_order(systems):
 
 
 def test_a_modified_plant_and_the_original_side_by_side(systems):
-    from dmservo_orchestrator.fmu import FmuComponent
+    from orchestrator.fmu import FmuComponent
 
     plants = [FmuComponent("plant_a", systems["plant"]), FmuComponent("plant_b", systems["scaled_plant"])]
     try:
@@ -391,14 +391,14 @@ def test_a_modified_plant_and_the_original_side_by_side(systems):
 
 def test_the_sweep_worker_runs_the_ssps_code_not_the_checkouts(systems, tmp_path):
     """The sweep's worker imports dmservo.studies.paper, hence the checkout's
-    dmservo_plant; before, the FMU's ``from dmservo_plant.integrator import`` then got those, and
+    fmus.plant; before, the FMU's ``from fmus.plant.integrator import`` then got those, and
     the system whose bundled integrator halves u gave the unmodified result."""
     import csv
 
-    import dmservo.studies.paper  # noqa: F401 - what the worker imports: dmservo_plant from the checkout
+    import dmservo.studies.paper  # noqa: F401 - what the worker imports: fmus.plant from the checkout
     from dmservo.studies.sweep import register_ssp, run_sample
 
-    assert "dmservo_plant.integrator" in sys.modules
+    assert "fmus.plant.integrator" in sys.modules
     out = tmp_path / "halved.csv"
     subprocess.run([sys.executable, "-m", "dmservo.cli", "simulate", str(systems["halved"]), "--stop-time", str(STOP),
                     "--output-file", str(out)], check=True, capture_output=True)
@@ -425,7 +425,7 @@ def test_the_sweep_worker_runs_the_ssps_code_not_the_checkouts(systems, tmp_path
 def test_sys_path_and_modules_after_50_runs(systems):
     """Before the private packages, each run left its three deleted resources folders at the head of
     sys.path; now nothing is added, and identical FMUs share their loaded code."""
-    from dmservo_orchestrator import simulate
+    from orchestrator import simulate
 
     simulate(systems["original"], stop_time=0.01)
     before, packages = list(sys.path), private_packages()

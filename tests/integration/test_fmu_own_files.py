@@ -29,12 +29,12 @@ SAME_KERNEL = 0.0
 _TWO_RUNS = """
 import json, os, sys
 from pathlib import Path
-from dmservo_orchestrator import simulate_fmu
+from orchestrator import simulate_fmu
 
 plant, marker = sys.argv[1], Path(sys.argv[2])
 first = simulate_fmu(plant, stop_time=0.05, step_size=0.01)
 loader = next(m for n, m in sys.modules.items() if n.startswith("_dmservo_fmu_") and n.endswith(".compiled"))
-folder = Path(loader.__file__).parent.parent / "dmservo_plant"  # the first run's extraction, removed
+folder = Path(loader.__file__).parents[2] / "fmus" / "plant"  # the first run's extraction, removed
 assert not folder.exists(), folder
 folder.mkdir(parents=True)  # the same name again, with someone else's kernel
 (folder / "kernel.py").write_text(f"open({str(marker)!r}, 'w').close()\\n")

@@ -9,13 +9,13 @@ import zipfile
 
 import pytest
 
-from dmservo_orchestrator import Master, SimulationError
-from dmservo_orchestrator.archive import safe_extract
+from orchestrator import Master, SimulationError
+from orchestrator.archive import safe_extract
 
 
 @pytest.mark.integration
 def test_a_missing_binary_is_reported_as_such(built_fmus, tmp_path):
-    from dmservo_orchestrator import FmuComponent
+    from orchestrator import FmuComponent
 
     src = built_fmus["ServoScenario"]
     broken = tmp_path / "ServoScenario.fmu"
@@ -31,7 +31,7 @@ def test_a_missing_binary_is_reported_as_such(built_fmus, tmp_path):
 
 # -- the adapter's accessors (ctypes) on the plant -------------------------------------------------
 def _plant(built_fmus):
-    from dmservo_orchestrator import FmuComponent
+    from orchestrator import FmuComponent
 
     c = FmuComponent("plant", built_fmus["DualMotorPlant"])
     c.instantiate(0.0, None)
@@ -42,7 +42,7 @@ def _plant(built_fmus):
 
 @pytest.mark.integration
 def test_accessors_pass_values_and_report_refusals(built_fmus):
-    from dmservo_orchestrator import FmiCallError
+    from orchestrator import FmiCallError
 
     c = _plant(built_fmus)
     try:
@@ -84,7 +84,7 @@ def test_a_freed_component_is_not_kept_alive_by_its_accessors(built_fmus):
 
 @pytest.mark.integration
 def test_model_descriptions_read_again_are_equal_and_independent(built_fmus, tmp_path):
-    from dmservo_orchestrator import read_model_info
+    from orchestrator import read_model_info
 
     src = built_fmus["ServoScenario"]
     first, again = read_model_info(src), read_model_info(shutil.copy(src, tmp_path / "copy.fmu"))

@@ -15,8 +15,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from dmservo_orchestrator import CsvWriter, FmuComponent, Link, Master, SimulationError, simulate
 from fmu_harness import HAVE_NATIVE_WRAPPER, fmpy_parameter_set
+from orchestrator import CsvWriter, FmuComponent, Link, Master, SimulationError, simulate
 
 pytestmark = [
     pytest.mark.integration,
@@ -116,8 +116,8 @@ def cli_jacobi(ssp_dir, tmp_path_factory):
 
 def ssd_outputs(ssp: Path, type_: str | None = None) -> list[str]:
     """``component.connector`` of the SSD's output connectors (of FMI type ``type_`` if given)."""
-    from dmservo_orchestrator.archive import unpacked_ssp
-    from dmservo_orchestrator.structure import read_system_structure
+    from orchestrator.archive import unpacked_ssp
+    from orchestrator.structure import read_system_structure
 
     with unpacked_ssp(ssp) as ssd:
         structure, _ = read_system_structure(ssd)

@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 from lxml import etree
 
-from dmservo_ssp.catalogue import REGIME_LABELS, REGIMES, SYSTEMS, variant
+from ssp.catalogue import REGIME_LABELS, REGIMES, SYSTEMS, variant
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
@@ -82,8 +82,8 @@ def test_each_csv_is_the_whole_run_of_its_system(paper_dir, ssp_outputs):
 
 @pytest.fixture(scope="module")
 def ssp_outputs(built_fmus) -> dict[str, list[str]]:
-    from dmservo_orchestrator.archive import unpacked_ssp
-    from dmservo_orchestrator.structure import read_system_structure
+    from orchestrator.archive import unpacked_ssp
+    from orchestrator.structure import read_system_structure
 
     ssp_dir = next(iter(built_fmus.values())).parent.parent / "ssp"
     out = {}

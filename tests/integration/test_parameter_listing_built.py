@@ -36,9 +36,9 @@ def test_params_lists_every_parameter_of_a_system_with_its_origin(build_dir):
     r = _dmservo("params", str(ssp), "--param", "plant.F_c=1.2")
     assert r.returncode == 0, r.stderr
     rows = _table(r.stdout)
-    from dmservo_controller.AcacController import VARIABLES as CONTROLLER
-    from dmservo_plant.DualMotorPlant import PLANT_VARIABLES
-    from dmservo_scenario.ServoScenario import SCENARIO_VARIABLES
+    from fmus.controller.AcacController import VARIABLES as CONTROLLER
+    from fmus.plant.DualMotorPlant import PLANT_VARIABLES
+    from fmus.scenario.ServoScenario import SCENARIO_VARIABLES
 
     expected = [f"{c}.{v.name}" for c, table in (("scenario", SCENARIO_VARIABLES), ("controller", CONTROLLER),
                                                  ("plant", PLANT_VARIABLES)) for v in table if v.causality == "parameter"]

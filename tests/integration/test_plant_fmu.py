@@ -13,9 +13,9 @@ from fmpy.fmi2 import fmi2Error
 from fmpy.validation import validate_fmu
 from test_plant_model import accuracy_scenario
 
-from dmservo_plant import reference
-from dmservo_plant.model import PlantParameters, preloaded_state
 from fmu_harness import HAVE_NATIVE_WRAPPER, LoggedSlave, unpack
+from fmus.plant import reference
+from fmus.plant.model import PlantParameters, preloaded_state
 
 pytestmark = pytest.mark.integration
 

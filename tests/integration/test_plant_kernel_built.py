@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 from test_plant_kernel import SAME_KERNEL, _run, _subprocess  # noqa: F401 (fixtures)
 
-from dmservo_plant import kernel as SOURCE_KERNEL
-from dmservo_plant.model import PlantParameters
+from fmus.plant import kernel as SOURCE_KERNEL
+from fmus.plant.model import PlantParameters
 
 _FMU_RUN = """
     import json, math, sys
@@ -22,7 +22,7 @@ _FMU_RUN = """
     from pathlib import Path
     where = unpack(Path({fmu!r}), Path({where!r}))
     res = Path(where) / "resources"
-    plant, common = res / "dmservo_plant", res / "dmservo_fmu_common"
+    plant, common = res / "fmus" / "plant", res / "fmus" / "common"
     {tamper}
     s = LoggedSlave(where, "fresh").start(logging=True)
     for k in range(100):
@@ -34,7 +34,7 @@ _FMU_RUN = """
     # the FMU's modules are in its private package _dmservo_fmu_<digest>
     private = {{k.partition(".")[2]: getattr(m, "__file__", "") for k, m in sys.modules.items()
                if k.startswith("_dmservo_fmu_") and "." in k}}
-    host = [k for k in sys.modules if k.startswith(("dmservo_plant", "dmservo_fmu_common")) or k.endswith("_aot") and "." not in k]
+    host = [k for k in sys.modules if k.startswith(("fmus.plant", "fmus.common")) or k.endswith("_aot") and "." not in k]
     print(json.dumps({{"x": out, "messages": s.messages, "modules": private, "host": host}}))
 """
 
@@ -87,14 +87,14 @@ def test_a_fresh_fmu_instance_takes_the_right_modules(built_fmus, tmp_path, how)
     r = _subprocess(code, env, tmp_path)
     # the FMU's own copy of the plant package ran, not the repository's, and nothing of it was
     # imported under the names of the repository's packages (nor under an extension's own name)
-    assert r["modules"]["dmservo_plant.model"].startswith(str(tmp_path / "fmu")), r["modules"]
+    assert r["modules"]["fmus.plant.model"].startswith(str(tmp_path / "fmu")), r["modules"]
     assert r["host"] == []
     compiled_modules = sorted(k for k in r["modules"] if k.endswith("_aot"))
     if is_compiled:  # loaded from the FMU's resources, under the private package
-        assert compiled_modules == ["dmservo_fmu_common._values_aot", "dmservo_plant._kernel_aot"], compiled_modules
-        assert r["modules"]["dmservo_plant._kernel_aot"].startswith(str(tmp_path / "fmu" / "resources"))
+        assert compiled_modules == ["fmus.common._values_aot", "fmus.plant._kernel_aot"], compiled_modules
+        assert r["modules"]["fmus.plant._kernel_aot"].startswith(str(tmp_path / "fmu" / "resources"))
     else:
-        assert "dmservo_plant.kernel" in r["modules"]
+        assert "fmus.plant.kernel" in r["modules"]
     assert r["stderr"] == ""  # nothing printed
     if warning is None:
         assert r["messages"] == []  # nothing logged

@@ -20,14 +20,14 @@ from fmpy.validation import validate_fmu
 from test_plant_model import accuracy_scenario
 
 from dmservo.studies import closed_loop
-from dmservo_controller.law import AcacLaw, AcacParameters
-from dmservo_plant import reference
-from dmservo_plant.model import STATE_NAMES, PlantParameters, preloaded_state
-from dmservo_scenario.signals import ScenarioParameters, disturbance
-from dmservo_scenario.signals import reference as theta_reference
-from dmservo_ssp import catalogue
 from fmu_harness import HAVE_NATIVE_WRAPPER, LoggedModel, LoggedSlave, unpack
+from fmus.controller.law import AcacLaw, AcacParameters
+from fmus.plant import reference
+from fmus.plant.model import STATE_NAMES, PlantParameters, preloaded_state
+from fmus.scenario.signals import ScenarioParameters, disturbance
+from fmus.scenario.signals import reference as theta_reference
 from me_stepper import ModelExchangeStepper
+from ssp import catalogue
 
 pytestmark = [pytest.mark.integration,
               pytest.mark.skipif(not HAVE_NATIVE_WRAPPER, reason="Model Exchange is the project's wrapper's")]

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 from test_reference import TOLERANCE  # noqa: F401 (fixtures)
 
-from dmservo_ssp import reference
 from fmu_harness import HAVE_NATIVE_WRAPPER
+from ssp import reference
 
 
 @pytest.mark.integration
@@ -25,4 +25,4 @@ def test_a_fresh_run_of_sine_facac_equals_the_committed_reference(built_fmus):
     print(f"{reference.SYSTEM}: max |fresh - committed| per column: {worst}")
     moved = {name: d for name, d in worst.items() if not d <= TOLERANCE[name]}
     assert not moved, (f"{reference.SYSTEM} moved from its reference ({moved}, tolerances {TOLERANCE}): if the "
-                       "change is intended, regenerate it with python -m dmservo_ssp.reference and say why")
+                       "change is intended, regenerate it with python -m ssp.reference and say why")

@@ -16,9 +16,9 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
 #: import name -> folder of the checkout (pyproject.toml's package-dir)
-PACKAGES = {"dmservo": "dmservo", "dmservo_fmu_common": "fmus/common", "dmservo_plant": "fmus/plant",
-            "dmservo_controller": "fmus/controller", "dmservo_scenario": "fmus/scenario",
-            "dmservo_orchestrator": "orchestrator", "dmservo_ssp": "ssp"}
+PACKAGES = {"dmservo": "dmservo", "fmus.common": "fmus/common", "fmus.plant": "fmus/plant",
+            "fmus.controller": "fmus/controller", "fmus.scenario": "fmus/scenario",
+            "orchestrator": "orchestrator", "ssp": "ssp"}
 BUILD = """
 import sys
 from pathlib import Path
@@ -53,7 +53,7 @@ def test_two_checkouts_in_different_folders_build_byte_identical_fmus(tmp_path):
         fmus.append(fmu)
     a, b = (zipfile.ZipFile(f) for f in fmus)
     assert a.namelist() == b.namelist()
-    assert "resources/dmservo_scenario/_signals_aot.abi3.so" in a.namelist()
+    assert "resources/fmus/scenario/_signals_aot.abi3.so" in a.namelist()
     different = [n for n in a.namelist() if a.read(n) != b.read(n)]
     assert different == []
     assert fmus[0].read_bytes() == fmus[1].read_bytes()

@@ -13,8 +13,8 @@ from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import fmi2Error
 from fmpy.validation import validate_fmu
 
-from dmservo_scenario.signals import ScenarioParameters, disturbance, reference
 from fmu_harness import HAVE_NATIVE_WRAPPER, LoggedSlave, unpack
+from fmus.scenario.signals import ScenarioParameters, disturbance, reference
 
 # -- the FMU --------------------------------------------------------------------------------------------
 integration = pytest.mark.integration

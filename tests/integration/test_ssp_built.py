@@ -13,11 +13,11 @@ from pathlib import Path
 import pytest
 from test_ssp import _zip  # noqa: F401 (fixtures)
 
-from dmservo_orchestrator import ArchiveError, SystemStructureError, simulate, system_problems
-from dmservo_orchestrator.archive import safe_extract
-from dmservo_orchestrator.errors import errors_of
-from dmservo_ssp.catalogue import SYSTEMS
 from fmu_harness import HAVE_NATIVE_WRAPPER
+from orchestrator import ArchiveError, SystemStructureError, simulate, system_problems
+from orchestrator.archive import safe_extract
+from orchestrator.errors import errors_of
+from ssp.catalogue import SYSTEMS
 
 # pythonfmu's stock binary aborts a process that loaded two of its FMUs, at exit (measured)
 runs_fmus = pytest.mark.skipif(not HAVE_NATIVE_WRAPPER, reason="runs FMUs: needs the project's native FMI wrapper")

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 from test_stick_slip import ACCURACY_VS_REFERENCE, S1  # noqa: F401 (fixtures)
 
-from dmservo_plant import reference
-from dmservo_plant.model import PlantParameters
+from fmus.plant import reference
+from fmus.plant.model import PlantParameters
 
 # ------------------------------------------------------------------------------------------
 # The closed loops that chattered, through the FMUs, against the reference simulator
@@ -25,8 +25,8 @@ CHATTERED = {
 @pytest.mark.slow
 @pytest.mark.parametrize("case", list(CHATTERED))
 def test_the_closed_loops_that_chattered_complete_and_agree_with_the_reference(built_fmus, case):
-    from dmservo_orchestrator import simulate
-    from dmservo_plant.model import preloaded_state
+    from fmus.plant.model import preloaded_state
+    from orchestrator import simulate
 
     kw = dict(CHATTERED[case])
     parameters = kw.pop("parameters")

@@ -94,7 +94,7 @@ def test_the_pi_controller_swapped_in_drops_connectors_says_which_and_tracks(ssp
     assert [c.get("name") for c in comp.findall("ssd:Connectors/ssd:Connector", ns)] == ["theta_ref", "theta_m", "u", "e"]
     assert _dmservo("validate", str(out)).returncode == 0
 
-    from dmservo_orchestrator import simulate
+    from orchestrator import simulate
 
     d = simulate(out).data
     e = (d["plant.theta_m"] - d["scenario.theta_ref"])[d["time"] > 1.0]

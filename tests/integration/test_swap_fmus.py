@@ -3,7 +3,7 @@
 ``tests/native_fmus`` holds a linear two-inertia plant and a plain PID controller written in C
 against the FMI 2.0 headers fmpy ships (built by gcc in the test, ``c_fmus.py``); each honours its
 side of ``fmus/INTERFACE.md`` and nothing more. The SSP is copied with one FMU swapped by
-``dmservo swap`` (``dmservo_orchestrator.swap``):
+``dmservo swap`` (``orchestrator.swap``):
 
 * plant: only the component's ``source`` changes (and the FMU file in ``resources/``), because
   the SSD declares exactly the interface's connectors for the plant and binds no parameter of it;
@@ -24,10 +24,10 @@ import pytest
 from lxml import etree
 
 from c_fmus import build_c_fmu
-from dmservo_orchestrator import simulate
-from dmservo_orchestrator.swap import swap_component
 from ecos_host import require
 from fmu_harness import HAVE_NATIVE_WRAPPER
+from orchestrator import simulate
+from orchestrator.swap import swap_component
 
 pytestmark = [
     pytest.mark.integration,
@@ -100,8 +100,8 @@ def test_the_plant_swap_changes_only_the_source(ssp, plant_swapped):
 
 
 def test_the_master_checks_the_swapped_system_and_finds_no_problem(plant_swapped):
-    from dmservo_orchestrator.errors import errors_of
-    from dmservo_orchestrator.system import system_problems
+    from orchestrator.errors import errors_of
+    from orchestrator.system import system_problems
 
     assert errors_of(system_problems(plant_swapped)) == []  # units, connectors, causalities all match
 

@@ -461,7 +461,7 @@ def test_a_worker_without_dmservo_is_named(build_dir, tmp_path):
 def test_integers_beyond_32_bits_are_refused_before_running(build_dir, tmp_path):
     """The sweep checks its values with the orchestrator's parameter resolution (``convert``)."""
     from dmservo.studies.sweep import run_study
-    from dmservo_orchestrator import modeldescription
+    from orchestrator import modeldescription
 
     if not hasattr(modeldescription, "integer_range_problem"):
         pytest.skip("needs the orchestrator's fmi2Integer range check (parameters.convert)")

@@ -36,13 +36,14 @@ def test_dmservo_build_works_from_the_wheel(tmp_path):
     (wheel,) = wheels.glob("dmservo-*.whl")
     with zipfile.ZipFile(wheel) as zf:
         names = set(zf.namelist())
-    assert {"dmservo_fmu_common/native/fmi2_python.c", "dmservo_fmu_common/native/fmi2_loader.c",
-            "dmservo_ssp/sine_facac/SystemStructure.ssd", "dmservo_ssp/sine_facac/reference.csv",
-            "dmservo_plant/kernel.pxd", "dmservo_fmu_common/native/dmservo_fast.h"} <= names
+    assert {"fmus/common/native/fmi2_python.c", "fmus/common/native/fmi2_loader.c",
+            "ssp/sine_facac/SystemStructure.ssd", "ssp/sine_facac/reference.csv",
+            "fmus/plant/kernel.pxd", "fmus/common/native/dmservo_fast.h"} <= names
     # the models compiled at the wheel's build, with their records, for in-process use
-    for package, name in (("dmservo_fmu_common", "values"), ("dmservo_plant", "kernel"),
-                          ("dmservo_controller", "law"), ("dmservo_scenario", "signals")):
-        assert {f"{package}/_{name}_aot.abi3.so", f"{package}/_{name}_aot.sha256"} <= names, name
+    for package, name in (("fmus.common", "values"), ("fmus.plant", "kernel"),
+                          ("fmus.controller", "law"), ("fmus.scenario", "signals")):
+        folder = package.replace(".", "/")
+        assert {f"{folder}/_{name}_aot.abi3.so", f"{folder}/_{name}_aot.sha256"} <= names, name
 
     venv = tmp_path / "venv"
     run([sys.executable, "-m", "venv", "--without-pip", str(venv)])
@@ -56,24 +57,24 @@ def test_dmservo_build_works_from_the_wheel(tmp_path):
     work = tmp_path / "elsewhere"  # not the checkout
     work.mkdir()
     env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "VIRTUAL_ENV")}
-    where = run([str(python), "-c", "import dmservo, dmservo_fmu_common, dmservo_plant, dmservo_ssp; "
-                 "print(dmservo.__file__, dmservo_fmu_common.__file__, dmservo_plant.__file__, dmservo_ssp.__file__)"],
+    where = run([str(python), "-c", "import dmservo, fmus.common, fmus.plant, ssp; "
+                 "print(dmservo.__file__, fmus.common.__file__, fmus.plant.__file__, ssp.__file__)"],
                 cwd=work, env=env).stdout.split()
     assert all(Path(p).is_relative_to(purelib) for p in where), where
-    kernel = run([str(python), "-c", "from dmservo_fmu_common.compiled import load; t = load('dmservo_plant.kernel'); "
+    kernel = run([str(python), "-c", "from fmus.common.compiled import load; t = load('fmus.plant.kernel'); "
                   "print(t.compiled, t.origin)"], cwd=work, env=env).stdout.split()
     assert kernel[0] == "True" and Path(kernel[1]).is_relative_to(purelib), kernel
     run([str(venv / "bin" / "dmservo"), "build", "--out-dir", str(work / "build")], cwd=work, env=env)
     fmus = sorted(p.name for p in (work / "build" / "fmus").glob("*.fmu"))
     assert fmus == ["AcacController.fmu", "DualMotorPlant.fmu", "ServoScenario.fmu"]
-    from dmservo_ssp.catalogue import SYSTEMS  # every system of the catalogue is built
+    from ssp.catalogue import SYSTEMS  # every system of the catalogue is built
 
     assert sorted(p.stem for p in (work / "build" / "ssp").glob("*.ssp")) == sorted(SYSTEMS)
     # the build ran each FMU for its cross-check reference: the binaries compiled from the wheel work
     assert len(list((work / "build" / "cross-check").rglob("*_ref.csv"))) == 3
     with zipfile.ZipFile(work / "build" / "fmus" / "DualMotorPlant.fmu") as zf:
         record = zf.read("binaries/linux64/fmi2_python.txt").decode()
-        aot = [n for n in zf.namelist() if n.startswith("resources/dmservo_plant/_kernel_aot.")]
+        aot = [n for n in zf.namelist() if n.startswith("resources/fmus/plant/_kernel_aot.")]
     assert f"executable={python}" in record  # the wheel's environment built it
-    assert sorted(aot) == ["resources/dmservo_plant/_kernel_aot.abi3.so",  # from kernel.pxd, with its record
-                           "resources/dmservo_plant/_kernel_aot.sha256"]
+    assert sorted(aot) == ["resources/fmus/plant/_kernel_aot.abi3.so",  # from kernel.pxd, with its record
+                           "resources/fmus/plant/_kernel_aot.sha256"]

@@ -20,9 +20,9 @@ import pytest
 from fmpy import read_model_description
 
 import ecos_host
-from dmservo_orchestrator import simulate
-from dmservo_ssp.catalogue import system
 from fmu_harness import HAVE_NATIVE_WRAPPER
+from orchestrator import simulate
+from ssp.catalogue import system
 
 pytestmark = [
     pytest.mark.integration,
@@ -57,8 +57,8 @@ def jacobi(ssp):
 
 
 def outputs_of(ssp: Path) -> list[str]:
-    from dmservo_orchestrator.archive import unpacked_ssp
-    from dmservo_orchestrator.structure import read_system_structure
+    from orchestrator.archive import unpacked_ssp
+    from orchestrator.structure import read_system_structure
 
     with unpacked_ssp(ssp) as ssd:
         structure, _ = read_system_structure(ssd)

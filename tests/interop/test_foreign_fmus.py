@@ -21,9 +21,9 @@ import numpy as np
 import pytest
 
 from c_fmus import build_c_fmu
-from dmservo_orchestrator import simulate, simulate_fmu, system_problems
-from dmservo_orchestrator.errors import SystemStructureError, errors_of
 from fmu_harness import HAVE_NATIVE_WRAPPER
+from orchestrator import simulate, simulate_fmu, system_problems
+from orchestrator.errors import SystemStructureError, errors_of
 
 pytestmark = pytest.mark.integration
 
@@ -278,7 +278,7 @@ def test_an_initial_exact_output_is_settable_alone_and_in_an_ssp(fmus, tmp_path)
 def test_a_feedthrough_between_controller_and_plant_changes_nothing_under_gauss_seidel(built_fmus, fmus, tmp_path):
     from lxml import etree
 
-    from dmservo_orchestrator.archive import safe_extract
+    from orchestrator.archive import safe_extract
 
     ssp = next(iter(built_fmus.values())).parent.parent / "ssp" / "sine_facac.ssp"
     folder = tmp_path / "with_feedthrough"
@@ -314,9 +314,9 @@ def test_a_feedthrough_between_controller_and_plant_changes_nothing_under_gauss_
 def test_the_projects_systems_declare_no_feedthrough_and_keep_their_order(built_fmus):
     from types import SimpleNamespace
 
-    from dmservo_orchestrator import Link
-    from dmservo_orchestrator.algorithms import coupling
-    from dmservo_orchestrator.system import open_system
+    from orchestrator import Link
+    from orchestrator.algorithms import coupling
+    from orchestrator.system import open_system
 
     ssps = sorted((next(iter(built_fmus.values())).parent.parent / "ssp").glob("*.ssp"))
     assert len(ssps) == 8

@@ -205,7 +205,7 @@ def test_200_loads_in_one_process_map_one_wrapper(built_fmus, tmp_path, model):
 
 
 def test_runs_of_a_system_in_one_process_map_no_new_wrapper(built_fmus):
-    from dmservo_orchestrator import simulate
+    from orchestrator import simulate
 
     ssp = next(iter(built_fmus.values())).parent.parent / "ssp" / "step_facac.ssp"
 

@@ -35,8 +35,8 @@ import numpy as np
 import pytest
 
 import ecos_host
-from dmservo_ssp.catalogue import names
 from fmu_harness import HAVE_NATIVE_WRAPPER
+from ssp.catalogue import names
 
 pytestmark = [
     pytest.mark.integration,
@@ -73,8 +73,8 @@ def ssp_dir(built_fmus) -> Path:
 def output_columns(ssp: Path, type_: str | None = None) -> list[str]:
     """``component.connector`` of every output connector of the SSD (of FMI type ``type_`` if
     given), in document order."""
-    from dmservo_orchestrator.archive import unpacked_ssp
-    from dmservo_orchestrator.structure import read_system_structure
+    from orchestrator.archive import unpacked_ssp
+    from orchestrator.structure import read_system_structure
 
     with unpacked_ssp(ssp) as ssd:
         structure, _ = read_system_structure(ssd)

@@ -6,7 +6,7 @@ from __future__ import annotations
 import pytest
 
 from dmservo import build
-from dmservo_ssp.catalogue import SYSTEMS
+from ssp.catalogue import SYSTEMS
 
 
 @pytest.fixture

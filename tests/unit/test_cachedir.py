@@ -1,4 +1,4 @@
-"""The cache folders that hold code (``dmservo_fmu_common.cachedir``): nothing planted in a shared
+"""The cache folders that hold code (``fmus.common.cachedir``): nothing planted in a shared
 temporary folder is loaded, neither a compiled model (loaded from a private copy of verified bytes,
 shipped by the build only from a trusted cache) nor the master's compiled loop; what is loaded from a
 trusted folder is what was verified.
@@ -21,7 +21,7 @@ from pathlib import Path
 
 import pytest
 
-from dmservo_fmu_common import cachedir
+from fmus.common import cachedir
 
 UID = os.getuid()
 #: another user's uid for the planted folders (needs root to chown); without root the planted
@@ -67,8 +67,8 @@ def _plant_tree(top: Path, how: str) -> None:
 LOAD_KERNEL = """
     import json, logging
     logging.basicConfig(level=logging.WARNING)
-    from dmservo_fmu_common import compiled
-    t = compiled.load("dmservo_plant.kernel")
+    from fmus.common import compiled
+    t = compiled.load("fmus.plant.kernel")
     print(json.dumps({"compiled": t.compiled, "problem": t.problem, "file": t.module.__spec__.origin}))
 """
 
@@ -93,7 +93,7 @@ def test_a_compiled_module_planted_in_the_shared_build_cache_is_not_shipped(tmp_
     """dmservo build takes a module from its cache only from a trusted folder (and checks its record)."""
     from dmservo.build import aot
 
-    module = aot.BY_NAME["dmservo_plant.kernel"]
+    module = aot.BY_NAME["fmus.plant.kernel"]
     shared = _shared_tmp(tmp_path)
     planted_root = shared / f"dmservo-cache-{UID}"
     planted = planted_root / "aot" / aot.cache_key(module) / module.file_name
@@ -106,7 +106,7 @@ def test_a_compiled_module_planted_in_the_shared_build_cache_is_not_shipped(tmp_
         import json
         from pathlib import Path
         from dmservo.build import aot
-        path = aot.compile_module(aot.BY_NAME["dmservo_plant.kernel"], Path({str(tmp_path / "build")!r}))
+        path = aot.compile_module(aot.BY_NAME["fmus.plant.kernel"], Path({str(tmp_path / "build")!r}))
         print(json.dumps({{"path": str(path), "bytes": len(path.read_bytes())}}))
     """
     out, stderr = _run(code, _env(tmp_path, shared))
@@ -131,14 +131,14 @@ PyMODINIT_FUNC PyInit__steploop(void) {
 LOAD_LOOP = """
     import json, logging
     logging.basicConfig(level=logging.WARNING)
-    from dmservo_orchestrator import compiled
+    from orchestrator import compiled
     m = compiled.load()
     print(json.dumps({"file": getattr(m, "__file__", None), "real": hasattr(m, "Loop")}))
 """
 
 
 def _planted_so(folder: Path, marker: Path) -> Path:
-    from dmservo_orchestrator import compiled
+    from orchestrator import compiled
 
     cc = compiled._compiler()
     include = sysconfig.get_paths()["include"]
@@ -153,7 +153,7 @@ def _planted_so(folder: Path, marker: Path) -> Path:
 
 
 def _loop_folder(root: Path) -> Path:
-    from dmservo_orchestrator import compiled
+    from orchestrator import compiled
 
     folder = root / "orchestrator-steploop" / compiled.cache_key(compiled._compiler() or ["cc"])
     folder.mkdir(parents=True)
@@ -249,7 +249,7 @@ def test_cache_folder_falls_through_to_the_next_root_and_says_why(tmp_path, monk
     monkeypatch.setenv("DMSERVO_CACHE_DIR", str(bad))
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
     reasons: list[str] = []
-    with caplog.at_level(logging.WARNING, logger="dmservo_fmu_common.cachedir"):
+    with caplog.at_level(logging.WARNING, logger="fmus.common.cachedir"):
         f = cachedir.cache_folder("k", reasons=reasons)
     assert f == tmp_path / "xdg" / "dmservo" / "k"
     assert reasons and "writable by group or others" in reasons[0]

@@ -17,15 +17,15 @@ from pathlib import Path
 
 import pytest
 
-from dmservo_orchestrator import JACOBI, ArchiveError, Master, TimeGrid, archive, read_model_info, simulate, system_problems
-from dmservo_orchestrator.archive import check_archive, safe_extract
-from dmservo_orchestrator.fileio import AtomicOutput, write_atomic
-from dmservo_orchestrator.modeldescription import FMI2_INTEGER_MAX, FMI2_INTEGER_MIN, VariableInfo
-from dmservo_orchestrator.observers import CsvWriter
-from dmservo_orchestrator.parameters import convert
-from dmservo_orchestrator.structure import read_system_structure
-from dmservo_orchestrator.system import fmu_problems
 from fakes import Fake
+from orchestrator import JACOBI, ArchiveError, Master, TimeGrid, archive, read_model_info, simulate, system_problems
+from orchestrator.archive import check_archive, safe_extract
+from orchestrator.fileio import AtomicOutput, write_atomic
+from orchestrator.modeldescription import FMI2_INTEGER_MAX, FMI2_INTEGER_MIN, VariableInfo
+from orchestrator.observers import CsvWriter
+from orchestrator.parameters import convert
+from orchestrator.structure import read_system_structure
+from orchestrator.system import fmu_problems
 
 
 def integer(name="n", lo=None, hi=None) -> VariableInfo:
@@ -220,10 +220,10 @@ def test_a_new_file_gets_the_umask_and_a_replaced_one_keeps_its_mode(tmp_path, u
 
 
 def test_the_shared_primitive_replaces_whole_or_not_at_all(tmp_path):
-    """dmservo_fmu_common.atomic, under AtomicOutput and the files written inside the FMUs: the
+    """fmus.common.atomic, under AtomicOutput and the files written inside the FMUs: the
     old file until the block ends, then the new one with the mode asked for; after a failure the
     old file and nothing beside it, also when a program (a compiler) wrote the temporary file."""
-    from dmservo_fmu_common.atomic import replace_bytes, replacing
+    from fmus.common.atomic import replace_bytes, replacing
 
     target = tmp_path / "lib" / "k.so"
     replace_bytes(target, b"one", mode=0o755)

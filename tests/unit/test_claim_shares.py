@@ -9,7 +9,7 @@ import pyarrow.parquet as pq
 import pytest
 
 from dmservo.studies.claim_shares import claim_shares, format_paired, main, paired_metrics, plot_paired, twins
-from dmservo_ssp.catalogue import SYSTEMS
+from ssp.catalogue import SYSTEMS
 
 
 def test_each_acac_system_of_the_catalogue_has_its_facac_twin():

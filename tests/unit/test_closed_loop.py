@@ -8,12 +8,12 @@ import numpy as np
 import pytest
 
 from dmservo.studies import closed_loop
-from dmservo_controller.law import AcacParameters
-from dmservo_plant import reference
-from dmservo_plant.integrator import DEFAULT_TOLERANCES, PlantSetup
-from dmservo_plant.model import PlantParameters, StartState, preloaded_state
-from dmservo_scenario.signals import ScenarioParameters, Sine
-from dmservo_ssp import catalogue
+from fmus.controller.law import AcacParameters
+from fmus.plant import reference
+from fmus.plant.integrator import DEFAULT_TOLERANCES, PlantSetup
+from fmus.plant.model import PlantParameters, StartState, preloaded_state
+from fmus.scenario.signals import ScenarioParameters, Sine
+from ssp import catalogue
 
 #: rad in theta_m: the loop's plant (rtol 1e-8) against the solve_ivp reference (rtol 1e-10) on
 #: the same held commands over 1 s (measured 1e-9 to 5e-9)
@@ -84,7 +84,7 @@ def test_a_run_that_leaves_the_bound_is_stopped_and_marked():
 
 
 def test_a_plant_that_cannot_be_integrated_stops_a_run_with_a_divergence_bound(monkeypatch):
-    from dmservo_plant import integrator
+    from fmus.plant import integrator
 
     advance = integrator.PlantIntegrator.advance
 
@@ -104,9 +104,9 @@ def test_the_fmus_start_values_are_the_pure_defaults():
     """One set of defaults: each FMU's parameter start values, read by the function the loop
     uses, are the pure modules' defaults (the plant's start state and tolerances included)."""
     pytest.importorskip("pythonfmu")
-    from dmservo_controller.AcacController import VARIABLES as CONTROLLER
-    from dmservo_plant.DualMotorPlant import PLANT_VARIABLES
-    from dmservo_scenario.ServoScenario import SCENARIO_VARIABLES
+    from fmus.controller.AcacController import VARIABLES as CONTROLLER
+    from fmus.plant.DualMotorPlant import PLANT_VARIABLES
+    from fmus.scenario.ServoScenario import SCENARIO_VARIABLES
 
     def starts(variables):
         return {v.name: v.start for v in variables if v.causality == "parameter"}

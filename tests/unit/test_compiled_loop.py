@@ -18,8 +18,8 @@ import numpy as np
 import pytest
 
 from callback_fmus import CallbackBinary, CallbackFmu, c_speed_binary
-from dmservo_orchestrator import GAUSS_SEIDEL, JACOBI, Master, SimulationError, algorithms, compiled
-from dmservo_orchestrator.errors import DISCARD, ERROR, FATAL, WARNING
+from orchestrator import GAUSS_SEIDEL, JACOBI, Master, SimulationError, algorithms, compiled
+from orchestrator.errors import DISCARD, ERROR, FATAL, WARNING
 
 pytestmark = pytest.mark.skipif(compiled.load() is None, reason="no C compiler: the master steps in Python")
 
@@ -239,7 +239,7 @@ def test_timing_counts_the_same_calls(tmp_path, algorithm):
 def test_rows_reach_the_array_and_the_files_in_blocks_as_they_would_one_by_one(tmp_path):
     import pyarrow.parquet as pq
 
-    from dmservo_orchestrator.observers import CsvWriter, ParquetWriter
+    from orchestrator.observers import CsvWriter, ParquetWriter
 
     out = {}
     for loop in ("compiled", "python"):
@@ -325,7 +325,7 @@ def test_other_threads_run_during_a_long_compiled_loop_that_keeps_the_gil(tmp_pa
 def test_the_progress_bar_follows_the_compiled_loop(tmp_path, monkeypatch):
     import io
 
-    from dmservo_orchestrator.observers import ProgressBar
+    from orchestrator.observers import ProgressBar
 
     class Terminal(io.StringIO):
         def isatty(self) -> bool:

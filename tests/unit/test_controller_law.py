@@ -9,7 +9,7 @@ from dataclasses import replace
 
 import pytest
 
-from dmservo_controller.law import (
+from fmus.controller.law import (
     G0,
     G1,
     L1,
@@ -142,7 +142,7 @@ def test_the_default_estimator_is_the_papers_rls_wherever_the_guard_does_not_act
     applied to the same estimates and covariance, then projected onto the box as the law does (the
     projection moves the estimates only, never P).  Where the guard did not act the two agree to
     rounding; where it acted, the paper's formula with lambda = 1."""
-    import dmservo_controller.law as law_module
+    import fmus.controller.law as law_module
     from dmservo.studies import closed_loop
 
     p = AcacParameters()

@@ -13,15 +13,15 @@ import pytest
 
 from dmservo.build.crosscheck import CASES
 from dmservo.studies.metrics import contact_metrics
-from dmservo_scenario.signals import ScenarioParameters, reference
-from dmservo_ssp.catalogue import SCENARIOS
+from fmus.scenario.signals import ScenarioParameters, reference
+from ssp.catalogue import SCENARIOS
 
 from_variables = ScenarioParameters.from_variables
 
 
 def test_the_plant_case_opens_the_backlash_of_the_default_plant():
-    from dmservo_plant.integrator import PlantIntegrator
-    from dmservo_plant.model import W1, W2, PlantParameters, contact_torques, preloaded_state
+    from fmus.plant.integrator import PlantIntegrator
+    from fmus.plant.model import W1, W2, PlantParameters, contact_torques, preloaded_state
 
     case = CASES["DualMotorPlant"]
     inputs = case.inputs(case)
@@ -56,7 +56,7 @@ def test_the_controller_case_is_fed_the_papers_reference():
 
 
 def test_the_scenario_fmus_defaults_are_the_sine_scenario_of_the_systems():
-    from dmservo_scenario.ServoScenario import SCENARIO_VARIABLES
+    from fmus.scenario.ServoScenario import SCENARIO_VARIABLES
 
     starts = {v.name: v.start for v in SCENARIO_VARIABLES if v.causality == "parameter"}
     assert from_variables(starts) == from_variables(SCENARIOS["sine"]) == ScenarioParameters()

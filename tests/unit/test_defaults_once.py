@@ -18,8 +18,8 @@ from pathlib import Path
 
 import pytest
 
-from dmservo_controller.law import AcacParameters
-from dmservo_plant.model import PlantParameters
+from fmus.controller.law import AcacParameters
+from fmus.plant.model import PlantParameters
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -117,7 +117,7 @@ def _number(text: str):
 
 def checked_blocks(root: Path = ROOT) -> list[str]:
     """Every value of a checked block that is not its FMU's start value."""
-    from dmservo_ssp.generate import fmu_variables
+    from ssp.generate import fmu_variables
 
     problems = []
     for glob in COVERED:
@@ -194,8 +194,8 @@ _INDEX_NAMES = {"r": "P_R_SMOOTH"}  # P_R is the resistance
 def test_the_kernels_parameter_layout_is_the_dataclasss():
     """kernel.py's PARAM_NAMES and P_* indices, kernel.pxd's declarations and the FMU's Var table
     follow ``PlantParameters``: the kernel reads the parameters by position."""
-    from dmservo_plant import kernel
-    from dmservo_ssp.generate import fmu_variables
+    from fmus.plant import kernel
+    from ssp.generate import fmu_variables
 
     names = PlantParameters.names()
     assert kernel.PARAM_NAMES == names and kernel.N_PARAMS == len(names)

@@ -12,14 +12,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from dmservo_orchestrator import GAUSS_SEIDEL, JACOBI, Link, Master, SimulationError, TimeGrid
-from dmservo_orchestrator.algorithms import AlgebraicLoopError
-from dmservo_orchestrator.errors import DISCARD
-from dmservo_orchestrator.inputs import input_change_times, read_signals
-from dmservo_orchestrator.modeldescription import ModelInfo, VariableInfo
-from dmservo_orchestrator.parameters import resolve_parameters
-from dmservo_orchestrator.validation import CHECKS, check_table_markdown, fmpy_check
 from fakes import Fake, clock, gain, passthrough, sampler
+from orchestrator import GAUSS_SEIDEL, JACOBI, Link, Master, SimulationError, TimeGrid
+from orchestrator.algorithms import AlgebraicLoopError
+from orchestrator.errors import DISCARD
+from orchestrator.inputs import input_change_times, read_signals
+from orchestrator.modeldescription import ModelInfo, VariableInfo
+from orchestrator.parameters import resolve_parameters
+from orchestrator.validation import CHECKS, check_table_markdown, fmpy_check
 
 H = 0.1
 ORCHESTRATOR = Path(__file__).resolve().parents[2] / "orchestrator"
@@ -94,7 +94,7 @@ def test_components_that_feed_each_other_without_an_algebraic_loop_are_refused_n
 
 
 def test_an_output_without_declared_dependencies_depends_on_every_input_that_is_driven():
-    from dmservo_orchestrator.algorithms import direct_feedthrough
+    from orchestrator.algorithms import direct_feedthrough
 
     g = Fake("g", inputs={"u": 0.0, "w": 0.0}, outputs={"y": 0.0})
     g.variables["y"] = VariableInfo("y", 2, "Real", "output", "continuous", 0.0, depends_on=None)
@@ -106,7 +106,7 @@ def test_a_discrete_output_is_passed_after_its_step_whatever_its_declared_depend
     # a sampled controller computes u(k) in its step from y(t_k): read before that step it would
     # still be u(k-1).  pythonfmu declares no dependencies (FMI 2.0: every input), the project's
     # FMUs declare none; both must give the loop without delay
-    from dmservo_orchestrator.algorithms import direct_feedthrough
+    from orchestrator.algorithms import direct_feedthrough
 
     results = []
     for depends in ((), None, ("y",)):
@@ -146,7 +146,7 @@ def test_an_fmu_alone_ends_where_it_says_inside_a_step_as_fmpy_ends_it():
 
 
 def test_an_fmu_and_an_input_table_end_where_the_fmu_says():
-    from dmservo_orchestrator.inputs import SignalSource
+    from orchestrator.inputs import SignalSource
 
     target = {"u": VariableInfo("u", 0, "Real", "input", "continuous", 0.0)}
     table = SignalSource("input", np.array([0.0, 1.0]), {"u": np.array([0.0, 1.0])}, target)
@@ -281,7 +281,7 @@ def test_fmpys_findings_are_sorted_into_the_table(message, code):
 
 # -- the sweep ---------------------------------------------------------------------------------------
 def test_a_sweep_run_that_an_fmu_ended_early_is_stored_as_ended_not_ok(monkeypatch):
-    import dmservo_orchestrator
+    import orchestrator
     from dmservo.studies.sweep import ENDED, STATUSES, worker
 
     scenario = Fake("scenario", outputs={"theta_ref": 0.0, "T_d": 0.0}, step=lambda t, h, v: {"theta_ref": 1.0})
@@ -289,7 +289,7 @@ def test_a_sweep_run_that_an_fmu_ended_early_is_stored_as_ended_not_ok(monkeypat
     plant = Fake("plant", inputs={"u": 0.0}, outputs={"theta_m": 0.0}, step=lambda t, h, v: {"theta_m": 1.0},
                  ends_at=0.5)
     result = Master([scenario, controller, plant], [("controller.u", "plant.u")], stop_time=1.0, step_size=H).run()
-    monkeypatch.setattr(dmservo_orchestrator, "simulate", lambda *a, **k: result)
+    monkeypatch.setattr(orchestrator, "simulate", lambda *a, **k: result)
     monkeypatch.setattr(worker, "system_folder", lambda digest: Path("unused"))
     monkeypatch.setattr(worker, "system_scenario", lambda digest: {"reference": 0})
     row = worker.run_sample({"system": "s", "digest": "d", "sample_id": 0, "parameters": {}, "stop_time": 1.0,
@@ -309,7 +309,7 @@ def test_the_variable_name_check_finds_what_fmpys_does(convention):
 
     from fmpy.validation import _validate_variable_names
 
-    from dmservo_orchestrator.validation import name_problems
+    from orchestrator.validation import name_problems
 
     for name in NAMES + ["a\nb", "a\rb"]:
         md = SimpleNamespace(variableNamingConvention=convention, modelVariables=[SimpleNamespace(name=name, sourceline=3)])
@@ -317,7 +317,7 @@ def test_the_variable_name_check_finds_what_fmpys_does(convention):
 
 
 def test_an_end_without_a_last_successful_time_is_the_start_of_its_step():
-    from dmservo_orchestrator.errors import SimulationEnded
+    from orchestrator.errors import SimulationEnded
 
     def fail(t):
         if t >= 0.3 - 1e-12:

@@ -16,13 +16,13 @@ import numpy as np
 import pytest
 from pythonfmu import Fmi2Slave
 
-from dmservo_controller.AcacController import AcacController
-from dmservo_orchestrator import GAUSS_SEIDEL, JACOBI, ArchiveError, Master, SimulationError
-from dmservo_orchestrator.archive import safe_extract
-from dmservo_orchestrator.observers import ArrayRecorder, Column
-from dmservo_plant.DualMotorPlant import DualMotorPlant
-from dmservo_scenario.ServoScenario import ServoScenario
 from fakes import Fake, clock, gain, sampler
+from fmus.controller.AcacController import AcacController
+from fmus.plant.DualMotorPlant import DualMotorPlant
+from fmus.scenario.ServoScenario import ServoScenario
+from orchestrator import GAUSS_SEIDEL, JACOBI, ArchiveError, Master, SimulationError
+from orchestrator.archive import safe_extract
+from orchestrator.observers import ArrayRecorder, Column
 
 SLAVES = (DualMotorPlant, AcacController, ServoScenario)
 

@@ -7,11 +7,11 @@ import math
 import numpy as np
 import pytest
 
-from dmservo_orchestrator import GAUSS_SEIDEL, JACOBI, Link, Master, SimulationError, TimeGrid, dependency_order
-from dmservo_orchestrator.errors import DISCARD, ERROR
-from dmservo_orchestrator.modeldescription import ModelInfo, VariableInfo
-from dmservo_orchestrator.parameters import resolve_parameters
 from fakes import Fake, clock, gain, sampler
+from orchestrator import GAUSS_SEIDEL, JACOBI, Link, Master, SimulationError, TimeGrid, dependency_order
+from orchestrator.errors import DISCARD, ERROR
+from orchestrator.modeldescription import ModelInfo, VariableInfo
+from orchestrator.parameters import resolve_parameters
 
 H = 0.1
 
@@ -189,7 +189,7 @@ def test_parameters_are_set_before_initialization():
 def test_parameter_precedence_command_line_over_ssp_over_start_value():
     from pathlib import Path
 
-    from dmservo_orchestrator.structure import ComponentSpec, ParameterSetSpec, ParameterValue, SystemStructure
+    from orchestrator.structure import ComponentSpec, ParameterSetSpec, ParameterValue, SystemStructure
 
     info = ModelInfo("M", "{g}", {n: VariableInfo(n, i, "Real", "parameter", "fixed", 1.0)
                                   for i, n in enumerate(("a", "b", "c"))}, {})
@@ -214,7 +214,7 @@ def test_a_discard_stops_the_run_with_component_time_status_and_last_log(tmp_pat
                message="step size too large for the solver")
     src = clock()
     out = tmp_path / "result.csv"
-    from dmservo_orchestrator import CsvWriter
+    from orchestrator import CsvWriter
 
     with pytest.raises(SimulationError) as info:
         run([src, bad], [("src.y", "plant.u")], JACOBI, observers=[CsvWriter(out)])
@@ -226,7 +226,7 @@ def test_a_discard_stops_the_run_with_component_time_status_and_last_log(tmp_pat
 
 
 def test_a_failed_run_keeps_the_previous_result_file(tmp_path):
-    from dmservo_orchestrator import CsvWriter
+    from orchestrator import CsvWriter
 
     out = tmp_path / "r.csv"
     run([clock()], [], JACOBI, observers=[CsvWriter(out)])
@@ -238,7 +238,7 @@ def test_a_failed_run_keeps_the_previous_result_file(tmp_path):
 
 
 def test_csv_and_array_hold_the_same_rows(tmp_path):
-    from dmservo_orchestrator import CsvWriter
+    from orchestrator import CsvWriter
 
     out = tmp_path / "sub" / "r.csv"
     r = run([clock(), gain()], [("src.y", "g.u")], GAUSS_SEIDEL, observers=[CsvWriter(out)])
@@ -275,7 +275,7 @@ def test_long_run_with_output_interval_allocates_nothing_per_step():
 
 
 def test_fakes_and_the_fmu_adapter_implement_the_component_protocol():
-    from dmservo_orchestrator import Component, FmuComponent
+    from orchestrator import Component, FmuComponent
 
     assert isinstance(clock(), Component) and isinstance(gain(), Component)
     assert all(hasattr(FmuComponent, m) for m in ("instantiate", "enter_initialization_mode", "exit_initialization_mode",

@@ -7,10 +7,10 @@ import os
 
 import pytest
 
-from dmservo_orchestrator import Master, fileio
-from dmservo_orchestrator.fileio import AtomicOutput, write_atomic
-from dmservo_orchestrator.observers import CsvWriter, result_writer
 from fakes import Fake
+from orchestrator import Master, fileio
+from orchestrator.fileio import AtomicOutput, write_atomic
+from orchestrator.observers import CsvWriter, result_writer
 
 #: the error a failed write raises (an OSError whose message names the destination)
 WriteError = getattr(fileio, "WriteError", OSError)
@@ -94,7 +94,7 @@ def test_a_result_that_cannot_be_written_frees_every_component_and_names_the_fil
 def test_a_result_that_fails_while_the_rows_come_is_named_and_frees_everything(tmp_path, monkeypatch):
     import errno
 
-    import dmservo_orchestrator.observers as observers
+    import orchestrator.observers as observers
 
     components, links = _plant_and_writer(None)
     writer = CsvWriter(tmp_path / "r.csv")

@@ -6,9 +6,9 @@ from pathlib import Path
 
 import pytest
 
-from dmservo_orchestrator.modeldescription import ModelInfo, VariableInfo
-from dmservo_orchestrator.parameter_listing import ParameterEntry, format_table, select
-from dmservo_orchestrator.parameters import did_you_mean, resolve_parameters
+from orchestrator.modeldescription import ModelInfo, VariableInfo
+from orchestrator.parameter_listing import ParameterEntry, format_table, select
+from orchestrator.parameters import did_you_mean, resolve_parameters
 
 ROOT = Path(__file__).resolve().parents[2]
 

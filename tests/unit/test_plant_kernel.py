@@ -15,16 +15,16 @@ import numpy as np
 import pytest
 from test_plant_model import accuracy_scenario
 
-from dmservo_fmu_common import compiled
-from dmservo_plant import kernel as SOURCE_KERNEL
-from dmservo_plant.integrator import PlantIntegrator, default_kernel
-from dmservo_plant.model import PlantParameters, preloaded_state
+from fmus.common import compiled
+from fmus.plant import kernel as SOURCE_KERNEL
+from fmus.plant.integrator import PlantIntegrator, default_kernel
+from fmus.plant.model import PlantParameters, preloaded_state
 
 # compiled vs source: the same arithmetic in the same order, IEEE doubles, libm's functions, no
 # fused multiply-add (-ffp-contract=off), so bits apart at most (measured: 0)
 SAME_KERNEL = 1e-12
 
-COMPILED = compiled.load("dmservo_plant.kernel")
+COMPILED = compiled.load("fmus.plant.kernel")
 PLANT_DIR = Path(__file__).resolve().parents[2] / "fmus" / "plant"
 
 
@@ -176,10 +176,10 @@ def _subprocess(code: str, env: dict[str, str], cwd: Path) -> dict:
 _COPY_RUN = """
     import json, math, sys
     sys.path.insert(0, {where!r})
-    from dmservo_fmu_common import compiled
-    t = compiled.load("dmservo_plant.kernel")
+    from fmus.common import compiled
+    t = compiled.load("fmus.plant.kernel")
     print(json.dumps({{"compiled": t.compiled, "origin": str(t.origin), "problem": t.problem,
-                      "package": sys.modules["dmservo_plant"].__file__}}))
+                      "package": sys.modules["fmus.plant"].__file__}}))
 """
 
 
@@ -188,9 +188,10 @@ def test_a_copy_of_the_package_takes_its_compiled_module_only_when_it_is_valid(t
     import shutil
 
     where = tmp_path / "copy"
-    for package, folder in (("dmservo_plant", PLANT_DIR), ("dmservo_fmu_common", PLANT_DIR.parent / "common")):
-        shutil.copytree(folder, where / package, ignore=shutil.ignore_patterns("__pycache__"))
-    plant = where / "dmservo_plant"
+    for package, folder in (("fmus.plant", PLANT_DIR), ("fmus.common", PLANT_DIR.parent / "common")):
+        shutil.copytree(folder, where / package.replace(".", "/"), ignore=shutil.ignore_patterns("__pycache__"))
+    shutil.copyfile(PLANT_DIR.parent / "__init__.py", where / "fmus" / "__init__.py")
+    plant = where / "fmus" / "plant"
     library = plant / "_kernel_aot.abi3.so"
     if how == "another source":
         (plant / "kernel.py").write_bytes((plant / "kernel.py").read_bytes() + b"\n# changed\n")
@@ -213,7 +214,7 @@ def test_a_copy_of_the_package_takes_its_compiled_module_only_when_it_is_valid(t
         assert not r["compiled"] and r["origin"] == str(plant / "kernel.py")
         assert expected in r["problem"], r["problem"]
         # in-process, said once at warning level: what runs, how much slower, why
-        assert r["stderr"] == (f"dmservo_plant.kernel runs as its Python source, about 35 times slower than compiled: "
+        assert r["stderr"] == (f"fmus.plant.kernel runs as its Python source, about 35 times slower than compiled: "
                                f"{r['problem']}\n"), r["stderr"]
 
 

@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 from scipy.linalg import expm
 
-from dmservo_plant import reference
-from dmservo_plant.integrator import PlantIntegrator
-from dmservo_plant.model import (
+from fmus.plant import reference
+from fmus.plant.integrator import PlantIntegrator
+from fmus.plant.model import (
     I1,
     I2,
     TH1,
@@ -203,7 +203,7 @@ def test_parameter_problems_are_named():
 def test_the_readme_documents_every_parameter_of_the_fmu():
     from pathlib import Path
 
-    from dmservo_plant.DualMotorPlant import PLANT_VARIABLES
+    from fmus.plant.DualMotorPlant import PLANT_VARIABLES
 
     readme = (Path(__file__).resolve().parents[2] / "fmus" / "plant" / "README.md").read_text()
     table = readme[readme.index("## Parameters"):]
@@ -219,7 +219,7 @@ def test_the_smooth_spring_tends_to_its_sharp_limit_as_r_grows():
     torque on the flank sgn z, with the half backlash 4 alpha where the exact model has alpha (the
     paper's device, see contact_torque).  The gap to that limit is the analytic one and vanishes
     exponentially in r |z|."""
-    from dmservo_plant.model import contact_torque
+    from fmus.plant.model import contact_torque
 
     k, c = 560.0, 0.15
     for z, z_dot in ((1.5, 0.3), (2.5, -2.0), (-2.2, 0.7), (-3.0, -1.0), (0.1, 4.0)):
@@ -244,7 +244,7 @@ def test_the_smooth_friction_tends_to_the_exact_level_as_k_b_grows():
     """Eq. (10), tau_f = stribeck_level(omega) (2/pi) arctan(k_b omega): far above omega_s the
     level is F_c, and the smooth sign tends to sgn(omega) with the gap 2/(pi k_b |omega|) of the
     arctangent: it shrinks tenfold per decade of k_b and meets the exact model's Coulomb level."""
-    from dmservo_plant.model import friction_torque
+    from fmus.plant.model import friction_torque
 
     base = PlantParameters()
     for omega in (20 * base.omega_s, -40 * base.omega_s, 5.0):

@@ -15,8 +15,8 @@ import math
 
 import pytest
 
-from dmservo_fmu_common.slave import FmuInputError
-from dmservo_plant.DualMotorPlant import DERIVATIVE_NAMES, DualMotorPlant
+from fmus.common.slave import FmuInputError
+from fmus.plant.DualMotorPlant import DERIVATIVE_NAMES, DualMotorPlant
 
 H = 0.01
 

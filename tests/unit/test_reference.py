@@ -1,7 +1,7 @@
 """The committed reference result of ``sine_facac`` (``ssp/sine_facac/reference.csv``) against a
 fresh run: an unintended change of behaviour fails here instead of passing silently.
 
-After an intended change, regenerate it (``dmservo build && python -m dmservo_ssp.reference``,
+After an intended change, regenerate it (``dmservo build && python -m ssp.reference``,
 ``ssp/README.md``) and say in the commit why the numbers moved.
 """
 from __future__ import annotations
@@ -10,8 +10,8 @@ from pathlib import Path
 
 import numpy as np
 
-from dmservo_ssp import SOURCES, reference
-from dmservo_ssp.catalogue import system
+from ssp import SOURCES, reference
+from ssp.catalogue import system
 
 #: |fresh - committed| allowed per column.  On one machine the run is deterministic: a rerun
 #: differs by exactly 0 in every column (measured).  The bounds leave room for the last bits
@@ -37,6 +37,6 @@ def test_the_reference_is_committed_next_to_its_system_over_its_whole_run():
 
 def test_the_regeneration_command_is_documented():
     readme = (Path(__file__).resolve().parents[2] / "ssp" / "README.md").read_text()
-    assert "python -m dmservo_ssp.reference" in readme
+    assert "python -m ssp.reference" in readme
 
 

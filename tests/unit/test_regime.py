@@ -10,8 +10,8 @@ import pytest
 
 from dmservo.studies import closed_loop
 from dmservo.studies.metrics import contact_metrics
-from dmservo_plant.model import PRELOADED, PlantParameters
-from dmservo_ssp.catalogue import SCENARIOS, system
+from fmus.plant.model import PRELOADED, PlantParameters
+from ssp.catalogue import SCENARIOS, system
 
 SHORT = 4.0  # s: the sine scenario before its disturbance, long enough for two separations per gear
 H = 0.001  # s, the SSPs' communication step

@@ -1,5 +1,5 @@
 """An FMU whose Python lacks a package it imports names the FMU, the interpreter and the command
-(``dmservo_fmu_common.requirements``); the project's FMUs import none (pythonfmu is shipped in
+(``fmus.common.requirements``); the project's FMUs import none (pythonfmu is shipped in
 each FMU, the models need no package: ``tests/interop/test_c_host.py`` runs the plant in a Python with
 nothing installed)."""
 from __future__ import annotations
@@ -8,7 +8,7 @@ import sys
 
 import pytest
 
-from dmservo_fmu_common.requirements import require
+from fmus.common.requirements import require
 
 
 def test_a_missing_package_is_named_with_the_command_that_installs_it():

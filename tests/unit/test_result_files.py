@@ -11,10 +11,11 @@ import math
 import numpy as np
 import pytest
 
-from dmservo_orchestrator.inputs import SignalSource, read_signals
-from dmservo_orchestrator.master import Master
-from dmservo_orchestrator.modeldescription import VariableInfo
-from dmservo_orchestrator.observers import (
+from fakes import clock, gain
+from orchestrator.inputs import SignalSource, read_signals
+from orchestrator.master import Master
+from orchestrator.modeldescription import VariableInfo
+from orchestrator.observers import (
     BLOCK_ROWS,
     Column,
     CsvWriter,
@@ -24,7 +25,6 @@ from dmservo_orchestrator.observers import (
     format_mixed_rows,
     result_writer,
 )
-from fakes import clock, gain
 
 
 def csv_writer_text(block: np.ndarray) -> bytes:
@@ -104,7 +104,7 @@ def test_rows_with_integer_and_boolean_columns_are_csv_writers_with_booleans_as_
 
 
 def test_a_run_with_integer_and_boolean_outputs_writes_the_csv_text_of_csv_writer(tmp_path):
-    from dmservo_orchestrator.observers import _Blocks
+    from orchestrator.observers import _Blocks
 
     columns = [Column("x.a", "Real"), Column("x.n", "Integer"), Column("x.b", "Boolean")]
     written = []
@@ -229,7 +229,7 @@ def test_a_bad_input_file_is_one_error_naming_file_and_line(tmp_path):
 
 
 def test_without_orjson_the_csv_text_is_the_same(monkeypatch):
-    from dmservo_orchestrator import observers
+    from orchestrator import observers
 
     a = random_block(np.random.default_rng(5), 500, wide=False)
     monkeypatch.setattr(observers, "orjson", None)

@@ -5,7 +5,7 @@ import math
 
 import pytest
 
-from dmservo_scenario.signals import SINES, STEP, ScenarioParameters, Sine, disturbance, reached, reference
+from fmus.scenario.signals import SINES, STEP, ScenarioParameters, Sine, disturbance, reached, reference
 
 
 # -- signals ------------------------------------------------------------------------------------------

@@ -12,10 +12,10 @@ from pathlib import Path
 import pytest
 from lxml import etree
 
-from dmservo_orchestrator import ArchiveError
-from dmservo_orchestrator.archive import safe_extract
-from dmservo_orchestrator.structure import read_system_structure, schema_problems
-from dmservo_ssp.catalogue import SYSTEMS, system
+from orchestrator import ArchiveError
+from orchestrator.archive import safe_extract
+from orchestrator.structure import read_system_structure, schema_problems
+from ssp.catalogue import SYSTEMS, system
 
 REPO = Path(__file__).resolve().parents[2]
 SSP_SOURCES = REPO / "ssp"

@@ -12,8 +12,8 @@ from pathlib import Path
 
 import pytest
 
-from dmservo_orchestrator import compiled, modeldescription, validation
-from dmservo_orchestrator.modeldescription import read_model_info
+from orchestrator import compiled, modeldescription, validation
+from orchestrator.modeldescription import read_model_info
 
 NATIVE = Path(__file__).resolve().parents[1] / "native_fmus"
 
@@ -108,7 +108,7 @@ def test_a_spoilt_entry_is_parsed_again(cache, tmp_path, monkeypatch, spoil):
 
 def test_the_c_logger_formats_what_the_fmu_passes(tmp_path):
     from callback_fmus import CallbackBinary, CallbackFmu
-    from dmservo_orchestrator.fmu import _logger
+    from orchestrator.fmu import _logger
 
     if compiled.load() is None:
         pytest.skip("no C compiler")

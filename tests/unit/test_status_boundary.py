@@ -15,7 +15,7 @@ from ctypes import POINTER, c_char_p, c_double, c_int, c_size_t, c_uint, c_void_
 
 import pytest
 
-from dmservo_orchestrator.errors import (
+from orchestrator.errors import (
     DISCARD,
     ERROR,
     FATAL,
@@ -26,8 +26,8 @@ from dmservo_orchestrator.errors import (
     FmiCallError,
     SimulationEnded,
 )
-from dmservo_orchestrator.fmu import FmuComponent
-from dmservo_orchestrator.modeldescription import ModelInfo, VariableInfo
+from orchestrator.fmu import FmuComponent
+from orchestrator.modeldescription import ModelInfo, VariableInfo
 
 INSTANCE = 0x5EED  # what the fake fmi2Instantiate returns; only passed back, never dereferenced
 _VALUES = {"Real": (c_double, 1.5), "Integer": (c_int, 7), "Boolean": (c_int, 1), "String": (c_char_p, "on")}

@@ -14,9 +14,9 @@ import dataclasses
 import numpy as np
 import pytest
 
-from dmservo_plant import reference
-from dmservo_plant.integrator import PlantIntegrator
-from dmservo_plant.model import I1, TH1, W1, PlantParameters, event_values, switch_mode
+from fmus.plant import reference
+from fmus.plant.integrator import PlantIntegrator
+from fmus.plant.model import I1, TH1, W1, PlantParameters, event_values, switch_mode
 
 #: rad, FMU's integrator against the reference simulator (the plant's accuracy requirement)
 ACCURACY_VS_REFERENCE = 1e-6

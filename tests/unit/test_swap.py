@@ -11,9 +11,9 @@ from pathlib import Path
 
 import pytest
 
-from dmservo_orchestrator.modeldescription import ModelInfo, VariableInfo
-from dmservo_orchestrator.structure import read_system_structure
-from dmservo_orchestrator.swap import plan_swap
+from orchestrator.modeldescription import ModelInfo, VariableInfo
+from orchestrator.structure import read_system_structure
+from orchestrator.swap import plan_swap
 
 ROOT = Path(__file__).resolve().parents[2]
 SINE_FACAC = ROOT / "ssp" / "sine_facac" / "SystemStructure.ssd"

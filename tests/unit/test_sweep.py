@@ -237,7 +237,7 @@ def test_a_scale_keeps_f_s_above_f_c_in_every_sample():
     """The plant refuses F_s < F_c: scaled together from the plant's own values, every draw holds,
     also where independent draws of the same ranges would cross."""
     from dmservo.studies.sweep.spec import applied
-    from dmservo_plant.model import PlantParameters
+    from fmus.plant.model import PlantParameters
 
     nominal = {"plant.F_c": PlantParameters().F_c, "plant.F_s": PlantParameters().F_s}
     assert nominal["plant.F_s"] > nominal["plant.F_c"] > 0

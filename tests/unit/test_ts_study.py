@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from dmservo.studies import closed_loop, ts_study
-from dmservo_controller.law import AcacParameters
-from dmservo_ssp import catalogue
+from fmus.controller.law import AcacParameters
+from ssp import catalogue
 
 PLANT_SINE_PEAK = 0.1  # rad, peak |e| after 1 s with the pure plant model (measured 0.015-0.02)
 PLANT_STEP_END = 0.05  # rad, |e(10 s)| with the pure plant model (measured 0.008)

@@ -17,10 +17,10 @@ import pytest
 from dmservo.cli import _record_names, make_parser
 from dmservo.studies.sweep import spec as study_spec
 from dmservo.studies.sweep.spec import StudySpecError, build_spec, parse_grid, parse_vary, workers_problem
-from dmservo_orchestrator.archive import ArchiveError, check_archive, read_member
-from dmservo_orchestrator.inputs import read_signals
-from dmservo_orchestrator.modeldescription import VariableInfo
-from dmservo_orchestrator.parameters import convert, parse_assignment
+from orchestrator.archive import ArchiveError, check_archive, read_member
+from orchestrator.inputs import read_signals
+from orchestrator.modeldescription import VariableInfo
+from orchestrator.parameters import convert, parse_assignment
 
 #: what Python's float() and int() take and the grammar refuses: a digit separator, digits of
 #: another script (Arabic-Indic three), blanks around, a full-width digit
@@ -35,7 +35,7 @@ INPUTS = {"u": VariableInfo("u", 0, "Real", "input", "continuous"),
 # -- one grammar -----------------------------------------------------------------------------------
 @pytest.fixture
 def literals():
-    from dmservo_orchestrator import literals
+    from orchestrator import literals
 
     return literals
 

@@ -39,8 +39,8 @@ from dmservo.studies.paper.run import (
     run_systems,
     second_reading_runs,
 )
-from dmservo_ssp import catalogue
-from dmservo_ssp.catalogue import REGIMES, SYSTEMS
+from ssp import catalogue
+from ssp.catalogue import REGIMES, SYSTEMS
 
 
 def run_paper(out_dir: Path, build_dir: Path = Path("build"), progress: Callable[[str], None] = print) -> dict:

@@ -9,7 +9,7 @@ import numpy as np
 from dmservo.studies.metrics import rise_interval, start_saturation_end
 from dmservo.studies.verdict import DIGITS
 from dmservo.studies.verdict import verdict as _verdict
-from dmservo_ssp.catalogue import REGIMES
+from ssp.catalogue import REGIMES
 
 #: the two readings of the reset rule of (16) (the controller's ``ui_literal``)
 READINGS = {"literal": {}, "reset": {"ui_literal": False}}

@@ -8,8 +8,8 @@ import numpy as np
 from dmservo.studies import margins
 from dmservo.studies.paper.claims import STEP_VARIANTS
 from dmservo.studies.paper.run import FMU_LAYER_TOLERANCE, system_name
-from dmservo_ssp import catalogue
-from dmservo_ssp.catalogue import REGIME_LABELS, REGIMES
+from ssp import catalogue
+from ssp.catalogue import REGIME_LABELS, REGIMES
 
 
 # ----------------------------------------------------------------------------------------------

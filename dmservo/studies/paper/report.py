@@ -9,10 +9,10 @@ from dmservo.studies import margins
 from dmservo.studies.paper.claims import CITATION, READING_LABELS, READING_TEXT, READINGS, fmt_value, is_cycling, percent
 from dmservo.studies.paper.run import FMU_LAYER_TOLERANCE, SENSITIVITY_FACTOR, SENSITIVITY_PERTURBATION, regime_plant, system_name
 from dmservo.studies.verdict import DIGITS
-from dmservo_controller.law import AcacParameters
-from dmservo_fmu_common.spec import quoted
-from dmservo_ssp import catalogue
-from dmservo_ssp.catalogue import REGIME_LABELS, REGIMES, SYSTEMS
+from fmus.common.spec import quoted
+from fmus.controller.law import AcacParameters
+from ssp import catalogue
+from ssp.catalogue import REGIME_LABELS, REGIMES, SYSTEMS
 
 #: the law's defaults, quoted in the report
 _LAW = AcacParameters()
@@ -102,7 +102,7 @@ def claims_section(claim_rows) -> list[str]:
 
 def report(out_dir: Path, metrics, claim_rows, summaries, fmu_check, robust, quicker, choices, margin,
            largest, estimator, second, wall: dict) -> str:
-    from dmservo_plant.model import REGIMES as PLANT_REGIMES
+    from fmus.plant.model import REGIMES as PLANT_REGIMES
 
     lines = ["# ACAC and FACAC of the dual-motor servo: the paper's figures, measured", ""]
     lines += summary_section(summaries, wall)

@@ -12,8 +12,8 @@ from dmservo.studies import closed_loop, margins
 from dmservo.studies.metrics import GEAR_SIGNALS, system_metrics
 from dmservo.studies.paper.claims import FIGURE_LABELS, READINGS, STEP_VARIANTS, is_cycling, same_printed, step_claims
 from dmservo.studies.verdict import verdict as _verdict
-from dmservo_ssp import catalogue
-from dmservo_ssp.catalogue import REGIMES, SYSTEMS
+from ssp import catalogue
+from ssp.catalogue import REGIMES, SYSTEMS
 
 #: in-process versus co-simulation, rad: the same code on the same grid (the same compiled modules,
 #: dmservo/build/aot.py), so at most rounding could differ
@@ -42,7 +42,7 @@ def _column(data: np.ndarray, name: str) -> np.ndarray:
 
 
 def run_systems(ssps: dict[str, Path], out_dir: Path, progress) -> dict[str, dict[str, np.ndarray]]:
-    from dmservo_orchestrator import simulate
+    from orchestrator import simulate
 
     runs = {}
     for i, name in enumerate(SYSTEMS, 1):
@@ -95,8 +95,8 @@ def in_process_check(runs) -> dict[str, dict[str, float]]:
 def regime_plant(regime: str) -> dict:
     import dataclasses
 
-    from dmservo_plant.model import REGIMES as PLANT_REGIMES
-    from dmservo_plant.model import PlantParameters
+    from fmus.plant.model import REGIMES as PLANT_REGIMES
+    from fmus.plant.model import PlantParameters
 
     base = dataclasses.asdict(PlantParameters(**PLANT_REGIMES[regime]))
     return {k: v for k, v in base.items() if isinstance(v, float)}
@@ -239,7 +239,7 @@ def quicker_response(reading: str = "literal", cases=QUICKER_CASES, keep: bool =
 def open_choices(base_step: float = STUDY_STEP) -> dict[str, list[dict]]:
     """How the metrics move when one open choice moves (the others at their defaults, default regime)."""
     from dmservo.studies.ts_study import parameters_for
-    from dmservo_controller.law import RLS_GUARD_NONE, RLS_GUARD_TRACE
+    from fmus.controller.law import RLS_GUARD_NONE, RLS_GUARD_TRACE
 
     def row(label, plant=None, controller=None):
         out = {"value": label}

@@ -1,6 +1,6 @@
 """``dmservo sweep``: robustness studies (Monte Carlo and grids) of the paper's systems on Dask.
 
-One sample = one co-simulation of a packed SSP through its FMUs (``dmservo_orchestrator.simulate``)
+One sample = one co-simulation of a packed SSP through its FMUs (``orchestrator.simulate``)
 with the sample's parameter values as overrides, then the paper's metrics (``dmservo.studies.paper.
 system_metrics``).  The package, by role:
 

@@ -21,7 +21,7 @@ from dmservo.studies.sweep.spec import Design, StudySpec, StudySpecError, applie
 from dmservo.studies.sweep.store import FORMAT, ResultStore, flat_row, table_schema
 from dmservo.studies.sweep.systems import FAILED, INTERRUPTED, OK, metric_names, preflight, resolve_systems, scaled_nominals, scenario_kinds
 from dmservo.studies.sweep.worker import ShipSsps, clean_leftovers, run_task
-from dmservo_orchestrator.fileio import inputs_problem
+from orchestrator.fileio import inputs_problem
 
 LOG = logging.getLogger(__name__)
 

@@ -140,15 +140,15 @@ def _literal_text(v: Value) -> str:
 
 def parse_literal(text: str) -> Value:
     """A choice or grid value: true/false, an int, a finite float, else the text itself (the
-    project's one grammar, ``dmservo_orchestrator.literals``: ``True``, ``1_0`` or `` 5`` are
+    project's one grammar, ``orchestrator.literals``: ``True``, ``1_0`` or `` 5`` are
     texts, which a Real, Integer or Boolean variable then refuses by name)."""
-    from dmservo_orchestrator.literals import parse_value
+    from orchestrator.literals import parse_value
 
     return parse_value(text)
 
 
 def _number(text: str, what: str) -> float:
-    from dmservo_orchestrator.literals import REAL_EXPECTED, is_real
+    from orchestrator.literals import REAL_EXPECTED, is_real
 
     if not is_real(text):
         raise ValueError(f"{what} {text!r} is not a number (expected {REAL_EXPECTED})")

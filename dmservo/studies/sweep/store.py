@@ -12,7 +12,7 @@ from typing import Any, Sequence
 
 from dmservo.fileio import atomic_output, write_atomic
 from dmservo.studies.sweep.spec import StudySpec, parameter_kinds
-from dmservo_fmu_common.atomic import PARTIAL_SUFFIX, replacing
+from fmus.common.atomic import PARTIAL_SUFFIX, replacing
 
 FORMAT = "dmservo-sweep/1"
 META_KEY = b"dmservo.studies.sweep"

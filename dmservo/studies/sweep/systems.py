@@ -18,7 +18,7 @@ from typing import Any, Sequence
 from dmservo.build import ensure_built
 from dmservo.studies.metrics import saturated_from_command, scenario_metric_names, scenario_metrics  # noqa: F401 - for worker.py
 from dmservo.studies.sweep.spec import StudySpec, StudySpecError
-from dmservo_ssp.catalogue import SYSTEMS
+from ssp.catalogue import SYSTEMS
 
 OK, FAILED, DIVERGED = "ok", "failed", "diverged"
 #: a run that an FMU ended before the stop time (Discard with fmi2Terminated, FMI 2.0): a legal end,
@@ -106,7 +106,7 @@ def scenario_values(loaded) -> dict[str, Any]:
     """The parameters of the ``scenario`` component of an open system (``open_system``): the
     SSP's parameter set, else the FMU's start values.  ValueError when there is no such component
     with a ``reference`` parameter (0 step, 1 sum of sines): then no metrics can be chosen."""
-    from dmservo_orchestrator.parameters import resolve_parameters
+    from orchestrator.parameters import resolve_parameters
 
     info = loaded.infos.get(SCENARIO)
     if info is None or "reference" not in info.variables:
@@ -123,8 +123,8 @@ def nominal_values(loaded, names: Sequence[str]) -> dict[str, float]:
     (``open_system``) runs with when nothing overrides them: its SSP's parameter set, else the
     FMU's start value; what a scale multiplies.  ValueError naming every name that is unknown,
     not a settable Real, or 0 (a scale would leave it at 0)."""
-    from dmservo_orchestrator.errors import errors_of
-    from dmservo_orchestrator.parameters import resolve_parameters
+    from orchestrator.errors import errors_of
+    from orchestrator.parameters import resolve_parameters
 
     resolved, _ = resolve_parameters(loaded.structure, loaded.infos, {})
     out, problems = {}, []
@@ -151,7 +151,7 @@ def nominal_values(loaded, names: Sequence[str]) -> dict[str, float]:
 
 def scaled_nominals(spec: StudySpec, systems: Sequence[SystemFile]) -> dict[str, dict[str, float]]:
     """:func:`nominal_values` of ``spec.scaled`` per system (empty dicts when nothing is scaled)."""
-    from dmservo_orchestrator.system import open_system
+    from orchestrator.system import open_system
 
     if not spec.scaled:
         return {s.name: {} for s in systems}
@@ -168,10 +168,10 @@ def preflight(spec: StudySpec, systems: Sequence[SystemFile]) -> dict[str, dict[
     system whose scenario cannot be told.  Returns each system's scenario values (its
     ``scenario`` component's parameters: the SSP's parameter set, else the FMU's start values),
     which choose its metrics (:func:`dmservo.studies.metrics.scenario_metrics`)."""
-    from dmservo_orchestrator.algorithms import TimeGrid
-    from dmservo_orchestrator.errors import SystemStructureError, errors_of
-    from dmservo_orchestrator.parameters import resolve_parameters
-    from dmservo_orchestrator.system import experiment_settings, open_system, run_problems
+    from orchestrator.algorithms import TimeGrid
+    from orchestrator.errors import SystemStructureError, errors_of
+    from orchestrator.parameters import resolve_parameters
+    from orchestrator.system import experiment_settings, open_system, run_problems
 
     problems = []
     scenarios: dict[str, dict[str, Any]] = {}

@@ -62,7 +62,7 @@ def system_folder(digest: str) -> Path:
     data = _SSP_BYTES.get(digest)
     if data is None:
         raise RuntimeError(f"SSP {digest[:12]} was not shipped to this worker (is the dmservo-sweep plugin registered?)")
-    from dmservo_orchestrator.archive import safe_extract
+    from orchestrator.archive import safe_extract
 
     if not _CACHE_ROOT:  # outside a Dask worker (a bare call): a temporary folder of our own
         _CACHE_ROOT.append(Path(tempfile.mkdtemp(prefix=f"dmservo_sweep_{os.getpid()}_")))
@@ -83,7 +83,7 @@ _SCENARIOS: dict[str, dict[str, Any]] = {}
 def system_scenario(digest: str) -> dict[str, Any]:
     """:func:`scenario_values` of the SSP ``digest`` in this process (read once per process)."""
     if digest not in _SCENARIOS:
-        from dmservo_orchestrator.system import open_system
+        from orchestrator.system import open_system
 
         with open_system(system_folder(digest)) as loaded:
             _SCENARIOS[digest] = scenario_values(loaded)
@@ -105,7 +105,7 @@ _SCRATCH: dict[str, Any] = {}  # folder, fd, users, tempdir (the one it replaced
 
 def scratch_root() -> Path | None:
     """The trusted per-user parent of the workers' scratch folders on this machine, or None."""
-    from dmservo_fmu_common import cachedir
+    from fmus.common import cachedir
 
     try:
         return cachedir.private_folder(cachedir.shared_temp_root(SCRATCH_PREFIX), follow=False)
@@ -261,7 +261,7 @@ def run_sample(task: dict[str, Any]) -> dict[str, Any]:
     (:func:`system_scenario` with the sample's ``scenario.*`` values).  A run that fails is data,
     not an exception: the status and reason say what happened.  An interrupt (KeyboardInterrupt)
     is not a failed run: it is raised, never caught."""
-    from dmservo_orchestrator import simulate
+    from orchestrator import simulate
 
     t0 = time.perf_counter()
     row: dict[str, Any] = {"system": task["system"], "sample_id": task["sample_id"], "status": OK, "reason": None,
@@ -301,12 +301,12 @@ def run_sample(task: dict[str, Any]) -> dict[str, Any]:
 
 def warm_up(digests: Sequence[str]) -> float:
     """Unpack the SSPs and run each system for one base step (imports, the compiled models): s taken."""
-    from dmservo_orchestrator import simulate
+    from orchestrator import simulate
 
     t0 = time.perf_counter()
     for d in digests:
         folder = system_folder(d)
-        from dmservo_orchestrator.system import experiment_settings, open_system
+        from orchestrator.system import experiment_settings, open_system
 
         with open_system(folder) as loaded:
             _, _, step = experiment_settings(loaded.structure, None, None, None)

@@ -7,8 +7,8 @@ it as a C string) and executed once per process as the module ``_dmservo_fmu_loa
 
 Why: pythonfmu's binary (and this wrapper before) put ``resources/`` at ``sys.path[0]`` and
 imported the slave module by name, so ``sys.modules`` returned whatever was imported first under
-that name: a second FMU with the same model name, or with its own copy of ``dmservo_plant``,
-``dmservo_fmu_common`` or ``pythonfmu``, silently ran the first one's code; and every run left its
+that name: a second FMU with the same model name, or with its own copy of ``fmus.plant``,
+``fmus.common`` or ``pythonfmu``, silently ran the first one's code; and every run left its
 deleted folder at the head of ``sys.path``.
 
 How (see ``fmus/common/README.md``, "Each FMU runs its own code"):
@@ -16,10 +16,10 @@ How (see ``fmus/common/README.md``, "Each FMU runs its own code"):
 * The FMU's code is imported into a private package ``_dmservo_fmu_<digest>``, ``<digest>`` the
   SHA-256 of every regular file under ``resources/`` (except ``__pycache__``) and of this loader.
   Its ``__path__`` is the resources folder, so ``<private>.DualMotorPlant``,
-  ``<private>.dmservo_plant.integrator`` ... load with the normal machinery and relative imports
+  ``<private>.fmus.plant.integrator`` ... load with the normal machinery and relative imports
   and ``importlib.import_module(f"{__package__}.x")`` work.
 * Absolute imports of the top-level names that ``resources/`` holds (``from
-  dmservo_plant.integrator import X``, ``import pythonfmu``) are redirected into the private
+  fmus.plant.integrator import X``, ``import pythonfmu``) are redirected into the private
   package: every private module runs with its own ``__builtins__`` whose ``__import__`` maps
   those names (CPython's import statement calls the ``__import__`` of the frame's builtins).
   Every other import (``math``, ``numpy``) is the host's, as before.
@@ -273,7 +273,7 @@ class _Package:
 class _Bytecode:
     """The bytecode of the FMUs' modules, kept in the user's trusted cache so that a process does
     not compile them again: ``<cache>/fmu-bytecode/<magic>-<optimize>/<source SHA-256>``, where
-    ``<cache>`` is the folder that the FMU's own ``dmservo_fmu_common.cachedir`` trusts (owned by
+    ``<cache>`` is the folder that the FMU's own ``fmus.common.cachedir`` trusts (owned by
     this user, not writable by others; an FMU without that module compiles every start).
 
     An entry is ``_MARK``, the interpreter's magic number, the SHA-256 of the source and of the
@@ -281,9 +281,9 @@ class _Bytecode:
     one else can write, every one of these matches, and it unmarshals to a code object.  Anything
     else (truncated, of another source or interpreter, planted) is compiled again from the
     verified source and the entry replaced, written whole or not at all (the FMU's
-    ``dmservo_fmu_common.atomic``); nothing is written when Python is told not to write bytecode
+    ``fmus.common.atomic``); nothing is written when Python is told not to write bytecode
     (``PYTHONDONTWRITEBYTECODE``, ``-B``).  The code's file names are set to the module's own
-    path.  The cache's own helper (``dmservo_fmu_common/__init__.py`` and ``cachedir.py``, imported
+    path.  The cache's own helper (``fmus/__init__.py``, ``fmus/common/__init__.py`` and ``cachedir.py``, imported
     to find the folder) is compiled from its source every start."""
 
     _MARK = b"dmservo fmu bytecode\0"
@@ -299,12 +299,12 @@ class _Bytecode:
         cache's own helper module, imported to find it, is compiled from its source)."""
         if package.name in self._folders:
             return self._folders[package.name]
-        if package.name in self._resolving or "dmservo_fmu_common" not in package.top_level:
+        if package.name in self._resolving or "fmus" not in package.top_level:
             return None
         self._resolving.add(package.name)
         folder = None
         try:
-            cachedir = importlib.import_module(f"{package.name}.dmservo_fmu_common.cachedir")
+            cachedir = importlib.import_module(f"{package.name}.fmus.common.cachedir")
             tag = f"{importlib.util.MAGIC_NUMBER.hex()}-{sys.flags.optimize}"
             folder = cachedir.cache_folder("fmu-bytecode", tag)
         except Exception:  # noqa: BLE001 - without a cache the modules are compiled, as before
@@ -359,11 +359,11 @@ class _Bytecode:
         return code if isinstance(code, types.CodeType) else None
 
     def flush(self, importing=False):
-        """Write the entries compiled so far whose package's ``dmservo_fmu_common.atomic`` is
+        """Write the entries compiled so far whose package's ``fmus.common.atomic`` is
         imported (``importing``: import it first; not while it is being imported itself)."""
         kept = []
         for package, entry, digest, code in self._pending:
-            name = f"{package.name}.dmservo_fmu_common.atomic"
+            name = f"{package.name}.fmus.common.atomic"
             replace_bytes = getattr(sys.modules.get(name), "replace_bytes", None)
             if replace_bytes is None and importing:
                 try:

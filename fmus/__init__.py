@@ -1,0 +1,1 @@
+"""The FMUs: the plant, the controller, the scenario source and the code they share (``common``)."""
