@@ -95,7 +95,7 @@ def run_paper(out_dir: Path, build_dir: Path = Path("build"), progress: Callable
                "open_choices": choices, "margins": margin, "wall_time_s": wall, "figures": written}
     write_atomic(out_dir / "metrics.json", json.dumps(jsonable(summary), indent=2) + "\n")
     report(out_dir, metrics, claim_rows, summaries, fmu_check, robust, quicker, choices, margin, largest, estimator,
-           second_metrics, {"cosim": wall_cosim, "studies": wall_studies, "margins": margin["wall_s"],
+           {"cosim": wall_cosim, "studies": wall_studies, "margins": margin["wall_s"],
                             "figures": wall_figures, "total": wall["total"]})
     for s in summaries:
         progress(f"claim '{s['claim']}': {s['verdict']} ({s['holds']} of {s['decided']} decidable comparisons hold, "

@@ -100,23 +100,9 @@ def claims_section(claim_rows) -> list[str]:
     return lines
 
 
-def report(out_dir: Path, metrics, claim_rows, summaries, fmu_check, robust, quicker, choices, margin,
-           largest, estimator, second, wall: dict) -> str:
-    from fmus.plant.model import REGIMES as PLANT_REGIMES
-
-    lines = ["# ACAC and FACAC of the dual-motor servo: the paper's figures, measured", ""]
-    lines += summary_section(summaries, wall)
-    lines += [
-        "Two plant regimes (`fmus/plant/README.md`, \"The regime of Assumption 1\"): **Assumption 1** (the "
-        "default; systems `step_acac`, ...: a bias of w = "
-        f"{regime_plant('alternating')['w']:g} N·m per motor, below what the scenarios pass through the gears, so "
-        "the gears leave their flanks in turn) and **preloaded** (systems `*_preloaded`: "
-        + ", ".join(f"{k} = {v:g}" for k, v in PLANT_REGIMES["preloaded"].items())
-        + "; the bias exceeds every torque of the scenarios and the backlash never opens). Both controllers use the "
-        f"same η = {quoted(_LAW.eta)} and k_i = {_LAW.k_i_plus:g}; only k_f = {_LAW.k_f:g} is added for FACAC, as in "
-        "the paper.", ""]
-    lines += claims_section(claim_rows)
-
+def figures_section() -> list[str]:
+    """The section "Figures (Assumption 1 regime)"."""
+    lines = []
     lines += ["## Figures (Assumption 1 regime)", "",
               "One figure per run, each named in its legend; Fig. 4 holds the two step runs, whose commands are "
               "bit-identical (the figure says so where they are).", ""]
@@ -138,6 +124,12 @@ def report(out_dir: Path, metrics, claim_rows, summaries, fmu_check, robust, qui
               "*The step variants where the feedforward acts: a step below saturation and two rate-limited steps, "
               "ACAC against FACAC (step_acac / step_facac with the scenario changed, in-process).*", ""]
 
+    return lines
+
+
+def runs_section(metrics, largest, estimator) -> list[str]:
+    """The section "The runs: metrics, limit cycles, largest errors, the estimator"."""
+    lines = []
     lines += ["## The runs: metrics, limit cycles, largest errors, the estimator", "",
               "### Metrics, both regimes side by side", ""]
     for scenario in ("step", "sine"):
@@ -187,6 +179,12 @@ def report(out_dir: Path, metrics, claim_rows, summaries, fmu_check, robust, qui
     lines += ["", "![contact torques](fig_contact.png)", "",
               "*The gear contact torques of sine_facac in both regimes: τi = 0 is a gear out of contact.*", ""]
 
+    return lines
+
+
+def limit_cycles_section(metrics) -> list[str]:
+    """The section "Limit cycles"."""
+    lines = []
     lines += ["## Limit cycles", "",
               "A run ends a phase in a sustained oscillation when, over the last 3 s before the disturbance (from 1 s "
               "on) or the last 3 s of the run, the command sits on its limit in at least 25 % of the samples, the error "
@@ -205,8 +203,12 @@ def report(out_dir: Path, metrics, claim_rows, summaries, fmu_check, robust, qui
               "*Two step variants that limit-cycle (bias w × 0.5 and J_m × 1.5) against the nominal step, which "
               "settles: the error and the command from 1.5 to 3 s.*", ""]
 
-    lines += stability_section(margin)
+    return lines
 
+
+def quicker_response_section(quicker) -> list[str]:
+    """The section "Quicker response"."""
+    lines = []
     lines += ["## \"Quicker response\": the step under the law's variants", "",
               "FACAC adds k_f·(θr(k) − θr(k−1)): for an ideal step one impulse of k_f·1 rad = "
               f"{_LAW.k_f:g} V at the first "
@@ -236,6 +238,12 @@ def report(out_dir: Path, metrics, claim_rows, summaries, fmu_check, robust, qui
                      f"| {fmt_value(q['alternating_facac_settling_time'])} | {fmt_value(q['alternating_acac_overshoot'])} "
                      f"| {fmt_value(q['alternating_facac_overshoot'])} | {'**cycles** (' + ', '.join(cyc) + ')' if cyc else 'no'} |")
 
+    return lines
+
+
+def robustness_section(robust) -> list[str]:
+    """The section "Robustness: plant variants"."""
+    lines = []
     lines += ["", "## Robustness: plant variants", "",
               "Each variant scales the regime's value of one parameter (friction: F_c and F_s). Sine RMS error over "
               "[1, 10] s and step max abs e after the disturbance (rad); whether each run limit-cycles; the share of "
@@ -258,6 +266,12 @@ def report(out_dir: Path, metrics, claim_rows, summaries, fmu_check, robust, qui
                          f"| {percent(row['sine_gear_1_out_share'])} / {percent(row['sine_gear_2_out_share'])} | {flag} |")
         lines.append("")
 
+    return lines
+
+
+def fmu_layer_section(fmu_check) -> list[str]:
+    """The section "The FMU layer adds nothing"."""
+    lines = []
     lines += ["## The FMU layer adds nothing", "",
               "The same closed loops, run in-process from the pure plant, controller and scenario modules "
               "(`dmservo/studies/closed_loop.py`, same parameters, same grid, same order), against the co-simulation "
@@ -271,8 +285,14 @@ def report(out_dir: Path, metrics, claim_rows, summaries, fmu_check, robust, qui
     for name, d in fmu_check.items():
         lines.append(f"| {name} | {d['difference']:.3g} | {d['sensitivity']:.3g} | {d['tolerance']:.3g} "
                      f"| {'yes' if d['difference'] <= d['tolerance'] else 'NO'} |")
-    lines += ["", "![FMU vs in-process](fig_fmu_vs_inprocess.png)", "",
-              "## What the paper leaves open", "",
+    lines += ["", "![FMU vs in-process](fig_fmu_vs_inprocess.png)", ""]
+    return lines
+
+
+def open_choices_section(choices) -> list[str]:
+    """The section "What the paper leaves open"."""
+    lines = []
+    lines += ["## What the paper leaves open", "",
               "The paper gives no sample period, motor constants, friction levels, bias reading, saturation, "
               "anti-windup, covariance guard, or which reading of (16)'s reset rule it means. Each table moves one "
               "choice (the others at their defaults, Assumption 1 regime, in-process on the 1 ms grid) and shows the "
@@ -296,6 +316,39 @@ def report(out_dir: Path, metrics, claim_rows, summaries, fmu_check, robust, qui
                          f"/ {percent(r['facac_sine_both_out_share'])} |")
         lines.append("")
     lines.append("A cell \"a / b\" is ACAC / FACAC; one number: both agree to the printed digits.")
+    return lines
+
+
+def regimes_section() -> list[str]:
+    """The two plant regimes and the gains both controllers share."""
+    from fmus.plant.model import REGIMES as PLANT_REGIMES
+
+    return [
+        "Two plant regimes (`fmus/plant/README.md`, \"The regime of Assumption 1\"): **Assumption 1** (the "
+        "default; systems `step_acac`, ...: a bias of w = "
+        f"{regime_plant('alternating')['w']:g} N·m per motor, below what the scenarios pass through the gears, so "
+        "the gears leave their flanks in turn) and **preloaded** (systems `*_preloaded`: "
+        + ", ".join(f"{k} = {v:g}" for k, v in PLANT_REGIMES["preloaded"].items())
+        + "; the bias exceeds every torque of the scenarios and the backlash never opens). Both controllers use the "
+        f"same η = {quoted(_LAW.eta)} and k_i = {_LAW.k_i_plus:g}; only k_f = {_LAW.k_f:g} is added for FACAC, as in "
+        "the paper.", ""]
+
+
+def report(out_dir: Path, metrics, claim_rows, summaries, fmu_check, robust, quicker, choices, margin,
+           largest, estimator, wall: dict) -> str:
+    """``out_dir/report.md``, section by section; returns its text."""
+    lines = ["# ACAC and FACAC of the dual-motor servo: the paper's figures, measured", ""]
+    lines += summary_section(summaries, wall)
+    lines += regimes_section()
+    lines += claims_section(claim_rows)
+    lines += figures_section()
+    lines += runs_section(metrics, largest, estimator)
+    lines += limit_cycles_section(metrics)
+    lines += stability_section(margin)
+    lines += quicker_response_section(quicker)
+    lines += robustness_section(robust)
+    lines += fmu_layer_section(fmu_check)
+    lines += open_choices_section(choices)
     text = "\n".join(lines) + "\n"
     write_atomic(out_dir / "report.md", text)
     return text
