@@ -1,42 +1,8 @@
 """Private folders for what dmservo caches on disk, trusted before anything is loaded from them.
 
-Caches hold code that is later run: the private copies the compiled models are loaded from
-(``fmus.common.compiled``), the models ``dmservo build`` compiled ahead of time and puts
-into the FMUs (``dmservo/build/aot.py``) and the master's C helper (``orchestrator.accel``),
-all shared libraries.  Anyone who can write into such a folder can make this user run their code.  The candidates, first
-choice first (:func:`cache_roots`):
-
-1. ``$DMSERVO_CACHE_DIR``,
-2. ``$XDG_CACHE_HOME/dmservo`` or ``~/.cache/dmservo``,
-3. ``<tempdir>/dmservo-cache-<uid>``: a predictable name in a folder everyone can write (service
-   accounts, Dask workers and CI often have no writable home), where another user may have
-   planted a folder, a link or files before us.
-
-A cache folder is used only if (:func:`folder_problem`, :func:`ancestor_problem`):
-
-* it and every folder below it that the cache uses is a real folder (not a symbolic link: the
-  links are not followed, ``lstat``), owned by this user and not writable by group or others;
-  missing ones are created with ``mkdir(0o700)``, which never follows a link planted at the
-  name (it fails with "exists" instead), and checked again after creation;
-* every existing folder above it (links resolved: the user chose them) is owned by this user or
-  by root, and not writable by group or others unless it has the sticky bit (``/tmp``): nobody
-  else can then rename our folder away and put theirs in its place.  That is as far as the check
-  goes: a root that replaces folders can do anything anyway.
-
-The environment-given roots (1, 2) are the user's choice: their links are resolved, and the
-folder they point to is then held to the same rules.  The temporary-folder root (3) is not
-resolved: a link planted at that name is refused.
-
-What is refused for trust (another owner, writable by others, a link) is logged at warning level
-(``fmus.common.cachedir``); a folder that merely cannot be created (no write permission)
-at debug level, and the next candidate is tried.  When none is usable, :func:`cache_folder`
-returns None and its caller says at warning level what it does instead.  The callers also check
-what they load: a compiled model is loaded only from a private copy of bytes whose SHA-256 its
-build recorded (never a file found in the folder), the build's compiled models and the C helper
-only if their SHA-256 matches the one recorded when they were compiled.
-
-This module ships inside the FMUs (``fmus.common.compiled`` uses it) and is imported by the master too:
-standard library only.
+The caches hold code that is run later (compiled models, the master's C loop), so a folder is used
+only if no one else could have written into it; the candidates and the rules are in
+``fmus/common/README.md``, "The cache folders". Shipped inside the FMUs: standard library only.
 """
 from __future__ import annotations
 

@@ -1,36 +1,13 @@
-"""The dual-motor driving servo with backlash and friction: the paper's equations, once.
-
-No FMI in here.  The FMU (``DualMotorPlant.py``), the reference simulator (``reference.py``),
-the in-process closed loops and the tests all call these functions.
+"""The dual-motor driving servo with backlash and friction: the paper's equations, once, no FMI.
 
 State vector ``x`` (SI units), in this order everywhere::
 
     x = [theta_1, omega_1, theta_2, omega_2, theta_m, omega_m, i_1, i_2]
           rad      rad/s    rad      rad/s    rad      rad/s    A    A
 
-Equations, for each driving motor i = 1, 2 (paper eq. 4, with the typos of eq. 12 corrected:
-the motor torque is k_d*i_i, the load equation has tau_1 + tau_2 and b_m, theta_d is theta_m)::
-
-    L di_i/dt       = U_i - R i_i - C_e omega_i
-    J_i domega_i/dt = k_d i_i - tau_i - tau_f(omega_i) - b_i omega_i
-    J_m domega_m/dt = tau_1 + tau_2 - b_m omega_m - T_d
-
-with the gear contact torque tau_i through the backlash (eq. 1-2), z_i = theta_i - theta_m,
-and Stribeck friction tau_f (eq. 3).  The decisions the paper leaves open are documented next
-to the code they affect and in ``README.md``.
-
-Hybrid structure.  With the exact dead zone and eq. (3) the right-hand side is only piecewise
-smooth.  It is written as a *hybrid* system: a discrete mode per gear (contact -1/0/+1) and
-per motor (slip -1/+1 or stick 0) is held constant while integrating, and switched at located
-events (:func:`event_values`, :func:`switch_mode`).  Within a mode the right-hand side is
-smooth, so the integrators keep their order and their error estimates stay honest.
-
-Where the arithmetic is.  The equations are written once, in :mod:`fmus.plant.kernel`, in
-the subset of Python that compiles to C (flat float arrays, parameters packed in the order of
-``kernel.PARAM_NAMES``).  This module is the documented physics and the Python face of that
-kernel: every function below explains a modelling decision and calls the kernel's source to
-compute it (the reference simulator and the tests run these).  The FMU's integrator
-(:mod:`fmus.plant.integrator`) steps the kernel compiled ahead of time.
+The equations and the decisions the paper leaves open are in ``README.md``. The arithmetic is in
+:mod:`fmus.plant.kernel`; this module is its documented Python face, which the reference
+simulator and the tests run.
 """
 from __future__ import annotations
 

@@ -1,37 +1,9 @@
 """What a robustness study is: the systems, the parameters that vary and how, and the samples.
 
-Pure Python and numpy, no FMI and no Dask: ``dmservo sweep`` (``dmservo/studies/sweep/``) parses its
-options into a :class:`StudySpec` here, and :func:`design` turns the spec into the table of
-parameter values, all of it in the client before anything runs.
-
-Grammar (the command line and the study file say the same)::
-
-    --vary NAME=uniform:LOW:HIGH       uniform on [LOW, HIGH)
-    --vary NAME=loguniform:LOW:HIGH    log-uniform, 0 < LOW < HIGH
-    --vary NAME=normal:MEAN:STD        normal, STD > 0 (not truncated: a draw may leave the
-                                       FMU's range; that sample then fails with the FMU's message)
-    --vary NAME=choice:V1,V2,...       one of the values, equally likely (numbers, true/false, text)
-    --vary NAMES=scale:DIST            one factor drawn from DIST (any of the above, of numbers > 0)
-                                       multiplies each of NAMES (comma-separated), as set otherwise
-    --grid NAME=V1,V2,...              every value, for every sample
-
-NAME is ``component.variable`` as in ``dmservo simulate --param``.
-
-Scales.  ``plant.F_c,plant.F_s=scale:uniform:0.8:1.2`` draws one factor f per sample and sets
-F_c = f F_c0 and F_s = f F_s0, where F_c0 and F_s0 are the values the system would run with
-otherwise (its SSP's parameter set, else the FMU's start value), so every relation the nominal
-values satisfy that a positive factor keeps (the plant's F_s >= F_c) holds for every sample.  The
-factor's column is ``scale(plant.F_c,plant.F_s)``; the table also has the values set, per system.
-
-Samples and ids.  With P grid points (the Cartesian product of the ``--grid`` axes in the order
-given, the last axis fastest; P = 1 without a grid) and N samples, the study has N·P sample ids:
-id ``s·P + g`` is random draw ``s`` at grid point ``g``.  Every system of the study runs every id
-with the same values (common random numbers: the systems are compared on the same plants).
-
-Determinism.  The draws of parameter NAME come from ``numpy.random.Generator(PCG64(SeedSequence(
-seed, spawn_key=(crc32(NAME),))))``, ``N`` at once.  So a value depends only on the seed, the
-name, the distribution and the draw index: not on the number of workers, not on the order of the
-``--vary`` options, and the first N draws stay the same when N grows (a study can be extended).
+Pure Python and numpy, no FMI and no Dask: the options become a :class:`StudySpec`, and
+:func:`design` turns it into the table of parameter values, in the client before anything runs.
+The grammar of ``--vary`` and ``--grid`` is in the README ("Robustness studies"); samples, ids,
+scales and why the table does not depend on the workers: ``docs/sweep.md``, "Design".
 """
 from __future__ import annotations
 
