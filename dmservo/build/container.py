@@ -1,27 +1,9 @@
 """One FMU of a whole system: an SSP packed into an FMU Container (fmu-manipulation-toolbox).
 
-A tool that imports a single FMU (a Simulink or Modelica environment, ``fmpy simulate``) runs the
-paper's closed loop from it::
-
-    dmservo container build/ssp/sine_facac.ssp -o build/container/sine_facac.fmu
-    fmpy simulate build/container/sine_facac.fmu --output-interval 0.001
-
-The container is made by ``fmucontainer`` from a CSV description written here from the SSD:
-one ``FMU`` rule per component, a ``LINK`` per connection, an ``OUTPUT`` named
-``component.connector`` for every output connector, a ``START`` value for every parameter
-binding (later bindings win, as in the master), and the SSD's base step as the container's
-internal step. The container's DefaultExperiment gets the SSD's start and stop time.
-
-Coupling semantics (fmucontainer's default "parallel" mode, read in its container.c): at every
-internal step all embedded FMUs get the outputs all of them had at the step's start, then all
-step, then the outputs are read, with time = start + n*h counted, not accumulated. That is the
-Jacobi algorithm of ``dmservo simulate --algorithm jacobi`` (and of libcosim and Ecos), not the
-master's default Gauss-Seidel: the plant sees the controller's u(k) one internal step late.
-A host step that is a multiple of the internal step makes the container take several internal
-steps per ``fmi2DoStep``. The embedded FMUs are our pythonfmu FMUs: the host needs the same
-Python as for them (see the README, "Using the FMUs in another tool").
-
-Needs the test extra (``pip install -e '.[test]'``: fmu-manipulation-toolbox).
+``dmservo container build/ssp/sine_facac.ssp -o build/container/sine_facac.fmu`` writes
+``fmucontainer``'s CSV description from the SSD (a rule per component, a link per connection, every
+output connector, every parameter binding, the SSD's base step) and runs it; how the container
+couples its FMUs: README, "One FMU for the whole loop". Needs the test extra.
 """
 from __future__ import annotations
 

@@ -1,25 +1,10 @@
 """Loads a model module compiled ahead of time, verified, or its pure-Python source: the one switch.
 
-Each FMU's model source (``fmus.plant.kernel``, ``fmus.controller.law``,
-``fmus.scenario.signals``) and the value store (``fmus.common.values``) has a compiled
-twin beside it, ``_<name>_aot.abi3.so``, made from exactly that source by ``dmservo build`` (in
-the FMU) or ``pip install`` (in a checkout; ``dmservo/build/aot.py``). :func:`load` takes the twin only
-if it is the library its build recorded (``_<name>_aot.sha256``: checked on a private copy of its
-bytes, which is what is loaded: a truncated library, mapped as it is, kills the host with SIGBUS),
-it loads in this interpreter and it was built from the source beside it (the SHA-256 it carries);
-otherwise the source itself runs, the reference, and :attr:`Twin.problem` says why.
-:func:`fmu_modules` decides for an FMU's modules together (compiled all, or none) and words the
-warning the FMU logs at fmi2Warning.
-
-In-process a fallback is logged at warning level (``fmus.common.compiled``).
-``DMSERVO_PURE_PYTHON=1`` runs every model as its pure-Python source, in the FMUs and in-process:
-the one switch of the FMUs' code path (``README.md``, "Switches").
-
-Every file is read once, when it is first asked for: an FMU's instances share these modules, and
-the folder they were loaded from is the first instance's, which its host may delete and someone
-else re-create. In an FMU the modules are imported under its private package (``fmus/common/
-README.md``, "Each FMU runs its own code"); Cython's init also enters a compiled module in
-``sys.modules`` under its bare name, which is removed: an FMU's code must not claim host names.
+:func:`load` takes the compiled twin (``_<name>_aot.abi3.so``) of a model source only if it is the
+library its build recorded, loads in this interpreter and was built from the source beside it;
+otherwise the source runs, and :attr:`Twin.problem` says why. :func:`fmu_modules` decides for an
+FMU's modules together and words its warning. How and why: ``docs/plant-kernel.md``, "Loading,
+and falling back"; ``DMSERVO_PURE_PYTHON=1`` runs every source.
 """
 from __future__ import annotations
 

@@ -1,38 +1,10 @@
 """The all-coefficient adaptive control law (ACAC / FACAC), pure: no FMI in here.
 
-Paper: characteristic model (13), recursive least squares with forgetting, golden-section
-control (15), logical integral (16), feedforward (17).  The FMU (``AcacController.py``), the
-in-process loop and the Ts study (``dmservo.studies.closed_loop``, ``dmservo.studies.ts_study``) and the tests
-call this module; ``README.md`` states the law, every
-parameter and the decisions with their evidence.
-
-Index convention (one, used everywhere in this package).  Sample ``k`` happens at
-``t_k = t_0 + k*Ts``; ``y(k) = theta_m(t_k)`` is measured there and ``u(k)`` is computed from it
-and held on ``[t_k, t_{k+1})``.  The characteristic model is written for the newest
-measurement::
-
-    y(k) = f1*y(k-1) + f2*y(k-2) + g0*u(k-1) + g1*u(k-2) = phi(k)^T theta
-    phi(k) = [y(k-1), y(k-2), u(k-1), u(k-2)],   theta = [f1, f2, g0, g1]
-
-which is the paper's theta_m(k+1) = f1 theta_m(k) + ... shifted by one sample (the paper's
-phi(k-1) is our phi(k+1)).  ``u`` in the regressor is the *applied* command, after the
-saturation, because that is what the plant saw.  At sample k the law does, in this order:
-RLS update with (phi(k), y(k)) giving theta_hat(k), projection onto the box, then u(k) from
-theta_hat(k), e(k) = y(k) - r(k) and the stored e(k-1), u_gs(k-1), u_i(k-1), r(k-1).
-
-History before the first sample: the loop is taken to be at rest, with the reference where
-the plant is: y(-1) = y(-2) = y(0), r(-1) = y(0), e(-1) = 0, u(-1) = u(-2) = u_gs(-1) =
-u_i(-1) = 0.  RLS updates start at k = 2, the first sample whose regressor holds only
-measured values.
-
-Everything the law holds is plain floats, ints and bools (:meth:`AcacLaw.save` /
-:meth:`AcacLaw.load`), so an FMU state is JSON and restores bit-identically.  The hot path
-(:meth:`AcacLaw.sample`) is a few hundred float operations on scalars and flat arrays, written in
-the subset of Python that compiles to C: ``dmservo/build/aot.py`` compiles this very file ahead of time
-with Cython (the C types are in ``law.pxd``), for the controller FMU and for in-process use, and
-:mod:`fmus.common.compiled` picks the compiled module or this source (the reference and
-the fallback).  Compiled, :class:`Sampler` is the FMU's ``fmi2DoStep``, called by the native
-wrapper without the interpreter.
+Paper: characteristic model (13), recursive least squares with forgetting, golden-section control
+(15), logical integral (16), feedforward (17). The index convention, the history before the first
+sample, every parameter and the decisions are in ``README.md``. Written in the subset of Python
+that compiles to C: ``dmservo/build/aot.py`` compiles this file with the types of ``law.pxd``
+(``docs/plant-kernel.md``); compiled, :class:`Sampler` is the FMU's ``fmi2DoStep``.
 """
 from __future__ import annotations
 

@@ -1,19 +1,10 @@
 """The plant's numerical kernel: the equations, the events, the Dormand-Prince integrator and the FMU's step.
 
-This file is the ONE implementation of the plant's equations.  :mod:`fmus.plant.model`
-documents the physics and wraps these functions for Python callers (the reference simulator,
-the tests), :mod:`fmus.plant.integrator` drives a :class:`Plant` for the FMU and the in-process
-loop.  Why each equation is written the way it is (damping only in contact, the stick model, the
-bias, the paper's typos) is explained in ``model.py`` and ``README.md``; the comments here only say
-what the code must keep for speed or for the compiler.
-
-Written in the subset of Python that compiles to C: scalar floats and ints, and flat 1-d
-containers indexed with integers (C arrays owned by a :class:`Plant` when compiled, plain lists
-as Python), no allocation in the hot path, no Python objects.  ``dmservo/build/aot.py`` compiles this
-very file ahead of time with Cython (pure-Python mode: the C types are in ``kernel.pxd``), for the
-plant FMU and for in-process use; :mod:`fmus.common.compiled` picks the compiled module or
-this source, the reference and the fallback.  In the compiled module the functions run without
-the interpreter: the native wrapper calls :meth:`Plant.fmu_step` for ``fmi2DoStep``.
+The one implementation of the plant's equations; :mod:`fmus.plant.model` documents the physics
+(and ``README.md`` why each equation is written as it is), the comments here say what the code
+must keep for speed or for the compiler. Written in the subset of Python that compiles to C, no
+allocation in the hot path: ``dmservo/build/aot.py`` compiles this file with the types of
+``kernel.pxd`` (``docs/plant-kernel.md``); compiled, :meth:`Plant.fmu_step` is ``fmi2DoStep``.
 
 Containers (SI units)
     P      parameters, ``len(PARAM_NAMES)`` floats in the order of :data:`PARAM_NAMES`

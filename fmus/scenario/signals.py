@@ -1,27 +1,9 @@
 """The scenarios of section 4 of the paper as pure functions of time (no FMI in here).
 
-Reference ``theta_ref(t)`` (rad), one of:
-
-* a step: ``theta_0`` before ``step_time``, ``theta_0 + step_amplitude`` from ``step_time`` on
-  (Fig. 4: a unit step at t = 0); with ``step_rate`` > 0 the step is smoothed into a ramp of
-  that slope (rad/s) to the same height;
-* a sum of sines: ``theta_0 + sum_j A_j sin(omega_j t + phi_j)`` (Figs. 5-8:
-  ``sin(2 pi t) + sin(0.5 pi t)``).
-
-Disturbance ``T_d(t)`` (N.m): 0 before ``disturbance_time``, ``disturbance`` from then on
-(5 N.m at 5 s with the step, 8 N.m at 5 s with the sines).
-
-Step times are compared with a tolerance of :data:`TIME_TOL` (relative to 1 s, absolute below):
-a master that accumulates its time in floating point (fmpy's SSP runner adds the step size
-10 000 times to reach 10 s) arrives a few ulps before 5.0, and must still see the step at the
-same communication point as a master that counts steps in integers.
-
-The signals are computed by :class:`Signals` on scalars, in the subset of Python that compiles to
-C: ``dmservo/build/aot.py`` compiles this very file ahead of time with Cython (the C types are in
-``signals.pxd``), for the scenario FMU and for in-process use, and
-:mod:`fmus.common.compiled` picks the compiled module or this source (the reference and the
-fallback).  Compiled, :meth:`Signals.fmu_step` is the FMU's ``fmi2DoStep``, called by the native
-wrapper without the interpreter.
+Reference ``theta_ref(t)`` (rad): a step (Fig. 4; with ``step_rate`` > 0 a ramp of that slope to
+the same height) or a sum of sines (Figs. 5-8: ``sin(2 pi t) + sin(0.5 pi t)``); disturbance
+``T_d(t)`` (N.m): a step at ``disturbance_time``. Compiled ahead of time like the other models
+(``signals.pxd``, ``docs/plant-kernel.md``); compiled, :meth:`Signals.fmu_step` is ``fmi2DoStep``.
 """
 from __future__ import annotations
 
@@ -47,6 +29,8 @@ SINES = 1
 REFERENCE_KINDS = {STEP: "step", SINES: "sum of sines"}
 
 #: an event at t_e has happened at time t when t >= t_e - TIME_TOL * max(1, |t_e|)
+#: (a master that adds up its time in floats, as fmpy's SSP runner does 10 000 times to reach 10 s,
+#: arrives a few ulps before 5.0 and must see the step at the same point as one that counts steps)
 TIME_TOL = 1e-9
 
 
