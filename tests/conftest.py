@@ -22,7 +22,8 @@ from fmu_harness import HAVE_NATIVE_WRAPPER
 #: project's build, one FMU of it, a model compiled ahead of time (Cython and gcc, as dmservo build
 #: does), pythonfmu's builder (the tests' probe FMUs) and the C test FMUs (tests/c_fmus.py)
 BUILDERS = (("dmservo.build", "build_all"), ("dmservo.build.fmu", "build_fmu"), ("dmservo.build.aot", "compile_module"),
-            ("dmservo.build.aot", "compile_bytes"), ("pythonfmu.builder", "FmuBuilder.build_FMU"), ("c_fmus", "build_c_fmu"))
+            ("dmservo.build.aot", "compile_bytes"), ("pythonfmu.builder", "FmuBuilder.build_FMU"), ("c_fmus", "build_c_fmu"),
+            ("c_fmus", "build_c_fmu3"))
 _BUILDER_NAMES = frozenset(path.rsplit(".", 1)[-1] for _, path in BUILDERS)
 
 
@@ -33,7 +34,15 @@ def built_fmus(tmp_path_factory) -> dict[str, Path]:
 
     out = tmp_path_factory.mktemp("build")
     paths = build_all(out, stock_binary=not HAVE_NATIVE_WRAPPER)
-    return {p.stem: p for p in paths if p.suffix == ".fmu"}
+    return {p.stem: p for p in paths if p.suffix == ".fmu" and p.parent.name == "fmus"}
+
+
+@pytest.fixture(scope="session")
+def built_fmi3_fmus(built_fmus) -> dict[str, Path]:
+    """{model identifier: path} of the FMI 3.0 edition of every FMU, from the same build."""
+    if not HAVE_NATIVE_WRAPPER:
+        pytest.skip("the FMI 3.0 editions need the project's native wrapper (gcc and Python's headers)")
+    return {name: path.parent.parent / "fmi3" / path.name for name, path in built_fmus.items()}
 
 
 # -- the tiers ---------------------------------------------------------------------------------------

@@ -1,5 +1,7 @@
-"""``dmservo build``: every FMU into ``<out_dir>/fmus``, then every SSP of ``ssp/`` into ``<out_dir>/ssp``
-(safe to rerun: each file is replaced atomically)."""
+"""``dmservo build``: every FMU into ``<out_dir>/fmus`` and its FMI 3.0 edition into ``<out_dir>/fmi3``,
+then every SSP of ``ssp/`` into ``<out_dir>/ssp``, and the catalogue's FMI 3.0 and mixed editions of
+some (``<system>.fmi3.ssp``, ``<system>.mixed.ssp``) next to them (safe to rerun: each file is
+replaced atomically)."""
 from __future__ import annotations
 
 import hashlib
@@ -51,16 +53,27 @@ def build_all(out_dir: Path, stock_binary: bool = False, only: list[str] | None 
         if unknown:
             raise ValueError(f"unknown FMU {', '.join(unknown)}; expected one of {', '.join(sorted(known))}")
     native = None if stock_binary else NativeBinaries.compile(out_dir)
-    fmus = [
-        build_fmu(t, out_dir / "fmus", native, work_dir=out_dir)
-        for t in TARGETS
-        if not only or t.model_identifier in only
-    ]
+    targets = [t for t in TARGETS if not only or t.model_identifier in only]
+    fmus = [build_fmu(t, out_dir / "fmus", native, work_dir=out_dir) for t in targets]
+    # The FMI 3.0 editions: the same archives with FMI 3.0's modelDescription and binaries
+    # (dmservo/build/fmi3.py). pythonfmu's stock binary has no FMI 3.0 functions.
+    fmi3 = []
+    if not stock_binary:
+        from dmservo.build.fmi3 import Fmi3Binaries, build_fmi3
+
+        binaries = Fmi3Binaries.compile(out_dir)
+        fmi3 = [build_fmi3(fmu, out_dir / "fmi3", t.slave_class(), binaries) for fmu, t in zip(fmus, targets)]
     # The SSPs whose FMUs are all in out_dir/fmus (a system with a missing FMU is skipped, logged).
     from orchestrator.ssp_pack import pack_all
     from ssp import SOURCES
 
     ssps, _skipped = pack_all(SOURCES, out_dir / "fmus", out_dir / "ssp")
+    if len(fmi3) == len(TARGETS):  # the systems with FMI 3.0 FMUs (ssp/catalogue.py's editions)
+        from orchestrator.ssp_pack import pack_ssp
+        from ssp.catalogue import editions
+
+        ssps += [pack_ssp(SOURCES / name, out_dir / "fmus", out_dir / "ssp" / f"{name}.{e.name}.ssp",
+                          {component: out_dir / "fmi3" for component in e.fmi3}) for name, e in editions()]
     # FMI cross-check artefacts (<Model>_in.csv, _ref.csv, _ref.opt) made by running each FMU, into
     # out_dir/cross-check (dmservo/build/crosscheck.py). Not with pythonfmu's stock binary: a process that
     # loaded two of its FMUs aborts at exit.
@@ -70,7 +83,7 @@ def build_all(out_dir: Path, stock_binary: bool = False, only: list[str] | None 
         write_all(fmus, out_dir / "cross-check")
     if not only:
         write_atomic(stamp, digest + "\n", what="build record")
-    return fmus + ssps
+    return fmus + fmi3 + ssps
 
 
 def ensure_built(build_dir: Path, progress: Callable[[str], None]) -> dict[str, Path]:

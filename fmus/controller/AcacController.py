@@ -23,6 +23,7 @@ from typing import Any
 from pythonfmu.enums import Fmi2Status
 
 from fmus.common.compiled import fmu_modules
+from fmus.common.metadata import default_experiment
 from fmus.common.slave import FmuInputError, SpecSlave
 from fmus.common.spec import Var, parameter, quoted, real
 from fmus.controller import law as _law_source
@@ -117,11 +118,11 @@ class AcacController(SpecSlave):
     VARIABLES = VARIABLES
     #: the law compiled ahead of time with the value store, or both as their sources
     MODULES = fmu_modules("AcacController", ("fmus.common.values", "fmus.controller.law"))
+    description = "All-coefficient adaptive control (ACAC/FACAC) of a servo, sampled, zero-order hold"
+    default_experiment = default_experiment("AcacController")
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(**kwargs)
-        self.author = "dmservo"
-        self.description = "All-coefficient adaptive control (ACAC/FACAC) of a servo, sampled, zero-order hold"
         # the law's sample clock and its law (law.Sampler), made at initialisation and kept: the
         # native wrapper steps on it; None before
         self._sampler = None

@@ -14,6 +14,7 @@ import math
 from pythonfmu.enums import Fmi2Status
 
 from fmus.common.compiled import fmu_modules
+from fmus.common.metadata import default_experiment
 from fmus.common.slave import FmuInputError, SpecSlave
 from fmus.common.spec import Var, parameter, real
 from fmus.plant import kernel as _kernel_source
@@ -108,8 +109,7 @@ class DualMotorPlant(SpecSlave):
     #: the kernel compiled ahead of time with the value store, or both as their sources
     MODULES = fmu_modules("DualMotorPlant", ("fmus.common.values", "fmus.plant.kernel"))
     description = "Dual-motor driving servo with backlash, Stribeck friction and bias torque"
-    author = "dmservo"
-    version = "0.1.0"
+    default_experiment = default_experiment("DualMotorPlant")
 
     #: the wrapper (native/fmi2_python.c) instantiates it as fmi2ModelExchange too
     MODEL_EXCHANGE = True

@@ -14,6 +14,7 @@ require("ServoScenario", "pythonfmu")
 from pythonfmu.enums import Fmi2Status
 
 from fmus.common.compiled import fmu_modules
+from fmus.common.metadata import default_experiment
 from fmus.common.slave import FmuInputError, SpecSlave
 from fmus.common.spec import Var, parameter, real
 from fmus.scenario.signals import REFERENCE_KINDS, ScenarioParameters
@@ -60,8 +61,7 @@ class ServoScenario(SpecSlave):
 
     VARIABLES = SCENARIO_VARIABLES
     description = "Reference (step or sum of sines) and load disturbance step of the paper's scenarios"
-    author = "dmservo"
-    version = "0.1.0"
+    default_experiment = default_experiment("ServoScenario")
     #: the signals compiled ahead of time with the value store, or both as their sources
     MODULES = fmu_modules("ServoScenario", ("fmus.common.values", "fmus.scenario.signals"))
 

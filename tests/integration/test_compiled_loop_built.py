@@ -17,8 +17,10 @@ pytestmark = pytest.mark.skipif(compiled.load() is None, reason="no C compiler: 
 @pytest.mark.parametrize("algorithm", ALGORITHMS)
 def test_the_projects_systems_are_stepped_alike_by_both_loops(built_fmus, algorithm):
     from orchestrator import simulate
+    from ssp.catalogue import SYSTEMS
 
-    ssps = sorted((next(iter(built_fmus.values())).parent.parent / "ssp").glob("*.ssp"))
+    # the FMI 2.0 systems (their FMI 3.0 and mixed editions: tests/unit/test_fmi3.py, both loops)
+    ssps = [next(iter(built_fmus.values())).parent.parent / "ssp" / f"{name}.ssp" for name in SYSTEMS]
     assert len(ssps) == 8
     for ssp in ssps:
         for decimation in (None, {"controller": 10}):  # the controller at its sample period

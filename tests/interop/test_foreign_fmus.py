@@ -317,9 +317,10 @@ def test_the_projects_systems_declare_no_feedthrough_and_keep_their_order(built_
     from orchestrator import Link
     from orchestrator.algorithms import coupling
     from orchestrator.system import open_system
+    from ssp.catalogue import SYSTEMS, editions
 
     ssps = sorted((next(iter(built_fmus.values())).parent.parent / "ssp").glob("*.ssp"))
-    assert len(ssps) == 8
+    assert len(ssps) == len(SYSTEMS) + len(editions())  # with the FMI 3.0 and mixed editions
     for ssp in ssps:
         with open_system(ssp) as system:
             components = [SimpleNamespace(name=c.name, variables=system.infos[c.name].variables)
