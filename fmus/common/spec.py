@@ -83,7 +83,7 @@ class Var:
 
 def quoted(value: float) -> str:
     """A default as a description quotes it: ``%g``, small values as the paper writes them (1.8e-4)."""
-    if value != 0 and abs(value) < 1e-3:
+    if value != 0 and abs(value) <= 1e-3:
         mantissa, exponent = f"{value:e}".split("e")
         return f"{mantissa.rstrip('0').rstrip('.')}e{int(exponent)}"
     return f"{value:g}"
