@@ -1,10 +1,10 @@
-"""Memory of a long run (issue 8): one simulated hour of ``sine_facac`` with an output interval.
+"""Memory of a long run: one simulated hour of ``sine_facac`` with an output interval.
 
 This master, Gauss-Seidel at h = 10 ms (= Ts; 360 000 steps of the three FMUs), one row a second
 kept in memory and streamed to a CSV file.  An observer reads the process's resident set size
 (``/proc/self/statm``) at every row, into a preallocated array, so that the probe itself
 allocates nothing that stays.  Flat means: what the process holds after the first minutes does not
-grow with the simulated time.  (``tests/test_master_fmus.py`` checks the same with tracemalloc on
+grow with the simulated time.  (``tests/integration/test_master_fmus.py`` checks the same with tracemalloc on
 a smaller system.)
 
 Run:  python benchmarks/bench_memory.py [--stop-time 3600] [--build-dir DIR] [--json]
@@ -47,7 +47,7 @@ class RssProbe:
 
 
 def measure(build_dir: Path, stop_time: float = 3600.0, step: float = 0.01, interval: float = 1.0) -> dict:
-    from dmservo_orchestrator import simulate
+    from orchestrator import simulate
 
     ssp = build_dir / "ssp" / "sine_facac.ssp"
     n_rows = int(round(stop_time / interval)) + 1

@@ -1,10 +1,10 @@
-"""The whole ``sine_facac`` system (10 s simulated), side by side in one process (issue 8, items 2, 3).
+"""The whole ``sine_facac`` system (10 s simulated), side by side in one process.
 
 Candidates, each on the same SSP archive from ``dmservo build`` (three pythonfmu FMUs with the
 project's native FMI wrapper), each timed as one whole call (unpack, instantiate, initialize,
 step, record every output connector at every step, free):
 
-* this master (``dmservo_orchestrator.simulate``): Gauss-Seidel (the default) and Jacobi, at the
+* this master (``orchestrator.simulate``): Gauss-Seidel (the default) and Jacobi, at the
   SSP's base step of 1 ms and at 10 ms (= the controller's sample period Ts), its steps taken by
   its compiled loop; at 1 ms also by its Python loop (``loop="python"``), what the compiled one
   is measured against;
@@ -13,7 +13,7 @@ step, record every output connector at every step, free):
 * libcosim (libcosimpy ``CosimExecution.from_ssp_file``, Jacobi) on a copy of the SSP whose
   ``osp:FixedStepAlgorithm`` has ``numWorkerThreads="0"`` (no thread pool) and the step as
   ``baseStepSize``, with a time-series observer on the same outputs (all but the Booleans);
-* the same plant and controller code in-process, without FMI (``dmservo.closed_loop.run``, the
+* the same plant and controller code in-process, without FMI (``dmservo.studies.closed_loop.run``, the
   Gauss-Seidel loop of the master's default): the FMI overhead.
 
 Wall and CPU time are medians of ``--repeats`` runs, interleaved (candidate after candidate), after
@@ -40,7 +40,10 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+# the tests' harness: the SSD's parameter set as fmpy's simulate_ssp wants it
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 from benchlib import Sample, build, fmt, interleaved, load_average, machine  # noqa: E402
+from fmu_harness import fmpy_parameter_set  # noqa: E402
 
 SYSTEM = "sine_facac"
 STOP = 10.0
@@ -49,21 +52,6 @@ PYTHON_LOOP = "this master, its Python loop"
 
 
 # -- the candidates -----------------------------------------------------------------------------
-def ssd_parameter_set(ssp: Path):
-    """The SSD's parameter bindings as the ParameterSet fmpy's runner wants (it ignores them)."""
-    from fmpy.ssp.ssd import Parameter, ParameterSet, read_ssd
-
-    convert = {"Real": float, "Integer": int, "Boolean": lambda v: v in ("true", "1"), "String": str}
-    pset = ParameterSet(name="ssd")
-    for comp in read_ssd(str(ssp)).system.elements:
-        for binding in comp.parameterBindings:
-            for values in binding.parameterValues:
-                for p in values.parameters:
-                    pset.parameters.append(Parameter(name=f"{comp.name}.{p.name}", type=p.type,
-                                                     value=convert[p.type](p.value)))
-    return pset
-
-
 _ALGORITHM = re.compile(r"<osp:FixedStepAlgorithm\b[^>]*?/>")
 
 
@@ -99,7 +87,7 @@ class Run:
 
 
 def run_master(ssp: Path, algorithm: str, step: float, timing: bool = False, loop: str | None = None):
-    from dmservo_orchestrator import simulate
+    from orchestrator import simulate
 
     r = simulate(ssp, algorithm=algorithm, step_size=step, stop_time=STOP, timing=timing, loop=loop)
     d = r.data
@@ -149,14 +137,14 @@ def run_libcosim(ssp_copy: Path, step: float, names: list[str]) -> Run:
 
 
 def run_in_process(step: float) -> Run:
-    from dmservo import closed_loop
+    from dmservo.studies import closed_loop
 
     d = closed_loop.run(SYSTEM, stop_time=STOP, base_step=step)
     return Run(d["time"], d["theta_m"], d["theta_ref"])
 
 
 def output_names(ssp: Path) -> list[str]:
-    from dmservo_orchestrator import open_system
+    from orchestrator import open_system
 
     with open_system(ssp) as system:
         return [f"{c.name}.{k.name}" for c in system.structure.components for k in c.connectors.values()
@@ -190,7 +178,7 @@ def measure(build_dir: Path, repeats: int, thread_pool: bool = False, steps=(0.0
     log_output_level(CosimLogLevel.ERROR)
     ssp = build_dir / "ssp" / f"{SYSTEM}.ssp"
     names = output_names(ssp)
-    pset = ssd_parameter_set(ssp)
+    pset = fmpy_parameter_set(ssp)
     tmp = Path(tempfile.mkdtemp(prefix="dmservo_bench_ssp_"))
     rows: list[Row] = []
     candidates = {}

@@ -31,7 +31,7 @@ the sampled controller's ``u(k)`` is such a value.
   first, and a loop of such outputs is an :class:`AlgebraicLoopError` (:func:`coupling`).
 
 A component that ends the simulation (fmi2DoStep's Discard with fmi2Terminated:
-:class:`~dmservo_orchestrator.errors.SimulationEnded`) ends the run after the step it came in
+:class:`~orchestrator.errors.SimulationEnded`) ends the run after the step it came in
 (:meth:`Stepper._end` says where).  A single FMU's grid may also hold its input change times and
 a shorter last step (:class:`TimeGrid`).  This module is the one place of these semantics: its
 Python loops are the reference, and ``steploop.c`` (:meth:`Stepper.run`'s compiled loop, for
@@ -48,7 +48,7 @@ from typing import Callable, Mapping, Sequence
 
 from .errors import WORST_SUCCESS, SimulationEnded
 
-LOG = logging.getLogger("dmservo_orchestrator")
+LOG = logging.getLogger("orchestrator")
 NS_PER_S = 1_000_000_000
 JACOBI = "jacobi"
 GAUSS_SEIDEL = "gauss-seidel"
@@ -276,7 +276,7 @@ def direct_feedthrough(components: Sequence, links: Sequence[Link]) -> dict[tupl
     u(k)), so it is passed on after that step, which is the same-step value a feedthrough needs.
     Read before the step it would be the previous sample's: pythonfmu declares no dependencies,
     which FMI 2.0 reads as "every input", and every pythonfmu controller would lag a sample."""
-    driven = {(l.dst, l.dst_var) for l in links}
+    driven = {(link.dst, link.dst_var) for link in links}
     out: dict[tuple[str, str], list[str]] = {}
     for c in components:
         inputs = [n for n, v in c.variables.items() if v.causality == "input" and (c.name, n) in driven]
@@ -323,9 +323,9 @@ def dependency_order(names: Sequence[str], links: Sequence[Link], preferred: Seq
         if not ready:
             ready = [n for n in remaining if needed[n] <= placed]
         if not ready:
-            loop = [l for l in strict if l.src in remaining and l.dst in remaining]
+            loop = [link for link in strict if link.src in remaining and link.dst in remaining]
             raise AlgebraicLoopError(
-                [str(l) for l in loop],
+                [str(link) for link in loop],
                 "components that feed each other through direct feedthrough (outputs their ModelStructure "
                 f"says depend on inputs within the step): {'; '.join(map(str, loop))}; Gauss-Seidel steps whole "
                 "components and cannot order them (--algorithm jacobi couples them with a step of delay)")
@@ -355,15 +355,15 @@ def coupling(components: Sequence, links: Sequence[Link], algorithm: str, prefer
     names = [c.name for c in components]
     by_name = {c.name: c for c in components}
     if algorithm != GAUSS_SEIDEL:  # the order of initialization only: by the held outputs, as always
-        held = [l for l in links if by_name[l.src].variables[l.src_var].variability != "continuous"]
+        held = [link for link in links if by_name[link.src].variables[link.src_var].variability != "continuous"]
         return dependency_order(names, held, preferred), {}
     feedthrough = direct_feedthrough(components, links)
     cycle = feedthrough_cycle(links, feedthrough)
     if cycle is not None:
         raise AlgebraicLoopError(cycle, algebraic_loop_message(cycle))
-    strict = [l for l in links if (l.src, l.src_var) in feedthrough]
-    held = [l for l in links if (l.src, l.src_var) not in feedthrough
-            and by_name[l.src].variables[l.src_var].variability != "continuous"]
+    strict = [link for link in links if (link.src, link.src_var) in feedthrough]
+    held = [link for link in links if (link.src, link.src_var) not in feedthrough
+            and by_name[link.src].variables[link.src_var].variability != "continuous"]
     return dependency_order(names, held, preferred, strict=strict), feedthrough
 
 
@@ -489,7 +489,7 @@ class Stepper:
     ``current`` names the component being called and ``n`` the step being taken, for the
     master's error boundary.  :meth:`run` is the hot loop of a simulation: everything it needs
     per step is looked up once, before the first step.  A component that ends the simulation
-    (:class:`~dmservo_orchestrator.errors.SimulationEnded`) ends the run after the step it came
+    (:class:`~orchestrator.errors.SimulationEnded`) ends the run after the step it came
     in: ``end`` then says where (:meth:`_end`).
     """
 

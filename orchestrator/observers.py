@@ -6,7 +6,7 @@ output as read after the step that ended at ``t`` (the first row: after initiali
 Columns are ``component.variable``, time first.
 
 :class:`CsvWriter` and :class:`ParquetWriter` write rows, a block at a time, to a temporary file
-next to the destination and rename it into place only when the run succeeded (:class:`~dmservo_orchestrator.fileio.AtomicOutput`: atomic on
+next to the destination and rename it into place only when the run succeeded (:class:`~orchestrator.fileio.AtomicOutput`: atomic on
 one file system, new files with the umask, devices written through, never replaced): a failed
 run leaves the previous file, if any, untouched and no half-written one.
 :class:`ArrayRecorder` preallocates the whole structured array at the start, so a long run with
@@ -30,8 +30,8 @@ try:
 except ImportError:  # formatted through repr instead (the same text, about 10x slower)
     orjson = None
 
-from .modeldescription import Value
 from .fileio import AtomicOutput, write_error
+from .modeldescription import Value
 
 _NUMPY_TYPES = {"Real": np.float64, "Integer": np.int32, "Enumeration": np.int32, "Boolean": np.bool_,
                 "String": object}
@@ -125,7 +125,7 @@ BLOCK_ROWS = 4096
 # 1e-05 <= |x| < 1e-04 fixed ("0.00001234", repr "1.234e-05") and a one-digit negative exponent
 # unpadded ("1e-7", repr "1e-07").  _repr_notation rewrites just those, found with bytes.find
 # (a regular expression over the whole text cost more than the formatting), so the file is byte
-# for byte what csv.writer wrote (tests/test_result_files.py checks it over the whole exponent
+# for byte what csv.writer wrote (tests/unit/test_result_files.py checks it over the whole exponent
 # range).  NaN and infinities, which orjson writes as null, send their block through repr.
 _DIGITS = frozenset(b"0123456789")
 _ENDS = frozenset(b",\r")
@@ -230,7 +230,7 @@ def format_mixed_rows(block: np.ndarray) -> bytes | None:
 class _Blocks:
     """Rows gathered into a preallocated block and handed to ``flush_to`` whenever it is full, and
     at the end: the file writers format and write whole blocks, never a row at a time, and nothing
-    is allocated per row, so memory stays flat however long the run (tests/test_master_fmus.py).
+    is allocated per row, so memory stays flat however long the run (tests/integration/test_master_fmus.py).
     When every column is a Real, a row is one ``struct.pack_into`` of its doubles into a bytearray
     that a 2-D float64 array views (about 0.5 us; numpy's row assignment from a list cost 2 us).
     :meth:`add` is the writers' ``record``.  The arrays handed over are views of the block: a
@@ -467,7 +467,7 @@ def result_writer(path: Path | str, inputs: Mapping[str, Path | str | None] | No
     """The writer for ``path``: Parquet for ``.parquet``/``.pq``, else CSV.  Refused before the run
     (ValueError): a figure's name (a CSV named ``r.png`` would then be overwritten by the plot, or
     taken for one), and one of the run's ``inputs`` (``{what: path}``: the SSP or FMU, an input
-    table; :func:`~dmservo_orchestrator.fileio.inputs_problem`)."""
+    table; :func:`~orchestrator.fileio.inputs_problem`)."""
     from .fileio import inputs_problem
 
     name = os.fspath(path)

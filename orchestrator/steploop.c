@@ -1,6 +1,6 @@
 /* steploop.c -- the master's fixed-step loop in C: Jacobi and Gauss-Seidel over FMI 2.0 and 3.0 binaries.
  *
- * A Python extension module (dmservo_orchestrator._steploop), compiled on first use by
+ * A Python extension module (orchestrator._steploop), compiled on first use by
  * compiled.py into the trusted cache. It holds no decision of its own: algorithms.py's Stepper
  * builds a Loop from its Slots (value references, function addresses, decimation factors, which
  * outputs are held or of direct feedthrough, the Gauss-Seidel order, the Jacobi transfers, the
@@ -984,7 +984,7 @@ static PyGetSetDef Loop_getset[] = {
 
 static PyTypeObject LoopType = {
     PyVarObject_HEAD_INIT(NULL, 0)
-    .tp_name = "dmservo_orchestrator._steploop.Loop",
+    .tp_name = "orchestrator._steploop.Loop",
     .tp_doc = "The master's stepping loop over FMI 2.0 and 3.0 binaries (see steploop.c).",
     .tp_basicsize = sizeof(Loop),
     .tp_flags = Py_TPFLAGS_DEFAULT,

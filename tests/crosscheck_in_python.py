@@ -3,12 +3,12 @@
     python crosscheck_in_python.py CROSS_CHECK_FOLDER MODEL...
 
 For each MODEL: ``<folder>/<MODEL>/<MODEL>.fmu`` simulated as a cross-check importer does (inputs
-from ``_in.csv``, settings from ``_ref.opt``: ``tests/test_compliance.py``'s replay), then compared
+from ``_in.csv``, settings from ``_ref.opt``: ``tests/interop/test_compliance.py``'s replay), then compared
 with ``_ref.csv``. Reports per model the largest |difference| of each output, the seconds of
 ``simulate_fmu``, every message the FMU logged, and the compiled model libraries mapped into this
-process afterwards (the private copies ``dmservo_fmu_common.compiled`` loads: proof that the
+process afterwards (the private copies ``fmus.common.compiled`` loads: proof that the
 compiled models ran, not their sources). Standard library, numpy and fmpy only: it runs in a
-venv that holds nothing else (``tests/test_python_versions.py``). Python 3.9 syntax.
+venv that holds nothing else (``tests/interop/test_python_versions.py``). Python 3.9 syntax.
 """
 import json
 import platform

@@ -1,10 +1,10 @@
 """The CPython versions a partner may run the FMUs in, found on this machine, each with a virtual
-environment that holds fmpy and nothing else (for tests/test_python_versions.py).
+environment that holds fmpy and nothing else (for tests/interop/test_python_versions.py).
 
 An interpreter is ``python3.X`` on PATH (a pyenv shim runs the version it names, or fails when that
 version is not installed), else the newest ``<pyenv root>/versions/3.X.*/bin/python3.X``; a version
 that is not there is a skip with the reason, never a failure. Its environment is made once per
-machine and kept in the cache (``<cache>/pythons/<version>-<key>/``, ``dmservo_fmu_common.cachedir``):
+machine and kept in the cache (``<cache>/pythons/<version>-<key>/``, ``fmus.common.cachedir``):
 ``python -m venv`` (no system site-packages), then fmpy and what its simulation imports, installed by
 pip from the package registry; the folder counts only once its ``ready`` file is written, so an
 interrupted install is made again. A Python that is there but whose install fails fails the test:
@@ -80,7 +80,7 @@ def _pip(python: Path, *args: str) -> None:
 
 def environment(interpreter: Interpreter, fallback_root: Path) -> Path:
     """The python of ``interpreter``'s virtual environment with fmpy (made now unless cached)."""
-    from dmservo_fmu_common import cachedir
+    from fmus.common import cachedir
 
     key = hashlib.sha256(f"{_RECIPE}{interpreter.executable}".encode()).hexdigest()[:12]
     name = f"{interpreter.full_version}-{key}"

@@ -1,25 +1,10 @@
 """Loads a model module compiled ahead of time, verified, or its pure-Python source: the one switch.
 
-Each FMU's model source (``dmservo_plant.kernel``, ``dmservo_controller.law``,
-``dmservo_scenario.signals``) and the value store (``dmservo_fmu_common.values``) has a compiled
-twin beside it, ``_<name>_aot.abi3.so``, made from exactly that source by ``dmservo build`` (in
-the FMU) or ``pip install`` (in a checkout; ``dmservo/aot.py``). :func:`load` takes the twin only
-if it is the library its build recorded (``_<name>_aot.sha256``: checked on a private copy of its
-bytes, which is what is loaded: a truncated library, mapped as it is, kills the host with SIGBUS),
-it loads in this interpreter and it was built from the source beside it (the SHA-256 it carries);
-otherwise the source itself runs, the reference, and :attr:`Twin.problem` says why.
-:func:`fmu_modules` decides for an FMU's modules together (compiled all, or none) and words the
-warning the FMU logs at fmi2Warning.
-
-In-process a fallback is logged at warning level (``dmservo_fmu_common.compiled``).
-``DMSERVO_PURE_PYTHON=1`` runs every model as its pure-Python source, in the FMUs and in-process:
-the one switch of the FMUs' code path (``README.md``, "Switches").
-
-Every file is read once, when it is first asked for: an FMU's instances share these modules, and
-the folder they were loaded from is the first instance's, which its host may delete and someone
-else re-create. In an FMU the modules are imported under its private package (``fmus/common/
-README.md``, "Each FMU runs its own code"); Cython's init also enters a compiled module in
-``sys.modules`` under its bare name, which is removed: an FMU's code must not claim host names.
+:func:`load` takes the compiled twin (``_<name>_aot.abi3.so``) of a model source only if it is the
+library its build recorded, loads in this interpreter and was built from the source beside it;
+otherwise the source runs, and :attr:`Twin.problem` says why. :func:`fmu_modules` decides for an
+FMU's modules together and words its warning. How and why: ``docs/plant-kernel.md``, "Loading,
+and falling back"; ``DMSERVO_PURE_PYTHON=1`` runs every source.
 """
 from __future__ import annotations
 
@@ -37,14 +22,14 @@ from pathlib import Path
 
 from . import cachedir
 
-#: a compiled twin's file: _<name>_aot + SUFFIX (dmservo/aot.py makes it)
+#: a compiled twin's file: _<name>_aot + SUFFIX (dmservo/build/aot.py makes it)
 SUFFIX = ".abi3.so"
 #: the private package of the FMU this module runs in ("" in a checkout): _dmservo_fmu_<digest>.
-_ROOT = __package__.rpartition(".")[0] + "." if __package__ and "." in __package__ else ""
+_ROOT = (__package__ or "fmus.common").removesuffix("fmus.common")
 #: the pure source's slowdown against the compiled module, per 10 ms step of the plant
 #: (docs/plant-kernel.md: 514 against 15 us through PlantIntegrator)
 PYTHON_SLOWDOWN = 35
-LOG = logging.getLogger("dmservo_fmu_common.compiled")
+LOG = logging.getLogger("fmus.common.compiled")
 
 
 def pure_python_forced() -> bool:
@@ -58,7 +43,7 @@ class Twin:
     ``compiled``, ``origin`` (the file it came from) and, when the source runs, ``problem``: why
     (None where nothing was there to use: a checkout without a build, or the switch)."""
 
-    name: str  # dmservo_plant.kernel
+    name: str  # fmus.plant.kernel
     module: object
     compiled: bool
     origin: Path
@@ -153,7 +138,7 @@ _FILES: dict[str, _Files] = {}
 
 
 def load(name: str, pure: bool = False) -> Twin:
-    """The module to run for the model source ``name`` (``dmservo_plant.kernel``): its compiled twin
+    """The module to run for the model source ``name`` (``fmus.plant.kernel``): its compiled twin
     when it is valid, else the source; ``pure=True`` (or ``DMSERVO_PURE_PYTHON``) the source."""
     pure = pure or pure_python_forced()
     key = (name, pure)
@@ -167,12 +152,12 @@ def load(name: str, pure: bool = False) -> Twin:
                 _FILES[name] = _Files(folder, model)
             files = _FILES[name]
             if files.library is None:
-                # the FMU must have it; a checkout has it after pip install -e . (or python -m dmservo.aot)
-                in_fmu = (folder.parent / "slavemodule.txt").is_file()
+                # the FMU must have it; a checkout has it after pip install -e . (or python -m dmservo.build.aot)
+                in_fmu = (folder.parents[1] / "slavemodule.txt").is_file()  # resources/fmus/plant
                 twin = Twin(name, source_module, False, twin.origin,
                             f"{files.file_name} is missing beside {model}.py"
                             + (": rebuild the FMU (dmservo build)" if in_fmu else
-                               ": compile it (pip install -e . or python -m dmservo.aot)"))
+                               ": compile it (pip install -e . or python -m dmservo.build.aot)"))
             else:
                 problem = files.problem()
                 module = None
@@ -225,8 +210,8 @@ def fmu_modules(who: str, names: tuple[str, ...]) -> FmuModules:
 
 
 def describe() -> list[str]:
-    """Which module runs for each model source, and from where (``python -m dmservo_fmu_common.compiled``)."""
-    names = ("dmservo_fmu_common.values", "dmservo_plant.kernel", "dmservo_controller.law", "dmservo_scenario.signals")
+    """Which module runs for each model source, and from where (``python -m fmus.common.compiled``)."""
+    names = ("fmus.common.values", "fmus.plant.kernel", "fmus.controller.law", "fmus.scenario.signals")
     lines = []
     for name in names:
         t = load(name)

@@ -12,7 +12,7 @@ COPYRIGHT = "Copyright (c) 2026 the dmservo authors"
 AUTHOR = "dmservo"
 
 #: each FMU's DefaultExperiment (startTime, stopTime, stepSize, tolerance; s, s, s, 1): its
-#: cross-check case (``dmservo/crosscheck.py`` reads them from here), so that ``dmservo simulate
+#: cross-check case (``dmservo/build/crosscheck.py`` reads them from here), so that ``dmservo simulate
 #: X.fmu`` or fmpy's ``simulate_fmu`` with nothing set runs what ``_ref.csv`` records; the step is
 #: the controller's sample period Ts; the tolerance is the plant's integrator's (its ``rtol``
 #: start value, which it integrates with in co-simulation; a Model Exchange importer's solver

@@ -1,6 +1,6 @@
-"""AcacController: the ACAC / FACAC law of ``dmservo_controller.law`` as an FMI 2.0 co-simulation slave.
+"""AcacController: the ACAC / FACAC law of ``fmus.controller.law`` as an FMI 2.0 co-simulation slave.
 
-Thin glue: the law is in :mod:`dmservo_controller.law`.  Sampling (README.md, "Sampling"):
+Thin glue: the law is in :mod:`fmus.controller.law`.  Sampling (README.md, "Sampling"):
 
 * the sample period ``Ts`` is fixed; a communication step must be Ts/N for an integer N >= 1
   (relative tolerance 1e-9), and may not straddle a sample instant;
@@ -13,20 +13,21 @@ Thin glue: the law is in :mod:`dmservo_controller.law`.  Sampling (README.md, "S
 from __future__ import annotations
 
 # first, before anything imports them: a missing package is named with the command that installs it
-from dmservo_fmu_common.requirements import require
+from fmus.common.requirements import require
 
 require("AcacController", "pythonfmu")
 
 import math
 from typing import Any
 
-from dmservo_controller import law as _law_source
-from dmservo_controller.law import OUTPUT_NAMES, POSITION_DEN_MAX, RLS_GUARDS, STEP_RTOL, TIME_RTOL, AcacParameters
-from dmservo_fmu_common.compiled import fmu_modules
-from dmservo_fmu_common.metadata import default_experiment
-from dmservo_fmu_common.slave import FmuInputError, SpecSlave
-from dmservo_fmu_common.spec import Var, parameter, real
 from pythonfmu.enums import Fmi2Status
+
+from fmus.common.compiled import fmu_modules
+from fmus.common.metadata import default_experiment
+from fmus.common.slave import FmuInputError, SpecSlave
+from fmus.common.spec import Var, parameter, quoted, real
+from fmus.controller import law as _law_source
+from fmus.controller.law import OUTPUT_NAMES, POSITION_DEN_MAX, RLS_GUARDS, AcacParameters
 
 _D = AcacParameters()
 
@@ -67,12 +68,12 @@ VARIABLES: tuple[Var, ...] = (
     # parameters
     _p("Ts", "s", "sample period (fixed); communication steps must be Ts/N, N integer", False,
        min=0.0, min_open=True),
-    _p("eta", "rad/V", "golden-section regularisation eta in (15) (paper: 1.8e-4)", True, min=0.0),
-    _p("k_i_plus", "V/rad", "logical-integral gain while e*(e - e_prev) > 0 (paper: k_i = 85)", True, min=0.0),
-    _p("k_i_minus", "V/rad", "logical-integral gain otherwise (paper: k_i = 85)", True, min=0.0),
-    _p("c_i", "1", "logical-integral factor c in u_i(k) = c u_i(k-1) - k_i e(k) (paper: 1)", True,
+    _p("eta", "rad/V", f"golden-section regularisation eta in (15) (paper: {quoted(_D.eta)})", True, min=0.0),
+    _p("k_i_plus", "V/rad", f"logical-integral gain while e*(e - e_prev) > 0 (paper: k_i = {quoted(_D.k_i_plus)})", True, min=0.0),
+    _p("k_i_minus", "V/rad", f"logical-integral gain otherwise (paper: k_i = {quoted(_D.k_i_minus)})", True, min=0.0),
+    _p("c_i", "1", f"logical-integral factor c in u_i(k) = c u_i(k-1) - k_i e(k) (paper: {quoted(_D.c_i)})", True,
        min=0.0, max=1.0),
-    _p("k_f", "V/rad", "feedforward gain k_f (paper: 115)", True, min=0.0),
+    _p("k_f", "V/rad", f"feedforward gain k_f (paper: {quoted(_D.k_f)})", True, min=0.0),
     _bool("feedforward", "true: FACAC u = u_gs + u_i + u_f (17); false: ACAC u = u_gs + u_i (14)"),
     _bool("ui_reset", "the reset rule of (16) applies (read as ui_literal says); false: a plain logical integral"),
     _bool("ui_literal", "reading of (16)'s rule: true: u_i(k) = 0 while theta_ref(k) = theta_ref(k-1) (paper "
@@ -116,7 +117,7 @@ class AcacController(SpecSlave):
 
     VARIABLES = VARIABLES
     #: the law compiled ahead of time with the value store, or both as their sources
-    MODULES = fmu_modules("AcacController", ("dmservo_fmu_common.values", "dmservo_controller.law"))
+    MODULES = fmu_modules("AcacController", ("fmus.common.values", "fmus.controller.law"))
     description = "All-coefficient adaptive control (ACAC/FACAC) of a servo, sampled, zero-order hold"
     default_experiment = default_experiment("AcacController")
 
@@ -134,7 +135,7 @@ class AcacController(SpecSlave):
 
     def _new_sampler(self, law) -> None:
         """The sample clock at the start of a sample period, on this slave's values."""
-        self._sampler = self.MODULES["dmservo_controller.law"].Sampler(law, float(self.Ts), float(self.start_time))
+        self._sampler = self.MODULES["fmus.controller.law"].Sampler(law, float(self.Ts), float(self.start_time))
         self._sampler.bind(self._values, _INPUT_VRS, _OUTPUT_VRS)
 
     # -- parameters -------------------------------------------------------------------------------
@@ -149,7 +150,7 @@ class AcacController(SpecSlave):
             self._law.p = self._parameters()
 
     def initialize(self, start_time: float) -> None:
-        self._new_sampler(self.MODULES["dmservo_controller.law"].AcacLaw(self._parameters()))
+        self._new_sampler(self.MODULES["fmus.controller.law"].AcacLaw(self._parameters()))
         self.n_samples = 0
 
     # -- stepping ---------------------------------------------------------------------------------
@@ -216,7 +217,7 @@ class AcacController(SpecSlave):
             self._sampler = None
             self._values.detach()
             return
-        law = self.MODULES["dmservo_controller.law"].AcacLaw(self._parameters())
+        law = self.MODULES["fmus.controller.law"].AcacLaw(self._parameters())
         law.load(internal["law"])
         self._new_sampler(law)
         self._sampler.num, self._sampler.den = num, den

@@ -1,7 +1,7 @@
 """Reference simulator of the plant: scipy's solve_ivp with located mode-switching events.
 
-Independent of the FMU's integrator (:mod:`dmservo_plant.integrator`): it shares only the
-equations of :mod:`dmservo_plant.model` (whose arithmetic is the kernel's, compiled when numba
+Independent of the FMU's integrator (:mod:`fmus.plant.integrator`): it shares only the
+equations of :mod:`fmus.plant.model` (whose arithmetic is the kernel's, compiled when numba
 is available).  Inputs are held constant over given intervals, as a
 co-simulation master holds them over a communication step.
 """
@@ -12,7 +12,7 @@ from scipy.integrate import solve_ivp
 
 from .model import PlantParameters, initial_modes, make_event_values, make_rhs, switch_mode
 
-#: Tolerances the plant issue asks for (rtol <= 1e-10, atol <= 1e-12).
+#: Tolerances the plant's accuracy requirement is (rtol <= 1e-10, atol <= 1e-12).
 RTOL = 1e-10
 ATOL = 1e-12
 MAX_EVENTS_PER_INTERVAL = 10_000

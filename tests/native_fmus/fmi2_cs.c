@@ -1,7 +1,7 @@
 /* fmi2_cs.c -- the FMI 2.0 Co-Simulation layer shared by the native test FMUs (model.h).
  *
  * FMUs from "another generator" than pythonfmu, a plain C library with no Python in it, for the
- * swap tests (tests/test_swap_fmus.py) and the foreign-style FMUs (tests/test_foreign_fmus.py).
+ * swap tests (tests/integration/test_swap_fmus.py) and the foreign-style FMUs (tests/interop/test_foreign_fmus.py).
  * The state machine follows the FMI 2.0 co-simulation calling sequence: every call outside its
  * allowed states, every unknown value reference or one of another type, a fixed parameter or an
  * output set at the wrong time, a non-finite value and a step that does not continue from the

@@ -1,5 +1,5 @@
 /* fmi2_host.c -- a minimal FMI 2.0 co-simulation host in C, as a partner's tool would be: it
- * dlopens the FMU's binary, with no libpython linked or preloaded (tests/test_c_host.py).
+ * dlopens the FMU's binary, with no libpython linked or preloaded (tests/interop/test_c_host.py).
  *
  *     fmi2_host BINARY RESOURCE_URI GUID STEP N_STEPS N_IN N_OUT VR_IN... VR_OUT...
  *

@@ -1,5 +1,5 @@
 /* fmi3_host.c -- a minimal FMI 3.0 co-simulation host in C, with no libpython linked or preloaded
- * (tests/test_fmi3_c_host.py): fmi2_host.c for FMI 3.0.
+ * (tests/interop/test_fmi3_c_host.py): fmi2_host.c for FMI 3.0.
  *
  *     fmi3_host BINARY RESOURCE_PATH TOKEN STEP N_STEPS N_IN N_OUT VR_IN... VR_OUT...
  *

@@ -1,4 +1,4 @@
-/* gil_held.c -- FMI calls made while another thread holds Python's GIL (tests/test_no_interpreter.py).
+/* gil_held.c -- FMI calls made while another thread holds Python's GIL (tests/integration/test_no_interpreter.py).
  *
  * The stepping thread calls dmservo_step_while_held through ctypes.CDLL (the GIL released): it says
  * so (*flag = 5) and waits for *flag == 1. The holding thread waits for that in dmservo_wait_flag

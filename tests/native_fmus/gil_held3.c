@@ -1,4 +1,4 @@
-/* gil_held3.c -- FMI 3.0 calls made while another thread holds Python's GIL (tests/test_fmi3_editions.py).
+/* gil_held3.c -- FMI 3.0 calls made while another thread holds Python's GIL (tests/integration/test_fmi3_editions.py).
  *
  * gil_held.c for the FMI 3.0 signatures: the stepping thread (ctypes.CDLL, the GIL released) says
  * so (*flag = 5) and waits for the holder (*flag == 1, set inside a ctypes.PyDLL call that keeps the

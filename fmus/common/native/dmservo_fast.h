@@ -16,7 +16,7 @@
 
 #include <stdint.h>
 
-#define DMSERVO_FAST_CAPSULE "dmservo_fmu_common.values.fast"
+#define DMSERVO_FAST_CAPSULE "fmus.common.values.fast"
 #define DMSERVO_FAST_VERSION 1
 
 /* what a value reference holds (kind[vr]) */

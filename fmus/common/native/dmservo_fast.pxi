@@ -1,5 +1,5 @@
 # The C entry of dmservo_fast.h for the compiled modules: included by the .pxd of each module that
-# fills it (dmservo_fmu_common/values.pxd) or steps on it (the FMUs' model modules). Declarations only.
+# fills it (fmus/common/values.pxd) or steps on it (the FMUs' model modules). Declarations only.
 from libc.stdint cimport int32_t, int64_t
 from cpython.pycapsule cimport PyCapsule_New, PyCapsule_GetPointer
 

@@ -34,7 +34,7 @@
  * it runs), runs with the host's rights. So a path found by the search is used only if it, every
  * folder above it and, through links, every folder and file it leads to are owned by root or by
  * this user and are not writable by group or others, except a folder with the sticky bit (/tmp):
- * the rule dmservo_fmu_common.cachedir applies to its cache folders. A candidate refused for trust
+ * the rule fmus.common.cachedir applies to its cache folders. A candidate refused for trust
  * is skipped, and the reason logged at fmi2Warning when another one loads (with the search list
  * when none does).
  *
@@ -49,7 +49,7 @@
  * (Py_SetProgramName), so a virtual environment's python brings its site-packages exactly as
  * when it runs a script; PYTHONHOME and PYTHONPATH, when set, still apply as usual.
  *
- * Build (done by dmservo.native.compile_loader):
+ * Build (done by dmservo.build.native.compile_loader):
  *     gcc -O2 -shared -fPIC -std=c99 -Wall -Wextra -Werror -fvisibility=hidden \
  *         -DDMSERVO_WRAPPER_ID='"<id>"' -I<fmpy>/c-code fmi2_loader.c -o fmi2_loader.so -ldl -pthread
  */
@@ -71,7 +71,7 @@
 #include "fmi2Functions.h"
 
 #ifndef DMSERVO_WRAPPER_ID
-#error "compile with -DDMSERVO_WRAPPER_ID='\"<id>\"' (dmservo/native.py: the wrapper's identity)"
+#error "compile with -DDMSERVO_WRAPPER_ID='\"<id>\"' (dmservo/build/native.py: the wrapper's identity)"
 #endif
 /* the oldest CPython whose stable ABI the wrapper and the compiled models are built for (3.9) */
 #define MIN_MINOR 9
@@ -337,7 +337,7 @@ static const char *candidate_problem(const Python *py, char *buf, size_t n) {
     return NULL;
 }
 
-/* fmi2_python.txt: "key=value" lines written by dmservo build (dmservo/fmubuild.py). */
+/* fmi2_python.txt: "key=value" lines written by dmservo build (dmservo/build/fmu.py). */
 static int read_record(const char *folder, Python *py) {
     char file[PATH_MAX], line[PATH_MAX + 32];
     FILE *f;

@@ -6,7 +6,7 @@
  * the same record of the build's Python (here fmi3_python.txt) and one wrapper per build in a
  * process (dmservo_fmi3_python_id). See fmi2_loader.c and fmus/common/README.md.
  *
- * Build (done by dmservo.native.compile_fmi3_loader):
+ * Build (done by dmservo.build.native.compile_fmi3_loader):
  *     gcc -O2 -shared -fPIC -std=c99 -Wall -Wextra -Werror -fvisibility=hidden \
  *         -DDMSERVO_WRAPPER_ID='"<id>"' -I<fmpy>/c-code fmi3_loader.c \
  *         -o fmi3_loader.so -ldl -pthread
