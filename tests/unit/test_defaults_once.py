@@ -191,7 +191,7 @@ def test_the_check_leaves_other_numbers_alone(tmp_path, line):
 _INDEX_NAMES = {"r": "P_R_SMOOTH"}  # P_R is the resistance
 
 
-def test_the_kernels_parameter_layout_is_the_dataclasss():
+def test_the_kernels_parameter_layout_follows_the_dataclass():
     """kernel.py's PARAM_NAMES and P_* indices, kernel.pxd's declarations and the FMU's Var table
     follow ``PlantParameters``: the kernel reads the parameters by position."""
     from fmus.plant import kernel
