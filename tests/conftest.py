@@ -10,6 +10,7 @@ an FMU, itself or through a fixture, fails: the functions that make one (:data:`
 """
 from __future__ import annotations
 
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -132,3 +133,12 @@ def pytest_runtest_protocol(item, nextitem):
         yield
     finally:
         _current[0] = None
+
+
+@pytest.fixture
+def sigint_handled():
+    """Python's own SIGINT handler for the test: a shell that starts the tests in the background
+    (or CI under nohup) hands them SIGINT ignored, and an ignored Ctrl-C interrupts nothing."""
+    before = signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield
+    signal.signal(signal.SIGINT, before)

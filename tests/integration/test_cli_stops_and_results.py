@@ -206,7 +206,7 @@ def _children(pid: int) -> list[int]:
     return found
 
 
-def test_the_workers_leave_the_terminals_signals_to_the_client():
+def test_the_workers_leave_the_terminals_signals_to_the_client(sigint_handled):
     from dmservo.studies.sweep import start_client
 
     client, cluster = start_client(workers=1)

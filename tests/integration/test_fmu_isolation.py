@@ -264,15 +264,6 @@ def test_a_wrong_guid_is_refused(probe_fmu, opened):
     assert "is not the GUID of this FMU" in messages("zero_guid")[0]
 
 
-@pytest.fixture
-def sigint_handled():
-    """Python's own SIGINT handler for the test: a shell that starts the tests in the background
-    (or CI under nohup) hands them SIGINT ignored, and an ignored Ctrl-C interrupts nothing."""
-    before = signal.signal(signal.SIGINT, signal.default_int_handler)
-    yield
-    signal.signal(signal.SIGINT, before)
-
-
 def _sigint_default() -> None:
     """preexec_fn of a child that must see Ctrl-C (see sigint_handled)."""
     signal.signal(signal.SIGINT, signal.SIG_DFL)

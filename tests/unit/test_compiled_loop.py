@@ -291,7 +291,7 @@ def _spin(tmp_path, monkeypatch, observer, hosts_python=False):
                   observers=[observer], loop="compiled", keep_in_memory=False)
 
 
-def test_ctrl_c_stops_a_long_compiled_loop_between_two_steps(tmp_path, monkeypatch):
+def test_ctrl_c_stops_a_long_compiled_loop_between_two_steps(tmp_path, monkeypatch, sigint_handled):
     threads = []
 
     def interrupt_soon():
